@@ -12,7 +12,10 @@ fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-env-changed=LIBTORCH_USE_PYTORCH");
     if std::env::var_os("LIBTORCH_USE_PYTORCH").is_some() {
-        return; // torch-sys asks Python for the version and checks it itself.
+        // torch-sys asks Python for the version and checks it itself.
+        println!("cargo:rustc-env=EQUIBENCH_LIBTORCH_VERSION={REQUIRED}");
+        println!("cargo:rustc-env=EQUIBENCH_LIBTORCH_DIR=(the Python environment's torch)");
+        return;
     }
     let Some(libtorch) = std::env::var_os("LIBTORCH") else {
         fail("LIBTORCH is not set (.cargo/config.toml sets it)");
@@ -44,6 +47,8 @@ fn main() {
     if !libtorch.join("lib").join("libtorch_cpu.so").exists() {
         fail(&format!("libtorch at {} has no lib/libtorch_cpu.so", libtorch.display()));
     }
+    println!("cargo:rustc-env=EQUIBENCH_LIBTORCH_VERSION={found}");
+    println!("cargo:rustc-env=EQUIBENCH_LIBTORCH_DIR={}", libtorch.display());
 }
 
 fn fail(why: &str) -> ! {

@@ -78,7 +78,7 @@ pub fn log_coefficient(theta2: f64) -> f64 {
             + t2 * t2 * t2 * t2 / 47_900_160.0
     } else {
         let half = 0.5 * t2.sqrt();
-        (1.0 - half / half.tan()) / t2
+        (1.0 - half * half.cos() / half.sin()) / t2
     }
 }
 
@@ -289,7 +289,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use std::f64::consts::PI;
 
-    const TOL: f64 = 1e-9;
+    const TOL: f64 = 1e-12;
 
     fn random_axis(rng: &mut ChaCha8Rng) -> Vector3<f64> {
         loop {
