@@ -1,7 +1,8 @@
-//! Checks, before torch-sys compiles its C++ wrapper, that `LIBTORCH` (set by
-//! `.cargo/config.toml`) holds PyTorch `REQUIRED` installed by `scripts/setup`.
-//! This crate has no dependencies, so its build script runs first and a
-//! missing install fails in one line instead of a page of C++ errors.
+//! Checks that `LIBTORCH` (set through `.cargo/config.toml`) holds PyTorch
+//! `REQUIRED`, as `scripts/setup` installs it, and records what it found for
+//! `bench env`. torch-sys checks `build-version` itself, but not `version.py`
+//! (a pip install) nor the presence of the libraries; this crate has no
+//! dependencies, so its check usually runs before torch-sys compiles its C++.
 
 use std::path::Path;
 
@@ -37,6 +38,9 @@ fn main() {
     let Some(found) = found else {
         fail(&format!("libtorch not found at {}", libtorch.display()));
     };
+    if found.starts_with("missing") {
+        fail("libtorch is not installed"); // LIBTORCH is still build/no-libtorch
+    }
     let base = found.split('+').next().unwrap_or_default();
     if base != REQUIRED {
         fail(&format!(
