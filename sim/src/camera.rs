@@ -1,0 +1,208 @@
+//! Depth cameras fixed in the world, ray-cast through parry against the observed
+//! colliders only (the paper segments the object), fused into one coloured cloud
+//! with seeded depth noise, and reduced by farthest point sampling.
+//!
+//! Rays are cast only through the pixels inside the projection of the observed
+//! colliders' bounding boxes, which leaves the result unchanged (no other ray
+//! could hit them) and saves most of the work.
+
+use crate::convert::{vec_from_glam, vec_to_glam};
+use crate::se3::Pose;
+use crate::world::World;
+use nalgebra::{Point3, Vector3};
+use rand::Rng;
+use rand_distr::StandardNormal;
+use rapier3d::parry::query::Ray;
+use rapier3d::prelude::ColliderHandle;
+
+/// A pinhole depth camera: looks along its local +z, x to the right, y down.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub pose: Pose,
+    /// Focal length in pixels.
+    pub focal: f64,
+    pub width: u32,
+    pub height: u32,
+    /// Farthest depth it measures (m).
+    pub max_depth: f64,
+}
+
+impl Camera {
+    /// A camera at `eye` looking at `target`, with `up` roughly up in the image.
+    pub fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>, focal: f64, width: u32, height: u32) -> Self {
+        let z = (target - eye).normalize();
+        let x = z.cross(&up).normalize(); // image right
+        let y = z.cross(&x); // image down
+        let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+        let pose = Pose::from_parts(eye.coords.into(), nalgebra::UnitQuaternion::from_rotation_matrix(&r));
+        Self { pose, focal, width, height, max_depth: 5.0 }
+    }
+
+    /// Pixel coordinates of a world point, if it lies in front of the camera.
+    fn project(&self, p: &Point3<f64>) -> Option<(f64, f64)> {
+        let c = self.pose.inverse_transform_point(p);
+        (c.z > 1e-6).then(|| (self.focal * c.x / c.z + 0.5 * self.width as f64, self.focal * c.y / c.z + 0.5 * self.height as f64))
+    }
+
+    /// The unit ray direction, in the world, through the centre of pixel (u, v).
+    fn ray_direction(&self, u: u32, v: u32) -> Vector3<f64> {
+        let x = (u as f64 + 0.5 - 0.5 * self.width as f64) / self.focal;
+        let y = (v as f64 + 0.5 - 0.5 * self.height as f64) / self.focal;
+        self.pose.rotation * Vector3::new(x, y, 1.0).normalize()
+    }
+}
+
+/// Four cameras on a tetrahedron around `centre` at `distance`, so that an object
+/// in any orientation is seen from several sides (NP turns the scene anywhere).
+pub fn tetrahedral_rig(centre: Point3<f64>, distance: f64, focal: f64, width: u32, height: u32) -> Vec<Camera> {
+    let dirs = [Vector3::new(1.0, 1.0, 1.0), Vector3::new(-1.0, -1.0, 1.0), Vector3::new(-1.0, 1.0, -1.0), Vector3::new(1.0, -1.0, -1.0)];
+    dirs.iter()
+        .map(|d| {
+            let eye = centre + d.normalize() * distance;
+            let up = if d.z > 0.0 { Vector3::z() } else { -Vector3::z() };
+            Camera::look_at(eye, centre, up, focal, width, height)
+        })
+        .collect()
+}
+
+/// One observed point: position and colour in [0, 1].
+pub type ColouredPoint = [f64; 6];
+
+/// Casts every camera's rays against `observed` and returns the hit points with
+/// their colours (given by `colour` from the collider and the noise-free hit
+/// point) and Gaussian depth noise of `depth_noise` metres along the ray.
+pub fn capture<R: Rng + ?Sized>(
+    world: &World,
+    cameras: &[Camera],
+    observed: &[ColliderHandle],
+    colour: &dyn Fn(ColliderHandle, &Point3<f64>) -> [f64; 3],
+    depth_noise: f64,
+    rng: &mut R,
+) -> Vec<ColouredPoint> {
+    let colliders: Vec<_> = observed.iter().map(|h| (*h, &world.physics.colliders[*h])).collect();
+    let mut points = Vec::new();
+    for cam in cameras {
+        let Some((u0, u1, v0, v1)) = pixel_window(cam, &colliders) else { continue };
+        let origin = vec_to_glam(&cam.pose.translation.vector);
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let dir = cam.ray_direction(u, v);
+                let ray = Ray::new(origin, vec_to_glam(&dir));
+                let mut best: Option<(f32, ColliderHandle)> = None;
+                for (h, c) in &colliders {
+                    if let Some(toi) = c.shape().cast_ray(c.position(), &ray, cam.max_depth as f32, true) {
+                        if best.is_none_or(|(b, _)| toi < b) {
+                            best = Some((toi, *h));
+                        }
+                    }
+                }
+                if let Some((toi, h)) = best {
+                    let hit = Point3::from(cam.pose.translation.vector + dir * toi as f64);
+                    let noise: f64 = rng.sample(StandardNormal);
+                    let p = hit + dir * (noise * depth_noise);
+                    let rgb = colour(h, &hit);
+                    points.push([p.x, p.y, p.z, rgb[0], rgb[1], rgb[2]]);
+                }
+            }
+        }
+    }
+    points
+}
+
+/// The pixel rectangle `[u0, u1) × [v0, v1)` covering the projections of the
+/// colliders' bounding boxes; the whole image when a corner lies behind the camera.
+fn pixel_window(cam: &Camera, colliders: &[(ColliderHandle, &rapier3d::prelude::Collider)]) -> Option<(u32, u32, u32, u32)> {
+    let (mut lo, mut hi) = ((f64::MAX, f64::MAX), (f64::MIN, f64::MIN));
+    for (_, c) in colliders {
+        let aabb = c.compute_aabb();
+        let (a, b) = (vec_from_glam(aabb.mins), vec_from_glam(aabb.maxs));
+        for k in 0..8 {
+            let corner = Point3::new(if k & 1 == 0 { a.x } else { b.x }, if k & 2 == 0 { a.y } else { b.y }, if k & 4 == 0 { a.z } else { b.z });
+            match cam.project(&corner) {
+                Some((u, v)) => {
+                    lo = (lo.0.min(u), lo.1.min(v));
+                    hi = (hi.0.max(u), hi.1.max(v));
+                }
+                None => return Some((0, cam.width, 0, cam.height)),
+            }
+        }
+    }
+    let clamp = |x: f64, n: u32| x.clamp(0.0, n as f64) as u32;
+    let (u0, u1) = (clamp(lo.0.floor(), cam.width), clamp(hi.0.ceil() + 1.0, cam.width));
+    let (v0, v1) = (clamp(lo.1.floor(), cam.height), clamp(hi.1.ceil() + 1.0, cam.height));
+    (u0 < u1 && v0 < v1).then_some((u0, u1, v0, v1))
+}
+
+/// Farthest point sampling to exactly `n` points, starting from the first point.
+/// Fewer than `n` points are repeated in order to fill the cloud; none gives `n`
+/// zero points (the caller's observation then reports zero visible points).
+pub fn farthest_point_sampling(points: &[ColouredPoint], n: usize) -> Vec<ColouredPoint> {
+    if points.is_empty() {
+        return vec![[0.0; 6]; n];
+    }
+    if points.len() <= n {
+        return points.iter().cycle().take(n).copied().collect();
+    }
+    let dist2 = |a: &ColouredPoint, b: &ColouredPoint| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+    let mut nearest = vec![f64::INFINITY; points.len()];
+    let mut chosen = Vec::with_capacity(n);
+    let mut current = 0;
+    for _ in 0..n {
+        chosen.push(points[current]);
+        let c = points[current];
+        let mut far = (0, -1.0);
+        for (i, p) in points.iter().enumerate() {
+            let d = dist2(p, &c).min(nearest[i]);
+            nearest[i] = d;
+            if d > far.1 {
+                far = (i, d);
+            }
+        }
+        current = far.0;
+    }
+    chosen
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::WorldConfig;
+    use rand::SeedableRng;
+    use rapier3d::prelude::ColliderBuilder;
+
+    #[test]
+    fn a_sphere_seen_from_four_sides_lies_on_its_surface() {
+        let mut world = World::new(Pose::identity(), WorldConfig::default());
+        let (_, ball) = world.add_fixed(&Pose::translation(0.05, 0.0, 0.1), ColliderBuilder::ball(0.05));
+        let cams = tetrahedral_rig(Point3::new(0.0, 0.0, 0.1), 0.8, 300.0, 160, 120);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let raw = capture(&world, &cams, &[ball], &|_, _| [1.0, 0.0, 0.0], 0.0, &mut rng);
+        assert!(raw.len() > 500, "only {} hits", raw.len());
+        for p in &raw {
+            let r = ((p[0] - 0.05).powi(2) + p[1].powi(2) + (p[2] - 0.1).powi(2)).sqrt();
+            assert!((r - 0.05).abs() < 1e-4, "point at radius {r}");
+            assert_eq!(&p[3..], &[1.0, 0.0, 0.0]);
+        }
+        // Seen from all around: points on both sides of every axis through the centre.
+        for k in 0..3 {
+            let c = [0.05, 0.0, 0.1][k];
+            assert!(raw.iter().any(|p| p[k] > c + 0.03) && raw.iter().any(|p| p[k] < c - 0.03));
+        }
+        let cloud = farthest_point_sampling(&raw, 256);
+        assert_eq!(cloud.len(), 256);
+        // FPS spreads points: the closest pair is far apart compared with the pixel pitch.
+        let min_gap = (0..256).flat_map(|i| (0..i).map(move |j| (i, j))).map(|(i, j)| {
+            let (a, b) = (&cloud[i], &cloud[j]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        }).fold(f64::MAX, f64::min);
+        assert!(min_gap > 0.004, "closest pair {min_gap}");
+    }
+
+    #[test]
+    fn fps_pads_and_handles_empty_clouds() {
+        let pts = vec![[1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]];
+        let out = farthest_point_sampling(&pts, 5);
+        assert_eq!(out.iter().map(|p| p[0]).collect::<Vec<_>>(), [1.0, 2.0, 1.0, 2.0, 1.0]);
+        assert_eq!(farthest_point_sampling(&[], 3), vec![[0.0; 6]; 3]);
+    }
+}

@@ -1,0 +1,405 @@
+//! A Rapier world laid out in a task frame, with kinematic end effectors and the
+//! attachment grasp.
+//!
+//! - The task frame `F` (a pose in the world) carries the whole work cell: the
+//!   scene is built from poses in `F`, and gravity is `F`'s −z. Moving `F` by `g`
+//!   moves everything, gravity included, so the physics is the same up to rounding.
+//! - Control runs at [`CONTROL_HZ`]; physics at `physics_hz` (default 200 Hz), a
+//!   whole number of substeps per control step.
+//! - An end effector is a kinematic body. Each control step it moves from its pose
+//!   toward the commanded target along the straight line in position and the
+//!   geodesic in rotation, at most `linear · T` metres and `angular · T` radians
+//!   (both scaled by one factor, so the path stays the same); the limits are norms,
+//!   hence invariant under any change of frame.
+//! - Grasping is an attachment: when the gripper command crosses 0.5 upwards, the
+//!   graspable whose grasp point lies in the gripper's grasp region (a box in the
+//!   gripper frame), with its grasp axis within an angle of the gripper's z axis,
+//!   is attached by a fixed joint at the current relative pose; opening removes the
+//!   joint. Closing anywhere else grasps nothing.
+//! - Dynamic bodies are created unable to sleep, so a body the robot touches never
+//!   stays frozen.
+
+use crate::convert::{pose_from_glam, pose_to_glam, vec_from_glam, vec_to_glam};
+use crate::se3::{so3_exp, so3_log, Pose};
+use nalgebra::{Translation3, Vector3};
+use rapier3d::prelude::{
+    ColliderBuilder, ColliderHandle, FixedJointBuilder, ImpulseJointHandle, PhysicsWorld,
+    RigidBodyBuilder, RigidBodyHandle,
+};
+
+/// Control steps per second, for every task.
+pub const CONTROL_HZ: f64 = 10.0;
+/// Gravity's magnitude, along the task frame's −z.
+pub const GRAVITY: f64 = 9.81;
+
+/// Physical settings shared by the tasks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldConfig {
+    /// Physics steps per second; must be a whole multiple of [`CONTROL_HZ`].
+    pub physics_hz: f64,
+    /// A body farther than this from the task frame's origin has left the world (m).
+    pub world_radius: f64,
+    /// A body faster than this is exploding (m/s).
+    pub max_speed: f64,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self { physics_hz: 200.0, world_radius: 3.0, max_speed: 20.0 }
+    }
+}
+
+/// The most an end effector moves per second, as norms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpeedLimits {
+    /// m/s
+    pub linear: f64,
+    /// rad/s
+    pub angular: f64,
+}
+
+/// Where, in the gripper frame, a grasp point must lie for a closing gripper to hold it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspRegion {
+    /// Half extents of a box centred on the gripper origin (m).
+    pub half_extents: Vector3<f64>,
+    /// Largest angle between the gripper's z axis and the graspable's axis (rad).
+    pub max_axis_angle: f64,
+}
+
+/// Something a gripper can hold.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Graspable {
+    pub body: RigidBodyHandle,
+    /// The grasp point, in the body's frame.
+    pub point: Vector3<f64>,
+    /// The direction, in the body's frame, that the gripper's z axis must point along.
+    pub axis: Vector3<f64>,
+}
+
+/// A kinematic end effector with a parallel gripper.
+#[derive(Debug, Clone)]
+pub struct EndEffector {
+    pub body: RigidBodyHandle,
+    /// The current pose, kept in f64 (Rapier holds an f32 copy).
+    pub pose: Pose,
+    pub limits: SpeedLimits,
+    pub region: GraspRegion,
+    /// Whether the gripper is closed.
+    pub closed: bool,
+    /// The attachment joint and the index of the held graspable.
+    pub held: Option<(ImpulseJointHandle, usize)>,
+    period_start: Pose,
+    period_end: Pose,
+}
+
+/// One arm's command for a control step, in world coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmCommand {
+    pub target: Pose,
+    /// In [0, 1]; closed above 0.5.
+    pub gripper: f64,
+}
+
+/// Why the watchdog stopped an episode.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimFailure {
+    #[error("body '{body}' has a non-finite pose or velocity at t = {time:.2} s")]
+    NonFinite { body: String, time: f64 },
+    #[error("body '{body}' left the world ({distance:.2} m from the task frame) at t = {time:.2} s")]
+    Escaped { body: String, distance: f64, time: f64 },
+    #[error("body '{body}' moves at {speed:.1} m/s at t = {time:.2} s")]
+    Exploding { body: String, speed: f64, time: f64 },
+    #[error("command for arm {arm} is not a finite pose or gripper value")]
+    BadCommand { arm: usize },
+}
+
+pub struct World {
+    pub physics: PhysicsWorld,
+    /// The task frame in the world.
+    pub frame: Pose,
+    pub config: WorldConfig,
+    pub arms: Vec<EndEffector>,
+    pub graspables: Vec<Graspable>,
+    /// Dynamic bodies and their names, for the watchdog's reports.
+    dynamic: Vec<(RigidBodyHandle, String)>,
+    substeps: usize,
+    substep: usize,
+    /// Simulated time (s).
+    pub time: f64,
+}
+
+impl World {
+    /// An empty world in task frame `frame`. Panics if `physics_hz` is not a
+    /// positive multiple of the control rate: that is a programming error of a task.
+    pub fn new(frame: Pose, config: WorldConfig) -> Self {
+        let ratio = config.physics_hz / CONTROL_HZ;
+        assert!(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9, "physics_hz must be a multiple of {CONTROL_HZ}");
+        let mut physics = PhysicsWorld::default();
+        physics.gravity = vec_to_glam(&(frame.rotation * Vector3::new(0.0, 0.0, -GRAVITY)));
+        physics.integration_parameters.dt = (1.0 / config.physics_hz) as f32;
+        Self {
+            physics,
+            frame,
+            config,
+            arms: Vec::new(),
+            graspables: Vec::new(),
+            dynamic: Vec::new(),
+            substeps: ratio.round() as usize,
+            substep: 0,
+            time: 0.0,
+        }
+    }
+
+    /// The world pose of a pose given in the task frame.
+    pub fn to_world(&self, local: &Pose) -> Pose {
+        self.frame * local
+    }
+
+    /// The task-frame pose of a world pose.
+    pub fn to_local(&self, world: &Pose) -> Pose {
+        self.frame.inverse() * world
+    }
+
+    /// A fixed body at `local` (task frame) with one collider.
+    pub fn add_fixed(&mut self, local: &Pose, collider: ColliderBuilder) -> (RigidBodyHandle, ColliderHandle) {
+        let body = RigidBodyBuilder::fixed().pose(pose_to_glam(&self.to_world(local)));
+        self.physics.insert(body, collider)
+    }
+
+    /// A dynamic body at `local` (task frame) with one collider; it never sleeps.
+    pub fn add_dynamic(&mut self, name: &str, local: &Pose, collider: ColliderBuilder) -> (RigidBodyHandle, ColliderHandle) {
+        let body = RigidBodyBuilder::dynamic().pose(pose_to_glam(&self.to_world(local))).can_sleep(false);
+        let handles = self.physics.insert(body, collider);
+        self.dynamic.push((handles.0, name.to_owned()));
+        handles
+    }
+
+    /// Another collider on an existing body, at `local` in the body's frame.
+    pub fn add_collider(&mut self, body: RigidBodyHandle, local: &Pose, collider: ColliderBuilder) -> ColliderHandle {
+        self.physics.insert_collider(collider.position(pose_to_glam(local)), Some(body))
+    }
+
+    /// An end effector at `local` (task frame), optionally with a collider (a pusher tip).
+    pub fn add_arm(&mut self, local: &Pose, collider: Option<ColliderBuilder>, limits: SpeedLimits, region: GraspRegion) -> usize {
+        let pose = self.to_world(local);
+        let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(&pose));
+        let body = match collider {
+            Some(c) => self.physics.insert(builder, c).0,
+            None => self.physics.insert_body(builder),
+        };
+        self.arms.push(EndEffector { body, pose, limits, region, closed: false, held: None, period_start: pose, period_end: pose });
+        self.arms.len() - 1
+    }
+
+    pub fn add_graspable(&mut self, graspable: Graspable) {
+        self.graspables.push(graspable);
+    }
+
+    /// The world pose of a body, in f64.
+    pub fn body_pose(&self, body: RigidBodyHandle) -> Pose {
+        pose_from_glam(self.physics.bodies[body].position())
+    }
+
+    /// The task-frame pose of a body.
+    pub fn body_local_pose(&self, body: RigidBodyHandle) -> Pose {
+        self.to_local(&self.body_pose(body))
+    }
+
+    /// Substeps per control step.
+    pub fn substeps(&self) -> usize {
+        self.substeps
+    }
+
+    /// Starts a control step: fixes each arm's motion for the period and opens or
+    /// closes grippers (grasping or releasing). `commands` has one entry per arm.
+    pub fn begin_control(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
+        assert_eq!(commands.len(), self.arms.len(), "one command per arm");
+        let period = 1.0 / CONTROL_HZ;
+        for (i, cmd) in commands.iter().enumerate() {
+            let finite = cmd.gripper.is_finite()
+                && cmd.target.translation.vector.iter().all(|x| x.is_finite())
+                && cmd.target.rotation.coords.iter().all(|x| x.is_finite());
+            if !finite {
+                return Err(SimFailure::BadCommand { arm: i });
+            }
+            let arm = &mut self.arms[i];
+            let start = arm.pose;
+            let d = cmd.target.translation.vector - start.translation.vector;
+            let w = so3_log(&(start.rotation.inverse() * cmd.target.rotation));
+            let mut s: f64 = 1.0;
+            if d.norm() > 0.0 {
+                s = s.min(arm.limits.linear * period / d.norm());
+            }
+            if w.norm() > 0.0 {
+                s = s.min(arm.limits.angular * period / w.norm());
+            }
+            arm.period_start = start;
+            arm.period_end = Pose::from_parts(Translation3::from(start.translation.vector + d * s), start.rotation * so3_exp(&(w * s)));
+            let close = cmd.gripper > 0.5;
+            if close && !arm.closed {
+                arm.closed = true;
+                self.try_grasp(i);
+            } else if !close && arm.closed {
+                let arm = &mut self.arms[i];
+                arm.closed = false;
+                if let Some((joint, _)) = arm.held.take() {
+                    self.physics.remove_impulse_joint(joint);
+                }
+            }
+        }
+        self.substep = 0;
+        Ok(())
+    }
+
+    /// The graspable (index) that arm `i` would hold if it closed now.
+    pub fn grasp_candidate(&self, i: usize) -> Option<usize> {
+        let arm = &self.arms[i];
+        let ee_z = arm.pose.rotation * Vector3::z();
+        let taken: Vec<usize> = self.arms.iter().filter_map(|a| a.held.map(|(_, g)| g)).collect();
+        let mut best: Option<(usize, f64)> = None;
+        for (gi, g) in self.graspables.iter().enumerate() {
+            if taken.contains(&gi) {
+                continue;
+            }
+            let body = self.body_pose(g.body);
+            let local = arm.pose.inverse_transform_point(&(body * nalgebra::Point3::from(g.point))).coords;
+            let inside = (0..3).all(|k| local[k].abs() <= arm.region.half_extents[k]);
+            let angle = ee_z.angle(&(body.rotation * g.axis));
+            if inside && angle <= arm.region.max_axis_angle && best.is_none_or(|(_, d)| local.norm() < d) {
+                best = Some((gi, local.norm()));
+            }
+        }
+        best.map(|(gi, _)| gi)
+    }
+
+    fn try_grasp(&mut self, i: usize) {
+        let Some(gi) = self.grasp_candidate(i) else { return };
+        let arm_pose = self.arms[i].pose;
+        let body = self.graspables[gi].body;
+        let relative = self.body_pose(body).inverse() * arm_pose;
+        let joint = FixedJointBuilder::new().local_frame1(pose_to_glam(&Pose::identity())).local_frame2(pose_to_glam(&relative));
+        let handle = self.physics.insert_impulse_joint(self.arms[i].body, body, joint);
+        self.arms[i].held = Some((handle, gi));
+    }
+
+    /// One physics step: arms advance along their period's path, then Rapier steps.
+    pub fn substep(&mut self) {
+        self.substep = (self.substep + 1).min(self.substeps);
+        let f = self.substep as f64 / self.substeps as f64;
+        for arm in &mut self.arms {
+            let (a, b) = (arm.period_start, arm.period_end);
+            let w = so3_log(&(a.rotation.inverse() * b.rotation));
+            let t = a.translation.vector + (b.translation.vector - a.translation.vector) * f;
+            arm.pose = Pose::from_parts(Translation3::from(t), a.rotation * so3_exp(&(w * f)));
+            self.physics.bodies[arm.body].set_next_kinematic_position(pose_to_glam(&arm.pose));
+        }
+        self.physics.step();
+        self.time += 1.0 / self.config.physics_hz;
+    }
+
+    /// A whole control step: [`begin_control`](Self::begin_control), all substeps
+    /// (calling `after_substep` after each), then the watchdog.
+    pub fn step_control(&mut self, commands: &[ArmCommand], mut after_substep: impl FnMut(&mut World)) -> Result<(), SimFailure> {
+        self.begin_control(commands)?;
+        for _ in 0..self.substeps {
+            self.substep();
+            after_substep(self);
+        }
+        self.watchdog()
+    }
+
+    /// Fails when a dynamic body is non-finite, has left the world or moves
+    /// implausibly fast: the episode is then a failure of the simulator, not of the policy.
+    pub fn watchdog(&self) -> Result<(), SimFailure> {
+        let origin = self.frame.translation.vector;
+        for (handle, name) in &self.dynamic {
+            let body = &self.physics.bodies[*handle];
+            let p = vec_from_glam(body.translation());
+            let v = vec_from_glam(body.linvel());
+            let time = self.time;
+            if !(p.iter().chain(v.iter()).all(|x| x.is_finite()) && body.rotation().is_finite()) {
+                return Err(SimFailure::NonFinite { body: name.clone(), time });
+            }
+            let distance = (p - origin).norm();
+            if distance > self.config.world_radius {
+                return Err(SimFailure::Escaped { body: name.clone(), distance, time });
+            }
+            if v.norm() > self.config.max_speed {
+                return Err(SimFailure::Exploding { body: name.clone(), speed: v.norm(), time });
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::se3::{exp, geodesic_distance};
+    use nalgebra::Vector6;
+
+    fn limits() -> SpeedLimits {
+        SpeedLimits { linear: 0.2, angular: 1.0 }
+    }
+
+    fn region() -> GraspRegion {
+        GraspRegion { half_extents: Vector3::new(0.01, 0.02, 0.01), max_axis_angle: 0.3 }
+    }
+
+    #[test]
+    fn arm_moves_at_most_its_speed_limit_and_reaches_a_near_target() {
+        let mut world = World::new(Pose::identity(), WorldConfig::default());
+        world.add_arm(&Pose::identity(), None, limits(), region());
+        let far = exp(&Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, 2.0));
+        world.step_control(&[ArmCommand { target: far, gripper: 0.0 }], |_| {}).unwrap();
+        let moved = world.arms[0].pose.translation.vector.norm();
+        let turned = world.arms[0].pose.rotation.angle();
+        // The binding limit is the linear one (1 m at 0.2 m/s vs 2 rad at 1 rad/s).
+        assert!((moved - 0.02).abs() < 1e-9 && turned <= 0.1 + 1e-9, "moved {moved}, turned {turned}");
+        let near = Pose::translation(0.025, 0.0, 0.0);
+        world.step_control(&[ArmCommand { target: near, gripper: 0.0 }], |_| {}).unwrap();
+        world.step_control(&[ArmCommand { target: near, gripper: 0.0 }], |_| {}).unwrap();
+        assert!(geodesic_distance(&world.arms[0].pose, &near) < 1e-9);
+    }
+
+    #[test]
+    fn a_body_falls_along_the_task_frames_minus_z() {
+        let frame = exp(&Vector6::new(0.1, 0.2, 0.3, 1.0, -0.5, 2.0));
+        let mut world = World::new(frame, WorldConfig::default());
+        let (ball, _) = world.add_dynamic("ball", &Pose::identity(), ColliderBuilder::ball(0.02));
+        for _ in 0..5 {
+            world.step_control(&[], |_| {}).unwrap();
+        }
+        let local = world.body_local_pose(ball).translation.vector;
+        let fall = 0.5 * GRAVITY * 0.25; // ½ g t² after 0.5 s
+        assert!((local.z + fall).abs() < 0.01 * fall && local.xy().norm() < 1e-4, "{local:?}");
+    }
+
+    #[test]
+    fn closing_inside_the_region_grasps_and_outside_misses() {
+        let mut world = World::new(Pose::identity(), WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.5, 0.5, 0.01));
+        let (cube, _) = world.add_dynamic("cube", &Pose::translation(0.0, 0.0, 0.02), ColliderBuilder::cuboid(0.02, 0.02, 0.02));
+        world.add_graspable(Graspable { body: cube, point: Vector3::zeros(), axis: Vector3::z() });
+        world.add_arm(&Pose::translation(0.05, 0.0, 0.02), None, limits(), region());
+        let aside = world.arms[0].pose;
+        world.step_control(&[ArmCommand { target: aside, gripper: 1.0 }], |_| {}).unwrap();
+        assert!(world.arms[0].held.is_none(), "5 cm away is outside the region");
+        world.step_control(&[ArmCommand { target: aside, gripper: 0.0 }], |_| {}).unwrap();
+        let at_cube = Pose::translation(0.0, 0.0, 0.02);
+        for _ in 0..4 {
+            world.step_control(&[ArmCommand { target: at_cube, gripper: 0.0 }], |_| {}).unwrap();
+        }
+        world.step_control(&[ArmCommand { target: at_cube, gripper: 1.0 }], |_| {}).unwrap();
+        assert!(world.arms[0].held.is_some());
+        let lift = Pose::translation(0.0, 0.0, 0.1);
+        for _ in 0..10 {
+            world.step_control(&[ArmCommand { target: lift, gripper: 1.0 }], |_| {}).unwrap();
+        }
+        let gap = (world.body_pose(cube).translation.vector - world.arms[0].pose.translation.vector).norm();
+        assert!(gap < 0.005, "the held cube follows the gripper (gap {gap})");
+        world.step_control(&[ArmCommand { target: lift, gripper: 0.0 }], |_| {}).unwrap();
+        assert!(world.arms[0].held.is_none());
+    }
+}
