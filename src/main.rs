@@ -1,8 +1,11 @@
 //! `bench`: the one binary of equibench. Each subcommand is a thin layer over the
 //! library crates; errors surface here, once, through `anyhow`.
 
-use anyhow::Result;
+mod eval;
+
+use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
+use tasks::Setting;
 use policy::device::{self, DeviceChoice};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -27,6 +30,50 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
     },
+    /// Roll out a controller and print success and progress per setting.
+    Eval {
+        /// Task name (see `--task help`); repeat or comma-separate for several.
+        #[arg(long, value_delimiter = ',', required = true)]
+        task: Vec<String>,
+        /// expert (the scripted upper bound) or still (holds its pose).
+        #[arg(long)]
+        method: String,
+        /// T, NP or both.
+        #[arg(long, default_value = "both")]
+        setting: SettingChoice,
+        /// Episodes per setting.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Base seed of the evaluation episodes (disjoint from every demo seed).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// One JSON object per line per (task, method, setting).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `--setting`: one setting or both.
+#[derive(Debug, Clone, Copy)]
+enum SettingChoice {
+    One(Setting),
+    Both,
+}
+
+impl std::str::FromStr for SettingChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "both" { Ok(Self::Both) } else { s.parse().map(Self::One).map_err(|e: String| format!("{e}, or both")) }
+    }
+}
+
+impl SettingChoice {
+    fn settings(self) -> Vec<Setting> {
+        match self {
+            Self::One(s) => vec![s],
+            Self::Both => Setting::ALL.to_vec(),
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -35,6 +82,7 @@ fn main() -> ExitCode {
     // Until the benchmark grid exists, the main job is the environment report.
     let result = match cli.command.unwrap_or(Command::Env { device: DeviceChoice::Cpu }) {
         Command::Env { device } => env(device, cli.threads),
+        Command::Eval { task, method, setting, episodes, seed, json } => eval_command(&task, &method, setting, episodes, seed, json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -60,5 +108,35 @@ fn env(choice: DeviceChoice, threads: usize) -> Result<()> {
     let err = (on_device - a.matmul(&a)).abs().max().double_value(&[]);
     anyhow::ensure!(err < 1e-2, "device {choice}: a 256×256 matmul differs from the CPU's by {err}");
     println!("device {choice}: ok (256×256 matmul {:.2} ms, max deviation from the CPU {err:.1e})", elapsed.as_secs_f64() * 1e3);
+    Ok(())
+}
+
+fn eval_command(tasks: &[String], method: &str, setting: SettingChoice, episodes: usize, seed: u64, json: bool) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    for task in tasks {
+        tasks::make(task)?;
+        eval::controller(method, task)?;
+    }
+    if !json {
+        println!("{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>8}", "task", "method", "set", "episodes", "success", "progress", "simfail");
+    }
+    for task in tasks {
+        for s in setting.settings() {
+            let row = eval::evaluate(task, method, s, episodes, seed)?;
+            if json {
+                println!("{}", row.to_json(seed));
+            } else {
+                println!(
+                    "{:<18} {:<8} {:<3} {:>8} {:>7.1}% {:>9.3} {:>8}",
+                    row.task, row.method, s, episodes, 100.0 * row.success_rate(), row.progress_mean(), row.sim_failures().len()
+                );
+                for (i, e) in row.sim_failures() {
+                    eprintln!("  simulator failure in episode {i}: {e}");
+                }
+            }
+        }
+    }
     Ok(())
 }

@@ -1,1 +1,16 @@
+//! The manipulation tasks of equibench. Each builds its scene in a task frame on
+//! `sim`'s world, samples that frame for T and NP, and scores progress and success
+//! against a documented threshold; `registry` finds them by name, and `task` runs
+//! any [`task::Controller`] on any of them.
+//!
+//! Depends on `sim` only; knows nothing of experts, datasets or policies.
 
+pub mod common;
+pub mod frame;
+pub mod open_door;
+pub mod registry;
+pub mod task;
+
+pub use frame::Setting;
+pub use registry::{make, UnknownTask, TASKS};
+pub use task::{demo_seed, eval_seed, rollout, Controller, Episode, Observation, Outcome, Rollout, Still, Task, TaskSpec};

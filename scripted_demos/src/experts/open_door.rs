@@ -1,0 +1,76 @@
+//! The door expert: approach the handle along its negative surface normal, grasp,
+//! then pull along the hinge's arc while turning with the door, re-planned every
+//! step from the true hinge angle. A lost grasp sends it back to the approach.
+
+use super::near;
+use nalgebra::Vector3;
+use sim::se3::Pose;
+use sim::world::ArmCommand;
+use tasks::common::{frame_from_zx, pose};
+use tasks::open_door::{OpenDoor, HANDLE};
+use tasks::{Controller, Episode, Observation};
+
+/// How far in front of the handle the approach stops (m).
+const STANDOFF: f64 = 0.08;
+/// How far ahead of the current hinge angle each pull aims (rad).
+const LEAD: f64 = 15.0 * std::f64::consts::PI / 180.0;
+/// The expert keeps pulling to this angle, past the success threshold.
+const TARGET_ANGLE: f64 = 75.0 * std::f64::consts::PI / 180.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+enum Phase {
+    #[default]
+    Approach,
+    Reach,
+    Pull,
+}
+
+#[derive(Debug, Default)]
+pub struct DoorExpert {
+    phase: Phase,
+}
+
+/// The gripper pose that holds the handle, in the door's frame: z into the door
+/// (along +y), x along the bar.
+fn grasp_in_door() -> Pose {
+    pose(Vector3::from(HANDLE), frame_from_zx(&Vector3::y(), &Vector3::z()))
+}
+
+impl Controller for DoorExpert {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let door = episode.task.as_any().downcast_ref::<OpenDoor>().expect("the door expert drives open_door");
+        let world = episode.world();
+        let arm = &world.arms[0];
+        let ee = world.to_local(&arm.pose);
+        let grasp = door.door_local() * grasp_in_door();
+        let pregrasp = grasp * Pose::translation(0.0, 0.0, -STANDOFF);
+        if self.phase == Phase::Pull && arm.held.is_none() {
+            self.phase = Phase::Approach;
+        }
+        let (target, gripper) = match self.phase {
+            Phase::Approach => {
+                if near(&ee, &pregrasp, 0.005, 2f64.to_radians()) {
+                    self.phase = Phase::Reach;
+                }
+                (pregrasp, 0.0)
+            }
+            Phase::Reach => {
+                if near(&ee, &grasp, 0.003, 2f64.to_radians()) {
+                    self.phase = Phase::Pull;
+                    (grasp, 1.0)
+                } else {
+                    (grasp, 0.0)
+                }
+            }
+            Phase::Pull => {
+                let aim = (door.angle() + LEAD).min(TARGET_ANGLE);
+                (OpenDoor::door_at(aim) * grasp_in_door(), 1.0)
+            }
+        };
+        vec![ArmCommand { target: world.to_world(&target), gripper }]
+    }
+}

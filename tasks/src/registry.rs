@@ -1,0 +1,20 @@
+//! Tasks by their command-line names.
+
+use crate::task::Task;
+
+/// The tasks this build provides, in table order.
+pub const TASKS: &[&str] = &[crate::open_door::NAME];
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("unknown task '{name}' (known: {})", TASKS.join(", "))]
+pub struct UnknownTask {
+    pub name: String,
+}
+
+/// A fresh task of the given name, not yet reset.
+pub fn make(name: &str) -> Result<Box<dyn Task>, UnknownTask> {
+    match name {
+        crate::open_door::NAME => Ok(Box::new(crate::open_door::OpenDoor::new())),
+        _ => Err(UnknownTask { name: name.to_owned() }),
+    }
+}

@@ -1,0 +1,228 @@
+//! What every task provides, and the episode loop that runs any controller on any
+//! task: N tasks and M controllers cost N + M code.
+
+use crate::frame::{sample_frame, Setting};
+use nalgebra::Point3;
+use rand_chacha::ChaCha8Rng;
+use sim::camera::{capture, farthest_point_sampling, tetrahedral_rig, Camera};
+use sim::rapier3d::prelude::ColliderHandle;
+use sim::se3::Pose;
+use sim::seeds::{stream, Purpose};
+use sim::world::{ArmCommand, SimFailure, World};
+use std::any::Any;
+
+/// Static facts about a task.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskSpec {
+    pub name: &'static str,
+    /// End effectors (1 or 2).
+    pub arms: usize,
+    /// Control steps before the episode ends.
+    pub step_limit: usize,
+    /// Points in the observed cloud (the paper's N for the task).
+    pub cloud_points: usize,
+    /// The success threshold, in the units of `success_metric`.
+    pub success_threshold: f64,
+    /// What `success_threshold` bounds, in words.
+    pub success_metric: &'static str,
+    /// The cameras, fixed in the world.
+    pub cameras: Vec<Camera>,
+}
+
+/// Four cameras on a tetrahedron 1 m around the workspace centre (the world
+/// origin, where T frames sit), with `focal` pixels of focal length on
+/// `size`×`size` images: the rig every rigid task uses, at its own resolution.
+pub fn default_rig(focal: f64, size: u32) -> Vec<Camera> {
+    tetrahedral_rig(Point3::new(0.0, 0.0, 0.1), 1.0, focal, size, size)
+}
+
+/// One task: a scene built in a task frame, stepped at 10 Hz.
+pub trait Task: Send {
+    fn spec(&self) -> &TaskSpec;
+    /// Builds the scene in `frame`, drawing the local initial state from `scene`.
+    fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng);
+    fn world(&self) -> &World;
+    /// One control step with one command per arm (world frame).
+    fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure>;
+    /// A continuous score in [0, 1]; 1 at or beyond the success threshold.
+    fn progress(&self) -> f64;
+    fn success(&self) -> bool;
+    /// The colliders the cameras see, and the colour of a point on one of them.
+    fn observed(&self) -> Vec<ColliderHandle>;
+    fn colour(&self, collider: ColliderHandle, point: &Point3<f64>) -> [f64; 3];
+    /// For experts, which read the true state of their own task type.
+    fn as_any(&self) -> &dyn Any;
+}
+
+/// What a policy sees at a control step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// `[N, 6]`: xyz (world, m) and rgb in [0, 1].
+    pub cloud: Vec<[f32; 6]>,
+    /// Ray hits before sampling; 0 means the cloud is all zeros.
+    pub visible_points: usize,
+    /// One pose per arm (world).
+    pub ee_poses: Vec<Pose>,
+    /// One gripper state per arm: 1 closed, 0 open.
+    pub grippers: Vec<f64>,
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    Success,
+    /// The step limit was reached without success.
+    Timeout,
+    /// The simulator's watchdog stopped the episode.
+    SimFailure(SimFailure),
+}
+
+/// One episode of one task: its frame, its seeded streams, its step count.
+pub struct Episode {
+    pub task: Box<dyn Task>,
+    pub setting: Setting,
+    pub seed: u64,
+    pub frame: Pose,
+    pub steps: usize,
+    /// Depth noise of the cameras (m).
+    pub depth_noise: f64,
+    sensor: ChaCha8Rng,
+    pub failure: Option<SimFailure>,
+}
+
+/// Standard deviation of the cameras' depth noise (m).
+pub const DEPTH_NOISE: f64 = 0.001;
+
+impl Episode {
+    /// Resets `task` for `seed` in `setting`: the frame and the local state come
+    /// from separate streams, so the same seed gives the same local state in T and NP.
+    pub fn new(mut task: Box<dyn Task>, setting: Setting, seed: u64) -> Self {
+        let frame = sample_frame(setting, &mut stream(seed, Purpose::Frame));
+        task.reset(frame, &mut stream(seed, Purpose::Scene));
+        Self::started(task, setting, seed, frame)
+    }
+
+    /// Resets `task` in an explicit frame (for equivariance checks), with the local
+    /// state of `seed`.
+    pub fn in_frame(mut task: Box<dyn Task>, frame: Pose, seed: u64) -> Self {
+        task.reset(frame, &mut stream(seed, Purpose::Scene));
+        Self::started(task, Setting::NP, seed, frame)
+    }
+
+    fn started(task: Box<dyn Task>, setting: Setting, seed: u64, frame: Pose) -> Self {
+        Self { task, setting, seed, frame, steps: 0, depth_noise: DEPTH_NOISE, sensor: stream(seed, Purpose::Sensor), failure: None }
+    }
+
+    pub fn spec(&self) -> &TaskSpec {
+        self.task.spec()
+    }
+
+    pub fn world(&self) -> &World {
+        self.task.world()
+    }
+
+    /// Captures the cloud and reads the arms.
+    pub fn observe(&mut self) -> Observation {
+        let spec = self.task.spec();
+        let task = &*self.task;
+        let raw = capture(task.world(), &spec.cameras, &task.observed(), &|c, p| task.colour(c, p), self.depth_noise, &mut self.sensor);
+        let cloud = farthest_point_sampling(&raw, spec.cloud_points).iter().map(|p| p.map(|x| x as f32)).collect();
+        let world = task.world();
+        Observation {
+            cloud,
+            visible_points: raw.len(),
+            ee_poses: world.arms.iter().map(|a| a.pose).collect(),
+            grippers: world.arms.iter().map(|a| if a.closed { 1.0 } else { 0.0 }).collect(),
+        }
+    }
+
+    /// One control step; a simulator failure ends the episode.
+    pub fn step(&mut self, commands: &[ArmCommand]) {
+        if self.outcome().is_some() {
+            return;
+        }
+        self.steps += 1;
+        if let Err(e) = self.task.step(commands) {
+            self.failure = Some(e);
+        }
+    }
+
+    /// `None` while the episode runs.
+    pub fn outcome(&self) -> Option<Outcome> {
+        if let Some(f) = &self.failure {
+            Some(Outcome::SimFailure(f.clone()))
+        } else if self.task.success() {
+            Some(Outcome::Success)
+        } else if self.steps >= self.task.spec().step_limit {
+            Some(Outcome::Timeout)
+        } else {
+            None
+        }
+    }
+}
+
+/// Anything that drives an episode: an expert, a baseline, a trained policy.
+pub trait Controller {
+    /// Whether `act` reads the observation (cameras cost time; experts skip them).
+    fn needs_observation(&self) -> bool;
+    /// One command per arm for the next control step.
+    fn act(&mut self, episode: &Episode, observation: Option<&Observation>) -> Vec<ArmCommand>;
+}
+
+/// The `still` baseline: holds every arm where it started, gripper as it was.
+#[derive(Debug, Default)]
+pub struct Still {
+    hold: Option<Vec<ArmCommand>>,
+}
+
+impl Controller for Still {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        self.hold
+            .get_or_insert_with(|| {
+                let arms = &episode.world().arms;
+                arms.iter().map(|a| ArmCommand { target: a.pose, gripper: if a.closed { 1.0 } else { 0.0 } }).collect()
+            })
+            .clone()
+    }
+}
+
+/// What a rollout returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rollout {
+    pub outcome: Outcome,
+    pub steps: usize,
+    /// Progress at the end.
+    pub progress: f64,
+    /// End-effector poses per step, the initial ones first: `[steps + 1][arms]`.
+    pub ee_trajectory: Vec<Vec<Pose>>,
+}
+
+/// Runs `controller` until the episode ends; `on_step` sees each observation (when
+/// the controller asked for one) and the commands that followed it.
+pub fn rollout(episode: &mut Episode, controller: &mut dyn Controller, mut on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand])) -> Rollout {
+    let mut ee_trajectory = vec![episode.world().arms.iter().map(|a| a.pose).collect()];
+    while episode.outcome().is_none() {
+        let obs = controller.needs_observation().then(|| episode.observe());
+        let commands = controller.act(episode, obs.as_ref());
+        on_step(episode, obs.as_ref(), &commands);
+        episode.step(&commands);
+        ee_trajectory.push(episode.world().arms.iter().map(|a| a.pose).collect());
+    }
+    Rollout { outcome: episode.outcome().expect("ended"), steps: episode.steps, progress: episode.task.progress(), ee_trajectory }
+}
+
+/// The seed of demonstration episode `i` of a dataset with base seed `base`.
+/// Demo seeds have the top bit clear and evaluation seeds have it set, so the
+/// two never meet (for bases below 2³¹ and fewer than 2³² episodes).
+pub fn demo_seed(base: u64, i: usize) -> u64 {
+    (base << 32) + i as u64
+}
+
+/// The seed of evaluation episode `i` for base seed `base` (disjoint from every demo seed).
+pub fn eval_seed(base: u64, i: usize) -> u64 {
+    (1 << 63) | ((base << 32) + i as u64)
+}
