@@ -5,8 +5,10 @@
 //!
 //! Depends on `sim` only; knows nothing of experts, datasets or policies.
 
+pub mod calligraphy;
 pub mod common;
 pub mod frame;
+pub mod open_bottle_cap;
 pub mod open_door;
 pub mod registry;
 pub mod task;

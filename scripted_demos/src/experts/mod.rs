@@ -2,6 +2,8 @@
 //! what policies cannot), in the task frame, and map their plan to the world
 //! through the frame: a scene moved by `g` gets a plan moved by `g`.
 
+mod calligraphy;
+mod open_bottle_cap;
 mod open_door;
 
 use tasks::Controller;
@@ -10,6 +12,8 @@ use tasks::Controller;
 pub fn expert_for(task: &str) -> Result<Box<dyn Controller>, tasks::UnknownTask> {
     match task {
         tasks::open_door::NAME => Ok(Box::new(open_door::DoorExpert::default())),
+        tasks::open_bottle_cap::NAME => Ok(Box::new(open_bottle_cap::CapExpert::default())),
+        tasks::calligraphy::NAME => Ok(Box::new(calligraphy::CalligraphyExpert::default())),
         _ => Err(tasks::UnknownTask { name: task.to_owned() }),
     }
 }

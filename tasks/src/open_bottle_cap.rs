@@ -1,0 +1,203 @@
+//! `open_bottle_cap`: a fixed bottle and a cap held by a thread. The thread is a
+//! joint that leaves the cap free to turn about the bottle's axis and lets it
+//! rise only as far as the twist allows: [`PITCH`] per turn, counter-clockwise
+//! (seen from above) loosening; past [`RELEASE_TWIST`] the thread lets go and the
+//! cap is free. Success: the cap lifted at least [`SUCCESS_LIFT`] (3 cm) along the
+//! bottle's axis within [`STEP_LIMIT`] steps. Observed: bottle and cap.
+//!
+//! Task frame: the bottle stands on the table (z = 0) at the origin, 20 cm tall;
+//! the cap's seat is its top.
+
+use crate::common::{frame_from_zx, gripper_region, pose, twist_angle, ARM_LIMITS};
+use crate::task::{default_rig, Task, TaskSpec};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use sim::convert::pose_to_glam;
+use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, GenericJointBuilder, ImpulseJointHandle, JointAxesMask, JointAxis, RigidBodyHandle};
+use sim::se3::Pose;
+use sim::world::{ArmCommand, Graspable, SimFailure, World, WorldConfig};
+use std::any::Any;
+use std::f64::consts::PI;
+
+pub const NAME: &str = "open_bottle_cap";
+pub const SUCCESS_LIFT: f64 = 0.03;
+pub const STEP_LIMIT: usize = 70;
+/// Axial travel the thread allows per turn of loosening (m).
+pub const PITCH: f64 = 0.004;
+/// Twist (rad) after which the thread releases the cap: half a turn.
+pub const RELEASE_TWIST: f64 = PI;
+pub const BOTTLE_RADIUS: f64 = 0.04;
+pub const BOTTLE_HEIGHT: f64 = 0.2;
+pub const CAP_RADIUS: f64 = 0.03;
+pub const CAP_HEIGHT: f64 = 0.03;
+/// The cap's seated centre in the task frame.
+pub const CAP_SEAT: [f64; 3] = [0.0, 0.0, BOTTLE_HEIGHT + 0.5 * CAP_HEIGHT];
+
+pub struct OpenBottleCap {
+    spec: TaskSpec,
+    world: World,
+    bottle: Option<(RigidBodyHandle, ColliderHandle)>,
+    cap: Option<(RigidBodyHandle, ColliderHandle)>,
+    thread: Option<ImpulseJointHandle>,
+    /// Accumulated loosening twist (rad) and the last raw angle, for unwrapping.
+    twist: f64,
+    last_raw: f64,
+}
+
+impl Default for OpenBottleCap {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Cylinders in Rapier stand along y; this turns y into the task's z.
+fn upright() -> Pose {
+    Pose::from_parts(Vector3::zeros().into(), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI / 2.0))
+}
+
+impl OpenBottleCap {
+    pub fn new() -> Self {
+        let spec = TaskSpec {
+            name: NAME,
+            arms: 1,
+            step_limit: STEP_LIMIT,
+            cloud_points: 512,
+            success_threshold: SUCCESS_LIFT,
+            success_metric: "cap lift along the bottle axis (m)",
+            cameras: default_rig(220.0, 160),
+        };
+        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), bottle: None, cap: None, thread: None, twist: 0.0, last_raw: 0.0 }
+    }
+
+    /// The cap's pose in the task frame.
+    pub fn cap_local(&self) -> Pose {
+        self.world.body_local_pose(self.cap.expect("reset before use").0)
+    }
+
+    /// How far the cap has risen from its seat along the bottle axis (m).
+    pub fn lift(&self) -> f64 {
+        self.cap_local().translation.z - CAP_SEAT[2]
+    }
+
+    /// The loosening twist so far (rad).
+    pub fn twist(&self) -> f64 {
+        self.twist
+    }
+
+    /// Whether the thread still holds the cap.
+    pub fn threaded(&self) -> bool {
+        self.thread.is_some()
+    }
+
+    /// Tracks the twist and opens the thread's axial limit to match (after each substep).
+    fn update_thread(&mut self) {
+        let (bottle, _) = self.bottle.expect("reset before use");
+        let (cap, _) = self.cap.expect("reset before use");
+        let rel = self.world.body_pose(bottle).rotation.inverse() * self.world.body_pose(cap).rotation;
+        // The bottle axis (task z) in the bottle's body frame, where `rel` lives.
+        let axis = upright().rotation.inverse() * Vector3::z();
+        let raw = twist_angle(&rel, &axis);
+        let mut d = raw - self.last_raw;
+        d -= (2.0 * PI) * (d / (2.0 * PI)).round();
+        self.twist += d;
+        self.last_raw = raw;
+        let Some(thread) = self.thread else { return };
+        if self.twist >= RELEASE_TWIST {
+            self.world.physics.remove_impulse_joint(thread);
+            self.thread = None;
+            return;
+        }
+        let travel = (PITCH * self.twist / (2.0 * PI)).max(0.0) as f32;
+        if let Some(joint) = self.world.physics.impulse_joints.get_mut(thread, true) {
+            joint.data.set_limits(JointAxis::LinX, [0.0, travel]);
+        }
+    }
+}
+
+impl Task for OpenBottleCap {
+    fn spec(&self) -> &TaskSpec {
+        &self.spec
+    }
+
+    /// Local state: the gripper 30–40 cm above the table within 10 cm of the bottle's
+    /// axis, pointing down within 10°.
+    fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
+        let mut world = World::new(frame, WorldConfig::default());
+        let bottle = world.add_fixed(
+            &(Pose::translation(0.0, 0.0, 0.5 * BOTTLE_HEIGHT) * upright()),
+            ColliderBuilder::cylinder((0.5 * BOTTLE_HEIGHT) as f32, BOTTLE_RADIUS as f32),
+        );
+        let seat = Vector3::from(CAP_SEAT);
+        let cap = world.add_dynamic(
+            "cap",
+            &(Pose::translation(seat.x, seat.y, seat.z) * upright()),
+            ColliderBuilder::cylinder((0.5 * CAP_HEIGHT) as f32, CAP_RADIUS as f32).density(1000.0).friction(1.0),
+        );
+        // The joint's x axis is the bottle axis, expressed in each body's own frame.
+        let axis_frame = |body_pose: &Pose, point: Vector3<f64>| {
+            let along_z = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -PI / 2.0); // x → z
+            body_pose.inverse() * Pose::from_parts(point.into(), along_z)
+        };
+        let bottle_pose = world.body_local_pose(bottle.0);
+        let cap_pose = world.body_local_pose(cap.0);
+        let top = Vector3::new(0.0, 0.0, BOTTLE_HEIGHT);
+        let thread = GenericJointBuilder::new(JointAxesMask::LIN_Y | JointAxesMask::LIN_Z | JointAxesMask::ANG_Y | JointAxesMask::ANG_Z)
+            .local_frame1(pose_to_glam(&axis_frame(&bottle_pose, top)))
+            .local_frame2(pose_to_glam(&axis_frame(&cap_pose, top)))
+            .limits(JointAxis::LinX, [0.0, 0.0])
+            .motor_velocity(JointAxis::AngX, 0.0, 0.05)
+            .contacts_enabled(false);
+        let thread = world.physics.insert_impulse_joint(bottle.0, cap.0, thread);
+        // Grasp the cap's centre with the gripper's z pointing down the bottle axis.
+        let down_in_cap = cap_pose.rotation.inverse() * -Vector3::z();
+        world.add_graspable(Graspable { body: cap.0, point: Vector3::zeros(), axis: down_in_cap });
+
+        let start = Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.1..0.1), scene.gen_range(0.3..0.4));
+        let tilt = Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
+        let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
+        world.add_arm(&pose(start, UnitQuaternion::from_scaled_axis(tilt) * down), None, ARM_LIMITS, gripper_region());
+        self.world = world;
+        self.bottle = Some(bottle);
+        self.cap = Some(cap);
+        self.thread = Some(thread);
+        self.twist = 0.0;
+        self.last_raw = 0.0;
+    }
+
+    fn world(&self) -> &World {
+        &self.world
+    }
+
+    fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
+        self.world.begin_control(commands)?;
+        for _ in 0..self.world.substeps() {
+            self.world.substep();
+            self.update_thread();
+        }
+        self.world.watchdog()
+    }
+
+    fn progress(&self) -> f64 {
+        // Half for loosening, half for lifting.
+        let loosen = (self.twist / RELEASE_TWIST).clamp(0.0, 1.0);
+        let lift = (self.lift() / SUCCESS_LIFT).clamp(0.0, 1.0);
+        0.5 * loosen + 0.5 * lift
+    }
+
+    fn success(&self) -> bool {
+        self.lift() >= SUCCESS_LIFT
+    }
+
+    fn observed(&self) -> Vec<ColliderHandle> {
+        vec![self.bottle.expect("reset before use").1, self.cap.expect("reset before use").1]
+    }
+
+    fn colour(&self, collider: ColliderHandle, _: &Point3<f64>) -> [f64; 3] {
+        if Some(collider) == self.cap.map(|c| c.1) { [0.85, 0.15, 0.15] } else { [0.2, 0.6, 0.35] }
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
+}
