@@ -16,8 +16,9 @@
 //!   gripper frame), with its grasp axis within an angle of the gripper's z axis,
 //!   is attached by a fixed joint at the current relative pose; opening removes the
 //!   joint. Closing anywhere else grasps nothing.
-//! - Dynamic bodies are created unable to sleep, so a body the robot touches never
-//!   stays frozen.
+//! - Dynamic and kinematic bodies are created unable to sleep, so a body the robot
+//!   touches never stays frozen; contact recycling is off, so contacts are always
+//!   those of the current poses.
 
 use crate::convert::{pose_from_glam, pose_to_glam, vec_from_glam, vec_to_glam};
 use crate::se3::{so3_exp, so3_log, Pose};
@@ -137,7 +138,14 @@ impl World {
         assert!(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9, "physics_hz must be a multiple of {CONTROL_HZ}");
         let mut physics = PhysicsWorld::default();
         physics.gravity = vec_to_glam(&(frame.rotation * Vector3::new(0.0, 0.0, -GRAVITY)));
-        physics.integration_parameters.dt = (1.0 / config.physics_hz) as f32;
+        let params = &mut physics.integration_parameters;
+        params.dt = (1.0 / config.physics_hz) as f32;
+        // Objects here are about 10 cm: scale Rapier's tolerances (slop 0.5 mm,
+        // prediction 2 mm) to them.
+        params.length_unit = 0.1;
+        // Recycling keeps a pair's contacts frozen until its relative pose drifts
+        // past a threshold; a pusher lifted off an object would keep dragging it.
+        params.contact_recycling = false;
         Self {
             physics,
             frame,
@@ -167,6 +175,11 @@ impl World {
         self.physics.insert(body, collider)
     }
 
+    /// A fixed body at `local` (task frame) without colliders, to hang some on.
+    pub fn add_fixed_body(&mut self, local: &Pose) -> RigidBodyHandle {
+        self.physics.insert_body(RigidBodyBuilder::fixed().pose(pose_to_glam(&self.to_world(local))))
+    }
+
     /// A dynamic body at `local` (task frame) with one collider; it never sleeps.
     pub fn add_dynamic(&mut self, name: &str, local: &Pose, collider: ColliderBuilder) -> (RigidBodyHandle, ColliderHandle) {
         let body = RigidBodyBuilder::dynamic().pose(pose_to_glam(&self.to_world(local))).can_sleep(false);
@@ -183,7 +196,8 @@ impl World {
     /// An end effector at `local` (task frame), optionally with a collider (a pusher tip).
     pub fn add_arm(&mut self, local: &Pose, collider: Option<ColliderBuilder>, limits: SpeedLimits, region: GraspRegion) -> usize {
         let pose = self.to_world(local);
-        let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(&pose));
+        // Never asleep: a sleeping kinematic body moves but its contacts stop updating.
+        let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(&pose)).can_sleep(false);
         let body = match collider {
             Some(c) => self.physics.insert(builder, c).0,
             None => self.physics.insert_body(builder),
@@ -401,5 +415,27 @@ mod tests {
         assert!(gap < 0.005, "the held cube follows the gripper (gap {gap})");
         world.step_control(&[ArmCommand { target: lift, gripper: 0.0 }], |_| {}).unwrap();
         assert!(world.arms[0].held.is_none());
+    }
+
+    /// Regression: with Rapier's contact recycling on, a pusher lifted 2.5 cm off a
+    /// box kept its stale contact and dragged the box along as it travelled.
+    #[test]
+    fn a_pusher_lifted_off_a_body_no_longer_drags_it() {
+        let mut world = World::new(Pose::identity(), WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01));
+        let (cube, _) = world.add_dynamic("cube", &Pose::translation(0.0, 0.0, 0.01), ColliderBuilder::cuboid(0.03, 0.03, 0.01));
+        let ball = ColliderBuilder::ball(0.008);
+        world.add_arm(&Pose::translation(-0.1, 0.0, 0.01), Some(ball), limits(), region());
+        let mut go = |world: &mut World, x: f64, z: f64, steps: usize| {
+            for _ in 0..steps {
+                world.step_control(&[ArmCommand { target: Pose::translation(x, 0.0, z), gripper: 0.0 }], |_| {}).unwrap();
+            }
+        };
+        go(&mut world, -0.03, 0.01, 6); // push the cube 1 cm or so
+        go(&mut world, -0.03, 0.045, 3); // lift well clear of its top (2 cm)
+        let before = world.body_pose(cube).translation.vector;
+        go(&mut world, 0.1, 0.045, 10); // travel over it
+        let moved = (world.body_pose(cube).translation.vector - before).norm();
+        assert!(moved < 1e-4, "the cube moved {moved} m under a pusher 1.7 cm above it");
     }
 }

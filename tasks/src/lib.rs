@@ -11,6 +11,7 @@ pub mod frame;
 pub mod open_bottle_cap;
 pub mod open_door;
 pub mod registry;
+pub mod rotate_triangle;
 pub mod task;
 
 pub use frame::Setting;

@@ -3,7 +3,7 @@
 use crate::task::Task;
 
 /// The tasks this build provides, in table order.
-pub const TASKS: &[&str] = &[crate::open_bottle_cap::NAME, crate::open_door::NAME, crate::calligraphy::NAME];
+pub const TASKS: &[&str] = &[crate::rotate_triangle::NAME, crate::open_bottle_cap::NAME, crate::open_door::NAME, crate::calligraphy::NAME];
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("unknown task '{name}' (known: {})", TASKS.join(", "))]
@@ -16,6 +16,7 @@ pub fn make(name: &str) -> Result<Box<dyn Task>, UnknownTask> {
     match name {
         crate::open_door::NAME => Ok(Box::new(crate::open_door::OpenDoor::new())),
         crate::open_bottle_cap::NAME => Ok(Box::new(crate::open_bottle_cap::OpenBottleCap::new())),
+        crate::rotate_triangle::NAME => Ok(Box::new(crate::rotate_triangle::RotateTriangle::new())),
         crate::calligraphy::NAME => Ok(Box::new(crate::calligraphy::Calligraphy::new())),
         _ => Err(UnknownTask { name: name.to_owned() }),
     }

@@ -5,6 +5,7 @@
 mod calligraphy;
 mod open_bottle_cap;
 mod open_door;
+mod rotate_triangle;
 
 use tasks::Controller;
 
@@ -13,6 +14,7 @@ pub fn expert_for(task: &str) -> Result<Box<dyn Controller>, tasks::UnknownTask>
     match task {
         tasks::open_door::NAME => Ok(Box::new(open_door::DoorExpert::default())),
         tasks::open_bottle_cap::NAME => Ok(Box::new(open_bottle_cap::CapExpert::default())),
+        tasks::rotate_triangle::NAME => Ok(Box::new(rotate_triangle::PushExpert::default())),
         tasks::calligraphy::NAME => Ok(Box::new(calligraphy::CalligraphyExpert::default())),
         _ => Err(tasks::UnknownTask { name: task.to_owned() }),
     }

@@ -1,0 +1,236 @@
+//! `rotate_triangle`: a flat equilateral triangular prism on a table, pushed by a
+//! point-like anchor (a 8 mm ball on the end effector). The target is the initial
+//! pose turned by [`TARGET_TURN`] (40°) about the triangle's centroid, shown in the
+//! observation as a blue outline on the table. Success: the intersection over
+//! union of the triangle's footprint with the target's is at least
+//! [`SUCCESS_IOU`] within [`STEP_LIMIT`] steps. Progress: the IoU's way from its
+//! initial value to the threshold.
+//!
+//! Task frame: the table's surface is z = 0.
+
+use crate::common::{frame_from_zx, pose, ARM_LIMITS};
+use crate::task::{default_rig, Task, TaskSpec};
+use nalgebra::{Point3, Vector2, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use sim::convert::vec_to_glam;
+use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, RigidBodyHandle};
+use sim::se3::Pose;
+use sim::world::{ArmCommand, GraspRegion, SimFailure, World, WorldConfig};
+use std::any::Any;
+use std::f64::consts::PI;
+
+pub const NAME: &str = "rotate_triangle";
+pub const SUCCESS_IOU: f64 = 0.9;
+pub const STEP_LIMIT: usize = 200;
+/// The target's turn about the centroid, counter-clockwise seen from above (rad).
+pub const TARGET_TURN: f64 = 40.0 * PI / 180.0;
+/// Side and thickness of the triangle (m).
+pub const SIDE: f64 = 0.12;
+pub const THICKNESS: f64 = 0.02;
+/// Radius of the pusher ball (m).
+pub const PUSHER_RADIUS: f64 = 0.008;
+
+/// The triangle's corners in its own frame (centroid at the origin), counter-clockwise.
+pub fn corners() -> [Vector2<f64>; 3] {
+    let r = SIDE / 3f64.sqrt();
+    [90.0f64, 210.0, 330.0].map(|deg| Vector2::new(r * deg.to_radians().cos(), r * deg.to_radians().sin()))
+}
+
+/// A planar pose: centroid and yaw, in the task frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Planar {
+    pub centre: Vector2<f64>,
+    pub yaw: f64,
+}
+
+impl Planar {
+    /// The footprint's corners, counter-clockwise.
+    pub fn footprint(&self) -> [Vector2<f64>; 3] {
+        let (s, c) = self.yaw.sin_cos();
+        corners().map(|p| self.centre + Vector2::new(c * p.x - s * p.y, s * p.x + c * p.y))
+    }
+
+    /// The 3-D pose of the prism resting on the table.
+    pub fn pose(&self) -> Pose {
+        Pose::new(Vector3::new(self.centre.x, self.centre.y, 0.5 * THICKNESS), Vector3::z() * self.yaw)
+    }
+
+    /// The planar part of a 3-D pose (yaw about the table normal).
+    pub fn of(p: &Pose) -> Planar {
+        let x = p.rotation * Vector3::x();
+        Planar { centre: p.translation.vector.xy(), yaw: x.y.atan2(x.x) }
+    }
+}
+
+fn area(poly: &[Vector2<f64>]) -> f64 {
+    let n = poly.len();
+    0.5 * (0..n).map(|i| poly[i].perp(&poly[(i + 1) % n])).sum::<f64>()
+}
+
+/// The intersection of two convex counter-clockwise polygons (Sutherland–Hodgman).
+fn clip(subject: &[Vector2<f64>], clipper: &[Vector2<f64>]) -> Vec<Vector2<f64>> {
+    let mut out = subject.to_vec();
+    for i in 0..clipper.len() {
+        let (a, b) = (clipper[i], clipper[(i + 1) % clipper.len()]);
+        let inside = |p: &Vector2<f64>| (b - a).perp(&(p - a)) >= 0.0;
+        let input = std::mem::take(&mut out);
+        for j in 0..input.len() {
+            let (p, q) = (input[j], input[(j + 1) % input.len()]);
+            let cross = |p: &Vector2<f64>, q: &Vector2<f64>| {
+                let (d1, d2) = ((b - a).perp(&(p - a)), (b - a).perp(&(q - a)));
+                p + (q - p) * (d1 / (d1 - d2))
+            };
+            match (inside(&p), inside(&q)) {
+                (true, true) => out.push(q),
+                (true, false) => out.push(cross(&p, &q)),
+                (false, true) => {
+                    out.push(cross(&p, &q));
+                    out.push(q);
+                }
+                (false, false) => {}
+            }
+        }
+        if out.is_empty() {
+            break;
+        }
+    }
+    out
+}
+
+/// Intersection over union of two footprints.
+pub fn iou(a: &Planar, b: &Planar) -> f64 {
+    let (pa, pb) = (a.footprint(), b.footprint());
+    let inter = area(&clip(&pa, &pb)).max(0.0);
+    inter / (area(&pa) + area(&pb) - inter)
+}
+
+pub struct RotateTriangle {
+    spec: TaskSpec,
+    world: World,
+    triangle: Option<(RigidBodyHandle, ColliderHandle)>,
+    outline: Vec<ColliderHandle>,
+    target: Planar,
+    start_iou: f64,
+}
+
+impl Default for RotateTriangle {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RotateTriangle {
+    pub fn new() -> Self {
+        let spec = TaskSpec {
+            name: NAME,
+            arms: 1,
+            step_limit: STEP_LIMIT,
+            cloud_points: 100,
+            success_threshold: SUCCESS_IOU,
+            success_metric: "footprint IoU with the target",
+            cameras: default_rig(260.0, 160),
+        };
+        let zero = Planar { centre: Vector2::zeros(), yaw: 0.0 };
+        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), triangle: None, outline: Vec::new(), target: zero, start_iou: 0.0 }
+    }
+
+    /// The triangle's planar pose in the task frame.
+    pub fn planar(&self) -> Planar {
+        Planar::of(&self.world.body_local_pose(self.triangle.expect("reset before use").0))
+    }
+
+    pub fn target(&self) -> Planar {
+        self.target
+    }
+
+    pub fn iou(&self) -> f64 {
+        iou(&self.planar(), &self.target)
+    }
+}
+
+impl Task for RotateTriangle {
+    fn spec(&self) -> &TaskSpec {
+        &self.spec
+    }
+
+    /// Local state: the triangle within 3 cm of the origin at any yaw; the pusher
+    /// 10–15 cm above the table within 10 cm of the origin.
+    fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
+        let mut world = World::new(frame, WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
+        let start = Planar { centre: Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)), yaw: scene.gen_range(0.0..2.0 * PI / 3.0) };
+        let half = (0.5 * THICKNESS) as f32;
+        let hull: Vec<_> = corners().iter().flat_map(|c| [-half, half].map(|z| vec_to_glam(&Vector3::new(c.x, c.y, z as f64)))).collect();
+        let collider = ColliderBuilder::convex_hull(&hull).expect("a prism").density(500.0).friction(0.4);
+        let triangle = world.add_dynamic("triangle", &start.pose(), collider);
+        self.target = Planar { centre: start.centre, yaw: start.yaw + TARGET_TURN };
+        // The target's outline: three thin bars along its edges, sensors (no contact).
+        let outline_body = world.add_fixed_body(&Pose::identity());
+        let fp = self.target.footprint();
+        self.outline = (0..3)
+            .map(|i| {
+                let (a, b) = (fp[i], fp[(i + 1) % 3]);
+                let mid = 0.5 * (a + b);
+                let dir = b - a;
+                let bar = Pose::new(Vector3::new(mid.x, mid.y, 0.001), Vector3::z() * dir.y.atan2(dir.x));
+                world.add_collider(outline_body, &bar, ColliderBuilder::cuboid((0.5 * SIDE) as f32, 0.002, 0.001).sensor(true))
+            })
+            .collect();
+        let ee_start = Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.1..0.1), scene.gen_range(0.1..0.15));
+        let pusher = ColliderBuilder::ball(PUSHER_RADIUS as f32).friction(0.0);
+        let no_grasp = GraspRegion { half_extents: Vector3::zeros(), max_axis_angle: 0.0 };
+        world.add_arm(&pose(ee_start, frame_from_zx(&-Vector3::z(), &Vector3::x())), Some(pusher), ARM_LIMITS, no_grasp);
+        self.world = world;
+        self.triangle = Some(triangle);
+        self.start_iou = iou(&start, &self.target);
+    }
+
+    fn world(&self) -> &World {
+        &self.world
+    }
+
+    fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
+        self.world.step_control(commands, |_| {})
+    }
+
+    fn progress(&self) -> f64 {
+        ((self.iou() - self.start_iou) / (SUCCESS_IOU - self.start_iou)).clamp(0.0, 1.0)
+    }
+
+    fn success(&self) -> bool {
+        self.iou() >= SUCCESS_IOU
+    }
+
+    fn observed(&self) -> Vec<ColliderHandle> {
+        let mut v = vec![self.triangle.expect("reset before use").1];
+        v.extend(&self.outline);
+        v
+    }
+
+    fn colour(&self, collider: ColliderHandle, _: &Point3<f64>) -> [f64; 3] {
+        if self.outline.contains(&collider) { [0.15, 0.35, 0.9] } else { [0.95, 0.55, 0.1] }
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iou_closed_forms() {
+        let a = Planar { centre: Vector2::zeros(), yaw: 0.3 };
+        assert!((iou(&a, &a) - 1.0).abs() < 1e-12);
+        // The 120° symmetry: a third of a turn is the same footprint.
+        assert!((iou(&a, &Planar { yaw: 0.3 + 2.0 * PI / 3.0, ..a }) - 1.0).abs() < 1e-9);
+        // Half a turn of an equilateral triangle about its centroid: the overlap is a
+        // regular hexagon of 2/3 the triangle's area, so IoU = (2/3)/(4/3) = 1/2.
+        assert!((iou(&a, &Planar { yaw: 0.3 + PI, ..a }) - 0.5).abs() < 1e-9);
+        let far = Planar { centre: Vector2::new(1.0, 0.0), yaw: 0.0 };
+        assert_eq!(iou(&a, &far), 0.0);
+    }
+}
