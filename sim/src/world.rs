@@ -350,6 +350,7 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::convert::vec_to_glam;
     use crate::se3::{exp, geodesic_distance};
     use nalgebra::Vector6;
 
@@ -417,25 +418,30 @@ mod tests {
         assert!(world.arms[0].held.is_none());
     }
 
-    /// Regression: with Rapier's contact recycling on, a pusher lifted 2.5 cm off a
-    /// box kept its stale contact and dragged the box along as it travelled.
+    /// Regression: with Rapier's default tolerances (contact recycling within 5 cm), a pusher lifted 2.5 cm off a
+    /// pushed prism kept its stale contact and dragged the prism along as it travelled.
     #[test]
     fn a_pusher_lifted_off_a_body_no_longer_drags_it() {
         let mut world = World::new(Pose::identity(), WorldConfig::default());
-        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01));
-        let (cube, _) = world.add_dynamic("cube", &Pose::translation(0.0, 0.0, 0.01), ColliderBuilder::cuboid(0.03, 0.03, 0.01));
-        let ball = ColliderBuilder::ball(0.008);
-        world.add_arm(&Pose::translation(-0.1, 0.0, 0.01), Some(ball), limits(), region());
-        let mut go = |world: &mut World, x: f64, z: f64, steps: usize| {
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
+        let r = 0.12 / 3f64.sqrt();
+        let hull: Vec<_> = [90.0f64, 210.0, 330.0]
+            .iter()
+            .flat_map(|deg| [-0.01, 0.01].map(|z| vec_to_glam(&Vector3::new(r * deg.to_radians().cos(), r * deg.to_radians().sin(), z))))
+            .collect();
+        let prism = ColliderBuilder::convex_hull(&hull).unwrap().density(500.0);
+        let (body, _) = world.add_dynamic("prism", &Pose::translation(0.0, 0.0, 0.01), prism);
+        world.add_arm(&Pose::translation(-0.1, 0.0, 0.01), Some(ColliderBuilder::ball(0.008)), SpeedLimits { linear: 0.25, angular: 1.5 }, region());
+        let mut go = |world: &mut World, (x, y, z): (f64, f64, f64), steps: usize| {
             for _ in 0..steps {
-                world.step_control(&[ArmCommand { target: Pose::translation(x, 0.0, z), gripper: 0.0 }], |_| {}).unwrap();
+                world.step_control(&[ArmCommand { target: Pose::translation(x, y, z), gripper: 0.0 }], |_| {}).unwrap();
             }
         };
-        go(&mut world, -0.03, 0.01, 6); // push the cube 1 cm or so
-        go(&mut world, -0.03, 0.045, 3); // lift well clear of its top (2 cm)
-        let before = world.body_pose(cube).translation.vector;
-        go(&mut world, 0.1, 0.045, 10); // travel over it
-        let moved = (world.body_pose(cube).translation.vector - before).norm();
-        assert!(moved < 1e-4, "the cube moved {moved} m under a pusher 1.7 cm above it");
+        go(&mut world, (-0.03, 0.0, 0.01), 4); // push the prism about 2 cm
+        go(&mut world, (-0.03, 0.0, 0.045), 2); // lift clear of its top
+        let before = world.body_pose(body).translation.vector;
+        go(&mut world, (0.1, 0.05, 0.045), 8); // travel over it
+        let moved = (world.body_pose(body).translation.vector - before).norm();
+        assert!(moved < 1e-4, "the prism moved {moved} m under a pusher 1.7 cm above it");
     }
 }
