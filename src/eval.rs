@@ -71,7 +71,7 @@ pub fn evaluate(task: &str, method: &str, setting: Setting, episodes: usize, see
         .map(|i| {
             let mut ep = Episode::new(make(task).expect("checked"), setting, eval_seed(seed, i));
             let mut c = controller(method, task).expect("checked");
-            rollout(&mut ep, &mut *c, |_, _, _| {})
+            rollout(&mut ep, &mut *c, false, |_, _, _| {})
         })
         .collect();
     Ok(EvalRow { task: task.to_owned(), method: method.to_owned(), setting, rollouts })

@@ -30,6 +30,24 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
     },
+    /// Record expert demonstrations into a zarr dataset (DP3 layout) and print its path.
+    Demos {
+        /// Task name.
+        #[arg(long)]
+        task: String,
+        /// T or NP.
+        #[arg(long)]
+        setting: Setting,
+        /// Number of demonstrations.
+        #[arg(long)]
+        count: usize,
+        /// Base seed of the demo episodes.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Folder that holds the datasets.
+        #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
+        out: std::path::PathBuf,
+    },
     /// Roll out a controller and print success and progress per setting.
     Eval {
         /// Task name (see `--task help`); repeat or comma-separate for several.
@@ -82,6 +100,7 @@ fn main() -> ExitCode {
     // Until the benchmark grid exists, the main job is the environment report.
     let result = match cli.command.unwrap_or(Command::Env { device: DeviceChoice::Cpu }) {
         Command::Env { device } => env(device, cli.threads),
+        Command::Demos { task, setting, count, seed, out } => demos_command(task, setting, count, seed, &out),
         Command::Eval { task, method, setting, episodes, seed, json } => eval_command(&task, &method, setting, episodes, seed, json),
     };
     match result {
@@ -138,5 +157,19 @@ fn eval_command(tasks: &[String], method: &str, setting: SettingChoice, episodes
             }
         }
     }
+    Ok(())
+}
+
+fn demos_command(task: String, setting: Setting, count: usize, seed: u64, out: &std::path::Path) -> Result<()> {
+    use scripted_demos::dataset::{build, DemoConfig};
+    let cfg = DemoConfig { task, setting, count, seed };
+    let start = Instant::now();
+    let (path, reused) = build(&cfg, out)?;
+    if reused {
+        eprintln!("up to date (same key): {}", path.display());
+    } else {
+        eprintln!("recorded {count} {} demos ({setting}) in {:.1} s", cfg.task, start.elapsed().as_secs_f64());
+    }
+    println!("{}", path.display());
     Ok(())
 }

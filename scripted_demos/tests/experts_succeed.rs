@@ -10,10 +10,10 @@ fn experts_succeed_and_still_fails() {
         for setting in Setting::ALL {
             for seed in 0..5 {
                 let mut ep = Episode::new(make(task).unwrap(), setting, 1000 + seed);
-                let r = rollout(&mut ep, &mut *expert_for(task).unwrap(), |_, _, _| {});
+                let r = rollout(&mut ep, &mut *expert_for(task).unwrap(), false, |_, _, _| {});
                 assert_eq!(r.outcome, Outcome::Success, "{task} {setting} seed {seed}: expert ended with {:?} at progress {:.2}", r.outcome, r.progress);
                 let mut ep = Episode::new(make(task).unwrap(), setting, 1000 + seed);
-                let r = rollout(&mut ep, &mut Still::default(), |_, _, _| {});
+                let r = rollout(&mut ep, &mut Still::default(), false, |_, _, _| {});
                 assert_eq!(r.outcome, Outcome::Timeout, "{task} {setting} seed {seed}: still");
             }
         }

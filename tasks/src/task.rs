@@ -201,12 +201,19 @@ pub struct Rollout {
     pub ee_trajectory: Vec<Vec<Pose>>,
 }
 
-/// Runs `controller` until the episode ends; `on_step` sees each observation (when
-/// the controller asked for one) and the commands that followed it.
-pub fn rollout(episode: &mut Episode, controller: &mut dyn Controller, mut on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand])) -> Rollout {
+/// Runs `controller` until the episode ends; `on_step` sees each observation (taken
+/// when the controller needs one or `observe` asks for it) and the commands that
+/// followed it.
+pub fn rollout(
+    episode: &mut Episode,
+    controller: &mut dyn Controller,
+    observe: bool,
+    mut on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand]),
+) -> Rollout {
     let mut ee_trajectory = vec![episode.world().arms.iter().map(|a| a.pose).collect()];
+    let observe = observe || controller.needs_observation();
     while episode.outcome().is_none() {
-        let obs = controller.needs_observation().then(|| episode.observe());
+        let obs = observe.then(|| episode.observe());
         let commands = controller.act(episode, obs.as_ref());
         on_step(episode, obs.as_ref(), &commands);
         episode.step(&commands);
