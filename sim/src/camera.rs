@@ -82,12 +82,13 @@ pub fn capture<R: Rng + ?Sized>(
     let colliders: Vec<_> = observed.iter().map(|h| (*h, &world.physics.colliders[*h])).collect();
     let mut points = Vec::new();
     for cam in cameras {
-        let Some((u0, u1, v0, v1)) = pixel_window(cam, &colliders) else { continue };
-        let origin = vec_to_glam(&cam.pose.translation.vector);
+        let Some((u0, u1, v0, v1)) = pixel_window(cam, &world.frame, &colliders) else { continue };
+        // Colliders live in task coordinates (see `world`): cast the ray there.
+        let origin = vec_to_glam(&world.frame.inverse_transform_point(&Point3::from(cam.pose.translation.vector)).coords);
         for v in v0..v1 {
             for u in u0..u1 {
                 let dir = cam.ray_direction(u, v);
-                let ray = Ray::new(origin, vec_to_glam(&dir));
+                let ray = Ray::new(origin, vec_to_glam(&world.frame.inverse_transform_vector(&dir)));
                 let mut best: Option<(f32, ColliderHandle)> = None;
                 for (h, c) in &colliders {
                     if let Some(toi) = c.shape().cast_ray(c.position(), &ray, cam.max_depth as f32, true) {
@@ -110,15 +111,16 @@ pub fn capture<R: Rng + ?Sized>(
 }
 
 /// The pixel rectangle `[u0, u1) × [v0, v1)` covering the projections of the
-/// colliders' bounding boxes; the whole image when a corner lies behind the camera.
-fn pixel_window(cam: &Camera, colliders: &[(ColliderHandle, &rapier3d::prelude::Collider)]) -> Option<(u32, u32, u32, u32)> {
+/// colliders' bounding boxes (in task coordinates, mapped to the world by
+/// `frame`); the whole image when a corner lies behind the camera.
+fn pixel_window(cam: &Camera, frame: &Pose, colliders: &[(ColliderHandle, &rapier3d::prelude::Collider)]) -> Option<(u32, u32, u32, u32)> {
     let (mut lo, mut hi) = ((f64::MAX, f64::MAX), (f64::MIN, f64::MIN));
     for (_, c) in colliders {
         let aabb = c.compute_aabb();
         let (a, b) = (vec_from_glam(aabb.mins), vec_from_glam(aabb.maxs));
         for k in 0..8 {
             let corner = Point3::new(if k & 1 == 0 { a.x } else { b.x }, if k & 2 == 0 { a.y } else { b.y }, if k & 4 == 0 { a.z } else { b.z });
-            match cam.project(&corner) {
+            match cam.project(&(frame * corner)) {
                 Some((u, v)) => {
                     lo = (lo.0.min(u), lo.1.min(v));
                     hi = (hi.0.max(u), hi.1.max(v));

@@ -3,7 +3,12 @@
 //!
 //! - The task frame `F` (a pose in the world) carries the whole work cell: the
 //!   scene is built from poses in `F`, and gravity is `F`'s −z. Moving `F` by `g`
-//!   moves everything, gravity included, so the physics is the same up to rounding.
+//!   moves everything, gravity included, as if the cell were remounted. Rapier
+//!   therefore simulates in task coordinates (gravity −z always): the physics of a
+//!   moved cell is then the same computation, not merely the same up to f32
+//!   rounding in rotated coordinates, which contact-rich pushing would amplify
+//!   into different trajectories. World coordinates are what the outside sees:
+//!   commands, arm poses, body poses and the cameras' rays.
 //! - Control runs at [`CONTROL_HZ`]; physics at `physics_hz` (default 200 Hz), a
 //!   whole number of substeps per control step.
 //! - An end effector is a kinematic body. Each control step it moves from its pose
@@ -82,8 +87,10 @@ pub struct Graspable {
 #[derive(Debug, Clone)]
 pub struct EndEffector {
     pub body: RigidBodyHandle,
-    /// The current pose, kept in f64 (Rapier holds an f32 copy).
+    /// The current pose in the world, in f64 (`frame · local`).
     pub pose: Pose,
+    /// The current pose in the task frame, the one that moves (Rapier holds an f32 copy).
+    pub local: Pose,
     pub limits: SpeedLimits,
     pub region: GraspRegion,
     /// Whether the gripper is closed.
@@ -137,7 +144,7 @@ impl World {
         let ratio = config.physics_hz / CONTROL_HZ;
         assert!(ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9, "physics_hz must be a multiple of {CONTROL_HZ}");
         let mut physics = PhysicsWorld::default();
-        physics.gravity = vec_to_glam(&(frame.rotation * Vector3::new(0.0, 0.0, -GRAVITY)));
+        physics.gravity = vec_to_glam(&Vector3::new(0.0, 0.0, -GRAVITY));
         let params = &mut physics.integration_parameters;
         params.dt = (1.0 / config.physics_hz) as f32;
         // Objects here are about 10 cm: scale Rapier's tolerances (slop 0.5 mm,
@@ -171,18 +178,17 @@ impl World {
 
     /// A fixed body at `local` (task frame) with one collider.
     pub fn add_fixed(&mut self, local: &Pose, collider: ColliderBuilder) -> (RigidBodyHandle, ColliderHandle) {
-        let body = RigidBodyBuilder::fixed().pose(pose_to_glam(&self.to_world(local)));
-        self.physics.insert(body, collider)
+        self.physics.insert(RigidBodyBuilder::fixed().pose(pose_to_glam(local)), collider)
     }
 
     /// A fixed body at `local` (task frame) without colliders, to hang some on.
     pub fn add_fixed_body(&mut self, local: &Pose) -> RigidBodyHandle {
-        self.physics.insert_body(RigidBodyBuilder::fixed().pose(pose_to_glam(&self.to_world(local))))
+        self.physics.insert_body(RigidBodyBuilder::fixed().pose(pose_to_glam(local)))
     }
 
     /// A dynamic body at `local` (task frame) with one collider; it never sleeps.
     pub fn add_dynamic(&mut self, name: &str, local: &Pose, collider: ColliderBuilder) -> (RigidBodyHandle, ColliderHandle) {
-        let body = RigidBodyBuilder::dynamic().pose(pose_to_glam(&self.to_world(local))).can_sleep(false);
+        let body = RigidBodyBuilder::dynamic().pose(pose_to_glam(local)).can_sleep(false);
         let handles = self.physics.insert(body, collider);
         self.dynamic.push((handles.0, name.to_owned()));
         handles
@@ -195,14 +201,13 @@ impl World {
 
     /// An end effector at `local` (task frame), optionally with a collider (a pusher tip).
     pub fn add_arm(&mut self, local: &Pose, collider: Option<ColliderBuilder>, limits: SpeedLimits, region: GraspRegion) -> usize {
-        let pose = self.to_world(local);
-        // Never asleep: a sleeping kinematic body moves but its contacts stop updating.
-        let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(&pose)).can_sleep(false);
+        let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(local)).can_sleep(false);
         let body = match collider {
             Some(c) => self.physics.insert(builder, c).0,
             None => self.physics.insert_body(builder),
         };
-        self.arms.push(EndEffector { body, pose, limits, region, closed: false, held: None, period_start: pose, period_end: pose });
+        let (pose, local) = (self.to_world(local), *local);
+        self.arms.push(EndEffector { body, pose, local, limits, region, closed: false, held: None, period_start: local, period_end: local });
         self.arms.len() - 1
     }
 
@@ -212,12 +217,12 @@ impl World {
 
     /// The world pose of a body, in f64.
     pub fn body_pose(&self, body: RigidBodyHandle) -> Pose {
-        pose_from_glam(self.physics.bodies[body].position())
+        self.frame * self.body_local_pose(body)
     }
 
-    /// The task-frame pose of a body.
+    /// The task-frame pose of a body (Rapier's coordinates).
     pub fn body_local_pose(&self, body: RigidBodyHandle) -> Pose {
-        self.to_local(&self.body_pose(body))
+        pose_from_glam(self.physics.bodies[body].position())
     }
 
     /// Substeps per control step.
@@ -237,10 +242,11 @@ impl World {
             if !finite {
                 return Err(SimFailure::BadCommand { arm: i });
             }
+            let target = self.frame.inverse() * cmd.target;
             let arm = &mut self.arms[i];
-            let start = arm.pose;
-            let d = cmd.target.translation.vector - start.translation.vector;
-            let w = so3_log(&(start.rotation.inverse() * cmd.target.rotation));
+            let start = arm.local;
+            let d = target.translation.vector - start.translation.vector;
+            let w = so3_log(&(start.rotation.inverse() * target.rotation));
             let mut s: f64 = 1.0;
             if d.norm() > 0.0 {
                 s = s.min(arm.limits.linear * period / d.norm());
@@ -269,15 +275,15 @@ impl World {
     /// The graspable (index) that arm `i` would hold if it closed now.
     pub fn grasp_candidate(&self, i: usize) -> Option<usize> {
         let arm = &self.arms[i];
-        let ee_z = arm.pose.rotation * Vector3::z();
+        let ee_z = arm.local.rotation * Vector3::z();
         let taken: Vec<usize> = self.arms.iter().filter_map(|a| a.held.map(|(_, g)| g)).collect();
         let mut best: Option<(usize, f64)> = None;
         for (gi, g) in self.graspables.iter().enumerate() {
             if taken.contains(&gi) {
                 continue;
             }
-            let body = self.body_pose(g.body);
-            let local = arm.pose.inverse_transform_point(&(body * nalgebra::Point3::from(g.point))).coords;
+            let body = self.body_local_pose(g.body);
+            let local = arm.local.inverse_transform_point(&(body * nalgebra::Point3::from(g.point))).coords;
             let inside = (0..3).all(|k| local[k].abs() <= arm.region.half_extents[k]);
             let angle = ee_z.angle(&(body.rotation * g.axis));
             if inside && angle <= arm.region.max_axis_angle && best.is_none_or(|(_, d)| local.norm() < d) {
@@ -289,9 +295,9 @@ impl World {
 
     fn try_grasp(&mut self, i: usize) {
         let Some(gi) = self.grasp_candidate(i) else { return };
-        let arm_pose = self.arms[i].pose;
+        let arm_pose = self.arms[i].local;
         let body = self.graspables[gi].body;
-        let relative = self.body_pose(body).inverse() * arm_pose;
+        let relative = self.body_local_pose(body).inverse() * arm_pose;
         let joint = FixedJointBuilder::new().local_frame1(pose_to_glam(&Pose::identity())).local_frame2(pose_to_glam(&relative));
         let handle = self.physics.insert_impulse_joint(self.arms[i].body, body, joint);
         self.arms[i].held = Some((handle, gi));
@@ -305,8 +311,9 @@ impl World {
             let (a, b) = (arm.period_start, arm.period_end);
             let w = so3_log(&(a.rotation.inverse() * b.rotation));
             let t = a.translation.vector + (b.translation.vector - a.translation.vector) * f;
-            arm.pose = Pose::from_parts(Translation3::from(t), a.rotation * so3_exp(&(w * f)));
-            self.physics.bodies[arm.body].set_next_kinematic_position(pose_to_glam(&arm.pose));
+            arm.local = Pose::from_parts(Translation3::from(t), a.rotation * so3_exp(&(w * f)));
+            arm.pose = self.frame * arm.local;
+            self.physics.bodies[arm.body].set_next_kinematic_position(pose_to_glam(&arm.local));
         }
         self.physics.step();
         self.time += 1.0 / self.config.physics_hz;
@@ -326,7 +333,6 @@ impl World {
     /// Fails when a dynamic body is non-finite, has left the world or moves
     /// implausibly fast: the episode is then a failure of the simulator, not of the policy.
     pub fn watchdog(&self) -> Result<(), SimFailure> {
-        let origin = self.frame.translation.vector;
         for (handle, name) in &self.dynamic {
             let body = &self.physics.bodies[*handle];
             let p = vec_from_glam(body.translation());
@@ -335,7 +341,7 @@ impl World {
             if !(p.iter().chain(v.iter()).all(|x| x.is_finite()) && body.rotation().is_finite()) {
                 return Err(SimFailure::NonFinite { body: name.clone(), time });
             }
-            let distance = (p - origin).norm();
+            let distance = p.norm(); // task coordinates: from the frame's origin
             if distance > self.config.world_radius {
                 return Err(SimFailure::Escaped { body: name.clone(), distance, time });
             }
@@ -432,7 +438,7 @@ mod tests {
         let prism = ColliderBuilder::convex_hull(&hull).unwrap().density(500.0);
         let (body, _) = world.add_dynamic("prism", &Pose::translation(0.0, 0.0, 0.01), prism);
         world.add_arm(&Pose::translation(-0.1, 0.0, 0.01), Some(ColliderBuilder::ball(0.008)), SpeedLimits { linear: 0.25, angular: 1.5 }, region());
-        let mut go = |world: &mut World, (x, y, z): (f64, f64, f64), steps: usize| {
+        let go = |world: &mut World, (x, y, z): (f64, f64, f64), steps: usize| {
             for _ in 0..steps {
                 world.step_control(&[ArmCommand { target: Pose::translation(x, y, z), gripper: 0.0 }], |_| {}).unwrap();
             }

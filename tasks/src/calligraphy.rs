@@ -165,7 +165,7 @@ impl Calligraphy {
 
     /// Lays ink under the brush tip (after each substep).
     fn ink_under_tip(&mut self) {
-        let tip = self.world.to_local(&self.world.arms[0].pose).translation.vector;
+        let tip = self.world.arms[0].local.translation.vector;
         let depth = PAPER_TOP - tip.z;
         if depth <= 0.0 {
             return;

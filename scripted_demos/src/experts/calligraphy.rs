@@ -41,7 +41,7 @@ impl Controller for CalligraphyExpert {
 
     fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
         let world = episode.world();
-        let tip = world.to_local(&world.arms[0].pose).translation.vector;
+        let tip = world.arms[0].local.translation.vector;
         let all = strokes();
         let brush = frame_from_zx(&-Vector3::z(), &Vector3::x());
         let mut target = None;

@@ -38,7 +38,7 @@ impl Controller for CapExpert {
         let cap = episode.task.as_any().downcast_ref::<OpenBottleCap>().expect("the cap expert drives open_bottle_cap");
         let world = episode.world();
         let arm = &world.arms[0];
-        let ee = world.to_local(&arm.pose);
+        let ee = arm.local;
         let centre = cap.cap_local().translation.vector;
         let grasp = pose(centre, frame_from_zx(&-Vector3::z(), &Vector3::x()));
         let pregrasp = Pose::translation(0.0, 0.0, STANDOFF) * grasp;

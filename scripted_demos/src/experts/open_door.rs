@@ -45,7 +45,7 @@ impl Controller for DoorExpert {
         let door = episode.task.as_any().downcast_ref::<OpenDoor>().expect("the door expert drives open_door");
         let world = episode.world();
         let arm = &world.arms[0];
-        let ee = world.to_local(&arm.pose);
+        let ee = arm.local;
         let grasp = door.door_local() * grasp_in_door();
         let pregrasp = grasp * Pose::translation(0.0, 0.0, -STANDOFF);
         if self.phase == Phase::Pull && arm.held.is_none() {

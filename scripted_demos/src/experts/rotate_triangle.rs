@@ -24,6 +24,8 @@ const CLEARANCE: f64 = 0.012;
 const PUSH_PER_RADIAN: f64 = 0.05;
 const PUSH_MIN: f64 = 0.004;
 const PUSH_MAX: f64 = 0.025;
+/// Centroid offsets above this steer a rotation push's choice of edge (m).
+const CARRY_THRESHOLD: f64 = 0.002;
 /// How close counts as arrived at a waypoint (m).
 const ARRIVED: f64 = 0.001;
 
@@ -48,12 +50,15 @@ fn plan_push(current: &Planar, target: &Planar) -> Option<(Vector2<f64>, Vector2
     let fp = current.footprint();
     if e.abs() > ANGLE_TOLERANCE {
         // Edge k from corner k to k+1 (counter-clockwise): inward normal n = ẑ × t.
+        // With an offset below the carry threshold, the choice would follow noise
+        // (and differ between a frame and its moved copy): take edge 0, body-fixed.
+        let carry = d.norm() > CARRY_THRESHOLD;
         let mut best = None;
         for k in 0..3 {
             let (a, b) = (fp[k], fp[(k + 1) % 3]);
             let t = (b - a).normalize();
             let n = Vector2::new(-t.y, t.x);
-            let score = n.dot(&d);
+            let score = if carry { n.dot(&d) } else if k == 0 { 1.0 } else { 0.0 };
             if best.is_none_or(|(s, _, _, _)| score > s) {
                 best = Some((score, 0.5 * (a + b), t, n));
             }
@@ -94,7 +99,7 @@ impl Controller for PushExpert {
     fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
         let task = episode.task.as_any().downcast_ref::<RotateTriangle>().expect("the push expert drives rotate_triangle");
         let world = episode.world();
-        let ee = world.to_local(&world.arms[0].pose).translation.vector;
+        let ee = world.arms[0].local.translation.vector;
         if self.next < self.waypoints.len() && (ee - self.waypoints[self.next]).norm() <= ARRIVED {
             self.next += 1;
         }
