@@ -2,6 +2,7 @@
 //! library crates; errors surface here, once, through `anyhow`.
 
 mod eval;
+mod perf;
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
@@ -69,6 +70,18 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Throughput of the simulator: per task, and for a fixed reference scene.
+    Perf {
+        /// Tasks to time (all by default).
+        #[arg(long, value_delimiter = ',')]
+        task: Vec<String>,
+        /// Expert episodes timed per task.
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+        /// One JSON object per line.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// `--setting`: one setting or both.
@@ -97,12 +110,19 @@ impl SettingChoice {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     device::set_threads(cli.threads);
-    // Until the benchmark grid exists, the main job is the environment report.
-    let result = match cli.command.unwrap_or(Command::Env { device: DeviceChoice::Cpu }) {
+    let Some(command) = cli.command else {
+        return report(main_job(cli.threads));
+    };
+    let result = match command {
         Command::Env { device } => env(device, cli.threads),
+        Command::Perf { task, episodes, json } => perf_command(task, episodes, json),
         Command::Demos { task, setting, count, seed, out } => demos_command(task, setting, count, seed, &out),
         Command::Eval { task, method, setting, episodes, seed, json } => eval_command(&task, &method, setting, episodes, seed, json),
     };
+    report(result)
+}
+
+fn report(result: Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -127,6 +147,19 @@ fn env(choice: DeviceChoice, threads: usize) -> Result<()> {
     let err = (on_device - a.matmul(&a)).abs().max().double_value(&[]);
     anyhow::ensure!(err < 1e-2, "device {choice}: a 256×256 matmul differs from the CPU's by {err}");
     println!("device {choice}: ok (256×256 matmul {:.2} ms, max deviation from the CPU {err:.1e})", elapsed.as_secs_f64() * 1e3);
+    Ok(())
+}
+
+/// What `bench` runs with no arguments, until the benchmark grid exists: the
+/// environment report, then the bounds of the tables to come — the scripted
+/// expert and `still` on every task, 100 episodes per setting.
+fn main_job(threads: usize) -> Result<()> {
+    env(DeviceChoice::Cpu, threads)?;
+    println!();
+    let all: Vec<String> = tasks::TASKS.iter().map(|t| t.to_string()).collect();
+    for method in eval::METHODS {
+        eval_command(&all, method, SettingChoice::Both, 100, 0, false)?;
+    }
     Ok(())
 }
 
@@ -172,4 +205,17 @@ fn demos_command(task: String, setting: Setting, count: usize, seed: u64, out: &
     }
     println!("{}", path.display());
     Ok(())
+}
+
+fn perf_command(mut tasks: Vec<String>, episodes: usize, json: bool) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if tasks.is_empty() {
+        tasks = tasks::TASKS.iter().map(|t| t.to_string()).collect();
+    }
+    for t in &tasks {
+        tasks::make(t)?;
+    }
+    perf::run(&tasks, episodes, json)
 }

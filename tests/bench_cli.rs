@@ -28,7 +28,7 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "help"]);
+    assert_eq!(commands, ["env", "demos", "eval", "perf", "help"]);
 }
 
 #[test]
@@ -54,4 +54,49 @@ fn an_unknown_device_is_rejected_by_name() {
     let (ok, _, err) = bench(&["env", "--device", "tpu"]);
     assert!(!ok);
     assert!(err.contains("unknown device 'tpu'"), "{err}");
+}
+
+#[test]
+fn eval_prints_one_json_object_per_setting() {
+    let (ok, out, err) = bench(&["eval", "--task", "open_door", "--method", "expert", "--episodes", "2", "--json"]);
+    assert!(ok, "{err}");
+    let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 2);
+    for (row, setting) in rows.iter().zip(["T", "NP"]) {
+        assert_eq!(row["task"], "open_door");
+        assert_eq!(row["method"], "expert");
+        assert_eq!(row["setting"], setting);
+        assert_eq!(row["episodes"], 2);
+        assert_eq!(row["success_rate"], 1.0);
+        assert!(row["progress_mean"].as_f64().unwrap() > 0.99);
+    }
+}
+
+#[test]
+fn bad_arguments_get_one_clear_line() {
+    for (args, expect) in [
+        (vec!["eval", "--task", "nope", "--method", "expert"], "unknown task 'nope'"),
+        (vec!["eval", "--task", "open_door", "--method", "dp9"], "unknown method 'dp9'"),
+        (vec!["eval", "--task", "open_door", "--method", "still", "--episodes", "0"], "--episodes must be at least 1"),
+        (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "0"], "--count must be at least 1"),
+        (vec!["demos", "--task", "open_door", "--setting", "sideways", "--count", "1"], "unknown setting 'sideways'"),
+        (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"], "/proc/equibench"),
+    ] {
+        let (ok, _, err) = bench(&args);
+        assert!(!ok, "{args:?} succeeded");
+        let first = err.lines().next().unwrap_or_default();
+        assert!(first.contains(expect), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn demos_writes_a_dataset_and_prints_its_path() {
+    let out = std::env::temp_dir().join(format!("equibench-cli-demos-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (ok, stdout, err) = bench(&["demos", "--task", "rotate_triangle", "--setting", "NP", "--count", "2", "--seed", "3", "--out", out.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let path = std::path::PathBuf::from(stdout.trim());
+    assert!(path.starts_with(&out) && path.join("data/point_cloud/.zarray").exists(), "{stdout}");
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -121,12 +121,17 @@ impl Episode {
         self.task.world()
     }
 
-    /// Captures the cloud and reads the arms.
+    /// Captures the cloud (the task's N points) and reads the arms.
     pub fn observe(&mut self) -> Observation {
+        self.observe_points(self.task.spec().cloud_points)
+    }
+
+    /// [`observe`](Self::observe) with `n` points in the cloud.
+    pub fn observe_points(&mut self, n: usize) -> Observation {
         let spec = self.task.spec();
         let task = &*self.task;
         let raw = capture(task.world(), &spec.cameras, &task.observed(), &|c, p| task.colour(c, p), self.depth_noise, &mut self.sensor);
-        let cloud = farthest_point_sampling(&raw, spec.cloud_points).iter().map(|p| p.map(|x| x as f32)).collect();
+        let cloud = farthest_point_sampling(&raw, n).iter().map(|p| p.map(|x| x as f32)).collect();
         let world = task.world();
         Observation {
             cloud,

@@ -1,0 +1,62 @@
+//! 200 episodes of random actions per task (T and NP alternating): no panic, no
+//! NaN, no body leaving the world. The watchdog would report any of those as a
+//! failure of the simulator; the test lists every report it gets.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use sim::se3::Pose;
+use sim::seeds::{stream, Purpose};
+use sim::world::ArmCommand;
+use tasks::{make, rollout, Controller, Episode, Observation, Outcome, Setting, TASKS};
+
+/// Random targets within 5 cm and 0.3 rad of the current pose, random grippers,
+/// kept inside a 40 cm box around the task frame's origin.
+struct RandomActions(ChaCha8Rng);
+
+impl Controller for RandomActions {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let world = episode.world();
+        world
+            .arms
+            .iter()
+            .map(|arm| {
+                let r = &mut self.0;
+                let step = Vector3::from_fn(|_, _| r.gen_range(-0.05..0.05));
+                let t = (arm.local.translation.vector + step).map(|x| x.clamp(-0.4, 0.4));
+                let turn = UnitQuaternion::from_scaled_axis(Vector3::from_fn(|_, _| r.gen_range(-0.3..0.3)));
+                let local = Pose::from_parts(t.into(), turn * arm.local.rotation);
+                ArmCommand { target: world.to_world(&local), gripper: if r.gen_bool(0.3) { 1.0 } else { 0.0 } }
+            })
+            .collect()
+    }
+}
+
+#[test]
+fn two_hundred_random_episodes_per_task_stay_sound() {
+    let mut reports = Vec::new();
+    for task in TASKS {
+        for i in 0..200u64 {
+            let setting = if i % 2 == 0 { Setting::T } else { Setting::NP };
+            let seed = 9_000 + i;
+            let mut ep = Episode::new(make(task).unwrap(), setting, seed);
+            let mut c = RandomActions(stream(seed, Purpose::Expert));
+            let r = rollout(&mut ep, &mut c, false, |_, _, _| {});
+            if let Outcome::SimFailure(f) = &r.outcome {
+                reports.push(format!("{task} {setting} seed {seed}: {f}"));
+            }
+            for (h, body) in ep.world().physics.bodies.iter() {
+                let p = ep.world().body_local_pose(h);
+                assert!(p.translation.vector.iter().all(|x| x.is_finite()), "{task} seed {seed}: body {h:?} non-finite");
+                if body.is_dynamic() {
+                    assert!(p.translation.vector.norm() < 3.0, "{task} seed {seed}: a body left the world unreported");
+                }
+            }
+        }
+    }
+    assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));
+}

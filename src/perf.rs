@@ -1,0 +1,126 @@
+//! `bench perf`: throughput figures of the simulator, measured on this machine.
+//! Numbers, not assertions: the README and the closing notes quote them with the
+//! machine they ran on.
+
+use anyhow::Result;
+use serde_json::json;
+use sim::rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, Vector};
+use std::time::Instant;
+use tasks::{eval_seed, make, rollout, Episode, Setting};
+
+/// One task's figures.
+pub struct TaskPerf {
+    pub task: String,
+    pub physics_steps_per_s: f64,
+    pub control_steps_per_s: f64,
+    /// Mean capture + farthest point sampling to 1024 points (ms).
+    pub capture_ms: f64,
+    pub cameras: usize,
+    /// Mean expert episode without / with observations (s).
+    pub expert_episode_s: f64,
+    pub demo_episode_s: f64,
+}
+
+/// Times `episodes` expert episodes of `task`, without and with observations.
+pub fn task_perf(task: &str, episodes: usize) -> Result<TaskPerf> {
+    let (mut control_steps, mut seconds) = (0usize, 0.0f64);
+    let mut substeps = 0;
+    for i in 0..episodes {
+        let mut ep = Episode::new(make(task)?, Setting::T, eval_seed(0, i));
+        substeps = ep.world().substeps();
+        let mut expert = scripted_demos::expert_for(task)?;
+        let start = Instant::now();
+        let r = rollout(&mut ep, &mut *expert, false, |_, _, _| {});
+        seconds += start.elapsed().as_secs_f64();
+        control_steps += r.steps;
+    }
+    let mut demo_s = 0.0;
+    for i in 0..episodes {
+        let mut ep = Episode::new(make(task)?, Setting::T, eval_seed(0, i));
+        let mut expert = scripted_demos::expert_for(task)?;
+        let start = Instant::now();
+        rollout(&mut ep, &mut *expert, true, |_, _, _| {});
+        demo_s += start.elapsed().as_secs_f64();
+    }
+    let mut ep = Episode::new(make(task)?, Setting::T, eval_seed(0, 0));
+    let captures = 20;
+    let start = Instant::now();
+    for _ in 0..captures {
+        ep.observe_points(1024);
+    }
+    let capture_ms = start.elapsed().as_secs_f64() * 1e3 / captures as f64;
+    Ok(TaskPerf {
+        task: task.to_owned(),
+        physics_steps_per_s: (control_steps * substeps) as f64 / seconds,
+        control_steps_per_s: control_steps as f64 / seconds,
+        capture_ms,
+        cameras: ep.spec().cameras.len(),
+        expert_episode_s: seconds / episodes as f64,
+        demo_episode_s: demo_s / episodes as f64,
+    })
+}
+
+/// The comparison scene: ground, a 5 × 10 grid of resting 5 cm boxes of 0.1 kg,
+/// a 5 kg door on a limited, motor-driven hinge; 240 Hz, sleeping off, one thread.
+/// Returns physics steps per second.
+pub fn reference_scene(steps: usize) -> f64 {
+    let mut w = PhysicsWorld::default();
+    w.gravity = Vector::new(0.0, 0.0, -9.81);
+    w.integration_parameters.dt = 1.0 / 240.0;
+    w.insert(RigidBodyBuilder::fixed(), ColliderBuilder::cuboid(5.0, 5.0, 0.05).translation(Vector::new(0.0, 0.0, -0.05)));
+    let box_mass = 0.1 / (0.05f32 * 0.05 * 0.05);
+    for i in 0..5 {
+        for j in 0..10 {
+            let at = Vector::new(-0.5 + 0.1 * i as f32, -0.5 + 0.1 * j as f32, 0.025);
+            w.insert(RigidBodyBuilder::dynamic().translation(at).can_sleep(false), ColliderBuilder::cuboid(0.025, 0.025, 0.025).density(box_mass));
+        }
+    }
+    let frame = w.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(1.0, 0.0, 0.5)));
+    let door_volume = 0.8f32 * 0.02 * 1.0;
+    let (door, _) = w.insert(
+        RigidBodyBuilder::dynamic().translation(Vector::new(1.4, 0.0, 0.5)).can_sleep(false),
+        ColliderBuilder::cuboid(0.4, 0.01, 0.5).density(5.0 / door_volume),
+    );
+    let hinge = RevoluteJointBuilder::new(Vector::new(0.0, 0.0, 1.0))
+        .local_anchor1(Vector::new(0.0, 0.0, 0.0))
+        .local_anchor2(Vector::new(-0.4, 0.0, 0.0))
+        .limits([-1.5, 1.5])
+        .motor_velocity(0.5, 10.0)
+        .contacts_enabled(false);
+    w.insert_impulse_joint(frame, door, hinge);
+    for _ in 0..100 {
+        w.step();
+    }
+    let start = Instant::now();
+    for _ in 0..steps {
+        w.step();
+    }
+    steps as f64 / start.elapsed().as_secs_f64()
+}
+
+pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {
+    if !as_json {
+        println!("{:<18} {:>12} {:>12} {:>16} {:>12} {:>12}", "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep");
+    }
+    for task in tasks {
+        let p = task_perf(task, episodes)?;
+        if as_json {
+            println!("{}", json!({
+                "task": p.task, "physics_steps_per_s": p.physics_steps_per_s, "control_steps_per_s": p.control_steps_per_s,
+                "capture_ms_1024": p.capture_ms, "cameras": p.cameras, "expert_episode_s": p.expert_episode_s, "demo_episode_s": p.demo_episode_s,
+            }));
+        } else {
+            println!(
+                "{:<18} {:>12.0} {:>12.0} {:>10.2} ms ×{} {:>10.3} s {:>10.3} s",
+                p.task, p.physics_steps_per_s, p.control_steps_per_s, p.capture_ms, p.cameras, p.expert_episode_s, p.demo_episode_s
+            );
+        }
+    }
+    let reference = reference_scene(2000);
+    if as_json {
+        println!("{}", json!({"scene": "reference: 50 boxes + motor-driven door, 240 Hz, sleeping off, 1 thread", "physics_steps_per_s": reference}));
+    } else {
+        println!("reference scene (50 resting boxes + 5 kg motor-driven door, 240 Hz, sleeping off, 1 thread): {reference:.0} steps/s");
+    }
+    Ok(())
+}
