@@ -51,7 +51,7 @@ enum Command {
     },
     /// Roll out a controller and print success and progress per setting.
     Eval {
-        /// Task name (see `--task help`); repeat or comma-separate for several.
+        /// Task names, comma-separated: rotate_triangle, open_bottle_cap, open_door, calligraphy.
         #[arg(long, value_delimiter = ',', required = true)]
         task: Vec<String>,
         /// expert (the scripted upper bound) or still (holds its pose).
