@@ -98,6 +98,32 @@ pub fn reference_scene(steps: usize) -> f64 {
     steps as f64 / start.elapsed().as_secs_f64()
 }
 
+/// Particle-steps per second of the default garment (the long-sleeved shirt, about
+/// 1000 particles, default parameters), one thread: 2 s of a shirt lifted by a
+/// sleeve and swung, so that springs, tethers, drag and the table all work.
+/// Returns (particles, substeps per second, particle-steps per second).
+pub fn cloth_perf() -> (usize, f64, f64) {
+    use sim::cloth::{Cloth, ClothParams};
+    use sim::se3::Pose;
+    let garment = tasks::garment::long_sleeved_shirt();
+    let mesh = garment.mesh(tasks::garment::DEFAULT_PARTICLES);
+    let params = ClothParams::default();
+    let cuff = mesh.rest[mesh.nearest(garment.left_cuff)];
+    let mut cloth = Cloth::new(mesh, params, |p| nalgebra::Vector3::new(p.x, p.y, params.thickness));
+    let start = Pose::translation(cuff.x, cuff.y, params.thickness);
+    cloth.grab(0, &start, 0.02);
+    let dt = 0.1 / params.substeps as f64;
+    let substeps = 20 * params.substeps;
+    let clock = Instant::now();
+    for k in 0..substeps {
+        let t = k as f64 * dt;
+        let hand = Pose::translation(cuff.x + 0.2 * (2.0 * t).sin(), cuff.y, params.thickness + 0.3 * t.min(1.0));
+        cloth.substep(dt, &[hand]);
+    }
+    let per_s = substeps as f64 / clock.elapsed().as_secs_f64();
+    (cloth.len(), per_s, per_s * cloth.len() as f64)
+}
+
 pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {
     if !as_json {
         println!("{:<18} {:>12} {:>12} {:>16} {:>12} {:>12}", "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep");
@@ -115,6 +141,12 @@ pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {
                 p.task, p.physics_steps_per_s, p.control_steps_per_s, p.capture_ms, p.cameras, p.expert_episode_s, p.demo_episode_s
             );
         }
+    }
+    let (particles, substeps, particle_steps) = cloth_perf();
+    if as_json {
+        println!("{}", json!({"scene": "default garment cloth", "particles": particles, "substeps_per_s": substeps, "particle_steps_per_s": particle_steps}));
+    } else {
+        println!("cloth (default garment, {particles} particles, 1 thread): {substeps:.0} substeps/s = {:.2} M particle-steps/s", particle_steps / 1e6);
     }
     let reference = reference_scene(2000);
     if as_json {

@@ -13,6 +13,7 @@ use nalgebra::{Point3, Vector3};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use rapier3d::parry::query::Ray;
+use rapier3d::parry::shape::FeatureId;
 use rapier3d::prelude::ColliderHandle;
 
 /// A pinhole depth camera: looks along its local +z, x to the right, y down.
@@ -68,14 +69,25 @@ pub fn tetrahedral_rig(centre: Point3<f64>, distance: f64, focal: f64, width: u3
 /// One observed point: position and colour in [0, 1].
 pub type ColouredPoint = [f64; 6];
 
+/// Where a camera ray met an observed collider, for the task to colour it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    /// The noise-free hit point (world).
+    pub point: Point3<f64>,
+    /// The ray's unit direction (world).
+    pub ray_dir: Vector3<f64>,
+    /// The feature hit (for a triangle mesh, the triangle).
+    pub feature: FeatureId,
+}
+
 /// Casts every camera's rays against `observed` and returns the hit points with
-/// their colours (given by `colour` from the collider and the noise-free hit
-/// point) and Gaussian depth noise of `depth_noise` metres along the ray.
+/// their colours (given by `colour` from the collider and the [`Hit`]) and
+/// Gaussian depth noise of `depth_noise` metres along the ray.
 pub fn capture<R: Rng + ?Sized>(
     world: &World,
     cameras: &[Camera],
     observed: &[ColliderHandle],
-    colour: &dyn Fn(ColliderHandle, &Point3<f64>) -> [f64; 3],
+    colour: &dyn Fn(ColliderHandle, &Hit) -> [f64; 3],
     depth_noise: f64,
     rng: &mut R,
 ) -> Vec<ColouredPoint> {
@@ -89,19 +101,19 @@ pub fn capture<R: Rng + ?Sized>(
             for u in u0..u1 {
                 let dir = cam.ray_direction(u, v);
                 let ray = Ray::new(origin, vec_to_glam(&world.frame.inverse_transform_vector(&dir)));
-                let mut best: Option<(f32, ColliderHandle)> = None;
+                let mut best: Option<(f32, FeatureId, ColliderHandle)> = None;
                 for (h, c) in &colliders {
-                    if let Some(toi) = c.shape().cast_ray(c.position(), &ray, cam.max_depth as f32, true) {
-                        if best.is_none_or(|(b, _)| toi < b) {
-                            best = Some((toi, *h));
+                    if let Some(hit) = c.shape().cast_ray_and_get_normal(c.position(), &ray, cam.max_depth as f32, true) {
+                        if best.is_none_or(|(b, _, _)| hit.time_of_impact < b) {
+                            best = Some((hit.time_of_impact, hit.feature, *h));
                         }
                     }
                 }
-                if let Some((toi, h)) = best {
-                    let hit = Point3::from(cam.pose.translation.vector + dir * toi as f64);
+                if let Some((toi, feature, h)) = best {
+                    let point = Point3::from(cam.pose.translation.vector + dir * toi as f64);
                     let noise: f64 = rng.sample(StandardNormal);
-                    let p = hit + dir * (noise * depth_noise);
-                    let rgb = colour(h, &hit);
+                    let p = point + dir * (noise * depth_noise);
+                    let rgb = colour(h, &Hit { point, ray_dir: dir, feature });
                     points.push([p.x, p.y, p.z, rgb[0], rgb[1], rgb[2]]);
                 }
             }

@@ -1,12 +1,14 @@
 //! The simulator side of equibench: geometry in f64 on nalgebra (`se3`), the
 //! Rapier world in a task frame with kinematic end effectors and the attachment
 //! grasp (`world`), world-fixed ray-casting depth cameras and farthest point
-//! sampling (`camera`), and seeded random streams (`seeds`).
+//! sampling (`camera`), the mass-spring cloth (`cloth`), and seeded random
+//! streams (`seeds`).
 //!
 //! This crate must not depend on libtorch, on `tasks` or on `policy`: the
 //! simulator, tasks and experts build and test without a learning stack.
 
 pub mod camera;
+pub mod cloth;
 pub mod convert;
 pub mod se3;
 pub mod seeds;

@@ -120,6 +120,8 @@ pub enum SimFailure {
     Exploding { body: String, speed: f64, time: f64 },
     #[error("command for arm {arm} is not a finite pose or gripper value")]
     BadCommand { arm: usize },
+    #[error("cloth: {0}")]
+    Cloth(#[from] crate::cloth::ClothFailure),
 }
 
 pub struct World {

@@ -16,7 +16,8 @@
 
 use crate::common::{frame_from_zx, pose, ARM_LIMITS};
 use crate::task::{default_rig, Task, TaskSpec};
-use nalgebra::{Point3, UnitQuaternion, Vector2, Vector3};
+use sim::camera::Hit;
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle};
@@ -234,8 +235,8 @@ impl Task for Calligraphy {
         vec![self.paper.expect("reset before use")]
     }
 
-    fn colour(&self, _: ColliderHandle, point: &Point3<f64>) -> [f64; 3] {
-        let local = self.world.frame.inverse_transform_point(point);
+    fn colour(&self, _: ColliderHandle, hit: &Hit) -> [f64; 3] {
+        let local = self.world.frame.inverse_transform_point(&hit.point);
         let on_top = local.z > 0.5 * PAPER_TOP;
         match cell_of(Vector2::new(local.x, local.y)) {
             Some((i, j)) if on_top && self.ink[i * CELLS + j] => [0.05, 0.05, 0.05],

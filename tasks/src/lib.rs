@@ -7,7 +7,10 @@
 
 pub mod calligraphy;
 pub mod common;
+pub mod fling_garment;
+pub mod fold_garment;
 pub mod frame;
+pub mod garment;
 pub mod open_bottle_cap;
 pub mod open_door;
 pub mod registry;

@@ -10,7 +10,8 @@
 
 use crate::common::{frame_from_zx, gripper_region, pose, twist_angle, ARM_LIMITS};
 use crate::task::{default_rig, Task, TaskSpec};
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use sim::camera::Hit;
+use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::convert::pose_to_glam;
@@ -193,7 +194,7 @@ impl Task for OpenBottleCap {
         vec![self.bottle.expect("reset before use").1, self.cap.expect("reset before use").1]
     }
 
-    fn colour(&self, collider: ColliderHandle, _: &Point3<f64>) -> [f64; 3] {
+    fn colour(&self, collider: ColliderHandle, _: &Hit) -> [f64; 3] {
         if Some(collider) == self.cap.map(|c| c.1) { [0.85, 0.15, 0.15] } else { [0.2, 0.6, 0.35] }
     }
 

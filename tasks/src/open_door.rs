@@ -8,6 +8,7 @@
 
 use crate::common::{gripper_region, pose, twist_angle, ARM_LIMITS};
 use crate::task::{default_rig, Task, TaskSpec};
+use sim::camera::Hit;
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -149,7 +150,7 @@ impl Task for OpenDoor {
         vec![self.door_collider.expect("reset before use"), self.handle_collider.expect("reset before use")]
     }
 
-    fn colour(&self, collider: ColliderHandle, _: &Point3<f64>) -> [f64; 3] {
+    fn colour(&self, collider: ColliderHandle, _: &Hit) -> [f64; 3] {
         if Some(collider) == self.handle_collider { [0.75, 0.75, 0.78] } else { [0.55, 0.35, 0.2] }
     }
 

@@ -10,7 +10,8 @@
 
 use crate::common::{frame_from_zx, pose, ARM_LIMITS};
 use crate::task::{default_rig, Task, TaskSpec};
-use nalgebra::{Point3, Vector2, Vector3};
+use sim::camera::Hit;
+use nalgebra::{Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::convert::vec_to_glam;
@@ -208,7 +209,7 @@ impl Task for RotateTriangle {
         v
     }
 
-    fn colour(&self, collider: ColliderHandle, _: &Point3<f64>) -> [f64; 3] {
+    fn colour(&self, collider: ColliderHandle, _: &Hit) -> [f64; 3] {
         if self.outline.contains(&collider) { [0.15, 0.35, 0.9] } else { [0.95, 0.55, 0.1] }
     }
 

@@ -4,7 +4,7 @@
 use crate::frame::{sample_frame, Setting};
 use nalgebra::Point3;
 use rand_chacha::ChaCha8Rng;
-use sim::camera::{capture, farthest_point_sampling, tetrahedral_rig, Camera};
+use sim::camera::{capture, farthest_point_sampling, tetrahedral_rig, Camera, Hit};
 use sim::rapier3d::prelude::ColliderHandle;
 use sim::se3::Pose;
 use sim::seeds::{stream, Purpose};
@@ -49,7 +49,10 @@ pub trait Task: Send {
     fn success(&self) -> bool;
     /// The colliders the cameras see, and the colour of a point on one of them.
     fn observed(&self) -> Vec<ColliderHandle>;
-    fn colour(&self, collider: ColliderHandle, point: &Point3<f64>) -> [f64; 3];
+    fn colour(&self, collider: ColliderHandle, hit: &Hit) -> [f64; 3];
+    /// Brings what the cameras see up to date (a deforming mesh); called before
+    /// each capture.
+    fn prepare_observation(&mut self) {}
     /// For experts, which read the true state of their own task type.
     fn as_any(&self) -> &dyn Any;
 }
@@ -128,6 +131,7 @@ impl Episode {
 
     /// [`observe`](Self::observe) with `n` points in the cloud.
     pub fn observe_points(&mut self, n: usize) -> Observation {
+        self.task.prepare_observation();
         let spec = self.task.spec();
         let task = &*self.task;
         let raw = capture(task.world(), &spec.cameras, &task.observed(), &|c, p| task.colour(c, p), self.depth_noise, &mut self.sensor);

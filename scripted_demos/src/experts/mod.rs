@@ -3,9 +3,12 @@
 //! through the frame: a scene moved by `g` gets a plan moved by `g`.
 
 mod calligraphy;
+mod fling_garment;
+mod fold_garment;
 mod open_bottle_cap;
 mod open_door;
 mod rotate_triangle;
+mod stages;
 
 use tasks::Controller;
 
@@ -15,6 +18,8 @@ pub fn expert_for(task: &str) -> Result<Box<dyn Controller>, tasks::UnknownTask>
         tasks::open_door::NAME => Ok(Box::new(open_door::DoorExpert::default())),
         tasks::open_bottle_cap::NAME => Ok(Box::new(open_bottle_cap::CapExpert::default())),
         tasks::rotate_triangle::NAME => Ok(Box::new(rotate_triangle::PushExpert::default())),
+        tasks::fold_garment::NAME => Ok(Box::new(fold_garment::FoldExpert::default())),
+        tasks::fling_garment::NAME => Ok(Box::new(fling_garment::FlingExpert::default())),
         tasks::calligraphy::NAME => Ok(Box::new(calligraphy::CalligraphyExpert::default())),
         _ => Err(tasks::UnknownTask { name: task.to_owned() }),
     }

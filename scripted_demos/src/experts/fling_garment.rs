@@ -1,0 +1,63 @@
+//! The flinging expert: both arms take the shirt by its shoulders (read from the
+//! cloth's true state), lift it to 45 cm held at its shoulder width, fling it
+//! forward and back, and lay it down while drawing back, then let go.
+
+use super::stages::{Stage, Stages};
+use nalgebra::Vector3;
+use tasks::fling_garment::FlingGarment;
+use tasks::{Controller, Episode, Observation};
+
+const ABOVE: f64 = 0.05;
+const GRASP: f64 = 0.004;
+const HANG: f64 = 0.45;
+/// Lifting a pile fast stretches it: lift and spread at this speed (m/s).
+const LIFT_SPEED: f64 = 0.3;
+/// Laying down slowly while drawing back drapes the shirt flat (m/s).
+const LAY_SPEED: f64 = 0.5;
+
+#[derive(Debug, Default)]
+pub struct FlingExpert {
+    stages: Stages,
+    /// +1 when the left shoulder lay left of the right one (task x) at the grasp,
+    /// −1 when the pile had turned it over: the arms then hang the shirt from the
+    /// sides where they hold it instead of twisting it half a turn.
+    side: Option<f64>,
+}
+
+impl Controller for FlingExpert {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<sim::world::ArmCommand> {
+        let task = episode.task.as_any().downcast_ref::<FlingGarment>().expect("the fling expert drives fling_garment");
+        let g = &task.garment;
+        let cloth = task.cloth();
+        let grip = |p| {
+            let x = cloth.x[cloth.mesh.nearest(p)];
+            Vector3::new(x.x as f64, x.y as f64, x.z as f64)
+        };
+        let (l, r) = (grip(g.left_shoulder), grip(g.right_shoulder));
+        let side = *self.side.get_or_insert(if l.x <= r.x { 1.0 } else { -1.0 });
+        let half = 0.5 * (g.right_shoulder - g.left_shoulder).norm() * side;
+        let at = |x: f64, y: f64, z: f64| Vector3::new(x, y, z);
+        self.stages.act(episode, |i| {
+            let pair = |a: (Vector3<f64>, f64), b: (Vector3<f64>, f64)| Some(Stage::new(vec![a, b]));
+            let line = |y: f64, z: f64, grip: f64| pair((at(-half, y, z), grip), (at(half, y, z), grip));
+            match i {
+                0 => pair((l + Vector3::z() * ABOVE, 0.0), (r + Vector3::z() * ABOVE, 0.0)),
+                1 => pair((at(l.x, l.y, l.z.max(GRASP)), 0.0), (at(r.x, r.y, r.z.max(GRASP)), 0.0)),
+                2 => pair((at(l.x, l.y, l.z.max(GRASP)), 1.0), (at(r.x, r.y, r.z.max(GRASP)), 1.0)),
+                3 => pair((at(l.x, l.y, HANG), 1.0), (at(r.x, r.y, HANG), 1.0)).map(|s| s.at_speed(LIFT_SPEED)),
+                4 => line(-0.05, HANG, 1.0).map(|s| s.at_speed(LIFT_SPEED)),
+                5 => line(-0.05, HANG + 0.001, 1.0), // let it hang still for a step
+                6 => line(0.25, 0.40, 1.0),
+                7 => line(-0.15, 0.20, 1.0),
+                8 => line(-0.30, 0.02, 1.0).map(|s| s.at_speed(LAY_SPEED)),
+                9 => line(-0.30, 0.02, 0.0),
+                10 => line(-0.30, 0.10, 0.0),
+                _ => None,
+            }
+        })
+    }
+}

@@ -1,0 +1,109 @@
+//! The cloth tasks: random picker motions rarely trip the watchdog and every trip
+//! is reported; the NP observation of a garment is the T observation moved by `g`
+//! when the initial deformation is the same (up to camera sampling).
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use sim::se3::Pose;
+use sim::seeds::{stream, Purpose};
+use sim::world::ArmCommand;
+use tasks::frame::{sample_np_transform, sample_t};
+use tasks::{make, Controller, Episode, Observation, Outcome, Setting};
+
+/// Random picker motions: targets within 8 cm of the current position, inside a
+/// 40 cm box over the table, grippers toggled at random.
+struct RandomPickers(ChaCha8Rng);
+
+impl Controller for RandomPickers {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let world = episode.world();
+        world
+            .arms
+            .iter()
+            .map(|arm| {
+                let r = &mut self.0;
+                let step = Vector3::from_fn(|_, _| r.gen_range(-0.08..0.08));
+                let mut t = arm.local.translation.vector + step;
+                t.x = t.x.clamp(-0.4, 0.4);
+                t.y = t.y.clamp(-0.4, 0.4);
+                t.z = t.z.clamp(0.0, 0.5);
+                let local = Pose::from_parts(t.into(), arm.local.rotation);
+                ArmCommand { target: world.to_world(&local), gripper: if r.gen_bool(0.5) { 1.0 } else { 0.0 } }
+            })
+            .collect()
+    }
+}
+
+/// Steps per random episode.
+const RANDOM_STEPS: usize = 10;
+
+#[test]
+fn five_hundred_random_picker_episodes_rarely_trip_the_watchdog() {
+    let reports: Vec<String> = (0..500u64)
+        .into_par_iter()
+        .filter_map(|i| {
+            let task = if i % 2 == 0 { "fold_garment" } else { "fling_garment" };
+            let setting = if i % 4 < 2 { Setting::T } else { Setting::NP };
+            let seed = 50_000 + i;
+            let mut ep = Episode::new(make(task).unwrap(), setting, seed);
+            let mut c = RandomPickers(stream(seed, Purpose::Expert));
+            // Cut each episode short: RANDOM_STEPS steps are plenty to break a cloth.
+            while ep.outcome().is_none() && ep.steps < RANDOM_STEPS {
+                let cmd = c.act(&ep, None);
+                ep.step(&cmd);
+            }
+            match ep.outcome() {
+                Some(Outcome::SimFailure(f)) => Some(format!("{task} {setting} seed {seed} step {}: {f}", ep.steps)),
+                _ => None,
+            }
+        })
+        .collect();
+    for r in &reports {
+        println!("watchdog: {r}");
+    }
+    assert!(reports.len() < 5, "the watchdog tripped in {} of 500 episodes:\n{}", reports.len(), reports.join("\n"));
+}
+
+/// Mean distance from each point of `a` to the nearest point of `b`.
+fn directed_chamfer(a: &[[f32; 6]], b: &[[f32; 6]]) -> f64 {
+    a.iter()
+        .map(|p| b.iter().map(|q| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)) as f64).fold(f64::MAX, f64::min).sqrt())
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+#[test]
+fn the_np_observation_is_the_t_observation_moved() {
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    for task in ["fold_garment", "fling_garment"] {
+        let frame = sample_t(&mut rng);
+        let g = sample_np_transform(&mut rng);
+        let mut a = Episode::in_frame(make(task).unwrap(), frame, 5);
+        let mut b = Episode::in_frame(make(task).unwrap(), g * frame, 5);
+        // The same local deformation: the cloth's particles in the world agree exactly.
+        let (wa, wb) = (a.world(), b.world());
+        let arm_gap = (g * wa.arms[0].pose).translation.vector - wb.arms[0].pose.translation.vector;
+        assert!(arm_gap.norm() < 1e-9);
+        let (oa, ob) = (a.observe(), b.observe());
+        let moved: Vec<[f32; 6]> = oa
+            .cloud
+            .iter()
+            .map(|p| {
+                let q = g * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                [q.x as f32, q.y as f32, q.z as f32, p[3], p[4], p[5]]
+            })
+            .collect();
+        // Up to camera sampling: 1024 points over the garment lie about 1 cm apart.
+        let d = 0.5 * (directed_chamfer(&moved, &ob.cloud) + directed_chamfer(&ob.cloud, &moved));
+        assert!(d < 0.01, "{task}: chamfer distance {d} m between g·T and NP clouds");
+        // Both garments' front colours have green below 0.6, their backs above.
+        let front = |c: &[[f32; 6]]| c.iter().filter(|p| p[4] < 0.6).count() as f64 / c.len() as f64;
+        assert!((front(&moved) - front(&ob.cloud)).abs() < 0.1, "{task}: front/back colour shares differ");
+    }
+}
