@@ -25,6 +25,7 @@ fn experts_succeed_and_still_fails() {
         }
         let allowed = if task.ends_with("_garment") { 1 } else { 0 };
         let mut states: Vec<u64> = misses.iter().map(|m| m.0).collect();
+        states.sort_unstable();
         states.dedup();
         assert!(states.len() <= allowed, "{task}: the expert missed from {} of 5 initial states: {misses:?}", states.len());
     }

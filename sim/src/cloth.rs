@@ -18,7 +18,10 @@
 //! - Self-collision: approximate, particle against particle through a spatial hash
 //!   with cell size twice the thickness, skipping rest-neighbours, run once every
 //!   `self_collision_every` substeps to keep its cost bounded; it corrects
-//!   positions without changing velocities, so it adds no energy.
+//!   positions without changing velocities. It is off by default: in a crumpled
+//!   pile it fights the bending springs and keeps particles jittering at up to
+//!   1 m/s (measured), and neither garment task's metric — a top-down silhouette —
+//!   depends on which layer lies above which. `self_collision: true` turns it on.
 //! - Pickers pinch: they attach the particle nearest to an end effector, within a
 //!   radius (kept at its offset in the effector's frame), and release it; long-range
 //!   tethers from every free particle to the nearest held one keep a hanging
@@ -73,7 +76,7 @@ impl Default for ClothParams {
             friction: 0.6,
             thickness: 0.002,
             substeps: 80,
-            self_collision: false,
+            self_collision: false, // see the module comment
             self_collision_every: 4,
             max_stretch: 2.0,
             max_speed: 30.0,
@@ -610,5 +613,31 @@ mod tests {
         }
         let top = c.x.iter().map(|x| x.z).fold(0.0f32, f32::max);
         assert!(top < 0.05, "released, it falls to the table (highest particle at {top} m)");
+    }
+
+    #[test]
+    fn self_collision_keeps_a_layer_off_the_one_below() {
+        // Two separate 10 cm squares in one cloth (grids far apart in rest space),
+        // the second dropped from 6 mm onto the first.
+        let one = square(0.1, 0.01);
+        let mut two = one.clone();
+        let n = one.rest.len() as u32;
+        two.rest.extend(one.rest.iter().map(|p| p + Vector2::new(1.0, 0.0)));
+        two.grid.extend(one.grid.iter().map(|(i, j)| (i + 1000, *j)));
+        two.triangles.extend(one.triangles.iter().map(|t| t.map(|k| k + n)));
+        two.outline = vec![Vector2::new(-0.1, -0.1), Vector2::new(1.1, -0.1), Vector2::new(1.1, 0.1), Vector2::new(-0.1, 0.1)];
+        let gap = |self_collision: bool| {
+            let p = ClothParams { self_collision, self_collision_every: 1, ..ClothParams::default() };
+            let mut c = Cloth::new(two.clone(), p, |q| if q.x < 0.5 { Vector3::new(q.x, q.y, p.thickness) } else { Vector3::new(q.x - 1.0, q.y, 3.0 * p.thickness) });
+            let dt = 0.1 / p.substeps as f64;
+            for _ in 0..(10 * p.substeps) {
+                c.substep(dt, &[]);
+            }
+            let (lower, upper) = (0..n as usize, n as usize..c.len());
+            lower.flat_map(|i| upper.clone().map(move |j| (i, j))).map(|(i, j)| (c.x[i] - c.x[j]).norm()).fold(f32::MAX, f32::min) as f64
+        };
+        let (with, without) = (gap(true), gap(false));
+        assert!(with > 0.003, "with self-collision the layers are {with} m apart");
+        assert!(without < 0.001, "without it one sinks into the other ({without} m)");
     }
 }
