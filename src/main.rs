@@ -152,13 +152,13 @@ fn env(choice: DeviceChoice, threads: usize) -> Result<()> {
 
 /// What `bench` runs with no arguments, until the benchmark grid exists: the
 /// environment report, then the bounds of the tables to come — the scripted
-/// expert and `still` on every task, 100 episodes per setting.
+/// expert and `still` on every task, 50 episodes per setting.
 fn main_job(threads: usize) -> Result<()> {
     env(DeviceChoice::Cpu, threads)?;
     println!();
     let all: Vec<String> = tasks::TASKS.iter().map(|t| t.to_string()).collect();
     for method in eval::METHODS {
-        eval_command(&all, method, SettingChoice::Both, 100, 0, false)?;
+        eval_command(&all, method, SettingChoice::Both, 50, 0, false)?;
     }
     Ok(())
 }

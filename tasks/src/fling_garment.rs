@@ -1,5 +1,5 @@
 //! `fling_garment`: a T-shirt (about 1000 particles) crumpled at reset — lifted by
-//! a random point 30 cm above the table, let go and left to settle — with air drag
+//! a random point 45 cm above the table, let go and left to settle — with air drag
 //! on every triangle. Two arms take it by the shoulders, lift it, fling it forward
 //! and back and lay it down. Success: normalised coverage, the area of its top-down
 //! silhouette over its flat area, at least [`SUCCESS_COVERAGE`]. Progress: the
@@ -21,7 +21,10 @@ use sim::world::{ArmCommand, SimFailure, SpeedLimits, World};
 use std::any::Any;
 
 pub const NAME: &str = "fling_garment";
-pub const SUCCESS_COVERAGE: f64 = 0.7;
+/// Calibrated on 60 episodes per controller (evaluation base seed 3, T): the
+/// expert's best coverage fell below 0.6 in 3, the crumpled shirt under `still`
+/// never reached it (at most 0.56, 95th percentile 0.43).
+pub const SUCCESS_COVERAGE: f64 = 0.6;
 pub const STEP_LIMIT: usize = 100;
 /// Arm limits for flinging: 1.2 m/s, 4 rad/s.
 pub const LIMITS: SpeedLimits = SpeedLimits { linear: 1.2, angular: 4.0 };
@@ -76,7 +79,8 @@ impl Task for FlingGarment {
     }
 
     /// Local state: the flat shirt within 3 cm of the origin at a yaw within 30°,
-    /// picked up by a random particle to 30 cm over 1 s, let go, settled for 1.5 s.
+    /// picked up by a random particle to 45 cm (clear of the table) over 1 s, let
+    /// go, settled for 1.5 s.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
         let placement = (Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)), scene.gen_range(-30f64..30.0).to_radians());
         let params = ClothParams::default();
@@ -91,11 +95,11 @@ impl Task for FlingGarment {
         // Arm 0 does the crumpling; both then go to their start poses.
         let arms = [pose(start, down), pose(Vector3::new(0.25, -0.3, 0.3), down)];
         let mut s = GarmentScene::new(frame, cloth, &arms, LIMITS);
-        let lifted = pose(start + Vector3::new(scene.gen_range(-0.05..0.05), scene.gen_range(-0.05..0.05), 0.3), down);
+        let lifted = pose(start + Vector3::new(scene.gen_range(-0.05..0.05), scene.gen_range(-0.05..0.05), 0.45), down);
         let hold1 = s.world.to_world(&arms[1]);
         let cmd = |target: &Pose, g: f64, s: &GarmentScene| [ArmCommand { target: s.world.to_world(target), gripper: g }, ArmCommand { target: hold1, gripper: 0.0 }];
         let away = pose(Vector3::new(-0.25, -0.3, 0.3), down);
-        let script = std::iter::once((arms[0], 1.0)).chain(std::iter::repeat_n((lifted, 1.0), 10)).chain(std::iter::once((lifted, 0.0))).chain(std::iter::repeat_n((away, 0.0), 15));
+        let script = std::iter::once((arms[0], 1.0)).chain(std::iter::repeat_n((lifted, 1.0), 12)).chain(std::iter::once((lifted, 0.0))).chain(std::iter::repeat_n((away, 0.0), 15));
         self.reset_failure = None;
         for (target, grip) in script {
             let c = cmd(&target, grip, &s);

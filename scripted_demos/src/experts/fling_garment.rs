@@ -1,6 +1,8 @@
 //! The flinging expert: both arms take the shirt by its shoulders (read from the
-//! cloth's true state), lift it to 45 cm held at its shoulder width, fling it
-//! forward and back, and lay it down while drawing back, then let go.
+//! cloth's true state: of the particles within 3 cm of each shoulder, the one
+//! highest in the pile, which no other layer covers), lift it to 45 cm held at its
+//! shoulder width, fling it forward and back, and lay it down while drawing back,
+//! then let go.
 
 use super::stages::{Stage, Stages};
 use nalgebra::Vector3;
@@ -22,6 +24,16 @@ pub struct FlingExpert {
     /// −1 when the pile had turned it over: the arms then hang the shirt from the
     /// sides where they hold it instead of twisting it half a turn.
     side: Option<f64>,
+    /// The particles it grasps, chosen at its first step.
+    grasp: Option<(usize, usize)>,
+}
+
+/// The particle highest in the pile among those within 3 cm of `landmark` at rest.
+fn topmost_near(cloth: &sim::cloth::Cloth, landmark: nalgebra::Vector2<f64>) -> usize {
+    (0..cloth.len())
+        .filter(|&i| (cloth.mesh.rest[i] - landmark).norm() <= 0.03)
+        .max_by(|&a, &b| cloth.x[a].z.total_cmp(&cloth.x[b].z))
+        .unwrap_or_else(|| cloth.mesh.nearest(landmark))
 }
 
 impl Controller for FlingExpert {
@@ -33,13 +45,15 @@ impl Controller for FlingExpert {
         let task = episode.task.as_any().downcast_ref::<FlingGarment>().expect("the fling expert drives fling_garment");
         let g = &task.garment;
         let cloth = task.cloth();
-        let grip = |p| {
-            let x = cloth.x[cloth.mesh.nearest(p)];
+        let (li, ri) = *self.grasp.get_or_insert_with(|| (topmost_near(cloth, g.left_shoulder), topmost_near(cloth, g.right_shoulder)));
+        let grip = |i: usize| {
+            let x = cloth.x[i];
             Vector3::new(x.x as f64, x.y as f64, x.z as f64)
         };
-        let (l, r) = (grip(g.left_shoulder), grip(g.right_shoulder));
+        let (l, r) = (grip(li), grip(ri));
         let side = *self.side.get_or_insert(if l.x <= r.x { 1.0 } else { -1.0 });
-        let half = 0.5 * (g.right_shoulder - g.left_shoulder).norm() * side;
+        // Hold the two points as far apart as they are in the flat shirt.
+        let half = 0.5 * (cloth.mesh.rest[ri] - cloth.mesh.rest[li]).norm() * side;
         let at = |x: f64, y: f64, z: f64| Vector3::new(x, y, z);
         self.stages.act(episode, |i| {
             let pair = |a: (Vector3<f64>, f64), b: (Vector3<f64>, f64)| Some(Stage::new(vec![a, b]));
