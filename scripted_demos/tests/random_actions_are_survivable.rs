@@ -1,6 +1,7 @@
-//! 200 episodes of random actions per task (T and NP alternating): no panic, no
-//! NaN, no body leaving the world. The watchdog would report any of those as a
-//! failure of the simulator; the test lists every report it gets.
+//! 200 episodes of random actions per rigid task (T and NP alternating): no panic,
+//! no NaN, no body leaving the world. The watchdog would report any of those as a
+//! failure of the simulator; the test lists every report it gets. (The garments
+//! have their own 500-episode check in `cloth_soundness.rs`.)
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
@@ -39,7 +40,7 @@ impl Controller for RandomActions {
 #[test]
 fn two_hundred_random_episodes_per_task_stay_sound() {
     let mut reports = Vec::new();
-    for task in TASKS {
+    for task in TASKS.iter().filter(|t| !t.ends_with("_garment")) {
         for i in 0..200u64 {
             let setting = if i % 2 == 0 { Setting::T } else { Setting::NP };
             let seed = 9_000 + i;
