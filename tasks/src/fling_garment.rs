@@ -35,8 +35,6 @@ pub struct FlingGarment {
     scene: Option<GarmentScene>,
     flat_area: f64,
     crumpled: f64,
-    /// A failure of the simulator while crumpling at reset, reported by the first step.
-    reset_failure: Option<SimFailure>,
 }
 
 impl Default for FlingGarment {
@@ -56,7 +54,7 @@ impl FlingGarment {
             success_metric: "normalised coverage (top-down area / flat area)",
             cameras: default_rig(160.0, 200),
         };
-        Self { spec, garment: t_shirt(), scene: None, flat_area: 1.0, crumpled: 0.0, reset_failure: None }
+        Self { spec, garment: t_shirt(), scene: None, flat_area: 1.0, crumpled: 0.0 }
     }
 
     pub fn scene(&self) -> &GarmentScene {
@@ -100,13 +98,9 @@ impl Task for FlingGarment {
         let cmd = |target: &Pose, g: f64, s: &GarmentScene| [ArmCommand { target: s.world.to_world(target), gripper: g }, ArmCommand { target: hold1, gripper: 0.0 }];
         let away = pose(Vector3::new(-0.25, -0.3, 0.3), down);
         let script = std::iter::once((arms[0], 1.0)).chain(std::iter::repeat_n((lifted, 1.0), 12)).chain(std::iter::once((lifted, 0.0))).chain(std::iter::repeat_n((away, 0.0), 15));
-        self.reset_failure = None;
         for (target, grip) in script {
             let c = cmd(&target, grip, &s);
-            if let Err(e) = s.step(&c) {
-                self.reset_failure = Some(e);
-                break;
-            }
+            s.setup_step(&c);
         }
         self.scene = Some(s);
         self.crumpled = self.coverage();
@@ -117,9 +111,6 @@ impl Task for FlingGarment {
     }
 
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
-        if let Some(e) = self.reset_failure.take() {
-            return Err(e);
-        }
         self.scene.as_mut().expect("reset before use").step(commands)
     }
 
@@ -132,17 +123,15 @@ impl Task for FlingGarment {
     }
 
     fn observed(&self) -> Vec<ColliderHandle> {
-        vec![self.scene().view.collider]
+        self.scene().observed()
     }
 
     fn colour(&self, _: ColliderHandle, hit: &Hit) -> [f64; 3] {
-        let s = self.scene();
-        s.view.colour(&s.world, &s.cloth, hit, [0.85, 0.3, 0.25], [0.95, 0.85, 0.8])
+        self.scene().colour(hit, [0.85, 0.3, 0.25], [0.95, 0.85, 0.8])
     }
 
     fn prepare_observation(&mut self) {
-        let s = self.scene.as_mut().expect("reset before use");
-        s.view.refresh(&mut s.world, &s.cloth);
+        self.scene.as_mut().expect("reset before use").refresh_view();
     }
 
     fn as_any(&self) -> &dyn Any {

@@ -35,8 +35,6 @@ pub struct FoldGarment {
     pub placement: (Vector2<f64>, f64),
     ideal: Vec<bool>,
     flat_iou: f64,
-    /// A failure of the simulator while settling at reset, reported by the first step.
-    reset_failure: Option<SimFailure>,
 }
 
 impl Default for FoldGarment {
@@ -70,7 +68,7 @@ impl FoldGarment {
             success_metric: "top-down silhouette IoU with the ideal fold",
             cameras: default_rig(160.0, 200),
         };
-        Self { spec, garment: long_sleeved_shirt(), scene: None, placement: (Vector2::zeros(), 0.0), ideal: Vec::new(), flat_iou: 0.0, reset_failure: None }
+        Self { spec, garment: long_sleeved_shirt(), scene: None, placement: (Vector2::zeros(), 0.0), ideal: Vec::new(), flat_iou: 0.0 }
     }
 
     pub fn scene(&self) -> &GarmentScene {
@@ -123,7 +121,7 @@ impl Task for FoldGarment {
         let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
         let arms = [pose(Vector3::new(-0.25, 0.0, 0.25), down), pose(Vector3::new(0.25, 0.0, 0.25), down)];
         let mut s = GarmentScene::new(frame, cloth, &arms, LIMITS);
-        self.reset_failure = s.settle(0.5).err();
+        s.settle(0.5);
         let rest = &s.cloth.mesh.rest;
         let ideal_points: Vec<Vector2<f64>> = rest.iter().map(|p| place(&placement, folded(g, *p), 0.0).xy()).collect();
         let flat_points: Vec<Vector2<f64>> = rest.iter().map(|p| place(&placement, *p, 0.0).xy()).collect();
@@ -138,9 +136,6 @@ impl Task for FoldGarment {
     }
 
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
-        if let Some(e) = self.reset_failure.take() {
-            return Err(e);
-        }
         self.scene.as_mut().expect("reset before use").step(commands)
     }
 
@@ -153,17 +148,15 @@ impl Task for FoldGarment {
     }
 
     fn observed(&self) -> Vec<ColliderHandle> {
-        vec![self.scene().view.collider]
+        self.scene().observed()
     }
 
     fn colour(&self, _: ColliderHandle, hit: &Hit) -> [f64; 3] {
-        let s = self.scene();
-        s.view.colour(&s.world, &s.cloth, hit, [0.2, 0.45, 0.85], [0.9, 0.9, 0.95])
+        self.scene().colour(hit, [0.2, 0.45, 0.85], [0.9, 0.9, 0.95])
     }
 
     fn prepare_observation(&mut self) {
-        let s = self.scene.as_mut().expect("reset before use");
-        s.view.refresh(&mut s.world, &s.cloth);
+        self.scene.as_mut().expect("reset before use").refresh_view();
     }
 
     fn as_any(&self) -> &dyn Any {

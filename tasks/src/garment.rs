@@ -183,6 +183,9 @@ pub struct GarmentScene {
     pub cloth: Cloth,
     pub view: ClothView,
     closed: Vec<bool>,
+    /// A failure of the simulator while the task set the scene up (settling,
+    /// crumpling): kept, and reported by the episode's first step.
+    setup_failure: Option<sim::world::SimFailure>,
 }
 
 /// Particles within this distance of a closing gripper's origin are picked (m).
@@ -197,7 +200,7 @@ impl GarmentScene {
             world.add_arm(a, None, limits, none);
         }
         let view = ClothView::new(&mut world, &cloth);
-        Self { world, cloth, view, closed: vec![false; arms.len()] }
+        Self { world, cloth, view, closed: vec![false; arms.len()], setup_failure: None }
     }
 
     /// The arms' poses in the task frame.
@@ -205,20 +208,51 @@ impl GarmentScene {
         self.world.arms.iter().map(|a| a.local).collect()
     }
 
+    /// A control step while setting the scene up at reset; after a failure it does
+    /// nothing, and the failure waits for the episode's first [`step`](Self::step).
+    pub fn setup_step(&mut self, commands: &[sim::world::ArmCommand]) {
+        if self.setup_failure.is_none() {
+            self.setup_failure = self.advance(commands).err();
+        }
+    }
+
     /// Simulates `seconds` with the arms still (settling at reset).
-    pub fn settle(&mut self, seconds: f64) -> Result<(), sim::world::SimFailure> {
+    pub fn settle(&mut self, seconds: f64) {
         let steps = (seconds * sim::world::CONTROL_HZ).round() as usize;
         let hold: Vec<_> = self.world.arms.iter().map(|a| sim::world::ArmCommand { target: a.pose, gripper: 0.0 }).collect();
         for _ in 0..steps {
-            self.step(&hold)?;
+            self.setup_step(&hold);
         }
-        Ok(())
+    }
+
+    /// One control step of the episode (see [`advance`](Self::advance)); the first
+    /// reports a failure met while setting up.
+    pub fn step(&mut self, commands: &[sim::world::ArmCommand]) -> Result<(), sim::world::SimFailure> {
+        match self.setup_failure.take() {
+            Some(e) => Err(e),
+            None => self.advance(commands),
+        }
+    }
+
+    /// What the cameras see: the cloth's collider.
+    pub fn observed(&self) -> Vec<ColliderHandle> {
+        vec![self.view.collider]
+    }
+
+    /// Brings the cameras' mesh up to date.
+    pub fn refresh_view(&mut self) {
+        self.view.refresh(&mut self.world, &self.cloth);
+    }
+
+    /// The colour of a hit: `front` on the garment's outside, `back` inside.
+    pub fn colour(&self, hit: &Hit, front: [f64; 3], back: [f64; 3]) -> [f64; 3] {
+        self.view.colour(&self.world, &self.cloth, hit, front, back)
     }
 
     /// One control step: arms move, grippers that close pick the particles within
     /// [`PICK_RADIUS`] (or nothing), grippers that open release; the cloth runs its
     /// substeps between the world's; both watchdogs run at the end.
-    pub fn step(&mut self, commands: &[sim::world::ArmCommand]) -> Result<(), sim::world::SimFailure> {
+    fn advance(&mut self, commands: &[sim::world::ArmCommand]) -> Result<(), sim::world::SimFailure> {
         self.world.begin_control(commands)?;
         for (k, arm) in self.world.arms.iter().enumerate() {
             if arm.closed && !self.closed[k] {

@@ -25,6 +25,38 @@ pub fn expert_for(task: &str) -> Result<Box<dyn Controller>, tasks::UnknownTask>
     }
 }
 
+/// The first phases of a grasping expert: to the pre-grasp pose with the gripper
+/// open, then to the grasp pose, closing on arrival.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) enum Approach {
+    #[default]
+    ToPregrasp,
+    ToGrasp,
+    Closed,
+}
+
+impl Approach {
+    /// The (target, gripper) while approaching; `None` once closed, when the
+    /// expert's own phases take over.
+    pub(crate) fn command(&mut self, ee: &sim::se3::Pose, pregrasp: &sim::se3::Pose, grasp: &sim::se3::Pose) -> Option<(sim::se3::Pose, f64)> {
+        let tolerance = 2f64.to_radians();
+        match self {
+            Approach::ToPregrasp => {
+                if near(ee, pregrasp, 0.005, tolerance) {
+                    *self = Approach::ToGrasp;
+                }
+                Some((*pregrasp, 0.0))
+            }
+            Approach::ToGrasp if near(ee, grasp, 0.003, tolerance) => {
+                *self = Approach::Closed;
+                Some((*grasp, 1.0))
+            }
+            Approach::ToGrasp => Some((*grasp, 0.0)),
+            Approach::Closed => None,
+        }
+    }
+}
+
 /// Whether two poses are within `metres` and `radians` of each other.
 pub(crate) fn near(a: &sim::se3::Pose, b: &sim::se3::Pose, metres: f64, radians: f64) -> bool {
     (a.translation.vector - b.translation.vector).norm() <= metres && a.rotation.angle_to(&b.rotation) <= radians

@@ -2,7 +2,7 @@
 //! then pull along the hinge's arc while turning with the door, re-planned every
 //! step from the true hinge angle. A lost grasp sends it back to the approach.
 
-use super::near;
+use super::Approach;
 use nalgebra::Vector3;
 use sim::se3::Pose;
 use sim::world::ArmCommand;
@@ -17,17 +17,9 @@ const LEAD: f64 = 15.0 * std::f64::consts::PI / 180.0;
 /// The expert keeps pulling to this angle, past the success threshold.
 const TARGET_ANGLE: f64 = 75.0 * std::f64::consts::PI / 180.0;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-enum Phase {
-    #[default]
-    Approach,
-    Reach,
-    Pull,
-}
-
 #[derive(Debug, Default)]
 pub struct DoorExpert {
-    phase: Phase,
+    approach: Approach,
 }
 
 /// The gripper pose that holds the handle, in the door's frame: z into the door
@@ -48,29 +40,14 @@ impl Controller for DoorExpert {
         let ee = arm.local;
         let grasp = door.door_local() * grasp_in_door();
         let pregrasp = grasp * Pose::translation(0.0, 0.0, -STANDOFF);
-        if self.phase == Phase::Pull && arm.held.is_none() {
-            self.phase = Phase::Approach;
+        if self.approach == Approach::Closed && arm.held.is_none() {
+            self.approach = Approach::default();
         }
-        let (target, gripper) = match self.phase {
-            Phase::Approach => {
-                if near(&ee, &pregrasp, 0.005, 2f64.to_radians()) {
-                    self.phase = Phase::Reach;
-                }
-                (pregrasp, 0.0)
-            }
-            Phase::Reach => {
-                if near(&ee, &grasp, 0.003, 2f64.to_radians()) {
-                    self.phase = Phase::Pull;
-                    (grasp, 1.0)
-                } else {
-                    (grasp, 0.0)
-                }
-            }
-            Phase::Pull => {
-                let aim = (door.angle() + LEAD).min(TARGET_ANGLE);
-                (OpenDoor::door_at(aim) * grasp_in_door(), 1.0)
-            }
-        };
+        let (target, gripper) = self.approach.command(&ee, &pregrasp, &grasp).unwrap_or_else(|| {
+            // Pull: aim a little ahead of the hinge's current angle.
+            let aim = (door.angle() + LEAD).min(TARGET_ANGLE);
+            (OpenDoor::door_at(aim) * grasp_in_door(), 1.0)
+        });
         vec![ArmCommand { target: world.to_world(&target), gripper }]
     }
 }
