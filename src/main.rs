@@ -6,8 +6,8 @@ mod perf;
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
-use tasks::Setting;
 use policy::device::{self, DeviceChoice};
+use tasks::Setting;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -51,7 +51,7 @@ enum Command {
     },
     /// Roll out a controller and print success and progress per setting.
     Eval {
-        /// Task names, comma-separated: rotate_triangle, open_bottle_cap, open_door, calligraphy.
+        /// Task names, comma-separated (rotate_triangle, open_bottle_cap, open_door, calligraphy, fold_garment, fling_garment).
         #[arg(long, value_delimiter = ',', required = true)]
         task: Vec<String>,
         /// expert (the scripted upper bound) or still (holds its pose).

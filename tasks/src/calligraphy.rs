@@ -163,27 +163,27 @@ impl Calligraphy {
             .count();
         covered as f64 / target.len() as f64
     }
+}
 
-    /// Lays ink under the brush tip (after each substep).
-    fn ink_under_tip(&mut self) {
-        let tip = self.world.arms[0].local.translation.vector;
-        let depth = PAPER_TOP - tip.z;
-        if depth <= 0.0 {
-            return;
-        }
-        let r = ink_radius(depth);
-        let centre = Vector2::new(tip.x, tip.y);
-        let span = (r / CELL).ceil() as isize + 1;
-        let Some((ci, cj)) = cell_of(centre) else { return };
-        for di in -span..=span {
-            for dj in -span..=span {
-                let (i, j) = (ci as isize + di, cj as isize + dj);
-                if i < 0 || j < 0 || i as usize >= CELLS || j as usize >= CELLS {
-                    continue;
-                }
-                if (cell_centre(i as usize, j as usize) - centre).norm() <= r {
-                    self.ink[i as usize * CELLS + j as usize] = true;
-                }
+/// Lays ink under the brush tip into the raster (after each substep).
+fn lay_ink(ink: &mut [bool], world: &World) {
+    let tip = world.arms[0].local.translation.vector;
+    let depth = PAPER_TOP - tip.z;
+    if depth <= 0.0 {
+        return;
+    }
+    let r = ink_radius(depth);
+    let centre = Vector2::new(tip.x, tip.y);
+    let span = (r / CELL).ceil() as isize + 1;
+    let Some((ci, cj)) = cell_of(centre) else { return };
+    for di in -span..=span {
+        for dj in -span..=span {
+            let (i, j) = (ci as isize + di, cj as isize + dj);
+            if i < 0 || j < 0 || i as usize >= CELLS || j as usize >= CELLS {
+                continue;
+            }
+            if (cell_centre(i as usize, j as usize) - centre).norm() <= r {
+                ink[i as usize * CELLS + j as usize] = true;
             }
         }
     }
@@ -215,12 +215,8 @@ impl Task for Calligraphy {
     }
 
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
-        self.world.begin_control(commands)?;
-        for _ in 0..self.world.substeps() {
-            self.world.substep();
-            self.ink_under_tip();
-        }
-        self.world.watchdog()
+        let ink = &mut self.ink;
+        self.world.step_control(commands, |w| lay_ink(ink, w))
     }
 
     fn progress(&self) -> f64 {

@@ -40,10 +40,44 @@ pub struct OpenBottleCap {
     world: World,
     bottle: Option<(RigidBodyHandle, ColliderHandle)>,
     cap: Option<(RigidBodyHandle, ColliderHandle)>,
-    thread: Option<ImpulseJointHandle>,
+    thread: Option<Thread>,
+}
+
+/// The thread between bottle and cap: its joint while engaged, and the loosening
+/// twist, unwrapped across substeps.
+#[derive(Debug, Clone)]
+struct Thread {
+    bottle: RigidBodyHandle,
+    cap: RigidBodyHandle,
+    joint: Option<ImpulseJointHandle>,
     /// Accumulated loosening twist (rad) and the last raw angle, for unwrapping.
     twist: f64,
     last_raw: f64,
+}
+
+impl Thread {
+    /// Tracks the twist and opens the axial limit to match; past
+    /// [`RELEASE_TWIST`] removes the joint (after each substep).
+    fn update(&mut self, world: &mut World) {
+        let rel = world.body_pose(self.bottle).rotation.inverse() * world.body_pose(self.cap).rotation;
+        // The bottle axis (task z) in the bottle's body frame, where `rel` lives.
+        let axis = upright().rotation.inverse() * Vector3::z();
+        let raw = twist_angle(&rel, &axis);
+        let mut d = raw - self.last_raw;
+        d -= (2.0 * PI) * (d / (2.0 * PI)).round();
+        self.twist += d;
+        self.last_raw = raw;
+        let Some(joint) = self.joint else { return };
+        if self.twist >= RELEASE_TWIST {
+            world.physics.remove_impulse_joint(joint);
+            self.joint = None;
+            return;
+        }
+        let travel = (PITCH * self.twist / (2.0 * PI)).max(0.0) as f32;
+        if let Some(j) = world.physics.impulse_joints.get_mut(joint, true) {
+            j.data.set_limits(JointAxis::LinX, [0.0, travel]);
+        }
+    }
 }
 
 impl Default for OpenBottleCap {
@@ -68,7 +102,7 @@ impl OpenBottleCap {
             success_metric: "cap lift along the bottle axis (m)",
             cameras: default_rig(220.0, 160),
         };
-        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), bottle: None, cap: None, thread: None, twist: 0.0, last_raw: 0.0 }
+        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), bottle: None, cap: None, thread: None }
     }
 
     /// The cap's pose in the task frame.
@@ -83,36 +117,12 @@ impl OpenBottleCap {
 
     /// The loosening twist so far (rad).
     pub fn twist(&self) -> f64 {
-        self.twist
+        self.thread.as_ref().map_or(0.0, |t| t.twist)
     }
 
     /// Whether the thread still holds the cap.
     pub fn threaded(&self) -> bool {
-        self.thread.is_some()
-    }
-
-    /// Tracks the twist and opens the thread's axial limit to match (after each substep).
-    fn update_thread(&mut self) {
-        let (bottle, _) = self.bottle.expect("reset before use");
-        let (cap, _) = self.cap.expect("reset before use");
-        let rel = self.world.body_pose(bottle).rotation.inverse() * self.world.body_pose(cap).rotation;
-        // The bottle axis (task z) in the bottle's body frame, where `rel` lives.
-        let axis = upright().rotation.inverse() * Vector3::z();
-        let raw = twist_angle(&rel, &axis);
-        let mut d = raw - self.last_raw;
-        d -= (2.0 * PI) * (d / (2.0 * PI)).round();
-        self.twist += d;
-        self.last_raw = raw;
-        let Some(thread) = self.thread else { return };
-        if self.twist >= RELEASE_TWIST {
-            self.world.physics.remove_impulse_joint(thread);
-            self.thread = None;
-            return;
-        }
-        let travel = (PITCH * self.twist / (2.0 * PI)).max(0.0) as f32;
-        if let Some(joint) = self.world.physics.impulse_joints.get_mut(thread, true) {
-            joint.data.set_limits(JointAxis::LinX, [0.0, travel]);
-        }
+        self.thread.as_ref().is_some_and(|t| t.joint.is_some())
     }
 }
 
@@ -161,9 +171,7 @@ impl Task for OpenBottleCap {
         self.world = world;
         self.bottle = Some(bottle);
         self.cap = Some(cap);
-        self.thread = Some(thread);
-        self.twist = 0.0;
-        self.last_raw = 0.0;
+        self.thread = Some(Thread { bottle: bottle.0, cap: cap.0, joint: Some(thread), twist: 0.0, last_raw: 0.0 });
     }
 
     fn world(&self) -> &World {
@@ -171,17 +179,13 @@ impl Task for OpenBottleCap {
     }
 
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
-        self.world.begin_control(commands)?;
-        for _ in 0..self.world.substeps() {
-            self.world.substep();
-            self.update_thread();
-        }
-        self.world.watchdog()
+        let thread = self.thread.as_mut().expect("reset before use");
+        self.world.step_control(commands, |w| thread.update(w))
     }
 
     fn progress(&self) -> f64 {
         // Half for loosening, half for lifting.
-        let loosen = (self.twist / RELEASE_TWIST).clamp(0.0, 1.0);
+        let loosen = (self.twist() / RELEASE_TWIST).clamp(0.0, 1.0);
         let lift = (self.lift() / SUCCESS_LIFT).clamp(0.0, 1.0);
         0.5 * loosen + 0.5 * lift
     }
