@@ -1,10 +1,10 @@
 //! `bench eval` for the controllers that need no training: the scripted expert
 //! (the tables' upper bound) and `still` (holds its pose; the lower bound).
 
-use anyhow::{bail, Result};
+use anyhow::{Result, bail};
 use rayon::prelude::*;
 use serde_json::json;
-use tasks::{eval_seed, make, rollout, Controller, Episode, Outcome, Rollout, Setting, Still};
+use tasks::{Controller, Episode, Outcome, Rollout, Setting, Still, eval_seed, make, rollout};
 
 /// The methods `bench eval` runs without a checkpoint.
 pub const METHODS: &[&str] = &["expert", "still"];

@@ -4,12 +4,12 @@
 mod eval;
 mod perf;
 
-use anyhow::{bail, Result};
+use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use policy::device::{self, DeviceChoice};
-use tasks::Setting;
 use std::process::ExitCode;
 use std::time::Instant;
+use tasks::Setting;
 
 const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), " (git ", env!("EQUIBENCH_GIT_REVISION"), ")");
 
@@ -117,7 +117,9 @@ fn main() -> ExitCode {
         Command::Env { device } => env(device, cli.threads),
         Command::Perf { task, episodes, json } => perf_command(task, episodes, json),
         Command::Demos { task, setting, count, seed, out } => demos_command(task, setting, count, seed, &out),
-        Command::Eval { task, method, setting, episodes, seed, json } => eval_command(&task, &method, setting, episodes, seed, json),
+        Command::Eval { task, method, setting, episodes, seed, json } => {
+            eval_command(&task, &method, setting, episodes, seed, json)
+        }
     };
     report(result)
 }
@@ -146,7 +148,10 @@ fn env(choice: DeviceChoice, threads: usize) -> Result<()> {
     let elapsed = start.elapsed();
     let err = (on_device - a.matmul(&a)).abs().max().double_value(&[]);
     anyhow::ensure!(err < 1e-2, "device {choice}: a 256×256 matmul differs from the CPU's by {err}");
-    println!("device {choice}: ok (256×256 matmul {:.2} ms, max deviation from the CPU {err:.1e})", elapsed.as_secs_f64() * 1e3);
+    println!(
+        "device {choice}: ok (256×256 matmul {:.2} ms, max deviation from the CPU {err:.1e})",
+        elapsed.as_secs_f64() * 1e3
+    );
     Ok(())
 }
 
@@ -163,7 +168,14 @@ fn main_job(threads: usize) -> Result<()> {
     Ok(())
 }
 
-fn eval_command(tasks: &[String], method: &str, setting: SettingChoice, episodes: usize, seed: u64, json: bool) -> Result<()> {
+fn eval_command(
+    tasks: &[String],
+    method: &str,
+    setting: SettingChoice,
+    episodes: usize,
+    seed: u64,
+    json: bool,
+) -> Result<()> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -172,7 +184,10 @@ fn eval_command(tasks: &[String], method: &str, setting: SettingChoice, episodes
         eval::controller(method, task)?;
     }
     if !json {
-        println!("{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>8}", "task", "method", "set", "episodes", "success", "progress", "simfail");
+        println!(
+            "{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>8}",
+            "task", "method", "set", "episodes", "success", "progress", "simfail"
+        );
     }
     for task in tasks {
         for s in setting.settings() {
@@ -182,7 +197,13 @@ fn eval_command(tasks: &[String], method: &str, setting: SettingChoice, episodes
             } else {
                 println!(
                     "{:<18} {:<8} {:<3} {:>8} {:>7.1}% {:>9.3} {:>8}",
-                    row.task, row.method, s, episodes, 100.0 * row.success_rate(), row.progress_mean(), row.sim_failures().len()
+                    row.task,
+                    row.method,
+                    s,
+                    episodes,
+                    100.0 * row.success_rate(),
+                    row.progress_mean(),
+                    row.sim_failures().len()
                 );
                 for (i, e) in row.sim_failures() {
                     eprintln!("  simulator failure in episode {i}: {e}");
@@ -194,7 +215,7 @@ fn eval_command(tasks: &[String], method: &str, setting: SettingChoice, episodes
 }
 
 fn demos_command(task: String, setting: Setting, count: usize, seed: u64, out: &std::path::Path) -> Result<()> {
-    use scripted_demos::dataset::{build, DemoConfig};
+    use scripted_demos::dataset::{DemoConfig, build};
     let cfg = DemoConfig { task, setting, count, seed };
     let start = Instant::now();
     let (path, reused) = build(&cfg, out)?;

@@ -6,7 +6,7 @@ use anyhow::Result;
 use serde_json::json;
 use sim::rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, Vector};
 use std::time::Instant;
-use tasks::{eval_seed, make, rollout, Episode, Setting};
+use tasks::{Episode, Setting, eval_seed, make, rollout};
 
 /// One task's figures.
 pub struct TaskPerf {
@@ -67,12 +67,18 @@ pub fn reference_scene(steps: usize) -> f64 {
     let mut w = PhysicsWorld::default();
     w.gravity = Vector::new(0.0, 0.0, -9.81);
     w.integration_parameters.dt = 1.0 / 240.0;
-    w.insert(RigidBodyBuilder::fixed(), ColliderBuilder::cuboid(5.0, 5.0, 0.05).translation(Vector::new(0.0, 0.0, -0.05)));
+    w.insert(
+        RigidBodyBuilder::fixed(),
+        ColliderBuilder::cuboid(5.0, 5.0, 0.05).translation(Vector::new(0.0, 0.0, -0.05)),
+    );
     let box_mass = 0.1 / (0.05f32 * 0.05 * 0.05);
     for i in 0..5 {
         for j in 0..10 {
             let at = Vector::new(-0.5 + 0.1 * i as f32, -0.5 + 0.1 * j as f32, 0.025);
-            w.insert(RigidBodyBuilder::dynamic().translation(at).can_sleep(false), ColliderBuilder::cuboid(0.025, 0.025, 0.025).density(box_mass));
+            w.insert(
+                RigidBodyBuilder::dynamic().translation(at).can_sleep(false),
+                ColliderBuilder::cuboid(0.025, 0.025, 0.025).density(box_mass),
+            );
         }
     }
     let frame = w.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(1.0, 0.0, 0.5)));
@@ -126,33 +132,56 @@ pub fn cloth_perf() -> (usize, f64, f64) {
 
 pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {
     if !as_json {
-        println!("{:<18} {:>12} {:>12} {:>16} {:>12} {:>12}", "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep");
+        println!(
+            "{:<18} {:>12} {:>12} {:>16} {:>12} {:>12}",
+            "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep"
+        );
     }
     for task in tasks {
         let p = task_perf(task, episodes)?;
         if as_json {
-            println!("{}", json!({
-                "task": p.task, "physics_steps_per_s": p.physics_steps_per_s, "control_steps_per_s": p.control_steps_per_s,
-                "capture_ms_1024": p.capture_ms, "cameras": p.cameras, "expert_episode_s": p.expert_episode_s, "demo_episode_s": p.demo_episode_s,
-            }));
+            println!(
+                "{}",
+                json!({
+                    "task": p.task, "physics_steps_per_s": p.physics_steps_per_s, "control_steps_per_s": p.control_steps_per_s,
+                    "capture_ms_1024": p.capture_ms, "cameras": p.cameras, "expert_episode_s": p.expert_episode_s, "demo_episode_s": p.demo_episode_s,
+                })
+            );
         } else {
             println!(
                 "{:<18} {:>12.0} {:>12.0} {:>10.2} ms ×{} {:>10.3} s {:>10.3} s",
-                p.task, p.physics_steps_per_s, p.control_steps_per_s, p.capture_ms, p.cameras, p.expert_episode_s, p.demo_episode_s
+                p.task,
+                p.physics_steps_per_s,
+                p.control_steps_per_s,
+                p.capture_ms,
+                p.cameras,
+                p.expert_episode_s,
+                p.demo_episode_s
             );
         }
     }
     let (particles, substeps, particle_steps) = cloth_perf();
     if as_json {
-        println!("{}", json!({"scene": "default garment cloth", "particles": particles, "substeps_per_s": substeps, "particle_steps_per_s": particle_steps}));
+        println!(
+            "{}",
+            json!({"scene": "default garment cloth", "particles": particles, "substeps_per_s": substeps, "particle_steps_per_s": particle_steps})
+        );
     } else {
-        println!("cloth (default garment, {particles} particles, 1 thread): {substeps:.0} substeps/s = {:.2} M particle-steps/s", particle_steps / 1e6);
+        println!(
+            "cloth (default garment, {particles} particles, 1 thread): {substeps:.0} substeps/s = {:.2} M particle-steps/s",
+            particle_steps / 1e6
+        );
     }
     let reference = reference_scene(2000);
     if as_json {
-        println!("{}", json!({"scene": "reference: 50 boxes + motor-driven door, 240 Hz, sleeping off, 1 thread", "physics_steps_per_s": reference}));
+        println!(
+            "{}",
+            json!({"scene": "reference: 50 boxes + motor-driven door, 240 Hz, sleeping off, 1 thread", "physics_steps_per_s": reference})
+        );
     } else {
-        println!("reference scene (50 resting boxes + 5 kg motor-driven door, 240 Hz, sleeping off, 1 thread): {reference:.0} steps/s");
+        println!(
+            "reference scene (50 resting boxes + 5 kg motor-driven door, 240 Hz, sleeping off, 1 thread): {reference:.0} steps/s"
+        );
     }
     Ok(())
 }

@@ -80,7 +80,10 @@ fn bad_arguments_get_one_clear_line() {
         (vec!["eval", "--task", "open_door", "--method", "still", "--episodes", "0"], "--episodes must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "0"], "--count must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "sideways", "--count", "1"], "unknown setting 'sideways'"),
-        (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"], "/proc/equibench"),
+        (
+            vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
+            "/proc/equibench",
+        ),
     ] {
         let (ok, _, err) = bench(&args);
         assert!(!ok, "{args:?} succeeded");
@@ -94,7 +97,19 @@ fn bad_arguments_get_one_clear_line() {
 fn demos_writes_a_dataset_and_prints_its_path() {
     let out = std::env::temp_dir().join(format!("equibench-cli-demos-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let (ok, stdout, err) = bench(&["demos", "--task", "rotate_triangle", "--setting", "NP", "--count", "2", "--seed", "3", "--out", out.to_str().unwrap()]);
+    let (ok, stdout, err) = bench(&[
+        "demos",
+        "--task",
+        "rotate_triangle",
+        "--setting",
+        "NP",
+        "--count",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     let path = std::path::PathBuf::from(stdout.trim());
     assert!(path.starts_with(&out) && path.join("data/point_cloud/.zarray").exists(), "{stdout}");

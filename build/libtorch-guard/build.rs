@@ -43,10 +43,7 @@ fn main() {
     }
     let base = found.split('+').next().unwrap_or_default();
     if base != REQUIRED {
-        fail(&format!(
-            "libtorch at {} is PyTorch {found}; tch 0.26 needs {REQUIRED}",
-            libtorch.display()
-        ));
+        fail(&format!("libtorch at {} is PyTorch {found}; tch 0.26 needs {REQUIRED}", libtorch.display()));
     }
     if !libtorch.join("lib").join("libtorch_cpu.so").exists() {
         fail(&format!("libtorch at {} has no lib/libtorch_cpu.so", libtorch.display()));

@@ -223,10 +223,8 @@ pub fn from_rt(r: &Tensor, t: &Tensor) -> Tensor {
     let top = Tensor::cat(&[r.shallow_clone(), t.unsqueeze(-1)], -1);
     let mut shape = leading(&top, 2);
     shape.extend([1, 4]);
-    let bottom = Tensor::from_slice(&[0.0f64, 0.0, 0.0, 1.0])
-        .to_kind(r.kind())
-        .to_device(r.device())
-        .expand(shape, false);
+    let bottom =
+        Tensor::from_slice(&[0.0f64, 0.0, 0.0, 1.0]).to_kind(r.kind()).to_device(r.device()).expand(shape, false);
     Tensor::cat(&[top, bottom], -2)
 }
 
@@ -327,7 +325,22 @@ mod tests {
     /// Twists `[n, 6]` whose angles include 0, below 1e-6, the series thresholds and within 1e-4 of π.
     fn edge_twists(kind: Kind) -> Tensor {
         tch::manual_seed(11);
-        let angles = [0.0, 1e-12, 3e-7, 9e-7, TINY_ANGLE * 0.99, TINY_ANGLE * 1.01, SMALL_ANGLE * 0.999, SMALL_ANGLE * 1.001, 0.5, 1.5, 2.5, PI - 1e-4, PI - 3e-5, PI - 1e-6];
+        let angles = [
+            0.0,
+            1e-12,
+            3e-7,
+            9e-7,
+            TINY_ANGLE * 0.99,
+            TINY_ANGLE * 1.01,
+            SMALL_ANGLE * 0.999,
+            SMALL_ANGLE * 1.001,
+            0.5,
+            1.5,
+            2.5,
+            PI - 1e-4,
+            PI - 3e-5,
+            PI - 1e-6,
+        ];
         let n = angles.len() as i64 + 30;
         let axis = Tensor::randn([n, 3], F64);
         let axis = &axis / dot(&axis, &axis).sqrt().unsqueeze(-1);
@@ -427,9 +440,14 @@ mod tests {
             assert!(g.isfinite().all().int64_value(&[]) == 1, "{what}: non-finite gradient {g:?}");
             for j in 0..x.size()[0] {
                 let step = Tensor::zeros_like(&x).index_fill(0, &Tensor::from_slice(&[j]), h);
-                let fd = tch::no_grad(|| (f(&(&x + &step)).flatten(0, -1).get(i) - f(&(&x - &step)).flatten(0, -1).get(i)) / (2.0 * h));
+                let fd = tch::no_grad(|| {
+                    (f(&(&x + &step)).flatten(0, -1).get(i) - f(&(&x - &step)).flatten(0, -1).get(i)) / (2.0 * h)
+                });
                 let (a, n) = (g.double_value(&[j]), fd.double_value(&[]));
-                assert!((a - n).abs() < 1e-6 * (1.0 + n.abs()), "{what}: d y{i} / d x{j}: autograd {a}, finite difference {n}");
+                assert!(
+                    (a - n).abs() < 1e-6 * (1.0 + n.abs()),
+                    "{what}: d y{i} / d x{j}: autograd {a}, finite difference {n}"
+                );
             }
         }
     }
@@ -452,14 +470,19 @@ mod tests {
         for angle in [0.0f32, 1e-8, 3.14155] {
             let xi = Tensor::from_slice(&[0.1f32, 0.0, -0.2, 0.0, angle, 0.0]).set_requires_grad(true);
             let h = exp(&xi);
-            let loss = log(&h).sum(None) + geodesic_distance(&h, &h.detach()).sum(None) + matrix_to_quaternion(&h.narrow(-2, 0, 3).narrow(-1, 0, 3)).sum(None);
+            let loss = log(&h).sum(None)
+                + geodesic_distance(&h, &h.detach()).sum(None)
+                + matrix_to_quaternion(&h.narrow(-2, 0, 3).narrow(-1, 0, 3)).sum(None);
             loss.backward();
             let g = xi.grad();
             assert!(g.isfinite().all().int64_value(&[]) == 1, "angle {angle}: {g:?}");
         }
         // Exactly π: the quaternion's w is exactly 0.
         for kind in [Kind::Float, Kind::Double] {
-            let r = Tensor::from_slice(&[1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]).reshape([3, 3]).to_kind(kind).set_requires_grad(true);
+            let r = Tensor::from_slice(&[1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0])
+                .reshape([3, 3])
+                .to_kind(kind)
+                .set_requires_grad(true);
             let w = so3_log(&r);
             assert!(max_abs(&(w.abs() - Tensor::from_slice(&[PI, 0.0, 0.0]).to_kind(kind))) < 1e-6);
             w.sum(None).backward();

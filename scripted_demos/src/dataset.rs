@@ -18,11 +18,11 @@
 use crate::expert_for;
 use crate::zarr::{self, Array, Data, ZarrError};
 use rayon::prelude::*;
-use serde_json::{json, Value};
-use sim::se3::{to_quaternion, to_rot6d, Pose};
+use serde_json::{Value, json};
+use sim::se3::{Pose, to_quaternion, to_rot6d};
 use sim::world::ArmCommand;
 use std::path::{Path, PathBuf};
-use tasks::{demo_seed, make, rollout, Episode, Observation, Outcome, Setting};
+use tasks::{Episode, Observation, Outcome, Setting, demo_seed, make, rollout};
 
 /// Bumped whenever the layout or the meaning of a field changes.
 pub const FORMAT_VERSION: u64 = 1;
@@ -119,7 +119,14 @@ pub struct RecordedEpisode {
 pub fn record_episode(task: &str, setting: Setting, seed: u64) -> Result<RecordedEpisode, DatasetError> {
     let mut episode = Episode::new(make(task)?, setting, seed);
     let mut expert = expert_for(task)?;
-    let mut rec = RecordedEpisode { seed, clouds: Vec::new(), states: Vec::new(), actions: Vec::new(), reached: Vec::new(), steps: 0 };
+    let mut rec = RecordedEpisode {
+        seed,
+        clouds: Vec::new(),
+        states: Vec::new(),
+        actions: Vec::new(),
+        reached: Vec::new(),
+        steps: 0,
+    };
     let result = rollout(&mut episode, &mut *expert, true, |_, obs, commands| {
         let obs = obs.expect("observe = true");
         rec.clouds.extend(obs.cloud.iter().flatten());
@@ -136,7 +143,14 @@ pub fn record_episode(task: &str, setting: Setting, seed: u64) -> Result<Recorde
     }
     match result.outcome {
         Outcome::Success => Ok(rec),
-        other => Err(DatasetError::ExpertFailing { task: task.to_owned(), setting, failed: 1, tried: 1, seed, outcome: format!("{other:?}") }),
+        other => Err(DatasetError::ExpertFailing {
+            task: task.to_owned(),
+            setting,
+            failed: 1,
+            tried: 1,
+            seed,
+            outcome: format!("{other:?}"),
+        }),
     }
 }
 
@@ -156,7 +170,10 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
         if attrs["config_hash"] == json!(hash) && attrs["format_version"] == json!(FORMAT_VERSION) {
             return Ok((dir, true));
         }
-        return Err(DatasetError::Invalid { path: dir, what: "exists but is not the dataset its name promises; remove it to rebuild".into() });
+        return Err(DatasetError::Invalid {
+            path: dir,
+            what: "exists but is not the dataset its name promises; remove it to rebuild".into(),
+        });
     }
     let mut accepted: Vec<RecordedEpisode> = Vec::new();
     let mut rejected: Vec<(u64, String)> = Vec::new();
@@ -165,9 +182,19 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
         let want = cfg.count - accepted.len();
         if next + want > 2 * cfg.count {
             let (seed, outcome) = rejected.first().cloned().unwrap_or_default();
-            return Err(DatasetError::ExpertFailing { task: cfg.task.clone(), setting: cfg.setting, failed: rejected.len(), tried: next, seed, outcome });
+            return Err(DatasetError::ExpertFailing {
+                task: cfg.task.clone(),
+                setting: cfg.setting,
+                failed: rejected.len(),
+                tried: next,
+                seed,
+                outcome,
+            });
         }
-        let batch: Vec<_> = (next..next + want).into_par_iter().map(|i| (demo_seed(cfg.seed, i), record_episode(&cfg.task, cfg.setting, demo_seed(cfg.seed, i)))).collect();
+        let batch: Vec<_> = (next..next + want)
+            .into_par_iter()
+            .map(|i| (demo_seed(cfg.seed, i), record_episode(&cfg.task, cfg.setting, demo_seed(cfg.seed, i))))
+            .collect();
         next += want;
         for (seed, r) in batch {
             match r {
@@ -207,7 +234,8 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
 fn write(dir: &Path, episodes: &[RecordedEpisode], spec: &tasks::TaskSpec, attrs: &Value) -> Result<(), DatasetError> {
     let steps: usize = episodes.iter().map(|e| e.steps).sum();
     let width = 10 * spec.arms;
-    let cat_f32 = |f: fn(&RecordedEpisode) -> &Vec<f32>| episodes.iter().flat_map(|e| f(e).iter().copied()).collect::<Vec<f32>>();
+    let cat_f32 =
+        |f: fn(&RecordedEpisode) -> &Vec<f32>| episodes.iter().flat_map(|e| f(e).iter().copied()).collect::<Vec<f32>>();
     zarr::write_group(dir, Some(attrs))?;
     zarr::write_group(&dir.join("data"), None)?;
     zarr::write_group(&dir.join("meta"), None)?;
@@ -215,16 +243,27 @@ fn write(dir: &Path, episodes: &[RecordedEpisode], spec: &tasks::TaskSpec, attrs
         ("data/point_cloud", vec![steps, spec.cloud_points, 6], Data::F32(cat_f32(|e| &e.clouds))),
         ("data/state", vec![steps, width], Data::F32(cat_f32(|e| &e.states))),
         ("data/action", vec![steps, width], Data::F32(cat_f32(|e| &e.actions))),
-        ("data/expert_ee_pose", vec![steps, 7 * spec.arms], Data::F64(episodes.iter().flat_map(|e| e.reached.iter().copied()).collect())),
+        (
+            "data/expert_ee_pose",
+            vec![steps, 7 * spec.arms],
+            Data::F64(episodes.iter().flat_map(|e| e.reached.iter().copied()).collect()),
+        ),
     ];
     for (name, shape, data) in arrays {
         zarr::write_array(&dir.join(name), &Array { shape, data }, CHUNK_ROWS)?;
     }
-    let ends: Vec<i64> = episodes.iter().scan(0i64, |acc, e| {
-        *acc += e.steps as i64;
-        Some(*acc)
-    }).collect();
-    zarr::write_array(&dir.join("meta/episode_ends"), &Array { shape: vec![ends.len()], data: Data::I64(ends) }, CHUNK_ROWS)?;
+    let ends: Vec<i64> = episodes
+        .iter()
+        .scan(0i64, |acc, e| {
+            *acc += e.steps as i64;
+            Some(*acc)
+        })
+        .collect();
+    zarr::write_array(
+        &dir.join("meta/episode_ends"),
+        &Array { shape: vec![ends.len()], data: Data::I64(ends) },
+        CHUNK_ROWS,
+    )?;
     Ok(())
 }
 
@@ -252,13 +291,17 @@ pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
     let invalid = |what: String| DatasetError::Invalid { path: dir.to_owned(), what };
     let attrs = zarr::read_attrs(dir)?;
     if attrs["format_version"] != json!(FORMAT_VERSION) {
-        return Err(invalid(format!("format_version is {}, this build reads {FORMAT_VERSION}", attrs["format_version"])));
+        return Err(invalid(format!(
+            "format_version is {}, this build reads {FORMAT_VERSION}",
+            attrs["format_version"]
+        )));
     }
     let task = attrs["task"].as_str().ok_or_else(|| invalid("no task attribute".into()))?.to_owned();
     let spec = make(&task)?.spec().clone();
     let setting: Setting = attrs["setting"].as_str().unwrap_or("").parse().map_err(invalid)?;
     let get = |name: &str| zarr::read_array(&dir.join(name));
-    let (point_cloud, state, action, expert_ee_pose) = (get("data/point_cloud")?, get("data/state")?, get("data/action")?, get("data/expert_ee_pose")?);
+    let (point_cloud, state, action, expert_ee_pose) =
+        (get("data/point_cloud")?, get("data/state")?, get("data/action")?, get("data/expert_ee_pose")?);
     let ends = match get("meta/episode_ends")?.data {
         Data::I64(v) => v,
         _ => return Err(invalid("meta/episode_ends is not int64".into())),
@@ -279,5 +322,15 @@ pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
     if !monotone || ends.last().copied() != Some(steps as i64) {
         return Err(invalid(format!("meta/episode_ends {ends:?} does not partition {steps} steps")));
     }
-    Ok(Dataset { path: dir.to_owned(), attrs, task, setting, point_cloud, state, action, expert_ee_pose, episode_ends: ends.iter().map(|&e| e as usize).collect() })
+    Ok(Dataset {
+        path: dir.to_owned(),
+        attrs,
+        task,
+        setting,
+        point_cloud,
+        state,
+        action,
+        expert_ee_pose,
+        episode_ends: ends.iter().map(|&e| e as usize).collect(),
+    })
 }

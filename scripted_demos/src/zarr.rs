@@ -3,7 +3,7 @@
 //! the subset that Diffusion Policy's and DP3's replay buffers (read with the
 //! Python `zarr` 2.x package) need, written and read back without a dependency.
 
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -96,9 +96,15 @@ impl Data {
 
     fn from_bytes(dtype: Dtype, bytes: &[u8]) -> Data {
         match dtype {
-            Dtype::F32 => Data::F32(bytes.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))).collect()),
-            Dtype::F64 => Data::F64(bytes.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect()),
-            Dtype::I64 => Data::I64(bytes.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect()),
+            Dtype::F32 => {
+                Data::F32(bytes.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))).collect())
+            }
+            Dtype::F64 => {
+                Data::F64(bytes.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
+            }
+            Dtype::I64 => {
+                Data::I64(bytes.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
+            }
         }
     }
 }
@@ -178,14 +184,22 @@ pub fn read_array(dir: &Path) -> Result<Array, ZarrError> {
     let meta = read_json(&meta_path)?;
     let bad = |what: &str| format(&meta_path, what.to_string());
     let dims = |key: &str| -> Result<Vec<usize>, ZarrError> {
-        meta[key].as_array().ok_or_else(|| bad(&format!("'{key}' is not a list")))?.iter().map(|v| v.as_u64().map(|x| x as usize).ok_or_else(|| bad(&format!("'{key}' holds a non-integer")))).collect()
+        meta[key]
+            .as_array()
+            .ok_or_else(|| bad(&format!("'{key}' is not a list")))?
+            .iter()
+            .map(|v| v.as_u64().map(|x| x as usize).ok_or_else(|| bad(&format!("'{key}' holds a non-integer"))))
+            .collect()
     };
     let shape = dims("shape")?;
     let chunks = dims("chunks")?;
     if meta["zarr_format"] != json!(2) {
         return Err(bad("zarr_format is not 2"));
     }
-    let dtype = meta["dtype"].as_str().and_then(Dtype::parse).ok_or_else(|| bad(&format!("unsupported dtype {}", meta["dtype"])))?;
+    let dtype = meta["dtype"]
+        .as_str()
+        .and_then(Dtype::parse)
+        .ok_or_else(|| bad(&format!("unsupported dtype {}", meta["dtype"])))?;
     if !meta["compressor"].is_null() || meta["order"] != json!("C") {
         return Err(bad("only uncompressed, C-ordered arrays are supported"));
     }

@@ -7,10 +7,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use sim::se3::Pose;
-use sim::seeds::{stream, Purpose};
+use sim::seeds::{Purpose, stream};
 use sim::world::ArmCommand;
 use tasks::frame::{sample_np_transform, sample_t};
-use tasks::{make, Controller, Episode, Observation, Outcome, Setting};
+use tasks::{Controller, Episode, Observation, Outcome, Setting, make};
 
 /// Random picker motions: targets within 8 cm of the current position, inside a
 /// 40 cm box over the table, grippers toggled at random.
@@ -73,7 +73,12 @@ fn five_hundred_random_picker_episodes_rarely_trip_the_watchdog() {
 /// Mean distance from each point of `a` to the nearest point of `b`.
 fn directed_chamfer(a: &[[f32; 6]], b: &[[f32; 6]]) -> f64 {
     a.iter()
-        .map(|p| b.iter().map(|q| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)) as f64).fold(f64::MAX, f64::min).sqrt())
+        .map(|p| {
+            b.iter()
+                .map(|q| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)) as f64)
+                .fold(f64::MAX, f64::min)
+                .sqrt()
+        })
         .sum::<f64>()
         / a.len() as f64
 }

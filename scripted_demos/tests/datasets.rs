@@ -2,7 +2,7 @@
 //! a rebuild with the same key is skipped, and Python's `zarr` 2.x (as the
 //! official DP3 / Diffusion Policy code uses it) reads them with the right shapes.
 
-use scripted_demos::dataset::{build, read, DemoConfig};
+use scripted_demos::dataset::{DemoConfig, build, read};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -88,7 +88,13 @@ out["task"] = z.attrs["task"]
 out["action_sum"] = float(z["data/action"][:].astype("float64").sum())
 print(json.dumps(out))
 "#;
-    let run = Command::new("python3").env("PYTHONPATH", &site).arg("-c").arg(script).arg(&path).output().expect("python3 runs");
+    let run = Command::new("python3")
+        .env("PYTHONPATH", &site)
+        .arg("-c")
+        .arg(script)
+        .arg(&path)
+        .output()
+        .expect("python3 runs");
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let py: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     let d = read(&path).unwrap();

@@ -5,7 +5,7 @@
 //! another layer of the pile; T and NP share local states, so they miss together).
 
 use scripted_demos::expert_for;
-use tasks::{make, rollout, Episode, Outcome, Setting, Still, TASKS};
+use tasks::{Episode, Outcome, Setting, Still, TASKS, make, rollout};
 
 #[test]
 fn experts_succeed_and_still_fails() {
@@ -16,7 +16,8 @@ fn experts_succeed_and_still_fails() {
                 let mut ep = Episode::new(make(task).unwrap(), setting, 1000 + seed);
                 let r = rollout(&mut ep, &mut *expert_for(task).unwrap(), false, |_, _, _| {});
                 if r.outcome != Outcome::Success {
-                    misses.push((seed, format!("{setting} seed {seed}: {:?} at progress {:.2}", r.outcome, r.progress)));
+                    misses
+                        .push((seed, format!("{setting} seed {seed}: {:?} at progress {:.2}", r.outcome, r.progress)));
                 }
                 let mut ep = Episode::new(make(task).unwrap(), setting, 1000 + seed);
                 let r = rollout(&mut ep, &mut Still::default(), false, |_, _, _| {});
@@ -27,6 +28,10 @@ fn experts_succeed_and_still_fails() {
         let mut states: Vec<u64> = misses.iter().map(|m| m.0).collect();
         states.sort_unstable();
         states.dedup();
-        assert!(states.len() <= allowed, "{task}: the expert missed from {} of 5 initial states: {misses:?}", states.len());
+        assert!(
+            states.len() <= allowed,
+            "{task}: the expert missed from {} of 5 initial states: {misses:?}",
+            states.len()
+        );
     }
 }

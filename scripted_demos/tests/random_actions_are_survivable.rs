@@ -7,9 +7,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::se3::Pose;
-use sim::seeds::{stream, Purpose};
+use sim::seeds::{Purpose, stream};
 use sim::world::ArmCommand;
-use tasks::{make, rollout, Controller, Episode, Observation, Outcome, Setting, TASKS};
+use tasks::{Controller, Episode, Observation, Outcome, Setting, TASKS, make, rollout};
 
 /// Random targets within 5 cm and 0.3 rad of the current pose, random grippers,
 /// kept inside a 40 cm box around the task frame's origin.
@@ -52,7 +52,10 @@ fn two_hundred_random_episodes_per_task_stay_sound() {
             }
             for (h, body) in ep.world().physics.bodies.iter() {
                 let p = ep.world().body_local_pose(h);
-                assert!(p.translation.vector.iter().all(|x| x.is_finite()), "{task} seed {seed}: body {h:?} non-finite");
+                assert!(
+                    p.translation.vector.iter().all(|x| x.is_finite()),
+                    "{task} seed {seed}: body {h:?} non-finite"
+                );
                 if body.is_dynamic() {
                     assert!(p.translation.vector.norm() < 3.0, "{task} seed {seed}: a body left the world unreported");
                 }

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use scripted_demos::expert_for;
 use sim::se3::Pose;
 use tasks::frame::{sample_np_transform, sample_t};
-use tasks::{make, Episode, TASKS};
+use tasks::{Episode, TASKS, make};
 
 fn pose_gap(a: &Pose, b: &Pose) -> (f64, f64) {
     ((a.translation.vector - b.translation.vector).norm(), a.rotation.angle_to(&b.rotation))
@@ -47,7 +47,11 @@ fn moving_the_task_frame_moves_plans_and_trajectories() {
                     let (dt, dr) = pose_gap(&(g * pa.pose), &pb.pose);
                     worst_t = worst_t.max(dt);
                     worst_r = worst_r.max(dr);
-                    assert!(dt <= 1e-3 && dr <= 0.5f64.to_radians(), "{task} trial {trial} step {step}: arms {dt:.2e} m, {:.3}° apart", dr.to_degrees());
+                    assert!(
+                        dt <= 1e-3 && dr <= 0.5f64.to_radians(),
+                        "{task} trial {trial} step {step}: arms {dt:.2e} m, {:.3}° apart",
+                        dr.to_degrees()
+                    );
                 }
                 let (qa, qb) = (a.task.progress(), b.task.progress());
                 assert!((qa - qb).abs() <= 0.01, "{task} trial {trial} step {step}: progress {qa:.4} vs {qb:.4}");

@@ -30,7 +30,14 @@ pub struct Camera {
 
 impl Camera {
     /// A camera at `eye` looking at `target`, with `up` roughly up in the image.
-    pub fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>, focal: f64, width: u32, height: u32) -> Self {
+    pub fn look_at(
+        eye: Point3<f64>,
+        target: Point3<f64>,
+        up: Vector3<f64>,
+        focal: f64,
+        width: u32,
+        height: u32,
+    ) -> Self {
         let z = (target - eye).normalize();
         let x = z.cross(&up).normalize(); // image right
         let y = z.cross(&x); // image down
@@ -42,7 +49,9 @@ impl Camera {
     /// Pixel coordinates of a world point, if it lies in front of the camera.
     fn project(&self, p: &Point3<f64>) -> Option<(f64, f64)> {
         let c = self.pose.inverse_transform_point(p);
-        (c.z > 1e-6).then(|| (self.focal * c.x / c.z + 0.5 * self.width as f64, self.focal * c.y / c.z + 0.5 * self.height as f64))
+        (c.z > 1e-6).then(|| {
+            (self.focal * c.x / c.z + 0.5 * self.width as f64, self.focal * c.y / c.z + 0.5 * self.height as f64)
+        })
     }
 
     /// The unit ray direction, in the world, through the centre of pixel (u, v).
@@ -56,7 +65,12 @@ impl Camera {
 /// Four cameras on a tetrahedron around `centre` at `distance`, so that an object
 /// in any orientation is seen from several sides (NP turns the scene anywhere).
 pub fn tetrahedral_rig(centre: Point3<f64>, distance: f64, focal: f64, width: u32, height: u32) -> Vec<Camera> {
-    let dirs = [Vector3::new(1.0, 1.0, 1.0), Vector3::new(-1.0, -1.0, 1.0), Vector3::new(-1.0, 1.0, -1.0), Vector3::new(1.0, -1.0, -1.0)];
+    let dirs = [
+        Vector3::new(1.0, 1.0, 1.0),
+        Vector3::new(-1.0, -1.0, 1.0),
+        Vector3::new(-1.0, 1.0, -1.0),
+        Vector3::new(1.0, -1.0, -1.0),
+    ];
     dirs.iter()
         .map(|d| {
             let eye = centre + d.normalize() * distance;
@@ -96,14 +110,16 @@ pub fn capture<R: Rng + ?Sized>(
     for cam in cameras {
         let Some((u0, u1, v0, v1)) = pixel_window(cam, &world.frame, &colliders) else { continue };
         // Colliders live in task coordinates (see `world`): cast the ray there.
-        let origin = vec_to_glam(&world.frame.inverse_transform_point(&Point3::from(cam.pose.translation.vector)).coords);
+        let origin =
+            vec_to_glam(&world.frame.inverse_transform_point(&Point3::from(cam.pose.translation.vector)).coords);
         for v in v0..v1 {
             for u in u0..u1 {
                 let dir = cam.ray_direction(u, v);
                 let ray = Ray::new(origin, vec_to_glam(&world.frame.inverse_transform_vector(&dir)));
                 let mut best: Option<(f32, FeatureId, ColliderHandle)> = None;
                 for (h, c) in &colliders {
-                    if let Some(hit) = c.shape().cast_ray_and_get_normal(c.position(), &ray, cam.max_depth as f32, true) {
+                    if let Some(hit) = c.shape().cast_ray_and_get_normal(c.position(), &ray, cam.max_depth as f32, true)
+                    {
                         if best.is_none_or(|(b, _, _)| hit.time_of_impact < b) {
                             best = Some((hit.time_of_impact, hit.feature, *h));
                         }
@@ -125,13 +141,21 @@ pub fn capture<R: Rng + ?Sized>(
 /// The pixel rectangle `[u0, u1) × [v0, v1)` covering the projections of the
 /// colliders' bounding boxes (in task coordinates, mapped to the world by
 /// `frame`); the whole image when a corner lies behind the camera.
-fn pixel_window(cam: &Camera, frame: &Pose, colliders: &[(ColliderHandle, &rapier3d::prelude::Collider)]) -> Option<(u32, u32, u32, u32)> {
+fn pixel_window(
+    cam: &Camera,
+    frame: &Pose,
+    colliders: &[(ColliderHandle, &rapier3d::prelude::Collider)],
+) -> Option<(u32, u32, u32, u32)> {
     let (mut lo, mut hi) = ((f64::MAX, f64::MAX), (f64::MIN, f64::MIN));
     for (_, c) in colliders {
         let aabb = c.compute_aabb();
         let (a, b) = (vec_from_glam(aabb.mins), vec_from_glam(aabb.maxs));
         for k in 0..8 {
-            let corner = Point3::new(if k & 1 == 0 { a.x } else { b.x }, if k & 2 == 0 { a.y } else { b.y }, if k & 4 == 0 { a.z } else { b.z });
+            let corner = Point3::new(
+                if k & 1 == 0 { a.x } else { b.x },
+                if k & 2 == 0 { a.y } else { b.y },
+                if k & 4 == 0 { a.z } else { b.z },
+            );
             match cam.project(&(frame * corner)) {
                 Some((u, v)) => {
                     lo = (lo.0.min(u), lo.1.min(v));
@@ -157,7 +181,8 @@ pub fn farthest_point_sampling(points: &[ColouredPoint], n: usize) -> Vec<Colour
     if points.len() <= n {
         return points.iter().cycle().take(n).copied().collect();
     }
-    let dist2 = |a: &ColouredPoint, b: &ColouredPoint| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+    let dist2 =
+        |a: &ColouredPoint, b: &ColouredPoint| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
     let mut nearest = vec![f64::INFINITY; points.len()];
     let mut chosen = Vec::with_capacity(n);
     let mut current = 0;
@@ -205,10 +230,13 @@ mod tests {
         let cloud = farthest_point_sampling(&raw, 256);
         assert_eq!(cloud.len(), 256);
         // FPS spreads points: the closest pair is far apart compared with the pixel pitch.
-        let min_gap = (0..256).flat_map(|i| (0..i).map(move |j| (i, j))).map(|(i, j)| {
-            let (a, b) = (&cloud[i], &cloud[j]);
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-        }).fold(f64::MAX, f64::min);
+        let min_gap = (0..256)
+            .flat_map(|i| (0..i).map(move |j| (i, j)))
+            .map(|(i, j)| {
+                let (a, b) = (&cloud[i], &cloud[j]);
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+            })
+            .fold(f64::MAX, f64::min);
         assert!(min_gap > 0.004, "closest pair {min_gap}");
     }
 

@@ -137,12 +137,17 @@ impl ClothMesh {
 
     /// The rest area of the mesh (m²).
     pub fn area(&self) -> f64 {
-        self.triangles.iter().map(|t| triangle_area_2d(&self.rest[t[0] as usize], &self.rest[t[1] as usize], &self.rest[t[2] as usize])).sum()
+        self.triangles
+            .iter()
+            .map(|t| triangle_area_2d(&self.rest[t[0] as usize], &self.rest[t[1] as usize], &self.rest[t[2] as usize]))
+            .sum()
     }
 
     /// The particle nearest to a rest-plane point.
     pub fn nearest(&self, p: Vector2<f64>) -> usize {
-        (0..self.rest.len()).min_by(|&a, &b| (self.rest[a] - p).norm_squared().total_cmp(&(self.rest[b] - p).norm_squared())).expect("a mesh has particles")
+        (0..self.rest.len())
+            .min_by(|&a, &b| (self.rest[a] - p).norm_squared().total_cmp(&(self.rest[b] - p).norm_squared()))
+            .expect("a mesh has particles")
     }
 }
 
@@ -241,7 +246,12 @@ impl Cloth {
                             continue;
                         }
                         let rest = (mesh.rest[k] - mesh.rest[other as usize]).norm();
-                        springs.push(Spring { i: k as u32, j: other, rest: rest as f32, compliance: compliance as f32 });
+                        springs.push(Spring {
+                            i: k as u32,
+                            j: other,
+                            rest: rest as f32,
+                            compliance: compliance as f32,
+                        });
                     }
                 }
             }
@@ -291,7 +301,10 @@ impl Cloth {
         }
         let centre = effector.translation.vector;
         let dist = |i: usize| (self.x[i].map(|c| c as f64) - centre).norm();
-        let Some(nearest) = (0..self.x.len()).filter(|&i| !self.pinned[i] && dist(i) <= radius).min_by(|&a, &b| dist(a).total_cmp(&dist(b))) else {
+        let Some(nearest) = (0..self.x.len())
+            .filter(|&i| !self.pinned[i] && dist(i) <= radius)
+            .min_by(|&a, &b| dist(a).total_cmp(&dist(b)))
+        else {
             return 0;
         };
         let offset = effector.inverse_transform_point(&Point3::from(self.x[nearest].map(|c| c as f64))).coords;
@@ -477,11 +490,16 @@ impl Cloth {
             }
             for o in &self.obstacles {
                 let p = Point3::from(self.x[i].map(|c| c as f64));
-                let proj = o.shape.project_point(&crate::convert::pose_to_glam(&o.pose), crate::convert::vec_to_glam(&p.coords), false);
+                let proj = o.shape.project_point(
+                    &crate::convert::pose_to_glam(&o.pose),
+                    crate::convert::vec_to_glam(&p.coords),
+                    false,
+                );
                 let q = crate::convert::vec_from_glam(proj.point);
                 let d = (p.coords - q).norm();
                 if proj.is_inside || d < h as f64 {
-                    let normal = if proj.is_inside { (q - p.coords).normalize() } else { (p.coords - q) / d.max(1e-12) };
+                    let normal =
+                        if proj.is_inside { (q - p.coords).normalize() } else { (p.coords - q) / d.max(1e-12) };
                     let target = q + normal * h as f64;
                     self.x[i] = target.map(|c| c as f32);
                 }
@@ -543,7 +561,12 @@ impl Cloth {
         for s in &self.springs {
             let ratio = ((self.x[s.i as usize] - self.x[s.j as usize]).norm() / s.rest) as f64;
             if ratio > self.params.max_stretch {
-                return Err(ClothFailure::Overstretched { i: s.i as usize, j: s.j as usize, ratio, limit: self.params.max_stretch });
+                return Err(ClothFailure::Overstretched {
+                    i: s.i as usize,
+                    j: s.j as usize,
+                    ratio,
+                    limit: self.params.max_stretch,
+                });
             }
         }
         Ok(())
@@ -551,7 +574,11 @@ impl Cloth {
 
     /// Kinetic energy (J).
     pub fn kinetic_energy(&self) -> f64 {
-        self.v.iter().zip(&self.inv_mass).map(|(v, w)| if *w > 0.0 { 0.5 * (v.norm_squared() / w) as f64 } else { 0.0 }).sum()
+        self.v
+            .iter()
+            .zip(&self.inv_mass)
+            .map(|(v, w)| if *w > 0.0 { 0.5 * (v.norm_squared() / w) as f64 } else { 0.0 })
+            .sum()
     }
 
     /// A triangle mesh of the current state for ray casting (task coordinates).
@@ -568,7 +595,10 @@ mod tests {
 
     fn square(side: f64, spacing: f64) -> ClothMesh {
         let h = side / 2.0;
-        ClothMesh::from_outline(&[Vector2::new(-h, -h), Vector2::new(h, -h), Vector2::new(h, h), Vector2::new(-h, h)], spacing)
+        ClothMesh::from_outline(
+            &[Vector2::new(-h, -h), Vector2::new(h, -h), Vector2::new(h, h), Vector2::new(-h, h)],
+            spacing,
+        )
     }
 
     #[test]
@@ -604,7 +634,12 @@ mod tests {
             c.substep(dt, &[top]);
         }
         c.check().unwrap();
-        let worst = c.springs.iter().filter(|s| s.compliance as f64 == p.stretch_compliance).map(|s| (c.x[s.i as usize] - c.x[s.j as usize]).norm() / s.rest).fold(0.0f32, f32::max);
+        let worst = c
+            .springs
+            .iter()
+            .filter(|s| s.compliance as f64 == p.stretch_compliance)
+            .map(|s| (c.x[s.i as usize] - c.x[s.j as usize]).norm() / s.rest)
+            .fold(0.0f32, f32::max);
         assert!(worst < 1.1, "structural stretch {worst}");
         assert!(c.x.iter().all(|x| x.z > 0.3), "held from its top centre, the cloth hangs off the table");
         c.release(0);
@@ -625,16 +660,26 @@ mod tests {
         two.rest.extend(one.rest.iter().map(|p| p + Vector2::new(1.0, 0.0)));
         two.grid.extend(one.grid.iter().map(|(i, j)| (i + 1000, *j)));
         two.triangles.extend(one.triangles.iter().map(|t| t.map(|k| k + n)));
-        two.outline = vec![Vector2::new(-0.1, -0.1), Vector2::new(1.1, -0.1), Vector2::new(1.1, 0.1), Vector2::new(-0.1, 0.1)];
+        two.outline =
+            vec![Vector2::new(-0.1, -0.1), Vector2::new(1.1, -0.1), Vector2::new(1.1, 0.1), Vector2::new(-0.1, 0.1)];
         let gap = |self_collision: bool| {
             let p = ClothParams { self_collision, self_collision_every: 1, ..ClothParams::default() };
-            let mut c = Cloth::new(two.clone(), p, |q| if q.x < 0.5 { Vector3::new(q.x, q.y, p.thickness) } else { Vector3::new(q.x - 1.0, q.y, 3.0 * p.thickness) });
+            let mut c = Cloth::new(two.clone(), p, |q| {
+                if q.x < 0.5 {
+                    Vector3::new(q.x, q.y, p.thickness)
+                } else {
+                    Vector3::new(q.x - 1.0, q.y, 3.0 * p.thickness)
+                }
+            });
             let dt = 0.1 / p.substeps as f64;
             for _ in 0..(10 * p.substeps) {
                 c.substep(dt, &[]);
             }
             let (lower, upper) = (0..n as usize, n as usize..c.len());
-            lower.flat_map(|i| upper.clone().map(move |j| (i, j))).map(|(i, j)| (c.x[i] - c.x[j]).norm()).fold(f32::MAX, f32::min) as f64
+            lower
+                .flat_map(|i| upper.clone().map(move |j| (i, j)))
+                .map(|(i, j)| (c.x[i] - c.x[j]).norm())
+                .fold(f32::MAX, f32::min) as f64
         };
         let (with, without) = (gap(true), gap(false));
         assert!(with > 0.003, "with self-collision the layers are {with} m apart");

@@ -15,8 +15,7 @@
 //! well-conditioned up to and at an angle of π.
 
 use nalgebra::{
-    Isometry3, Matrix3, Matrix4, Matrix6, Quaternion, Rotation3, Translation3, UnitQuaternion,
-    Vector3, Vector6,
+    Isometry3, Matrix3, Matrix4, Matrix6, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -61,8 +60,7 @@ pub fn exp_coefficients(theta2: f64) -> (f64, f64, f64) {
         (t.sin() / t, 2.0 * s * s / t2)
     };
     let c = if t2 < SMALL_ANGLE * SMALL_ANGLE {
-        1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2 * t2 * t2 / 362_880.0
-            + t2 * t2 * t2 * t2 / 39_916_800.0
+        1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2 * t2 * t2 / 362_880.0 + t2 * t2 * t2 * t2 / 39_916_800.0
     } else {
         let t = t2.sqrt();
         (t - t.sin()) / (t2 * t)
@@ -74,8 +72,7 @@ pub fn exp_coefficients(theta2: f64) -> (f64, f64, f64) {
 pub fn log_coefficient(theta2: f64) -> f64 {
     let t2 = theta2;
     if t2 < SMALL_ANGLE * SMALL_ANGLE {
-        1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30_240.0 + t2 * t2 * t2 / 1_209_600.0
-            + t2 * t2 * t2 * t2 / 47_900_160.0
+        1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30_240.0 + t2 * t2 * t2 / 1_209_600.0 + t2 * t2 * t2 * t2 / 47_900_160.0
     } else {
         let half = 0.5 * t2.sqrt();
         (1.0 - half * half.cos() / half.sin()) / t2
@@ -185,7 +182,8 @@ impl Se3Gaussian {
 
     /// Independent coordinates with standard deviations `sigma = (σu, σω)` (each ≥ 0).
     pub fn isotropic(mean: Pose, sigma_translation: f64, sigma_rotation: f64) -> Self {
-        let s = [sigma_translation, sigma_translation, sigma_translation, sigma_rotation, sigma_rotation, sigma_rotation];
+        let s =
+            [sigma_translation, sigma_translation, sigma_translation, sigma_rotation, sigma_rotation, sigma_rotation];
         Self { mean, scale_tril: Matrix6::from_diagonal(&Vector6::from_column_slice(&s)) }
     }
 

@@ -26,11 +26,11 @@
 //!   those of the current poses.
 
 use crate::convert::{pose_from_glam, pose_to_glam, vec_from_glam, vec_to_glam};
-use crate::se3::{so3_exp, so3_log, Pose};
+use crate::se3::{Pose, so3_exp, so3_log};
 use nalgebra::{Translation3, Vector3};
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, FixedJointBuilder, ImpulseJointHandle, PhysicsWorld,
-    RigidBodyBuilder, RigidBodyHandle,
+    ColliderBuilder, ColliderHandle, FixedJointBuilder, ImpulseJointHandle, PhysicsWorld, RigidBodyBuilder,
+    RigidBodyHandle,
 };
 
 /// Control steps per second, for every task.
@@ -189,7 +189,12 @@ impl World {
     }
 
     /// A dynamic body at `local` (task frame) with one collider; it never sleeps.
-    pub fn add_dynamic(&mut self, name: &str, local: &Pose, collider: ColliderBuilder) -> (RigidBodyHandle, ColliderHandle) {
+    pub fn add_dynamic(
+        &mut self,
+        name: &str,
+        local: &Pose,
+        collider: ColliderBuilder,
+    ) -> (RigidBodyHandle, ColliderHandle) {
         let body = RigidBodyBuilder::dynamic().pose(pose_to_glam(local)).can_sleep(false);
         let handles = self.physics.insert(body, collider);
         self.dynamic.push((handles.0, name.to_owned()));
@@ -202,14 +207,30 @@ impl World {
     }
 
     /// An end effector at `local` (task frame), optionally with a collider (a pusher tip).
-    pub fn add_arm(&mut self, local: &Pose, collider: Option<ColliderBuilder>, limits: SpeedLimits, region: GraspRegion) -> usize {
+    pub fn add_arm(
+        &mut self,
+        local: &Pose,
+        collider: Option<ColliderBuilder>,
+        limits: SpeedLimits,
+        region: GraspRegion,
+    ) -> usize {
         let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(local)).can_sleep(false);
         let body = match collider {
             Some(c) => self.physics.insert(builder, c).0,
             None => self.physics.insert_body(builder),
         };
         let (pose, local) = (self.to_world(local), *local);
-        self.arms.push(EndEffector { body, pose, local, limits, region, closed: false, held: None, period_start: local, period_end: local });
+        self.arms.push(EndEffector {
+            body,
+            pose,
+            local,
+            limits,
+            region,
+            closed: false,
+            held: None,
+            period_start: local,
+            period_end: local,
+        });
         self.arms.len() - 1
     }
 
@@ -257,7 +278,10 @@ impl World {
                 s = s.min(arm.limits.angular * period / w.norm());
             }
             arm.period_start = start;
-            arm.period_end = Pose::from_parts(Translation3::from(start.translation.vector + d * s), start.rotation * so3_exp(&(w * s)));
+            arm.period_end = Pose::from_parts(
+                Translation3::from(start.translation.vector + d * s),
+                start.rotation * so3_exp(&(w * s)),
+            );
             let close = cmd.gripper > 0.5;
             if close && !arm.closed {
                 arm.closed = true;
@@ -300,7 +324,9 @@ impl World {
         let arm_pose = self.arms[i].local;
         let body = self.graspables[gi].body;
         let relative = self.body_local_pose(body).inverse() * arm_pose;
-        let joint = FixedJointBuilder::new().local_frame1(pose_to_glam(&Pose::identity())).local_frame2(pose_to_glam(&relative));
+        let joint = FixedJointBuilder::new()
+            .local_frame1(pose_to_glam(&Pose::identity()))
+            .local_frame2(pose_to_glam(&relative));
         let handle = self.physics.insert_impulse_joint(self.arms[i].body, body, joint);
         self.arms[i].held = Some((handle, gi));
     }
@@ -323,7 +349,11 @@ impl World {
 
     /// A whole control step: [`begin_control`](Self::begin_control), all substeps
     /// (calling `after_substep` after each), then the watchdog.
-    pub fn step_control(&mut self, commands: &[ArmCommand], mut after_substep: impl FnMut(&mut World)) -> Result<(), SimFailure> {
+    pub fn step_control(
+        &mut self,
+        commands: &[ArmCommand],
+        mut after_substep: impl FnMut(&mut World),
+    ) -> Result<(), SimFailure> {
         self.begin_control(commands)?;
         for _ in 0..self.substeps {
             self.substep();
@@ -403,7 +433,8 @@ mod tests {
     fn closing_inside_the_region_grasps_and_outside_misses() {
         let mut world = World::new(Pose::identity(), WorldConfig::default());
         world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.5, 0.5, 0.01));
-        let (cube, _) = world.add_dynamic("cube", &Pose::translation(0.0, 0.0, 0.02), ColliderBuilder::cuboid(0.02, 0.02, 0.02));
+        let (cube, _) =
+            world.add_dynamic("cube", &Pose::translation(0.0, 0.0, 0.02), ColliderBuilder::cuboid(0.02, 0.02, 0.02));
         world.add_graspable(Graspable { body: cube, point: Vector3::zeros(), axis: Vector3::z() });
         world.add_arm(&Pose::translation(0.05, 0.0, 0.02), None, limits(), region());
         let aside = world.arms[0].pose;
@@ -435,11 +466,19 @@ mod tests {
         let r = 0.12 / 3f64.sqrt();
         let hull: Vec<_> = [90.0f64, 210.0, 330.0]
             .iter()
-            .flat_map(|deg| [-0.01, 0.01].map(|z| vec_to_glam(&Vector3::new(r * deg.to_radians().cos(), r * deg.to_radians().sin(), z))))
+            .flat_map(|deg| {
+                [-0.01, 0.01]
+                    .map(|z| vec_to_glam(&Vector3::new(r * deg.to_radians().cos(), r * deg.to_radians().sin(), z)))
+            })
             .collect();
         let prism = ColliderBuilder::convex_hull(&hull).unwrap().density(500.0);
         let (body, _) = world.add_dynamic("prism", &Pose::translation(0.0, 0.0, 0.01), prism);
-        world.add_arm(&Pose::translation(-0.1, 0.0, 0.01), Some(ColliderBuilder::ball(0.008)), SpeedLimits { linear: 0.25, angular: 1.5 }, region());
+        world.add_arm(
+            &Pose::translation(-0.1, 0.0, 0.01),
+            Some(ColliderBuilder::ball(0.008)),
+            SpeedLimits { linear: 0.25, angular: 1.5 },
+            region(),
+        );
         let go = |world: &mut World, (x, y, z): (f64, f64, f64), steps: usize| {
             for _ in 0..steps {
                 world.step_control(&[ArmCommand { target: Pose::translation(x, y, z), gripper: 0.0 }], |_| {}).unwrap();

@@ -14,12 +14,12 @@
 //!
 //! Task frame: the paper's centre at the origin, its surface at z = [`PAPER_TOP`].
 
-use crate::common::{frame_from_zx, pose, ARM_LIMITS};
-use crate::task::{default_rig, Task, TaskSpec};
-use sim::camera::Hit;
+use crate::common::{ARM_LIMITS, frame_from_zx, pose};
+use crate::task::{Task, TaskSpec, default_rig};
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use sim::camera::Hit;
 use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle};
 use sim::se3::Pose;
 use sim::world::{ArmCommand, GraspRegion, SimFailure, World, WorldConfig};
@@ -49,7 +49,9 @@ pub fn ink_radius(depth: f64) -> f64 {
 /// text, which is compiled in.
 pub fn strokes() -> &'static [Vec<Vector2<f64>>] {
     static STROKES: OnceLock<Vec<Vec<Vector2<f64>>>> = OnceLock::new();
-    STROKES.get_or_init(|| parse_strokes(include_str!("../data/yong.strokes")).expect("data/yong.strokes is well formed (tested)"))
+    STROKES.get_or_init(|| {
+        parse_strokes(include_str!("../data/yong.strokes")).expect("data/yong.strokes is well formed (tested)")
+    })
 }
 
 /// Parses the stroke format: one stroke per line, `x,y` pairs in a unit box.
@@ -129,12 +131,21 @@ impl Calligraphy {
             success_metric: "symmetric chamfer distance, ink to target (m)",
             cameras: default_rig(200.0, 200),
         };
-        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), paper: None, ink: vec![false; CELLS * CELLS] }
+        Self {
+            spec,
+            world: World::new(Pose::identity(), WorldConfig::default()),
+            paper: None,
+            ink: vec![false; CELLS * CELLS],
+        }
     }
 
     /// The centres of the inked cells, in paper coordinates.
     pub fn ink(&self) -> Vec<Vector2<f64>> {
-        (0..CELLS).flat_map(|i| (0..CELLS).map(move |j| (i, j))).filter(|&(i, j)| self.ink[i * CELLS + j]).map(|(i, j)| cell_centre(i, j)).collect()
+        (0..CELLS)
+            .flat_map(|i| (0..CELLS).map(move |j| (i, j)))
+            .filter(|&(i, j)| self.ink[i * CELLS + j])
+            .map(|(i, j)| cell_centre(i, j))
+            .collect()
     }
 
     /// The symmetric chamfer distance (m); infinite with no ink.
@@ -145,7 +156,8 @@ impl Calligraphy {
             return f64::INFINITY;
         }
         let directed = |from: &[Vector2<f64>], to: &[Vector2<f64>]| {
-            from.iter().map(|a| to.iter().map(|b| (a - b).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>() / from.len() as f64
+            from.iter().map(|a| to.iter().map(|b| (a - b).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>()
+                / from.len() as f64
         };
         0.5 * (directed(&ink, target) + directed(target, &ink))
     }
@@ -198,9 +210,13 @@ impl Task for Calligraphy {
     /// pointing down within 10°.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
         let mut world = World::new(frame, WorldConfig::default());
-        let (_, paper) = world.add_fixed(&Pose::translation(0.0, 0.0, 0.5 * PAPER_TOP), ColliderBuilder::cuboid(PAPER_HALF as f32, PAPER_HALF as f32, (0.5 * PAPER_TOP) as f32));
+        let (_, paper) = world.add_fixed(
+            &Pose::translation(0.0, 0.0, 0.5 * PAPER_TOP),
+            ColliderBuilder::cuboid(PAPER_HALF as f32, PAPER_HALF as f32, (0.5 * PAPER_TOP) as f32),
+        );
         let start = Vector3::new(scene.gen_range(-0.05..0.05), scene.gen_range(-0.05..0.05), scene.gen_range(0.1..0.2));
-        let tilt = Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
+        let tilt =
+            Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
         let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
         // The brush holds nothing: a region no point can lie in.
         let no_grasp = GraspRegion { half_extents: Vector3::zeros(), max_axis_angle: 0.0 };

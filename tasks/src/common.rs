@@ -1,7 +1,7 @@
 //! Pieces the tasks share: the gripper every arm carries, and geometry helpers.
 
 use nalgebra::{UnitQuaternion, Vector3};
-use sim::se3::{gram_schmidt, Pose};
+use sim::se3::{Pose, gram_schmidt};
 use sim::world::{GraspRegion, SpeedLimits};
 
 /// Speed limits of every arm: 0.25 m/s and 1.5 rad/s (2.5 cm and 8.6° per control step).

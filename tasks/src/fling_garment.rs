@@ -8,8 +8,8 @@
 //! Task frame: the table is z = 0.
 
 use crate::common::{frame_from_zx, pose};
-use crate::garment::{place, silhouette, silhouette_area, t_shirt, top_down, Garment, GarmentScene, DEFAULT_PARTICLES};
-use crate::task::{default_rig, Task, TaskSpec};
+use crate::garment::{DEFAULT_PARTICLES, Garment, GarmentScene, place, silhouette, silhouette_area, t_shirt, top_down};
+use crate::task::{Task, TaskSpec, default_rig};
 use nalgebra::{Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -80,7 +80,10 @@ impl Task for FlingGarment {
     /// picked up by a random particle to 45 cm (clear of the table) over 1 s, let
     /// go, settled for 1.5 s.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
-        let placement = (Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)), scene.gen_range(-30f64..30.0).to_radians());
+        let placement = (
+            Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)),
+            scene.gen_range(-30f64..30.0).to_radians(),
+        );
         let params = ClothParams::default();
         let mesh = self.garment.mesh(DEFAULT_PARTICLES);
         let flat: Vec<Vector2<f64>> = mesh.rest.iter().map(|p| place(&placement, *p, 0.0).xy()).collect();
@@ -95,9 +98,14 @@ impl Task for FlingGarment {
         let mut s = GarmentScene::new(frame, cloth, &arms, LIMITS);
         let lifted = pose(start + Vector3::new(scene.gen_range(-0.05..0.05), scene.gen_range(-0.05..0.05), 0.45), down);
         let hold1 = s.world.to_world(&arms[1]);
-        let cmd = |target: &Pose, g: f64, s: &GarmentScene| [ArmCommand { target: s.world.to_world(target), gripper: g }, ArmCommand { target: hold1, gripper: 0.0 }];
+        let cmd = |target: &Pose, g: f64, s: &GarmentScene| {
+            [ArmCommand { target: s.world.to_world(target), gripper: g }, ArmCommand { target: hold1, gripper: 0.0 }]
+        };
         let away = pose(Vector3::new(-0.25, -0.3, 0.3), down);
-        let script = std::iter::once((arms[0], 1.0)).chain(std::iter::repeat_n((lifted, 1.0), 12)).chain(std::iter::once((lifted, 0.0))).chain(std::iter::repeat_n((away, 0.0), 15));
+        let script = std::iter::once((arms[0], 1.0))
+            .chain(std::iter::repeat_n((lifted, 1.0), 12))
+            .chain(std::iter::once((lifted, 0.0)))
+            .chain(std::iter::repeat_n((away, 0.0), 15));
         for (target, grip) in script {
             let c = cmd(&target, grip, &s);
             s.setup_step(&c);

@@ -9,8 +9,10 @@
 //! Task frame: the table is z = 0; the shirt's collar points along +y.
 
 use crate::common::{frame_from_zx, pose};
-use crate::garment::{long_sleeved_shirt, place, silhouette, silhouette_iou, top_down, Garment, GarmentScene, DEFAULT_PARTICLES};
-use crate::task::{default_rig, Task, TaskSpec};
+use crate::garment::{
+    DEFAULT_PARTICLES, Garment, GarmentScene, long_sleeved_shirt, place, silhouette, silhouette_iou, top_down,
+};
+use crate::task::{Task, TaskSpec, default_rig};
 use nalgebra::{Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -68,7 +70,14 @@ impl FoldGarment {
             success_metric: "top-down silhouette IoU with the ideal fold",
             cameras: default_rig(160.0, 200),
         };
-        Self { spec, garment: long_sleeved_shirt(), scene: None, placement: (Vector2::zeros(), 0.0), ideal: Vec::new(), flat_iou: 0.0 }
+        Self {
+            spec,
+            garment: long_sleeved_shirt(),
+            scene: None,
+            placement: (Vector2::zeros(), 0.0),
+            ideal: Vec::new(),
+            flat_iou: 0.0,
+        }
     }
 
     pub fn scene(&self) -> &GarmentScene {
@@ -100,13 +109,20 @@ impl Task for FoldGarment {
     /// settled for half a second.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
         let g = &self.garment;
-        let placement = (Vector2::new(scene.gen_range(-0.02..0.02), scene.gen_range(-0.02..0.02)), scene.gen_range(-10f64..10.0).to_radians());
+        let placement = (
+            Vector2::new(scene.gen_range(-0.02..0.02), scene.gen_range(-0.02..0.02)),
+            scene.gen_range(-10f64..10.0).to_radians(),
+        );
         let params = ClothParams::default();
         let mesh = g.mesh(DEFAULT_PARTICLES);
         let bumps: Vec<(Vector2<f64>, f64, Vector2<f64>)> = (0..3)
             .map(|_| {
                 let at = mesh.rest[scene.gen_range(0..mesh.rest.len())];
-                (at, scene.gen_range(0.0..0.03), Vector2::new(scene.gen_range(-0.01..0.01), scene.gen_range(-0.01..0.01)))
+                (
+                    at,
+                    scene.gen_range(0.0..0.03),
+                    Vector2::new(scene.gen_range(-0.01..0.01), scene.gen_range(-0.01..0.01)),
+                )
             })
             .collect();
         let cloth = Cloth::new(mesh, params, |p| {

@@ -66,7 +66,12 @@ pub fn sample_t<R: Rng + ?Sized>(rng: &mut R) -> Pose {
 /// A rotation uniform on SO(3) (a normalised 4-D Gaussian is uniform on the quaternion sphere).
 pub fn uniform_rotation<R: Rng + ?Sized>(rng: &mut R) -> UnitQuaternion<f64> {
     loop {
-        let q = Quaternion::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
+        let q = Quaternion::new(
+            rng.sample(StandardNormal),
+            rng.sample(StandardNormal),
+            rng.sample(StandardNormal),
+            rng.sample(StandardNormal),
+        );
         if q.norm() > 1e-6 {
             return UnitQuaternion::from_quaternion(q);
         }

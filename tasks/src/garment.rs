@@ -38,7 +38,8 @@ fn v(x: f64, y: f64) -> Vector2<f64> {
 
 /// A long-sleeved shirt, sleeves straight out (T-pose): 80 cm across, 40 cm long.
 pub fn long_sleeved_shirt() -> Garment {
-    let right = [v(0.15, -0.2), v(0.15, 0.08), v(0.40, 0.09), v(0.40, 0.17), v(0.13, 0.20), v(0.05, 0.20), v(0.0, 0.17)];
+    let right =
+        [v(0.15, -0.2), v(0.15, 0.08), v(0.40, 0.09), v(0.40, 0.17), v(0.13, 0.20), v(0.05, 0.20), v(0.0, 0.17)];
     Garment {
         name: "long-sleeved shirt",
         outline: mirrored(&right),
@@ -54,7 +55,8 @@ pub fn long_sleeved_shirt() -> Garment {
 
 /// A T-shirt with short sleeves: 54 cm across, 42 cm long.
 pub fn t_shirt() -> Garment {
-    let right = [v(0.14, -0.22), v(0.14, 0.06), v(0.24, 0.04), v(0.27, 0.13), v(0.12, 0.20), v(0.05, 0.20), v(0.0, 0.17)];
+    let right =
+        [v(0.14, -0.22), v(0.14, 0.06), v(0.24, 0.04), v(0.27, 0.13), v(0.12, 0.20), v(0.05, 0.20), v(0.0, 0.17)];
     Garment {
         name: "T-shirt",
         outline: mirrored(&right),
@@ -104,7 +106,10 @@ pub fn silhouette(points: &[Vector2<f64>], triangles: &[[u32; 3]]) -> Vec<bool> 
         let (j0, j1) = (cell(lo.y).max(0.0) as usize, (cell(hi.y) as usize).min(SIDE - 1));
         for i in i0..=i1 {
             for j in j0..=j1 {
-                let p = v((i as f64 + 0.5) * SILHOUETTE_CELL - SILHOUETTE_HALF, (j as f64 + 0.5) * SILHOUETTE_CELL - SILHOUETTE_HALF);
+                let p = v(
+                    (i as f64 + 0.5) * SILHOUETTE_CELL - SILHOUETTE_HALF,
+                    (j as f64 + 0.5) * SILHOUETTE_CELL - SILHOUETTE_HALF,
+                );
                 let s = |u: Vector2<f64>, w: Vector2<f64>| (w - u).perp(&(p - u)) * area.signum() >= 0.0;
                 if s(a, b) && s(b, c) && s(c, a) {
                     grid[i * SIDE + j] = true;
@@ -137,7 +142,8 @@ impl ClothView {
     pub fn new(world: &mut World, cloth: &Cloth) -> Self {
         let body = world.add_fixed_body(&Pose::identity());
         let mesh = cloth.trimesh().expect("a garment mesh is valid");
-        let collider = world.add_collider(body, &Pose::identity(), ColliderBuilder::new(SharedShape::new(mesh)).sensor(true));
+        let collider =
+            world.add_collider(body, &Pose::identity(), ColliderBuilder::new(SharedShape::new(mesh)).sensor(true));
         Self { collider }
     }
 
@@ -219,7 +225,8 @@ impl GarmentScene {
     /// Simulates `seconds` with the arms still (settling at reset).
     pub fn settle(&mut self, seconds: f64) {
         let steps = (seconds * sim::world::CONTROL_HZ).round() as usize;
-        let hold: Vec<_> = self.world.arms.iter().map(|a| sim::world::ArmCommand { target: a.pose, gripper: 0.0 }).collect();
+        let hold: Vec<_> =
+            self.world.arms.iter().map(|a| sim::world::ArmCommand { target: a.pose, gripper: 0.0 }).collect();
         for _ in 0..steps {
             self.setup_step(&hold);
         }

@@ -18,5 +18,7 @@ pub mod rotate_triangle;
 pub mod task;
 
 pub use frame::Setting;
-pub use registry::{make, UnknownTask, TASKS};
-pub use task::{demo_seed, eval_seed, rollout, Controller, Episode, Observation, Outcome, Rollout, Still, Task, TaskSpec};
+pub use registry::{TASKS, UnknownTask, make};
+pub use task::{
+    Controller, Episode, Observation, Outcome, Rollout, Still, Task, TaskSpec, demo_seed, eval_seed, rollout,
+};

@@ -8,14 +8,16 @@
 //! Task frame: the bottle stands on the table (z = 0) at the origin, 20 cm tall;
 //! the cap's seat is its top.
 
-use crate::common::{frame_from_zx, gripper_region, pose, twist_angle, ARM_LIMITS};
-use crate::task::{default_rig, Task, TaskSpec};
-use sim::camera::Hit;
+use crate::common::{ARM_LIMITS, frame_from_zx, gripper_region, pose, twist_angle};
+use crate::task::{Task, TaskSpec, default_rig};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use sim::camera::Hit;
 use sim::convert::pose_to_glam;
-use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, GenericJointBuilder, ImpulseJointHandle, JointAxesMask, JointAxis, RigidBodyHandle};
+use sim::rapier3d::prelude::{
+    ColliderBuilder, ColliderHandle, GenericJointBuilder, ImpulseJointHandle, JointAxesMask, JointAxis, RigidBodyHandle,
+};
 use sim::se3::Pose;
 use sim::world::{ArmCommand, Graspable, SimFailure, World, WorldConfig};
 use std::any::Any;
@@ -102,7 +104,13 @@ impl OpenBottleCap {
             success_metric: "cap lift along the bottle axis (m)",
             cameras: default_rig(220.0, 160),
         };
-        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), bottle: None, cap: None, thread: None }
+        Self {
+            spec,
+            world: World::new(Pose::identity(), WorldConfig::default()),
+            bottle: None,
+            cap: None,
+            thread: None,
+        }
     }
 
     /// The cap's pose in the task frame.
@@ -153,19 +161,22 @@ impl Task for OpenBottleCap {
         let bottle_pose = world.body_local_pose(bottle.0);
         let cap_pose = world.body_local_pose(cap.0);
         let top = Vector3::new(0.0, 0.0, BOTTLE_HEIGHT);
-        let thread = GenericJointBuilder::new(JointAxesMask::LIN_Y | JointAxesMask::LIN_Z | JointAxesMask::ANG_Y | JointAxesMask::ANG_Z)
-            .local_frame1(pose_to_glam(&axis_frame(&bottle_pose, top)))
-            .local_frame2(pose_to_glam(&axis_frame(&cap_pose, top)))
-            .limits(JointAxis::LinX, [0.0, 0.0])
-            .motor_velocity(JointAxis::AngX, 0.0, 0.05)
-            .contacts_enabled(false);
+        let thread = GenericJointBuilder::new(
+            JointAxesMask::LIN_Y | JointAxesMask::LIN_Z | JointAxesMask::ANG_Y | JointAxesMask::ANG_Z,
+        )
+        .local_frame1(pose_to_glam(&axis_frame(&bottle_pose, top)))
+        .local_frame2(pose_to_glam(&axis_frame(&cap_pose, top)))
+        .limits(JointAxis::LinX, [0.0, 0.0])
+        .motor_velocity(JointAxis::AngX, 0.0, 0.05)
+        .contacts_enabled(false);
         let thread = world.physics.insert_impulse_joint(bottle.0, cap.0, thread);
         // Grasp the cap's centre with the gripper's z pointing down the bottle axis.
         let down_in_cap = cap_pose.rotation.inverse() * -Vector3::z();
         world.add_graspable(Graspable { body: cap.0, point: Vector3::zeros(), axis: down_in_cap });
 
         let start = Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.1..0.1), scene.gen_range(0.3..0.4));
-        let tilt = Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
+        let tilt =
+            Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
         let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
         world.add_arm(&pose(start, UnitQuaternion::from_scaled_axis(tilt) * down), None, ARM_LIMITS, gripper_region());
         self.world = world;

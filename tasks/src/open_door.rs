@@ -6,12 +6,12 @@
 //! front of it (−y side), hinged on its left edge about −z so that a positive
 //! angle swings it toward −y. The observed object is the door with its handle.
 
-use crate::common::{gripper_region, pose, twist_angle, ARM_LIMITS};
-use crate::task::{default_rig, Task, TaskSpec};
-use sim::camera::Hit;
+use crate::common::{ARM_LIMITS, gripper_region, pose, twist_angle};
+use crate::task::{Task, TaskSpec, default_rig};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use sim::camera::Hit;
 use sim::convert::vec_to_glam;
 use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, RevoluteJointBuilder, RigidBodyHandle};
 use sim::se3::Pose;
@@ -58,7 +58,14 @@ impl OpenDoor {
             success_metric: "hinge angle (rad)",
             cameras: default_rig(160.0, 160),
         };
-        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), cabinet: None, door: None, door_collider: None, handle_collider: None }
+        Self {
+            spec,
+            world: World::new(Pose::identity(), WorldConfig::default()),
+            cabinet: None,
+            door: None,
+            door_collider: None,
+            handle_collider: None,
+        }
     }
 
     fn door(&self) -> RigidBodyHandle {
@@ -103,8 +110,13 @@ impl Task for OpenDoor {
         let ajar = scene.gen_range(0.0..5f64.to_radians());
         let door_pose = Self::door_at(ajar);
         let d = DOOR_HALF.map(|x| x as f32);
-        let (door, door_collider) = world.add_dynamic("door", &door_pose, ColliderBuilder::cuboid(d[0], d[1], d[2]).density(500.0));
-        let handle_collider = world.add_collider(door, &Pose::translation(HANDLE[0], HANDLE[1], HANDLE[2]), ColliderBuilder::cuboid(0.01, 0.01, 0.06).density(500.0));
+        let (door, door_collider) =
+            world.add_dynamic("door", &door_pose, ColliderBuilder::cuboid(d[0], d[1], d[2]).density(500.0));
+        let handle_collider = world.add_collider(
+            door,
+            &Pose::translation(HANDLE[0], HANDLE[1], HANDLE[2]),
+            ColliderBuilder::cuboid(0.01, 0.01, 0.06).density(500.0),
+        );
         // The hinge anchors: in the cabinet's frame and in the door's (closed) frame.
         let hinge = Vector3::from(HINGE);
         let anchor_cab = hinge - Vector3::new(0.0, 0.2, 0.3);
@@ -118,8 +130,10 @@ impl Task for OpenDoor {
         world.physics.insert_impulse_joint(cabinet, door, joint);
         world.add_graspable(Graspable { body: door, point: Vector3::from(HANDLE), axis: Vector3::y() });
 
-        let start = Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.45..-0.35), scene.gen_range(0.25..0.35));
-        let tilt = Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
+        let start =
+            Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.45..-0.35), scene.gen_range(0.25..0.35));
+        let tilt =
+            Vector3::from_fn(|_, _| scene.gen_range(-1.0..1.0)).normalize() * scene.gen_range(0.0..10f64.to_radians());
         let toward_door = crate::common::frame_from_zx(&Vector3::y(), &Vector3::z());
         let ee = pose(start, UnitQuaternion::from_scaled_axis(tilt) * toward_door);
         world.add_arm(&ee, None, ARM_LIMITS, gripper_region());

@@ -8,12 +8,12 @@
 //!
 //! Task frame: the table's surface is z = 0.
 
-use crate::common::{frame_from_zx, pose, ARM_LIMITS};
-use crate::task::{default_rig, Task, TaskSpec};
-use sim::camera::Hit;
+use crate::common::{ARM_LIMITS, frame_from_zx, pose};
+use crate::task::{Task, TaskSpec, default_rig};
 use nalgebra::{Vector2, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use sim::camera::Hit;
 use sim::convert::vec_to_glam;
 use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, RigidBodyHandle};
 use sim::se3::Pose;
@@ -133,7 +133,14 @@ impl RotateTriangle {
             cameras: default_rig(260.0, 160),
         };
         let zero = Planar { centre: Vector2::zeros(), yaw: 0.0 };
-        Self { spec, world: World::new(Pose::identity(), WorldConfig::default()), triangle: None, outline: Vec::new(), target: zero, start_iou: 0.0 }
+        Self {
+            spec,
+            world: World::new(Pose::identity(), WorldConfig::default()),
+            triangle: None,
+            outline: Vec::new(),
+            target: zero,
+            start_iou: 0.0,
+        }
     }
 
     /// The triangle's planar pose in the task frame.
@@ -160,9 +167,15 @@ impl Task for RotateTriangle {
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
         let mut world = World::new(frame, WorldConfig::default());
         world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
-        let start = Planar { centre: Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)), yaw: scene.gen_range(0.0..2.0 * PI / 3.0) };
+        let start = Planar {
+            centre: Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)),
+            yaw: scene.gen_range(0.0..2.0 * PI / 3.0),
+        };
         let half = (0.5 * THICKNESS) as f32;
-        let hull: Vec<_> = corners().iter().flat_map(|c| [-half, half].map(|z| vec_to_glam(&Vector3::new(c.x, c.y, z as f64)))).collect();
+        let hull: Vec<_> = corners()
+            .iter()
+            .flat_map(|c| [-half, half].map(|z| vec_to_glam(&Vector3::new(c.x, c.y, z as f64))))
+            .collect();
         let collider = ColliderBuilder::convex_hull(&hull).expect("a prism").density(500.0).friction(0.4);
         let triangle = world.add_dynamic("triangle", &start.pose(), collider);
         self.target = Planar { centre: start.centre, yaw: start.yaw + TARGET_TURN };
@@ -175,13 +188,22 @@ impl Task for RotateTriangle {
                 let mid = 0.5 * (a + b);
                 let dir = b - a;
                 let bar = Pose::new(Vector3::new(mid.x, mid.y, 0.001), Vector3::z() * dir.y.atan2(dir.x));
-                world.add_collider(outline_body, &bar, ColliderBuilder::cuboid((0.5 * SIDE) as f32, 0.002, 0.001).sensor(true))
+                world.add_collider(
+                    outline_body,
+                    &bar,
+                    ColliderBuilder::cuboid((0.5 * SIDE) as f32, 0.002, 0.001).sensor(true),
+                )
             })
             .collect();
         let ee_start = Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.1..0.1), scene.gen_range(0.1..0.15));
         let pusher = ColliderBuilder::ball(PUSHER_RADIUS as f32).friction(0.0);
         let no_grasp = GraspRegion { half_extents: Vector3::zeros(), max_axis_angle: 0.0 };
-        world.add_arm(&pose(ee_start, frame_from_zx(&-Vector3::z(), &Vector3::x())), Some(pusher), ARM_LIMITS, no_grasp);
+        world.add_arm(
+            &pose(ee_start, frame_from_zx(&-Vector3::z(), &Vector3::x())),
+            Some(pusher),
+            ARM_LIMITS,
+            no_grasp,
+        );
         self.world = world;
         self.triangle = Some(triangle);
         self.start_iou = iou(&start, &self.target);

@@ -1,13 +1,13 @@
 //! What every task provides, and the episode loop that runs any controller on any
 //! task: N tasks and M controllers cost N + M code.
 
-use crate::frame::{sample_frame, Setting};
+use crate::frame::{Setting, sample_frame};
 use nalgebra::Point3;
 use rand_chacha::ChaCha8Rng;
-use sim::camera::{capture, farthest_point_sampling, tetrahedral_rig, Camera, Hit};
+use sim::camera::{Camera, Hit, capture, farthest_point_sampling, tetrahedral_rig};
 use sim::rapier3d::prelude::ColliderHandle;
 use sim::se3::Pose;
-use sim::seeds::{stream, Purpose};
+use sim::seeds::{Purpose, stream};
 use sim::world::{ArmCommand, SimFailure, World};
 use std::any::Any;
 
@@ -113,7 +113,16 @@ impl Episode {
     }
 
     fn started(task: Box<dyn Task>, setting: Setting, seed: u64, frame: Pose) -> Self {
-        Self { task, setting, seed, frame, steps: 0, depth_noise: DEPTH_NOISE, sensor: stream(seed, Purpose::Sensor), failure: None }
+        Self {
+            task,
+            setting,
+            seed,
+            frame,
+            steps: 0,
+            depth_noise: DEPTH_NOISE,
+            sensor: stream(seed, Purpose::Sensor),
+            failure: None,
+        }
     }
 
     pub fn spec(&self) -> &TaskSpec {
@@ -134,7 +143,14 @@ impl Episode {
         self.task.prepare_observation();
         let spec = self.task.spec();
         let task = &*self.task;
-        let raw = capture(task.world(), &spec.cameras, &task.observed(), &|c, p| task.colour(c, p), self.depth_noise, &mut self.sensor);
+        let raw = capture(
+            task.world(),
+            &spec.cameras,
+            &task.observed(),
+            &|c, p| task.colour(c, p),
+            self.depth_noise,
+            &mut self.sensor,
+        );
         let cloud = farthest_point_sampling(&raw, n).iter().map(|p| p.map(|x| x as f32)).collect();
         let world = task.world();
         Observation {
@@ -228,7 +244,12 @@ pub fn rollout(
         episode.step(&commands);
         ee_trajectory.push(episode.world().arms.iter().map(|a| a.pose).collect());
     }
-    Rollout { outcome: episode.outcome().expect("ended"), steps: episode.steps, progress: episode.task.progress(), ee_trajectory }
+    Rollout {
+        outcome: episode.outcome().expect("ended"),
+        steps: episode.steps,
+        progress: episode.task.progress(),
+        ee_trajectory,
+    }
 }
 
 /// The seed of demonstration episode `i` of a dataset with base seed `base`.

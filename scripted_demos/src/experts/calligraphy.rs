@@ -3,7 +3,7 @@
 
 use nalgebra::{Vector2, Vector3};
 use sim::world::ArmCommand;
-use tasks::calligraphy::{strokes, PAPER_TOP};
+use tasks::calligraphy::{PAPER_TOP, strokes};
 use tasks::common::{frame_from_zx, pose};
 use tasks::{Controller, Episode, Observation};
 

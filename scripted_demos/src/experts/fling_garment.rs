@@ -45,7 +45,9 @@ impl Controller for FlingExpert {
         let task = episode.task.as_any().downcast_ref::<FlingGarment>().expect("the fling expert drives fling_garment");
         let g = &task.garment;
         let cloth = task.cloth();
-        let (li, ri) = *self.grasp.get_or_insert_with(|| (topmost_near(cloth, g.left_shoulder), topmost_near(cloth, g.right_shoulder)));
+        let (li, ri) = *self
+            .grasp
+            .get_or_insert_with(|| (topmost_near(cloth, g.left_shoulder), topmost_near(cloth, g.right_shoulder)));
         let grip = |i: usize| {
             let x = cloth.x[i];
             Vector3::new(x.x as f64, x.y as f64, x.z as f64)

@@ -5,7 +5,7 @@
 
 use super::stages::{Stage, Stages};
 use nalgebra::{Vector2, Vector3};
-use tasks::fold_garment::{folded, FoldGarment};
+use tasks::fold_garment::{FoldGarment, folded};
 use tasks::{Controller, Episode, Observation};
 
 /// Heights of the gripper above the table (m): travelling, carrying, laying down, grasping.
@@ -29,7 +29,10 @@ impl Controller for FoldExpert {
         let g = &task.garment;
         let cloth = task.cloth();
         // Each fold: (left arm's rest point, right arm's rest point).
-        let folds = [(g.left_cuff, g.right_cuff), (Vector2::new(-g.half_width + 0.01, g.hem + 0.01), Vector2::new(g.half_width - 0.01, g.hem + 0.01))];
+        let folds = [
+            (g.left_cuff, g.right_cuff),
+            (Vector2::new(-g.half_width + 0.01, g.hem + 0.01), Vector2::new(g.half_width - 0.01, g.hem + 0.01)),
+        ];
         self.stages.act(episode, |i| {
             let (fold, step) = (i / 8, i % 8);
             let &(l, r) = folds.get(fold)?;

@@ -38,7 +38,12 @@ pub(crate) enum Approach {
 impl Approach {
     /// The (target, gripper) while approaching; `None` once closed, when the
     /// expert's own phases take over.
-    pub(crate) fn command(&mut self, ee: &sim::se3::Pose, pregrasp: &sim::se3::Pose, grasp: &sim::se3::Pose) -> Option<(sim::se3::Pose, f64)> {
+    pub(crate) fn command(
+        &mut self,
+        ee: &sim::se3::Pose,
+        pregrasp: &sim::se3::Pose,
+        grasp: &sim::se3::Pose,
+    ) -> Option<(sim::se3::Pose, f64)> {
         let tolerance = 2f64.to_radians();
         match self {
             Approach::ToPregrasp => {

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use sim::se3::Pose;
 use sim::world::ArmCommand;
 use tasks::common::{frame_from_zx, pose};
-use tasks::open_door::{OpenDoor, HANDLE};
+use tasks::open_door::{HANDLE, OpenDoor};
 use tasks::{Controller, Episode, Observation};
 
 /// How far in front of the handle the approach stops (m).

@@ -8,10 +8,10 @@
 
 use nalgebra::{Vector2, Vector3};
 use sim::world::ArmCommand;
-use tasks::common::{frame_from_zx, pose};
-use tasks::rotate_triangle::{Planar, RotateTriangle, PUSHER_RADIUS, SIDE, THICKNESS};
-use tasks::{Controller, Episode, Observation};
 use std::f64::consts::PI;
+use tasks::common::{frame_from_zx, pose};
+use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS};
+use tasks::{Controller, Episode, Observation};
 
 const ANGLE_TOLERANCE: f64 = 2.0 * PI / 180.0;
 const OFFSET_TOLERANCE: f64 = 0.003;
@@ -58,7 +58,13 @@ fn plan_push(current: &Planar, target: &Planar) -> Option<(Vector2<f64>, Vector2
             let (a, b) = (fp[k], fp[(k + 1) % 3]);
             let t = (b - a).normalize();
             let n = Vector2::new(-t.y, t.x);
-            let score = if carry { n.dot(&d) } else if k == 0 { 1.0 } else { 0.0 };
+            let score = if carry {
+                n.dot(&d)
+            } else if k == 0 {
+                1.0
+            } else {
+                0.0
+            };
             if best.is_none_or(|(s, _, _, _)| score > s) {
                 best = Some((score, 0.5 * (a + b), t, n));
             }
@@ -97,7 +103,8 @@ impl Controller for PushExpert {
     }
 
     fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        let task = episode.task.as_any().downcast_ref::<RotateTriangle>().expect("the push expert drives rotate_triangle");
+        let task =
+            episode.task.as_any().downcast_ref::<RotateTriangle>().expect("the push expert drives rotate_triangle");
         let world = episode.world();
         let ee = world.arms[0].local.translation.vector;
         if self.next < self.waypoints.len() && (ee - self.waypoints[self.next]).norm() <= ARRIVED {
@@ -111,7 +118,14 @@ impl Controller for PushExpert {
                 let before = contact - u * (PUSHER_RADIUS + CLEARANCE);
                 let after = contact - u * PUSHER_RADIUS + u * length;
                 let back = after - u * CLEARANCE;
-                self.waypoints = vec![at(ee.xy(), TRAVEL_Z.max(ee.z)), at(before, TRAVEL_Z), at(before, PUSH_Z), at(after, PUSH_Z), at(back, PUSH_Z), at(back, TRAVEL_Z)];
+                self.waypoints = vec![
+                    at(ee.xy(), TRAVEL_Z.max(ee.z)),
+                    at(before, TRAVEL_Z),
+                    at(before, PUSH_Z),
+                    at(after, PUSH_Z),
+                    at(back, PUSH_Z),
+                    at(back, TRAVEL_Z),
+                ];
             }
         }
         let goal = self.waypoints.get(self.next).copied().unwrap_or(ee);

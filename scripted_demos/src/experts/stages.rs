@@ -7,8 +7,8 @@
 
 use nalgebra::Vector3;
 use sim::world::ArmCommand;
-use tasks::common::{frame_from_zx, pose};
 use tasks::Episode;
+use tasks::common::{frame_from_zx, pose};
 
 /// Arrival tolerance (m): below the cloth's layer spacing, so that the particle
 /// nearest to a closing gripper is the one it reached for.
@@ -43,7 +43,9 @@ impl Stages {
     /// The commands for this step; `plan(i)` gives stage `i` (None: hold still).
     pub fn act(&mut self, episode: &Episode, mut plan: impl FnMut(usize) -> Option<Stage>) -> Vec<ArmCommand> {
         let world = episode.world();
-        let arrived = |stage: &Stage| world.arms.iter().zip(&stage.targets).all(|(a, (t, _))| (a.local.translation.vector - t).norm() <= ARRIVED);
+        let arrived = |stage: &Stage| {
+            world.arms.iter().zip(&stage.targets).all(|(a, (t, _))| (a.local.translation.vector - t).norm() <= ARRIVED)
+        };
         let mut current = plan(self.index);
         if current.as_ref().is_some_and(|s| arrived(s) && self.issued) {
             self.index += 1;
@@ -64,7 +66,11 @@ impl Stages {
                     ArmCommand { target: world.to_world(&pose(aim, down)), gripper: *g }
                 })
                 .collect(),
-            None => world.arms.iter().map(|a| ArmCommand { target: a.pose, gripper: if a.closed { 1.0 } else { 0.0 } }).collect(),
+            None => world
+                .arms
+                .iter()
+                .map(|a| ArmCommand { target: a.pose, gripper: if a.closed { 1.0 } else { 0.0 } })
+                .collect(),
         };
         self.issued = true;
         commands
