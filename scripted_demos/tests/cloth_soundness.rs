@@ -106,6 +106,7 @@ fn the_np_observation_is_the_t_observation_moved() {
             .collect();
         // Up to camera sampling: 1024 points over the garment lie about 1 cm apart.
         let d = 0.5 * (directed_chamfer(&moved, &ob.cloud) + directed_chamfer(&ob.cloud, &moved));
+        println!("{task}: chamfer between g·T and NP clouds {d:.4} m");
         assert!(d < 0.01, "{task}: chamfer distance {d} m between g·T and NP clouds");
         // Both garments' front colours have green below 0.6, their backs above.
         let front = |c: &[[f32; 6]]| c.iter().filter(|p| p[4] < 0.6).count() as f64 / c.len() as f64;

@@ -618,6 +618,7 @@ mod tests {
         }
         c.check().unwrap();
         let worst = c.x.iter().map(|x| (x.z as f64 - p.thickness).abs()).fold(0.0, f64::max);
+        println!("flat cloth: worst height deviation {worst:.2e} m after 10 s");
         assert!(worst < 1e-3, "height deviation {worst} m after 10 s");
     }
 
