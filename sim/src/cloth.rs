@@ -501,7 +501,16 @@ impl Cloth {
                     let normal =
                         if proj.is_inside { (q - p.coords).normalize() } else { (p.coords - q) / d.max(1e-12) };
                     let target = q + normal * h as f64;
+                    let depth = (target - p.coords).norm() as f32;
                     self.x[i] = target.map(|c| c as f32);
+                    // Friction as on the table, against the motion along the surface.
+                    let n = normal.map(|c| c as f32);
+                    let step = self.x[i] - prev[i];
+                    let slide = step - n * step.dot(&n);
+                    let s = slide.norm();
+                    if s > 0.0 {
+                        self.x[i] -= slide * (mu * depth / s).min(1.0);
+                    }
                 }
             }
         }
@@ -685,5 +694,24 @@ mod tests {
         let (with, without) = (gap(true), gap(false));
         assert!(with > 0.003, "with self-collision the layers are {with} m apart");
         assert!(without < 0.001, "without it one sinks into the other ({without} m)");
+    }
+
+    #[test]
+    fn a_cloth_drapes_over_a_rigid_obstacle_instead_of_passing_through() {
+        let p = ClothParams::default();
+        let mut c = Cloth::new(square(0.3, 0.01), p, |q| Vector3::new(q.x, q.y, 0.2));
+        let ball = rapier3d::parry::shape::Ball::new(0.06);
+        c.obstacles.push(Obstacle { shape: Box::new(ball), pose: Pose::translation(0.0, 0.0, 0.06) });
+        let dt = 0.1 / p.substeps as f64;
+        for _ in 0..(20 * p.substeps) {
+            c.substep(dt, &[]);
+        }
+        c.check().unwrap();
+        let centre = c.mesh.nearest(Vector2::zeros());
+        let top = c.x[centre].z as f64;
+        assert!((top - (0.12 + p.thickness)).abs() < 2e-3, "the cloth's centre rests on the ball's top, at {top} m");
+        let inside =
+            c.x.iter().filter(|x| (x.map(|v| v as f64) - Vector3::new(0.0, 0.0, 0.06)).norm() < 0.06 - 1e-3).count();
+        assert_eq!(inside, 0, "no particle inside the ball");
     }
 }
