@@ -31,7 +31,8 @@ pub const SUCCESS_CHAMFER: f64 = 0.003;
 pub const SUCCESS_COVERAGE: f64 = 0.98;
 pub const STEP_LIMIT: usize = 150;
 /// The character's data, in the repository.
-pub const STROKES_FILE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/data/yong.strokes");
+/// Where the character's data lives in the repository (compiled in).
+pub const STROKES_FILE: &str = "tasks/data/yong.strokes";
 pub const PAPER_HALF: f64 = 0.15;
 pub const PAPER_TOP: f64 = 0.002;
 /// Side of the character's box on the paper (m).
