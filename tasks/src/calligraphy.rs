@@ -30,7 +30,6 @@ pub const NAME: &str = "calligraphy";
 pub const SUCCESS_CHAMFER: f64 = 0.003;
 pub const SUCCESS_COVERAGE: f64 = 0.98;
 pub const STEP_LIMIT: usize = 150;
-/// The character's data, in the repository.
 /// Where the character's data lives in the repository (compiled in).
 pub const STROKES_FILE: &str = "tasks/data/yong.strokes";
 pub const PAPER_HALF: f64 = 0.15;
