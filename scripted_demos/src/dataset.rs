@@ -97,8 +97,11 @@ pub fn config_hash(task: &str) -> Result<u64, DatasetError> {
 
 /// The dataset's folder under `root`.
 pub fn dataset_dir(root: &Path, cfg: &DemoConfig) -> Result<PathBuf, DatasetError> {
-    let hash = config_hash(&cfg.task)?;
-    Ok(root.join(format!("{}_{}_n{}_s{}_{hash:016x}.zarr", cfg.task, cfg.setting, cfg.count, cfg.seed)))
+    Ok(dir_for(root, cfg, config_hash(&cfg.task)?))
+}
+
+fn dir_for(root: &Path, cfg: &DemoConfig, hash: u64) -> PathBuf {
+    root.join(format!("{}_{}_n{}_s{}_{hash:016x}.zarr", cfg.task, cfg.setting, cfg.count, cfg.seed))
 }
 
 /// One recorded demonstration.
@@ -161,8 +164,9 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
     if cfg.count == 0 {
         return Err(DatasetError::ZeroCount);
     }
-    let dir = dataset_dir(root, cfg)?;
-    let hash = format!("{:016x}", config_hash(&cfg.task)?);
+    let hash_value = config_hash(&cfg.task)?;
+    let dir = dir_for(root, cfg, hash_value);
+    let hash = format!("{hash_value:016x}");
     // Fail on an unusable folder before minutes of recording, not after.
     std::fs::create_dir_all(root).map_err(|error| ZarrError::Io { path: root.to_owned(), error })?;
     if dir.exists() {

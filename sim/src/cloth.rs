@@ -286,11 +286,6 @@ impl Cloth {
         self.x.is_empty()
     }
 
-    /// Positions in f64.
-    pub fn positions(&self) -> Vec<Point3<f64>> {
-        self.x.iter().map(|p| Point3::from(p.map(|c| c as f64))).collect()
-    }
-
     /// Attaches to picker `k` (created if needed) the free particle nearest to the
     /// effector's origin, if one lies within `radius`: a pinch. Holding one point
     /// lets the cloth turn about it as it hangs; holding a rigid patch would keep

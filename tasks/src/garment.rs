@@ -6,7 +6,7 @@
 //! hem up to the collar. A garment is triangulated on a square grid whose spacing
 //! is chosen for a requested particle count (about 1000 by default).
 
-use nalgebra::{Point3, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use sim::camera::Hit;
 use sim::cloth::{Cloth, ClothMesh};
 use sim::rapier3d::parry::shape::FeatureId;
@@ -175,11 +175,6 @@ pub fn place(placement: &(Vector2<f64>, f64), p: Vector2<f64>, z: f64) -> Vector
 /// Particle positions projected on the task's xy plane.
 pub fn top_down(cloth: &Cloth) -> Vec<Vector2<f64>> {
     cloth.x.iter().map(|p| v(p.x as f64, p.y as f64)).collect()
-}
-
-/// The local point of a world point.
-pub fn local_point(world: &World, p: &Point3<f64>) -> Point3<f64> {
-    world.frame.inverse_transform_point(p)
 }
 
 /// What both cloth tasks hold: the world (two arms, no rigid objects but the

@@ -8,7 +8,7 @@
 
 use crate::common::{ARM_LIMITS, gripper_region, pose, twist_angle};
 use crate::task::{Task, TaskSpec, default_rig};
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::camera::Hit;
@@ -82,11 +82,6 @@ impl OpenDoor {
     /// The door's pose in the task frame.
     pub fn door_local(&self) -> Pose {
         self.world.body_local_pose(self.door())
-    }
-
-    /// The handle's centre in the task frame.
-    pub fn handle_local(&self) -> Point3<f64> {
-        self.door_local() * Point3::from(Vector3::from(HANDLE))
     }
 
     /// The door's closed pose turned about the hinge by `angle`, in the task frame.
