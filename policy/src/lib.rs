@@ -1,9 +1,25 @@
 //! The learning side of equibench, and the only crate that links libtorch (tch):
-//! the tensor Lie toolkit now; networks, diffusion, training, checkpoints and the
-//! methods as they arrive.
+//! the tensor Lie toolkit; demonstrations as tensors, horizons and normalisers;
+//! Euclidean diffusion; the networks; the training loop, its optimiser and
+//! checkpoints; and the [`policy::Policy`] trait that rollouts call.
 //!
 //! It depends on `sim` for shared types and constants, never on `tasks`: a policy
 //! sees observations and emits actions, and knows nothing of how a scene is built.
+//! A method plugs in as a [`model::Model`] (a loss and a sampler); data,
+//! training, checkpoints and rollouts are shared.
 
+pub mod augment;
+pub mod checkpoint;
+pub mod config;
+pub mod data;
 pub mod device;
+pub mod diffusion;
+pub mod dp3;
+pub mod horizons;
 pub mod lie;
+pub mod model;
+pub mod nets;
+pub mod optim;
+pub mod policy;
+pub mod random;
+pub mod train;

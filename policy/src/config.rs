@@ -1,0 +1,245 @@
+//! The resolved configuration of a training run: method, size preset, networks,
+//! horizons, diffusion and optimisation. Every struct denies unknown fields, and
+//! the whole is written next to each checkpoint, so a run can be read back exactly.
+
+use crate::diffusion::{DiffusionConfig, Prediction};
+use crate::horizons::Horizons;
+use crate::nets::{EncoderConfig, UnetConfig};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// The methods of this crate, by their CLI names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// DP3: point encoder + conditional UNet, Euclidean diffusion.
+    Dp3,
+    /// DP3 trained with the paper's SE(3) augmentation.
+    Dp3Aug,
+}
+
+impl Method {
+    pub const ALL: [Method; 2] = [Method::Dp3, Method::Dp3Aug];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Dp3 => "dp3",
+            Method::Dp3Aug => "dp3_aug",
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("unknown method '{s}' (known: {})", Method::ALL.map(|m| m.as_str()).join(", ")))
+    }
+}
+
+/// Network and training sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Size {
+    /// Trains in minutes on a 2-core CPU.
+    Small,
+    /// The official code's sizes and schedule (for a GPU).
+    Paper,
+}
+
+impl Size {
+    pub const ALL: [Size; 2] = [Size::Small, Size::Paper];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Size::Small => "small",
+            Size::Paper => "paper",
+        }
+    }
+}
+
+impl fmt::Display for Size {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl FromStr for Size {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Size::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("unknown size '{s}' (expected small or paper)"))
+    }
+}
+
+/// The DP3 network and its diffusion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dp3Config {
+    pub encoder: EncoderConfig,
+    pub unet: UnetConfig,
+    pub diffusion: DiffusionConfig,
+}
+
+/// DP3+Aug's augmentation: each training sample is turned about x, y and z by
+/// angles uniform in [0, `max_angle`] (about the world origin, where task frames
+/// are centred) and shifted by a Gaussian offset — applied alike to the cloud,
+/// the state and the actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AugmentConfig {
+    /// Radians (the paper: 90°).
+    pub max_angle: f64,
+    /// Offset standard deviation as a fraction of the workspace size (the paper: 10%).
+    pub offset_fraction: f64,
+    /// Resolved from the data: the largest extent of the training clouds' bounding box (m).
+    pub workspace_size: f64,
+}
+
+/// Exponential moving average of the weights, as Diffusion Policy's `EMAModel`:
+/// decay = min(max_decay, 1 − (1 + step)^−power).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmaConfig {
+    pub power: f64,
+    pub max_decay: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub steps: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub betas: (f64, f64),
+    pub weight_decay: f64,
+    /// Linear warm-up steps before the cosine decay.
+    pub warmup: usize,
+    /// Gradient clipping by global norm; `None` trains unclipped (the official DP3).
+    pub grad_clip: Option<f64>,
+    /// `None` evaluates the trained weights themselves.
+    pub ema: Option<EmaConfig>,
+    pub augment: Option<AugmentConfig>,
+    /// A checkpoint every this many steps (and at the end).
+    pub checkpoint_every: usize,
+}
+
+/// Everything that defines a trained policy besides its data and seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub method: Method,
+    pub size: Size,
+    pub horizons: Horizons,
+    pub model: Dp3Config,
+    pub train: TrainConfig,
+}
+
+impl RunConfig {
+    /// The preset of `method` at `size`. `workspace_size` is resolved from the data by the trainer.
+    pub fn preset(method: Method, size: Size) -> Self {
+        let horizons = Horizons::new(2, 16, 8).expect("valid");
+        let diffusion = DiffusionConfig {
+            train_steps: 100,
+            inference_steps: 10,
+            prediction: Prediction::Sample,
+            clip_sample: true,
+            set_alpha_to_one: true,
+        };
+        let (model, train) = match size {
+            Size::Paper => (
+                Dp3Config {
+                    encoder: EncoderConfig {
+                        points: 1024,
+                        point_dims: vec![64, 128, 256],
+                        cloud_out: 64,
+                        state_dims: vec![64, 64],
+                        use_color: false,
+                    },
+                    unet: UnetConfig { down_dims: vec![512, 1024, 2048], kernel: 5, groups: 8, step_embed: 128 },
+                    diffusion,
+                },
+                TrainConfig {
+                    steps: 30_000,
+                    batch: 128,
+                    lr: 1e-4,
+                    betas: (0.95, 0.999),
+                    weight_decay: 1e-6,
+                    warmup: 500,
+                    grad_clip: None,
+                    ema: Some(EmaConfig { power: 0.75, max_decay: 0.9999 }),
+                    augment: None,
+                    checkpoint_every: 2_000,
+                },
+            ),
+            Size::Small => (
+                Dp3Config {
+                    encoder: EncoderConfig {
+                        points: 256,
+                        point_dims: vec![32, 64, 128],
+                        cloud_out: 64,
+                        state_dims: vec![64, 64],
+                        use_color: false,
+                    },
+                    unet: UnetConfig { down_dims: vec![64, 128, 256], kernel: 5, groups: 8, step_embed: 64 },
+                    diffusion,
+                },
+                TrainConfig {
+                    steps: 3_000,
+                    batch: 32,
+                    lr: 3e-4,
+                    betas: (0.95, 0.999),
+                    weight_decay: 1e-6,
+                    warmup: 200,
+                    grad_clip: Some(1.0),
+                    ema: Some(EmaConfig { power: 0.75, max_decay: 0.999 }),
+                    augment: None,
+                    checkpoint_every: 500,
+                },
+            ),
+        };
+        let mut run = Self { method, size, horizons, model, train };
+        if method == Method::Dp3Aug {
+            run.train.augment = Some(AugmentConfig {
+                max_angle: std::f64::consts::FRAC_PI_2,
+                offset_fraction: 0.1,
+                workspace_size: 0.0,
+            });
+        }
+        run
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_round_trip_through_json_and_unknown_fields_are_errors() {
+        for m in Method::ALL {
+            for s in Size::ALL {
+                let run = RunConfig::preset(m, s);
+                let text = serde_json::to_string(&run).unwrap();
+                assert_eq!(serde_json::from_str::<RunConfig>(&text).unwrap(), run);
+                assert_eq!(run.train.augment.is_some(), m == Method::Dp3Aug);
+            }
+        }
+        let mut v = serde_json::to_value(RunConfig::preset(Method::Dp3, Size::Small)).unwrap();
+        v["train"]["learning_rate"] = 1.0.into();
+        let err = serde_json::from_value::<RunConfig>(v).unwrap_err().to_string();
+        assert!(err.contains("learning_rate"), "{err}");
+        assert_eq!("dp3_aug".parse::<Method>(), Ok(Method::Dp3Aug));
+        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug"));
+    }
+}

@@ -1,0 +1,45 @@
+//! The seam between the shared machinery (training, checkpoints, inference) and
+//! the methods: a [`Model`] turns a batch into a loss and observations into
+//! action chunks; a [`Network`] is a model with the `VarStore` that owns its weights.
+
+use crate::config::RunConfig;
+use crate::data::{Batch, Normalizer, ObsBatch};
+use crate::dp3::Dp3;
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Tensor, nn};
+
+/// A method's network. Both methods read and return world units; what a
+/// method normalises, canonicalises or augments inside is its own affair.
+pub trait Model {
+    /// The scalar training loss of `batch` (on the CPU or the model's device),
+    /// drawing the diffusion noise and timesteps from `rng`.
+    fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor;
+    /// A predicted chunk `[B, Tp, D]` (world units, on the model's device) for `obs`.
+    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor;
+}
+
+pub struct Network {
+    pub vs: nn::VarStore,
+    pub model: Box<dyn Model>,
+}
+
+impl Network {
+    /// The network of `run` for rows of width `dim`, initialised from libtorch's
+    /// generator (seed it first for a reproducible start).
+    pub fn build(run: &RunConfig, dim: usize, normalizer: &Normalizer, device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let model: Box<dyn Model> = Box::new(Dp3::new(vs.root(), &run.model, run.horizons, dim, normalizer.clone()));
+        Self { vs, model }
+    }
+
+    /// Parameters, sorted by name: `(name, tensor)`.
+    pub fn parameters(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<_> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    pub fn parameter_count(&self) -> i64 {
+        self.parameters().iter().map(|(_, t)| t.numel() as i64).sum()
+    }
+}

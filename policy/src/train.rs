@@ -1,0 +1,274 @@
+//! The training loop every method shares: minibatches of windows (augmented for
+//! DP3+Aug), AdamW with the cosine schedule, gradient clipping, the EMA of the
+//! weights, a stop on a non-finite loss, and checkpoints that a later run resumes
+//! from exactly (each step draws from its own seeded stream).
+
+use crate::augment::{random_transforms, transform_points, transform_poses, workspace_size};
+use crate::checkpoint::{self, CheckpointError, CheckpointMeta, CheckpointTensors, FORMAT_VERSION};
+use crate::config::RunConfig;
+use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
+use crate::model::Network;
+use crate::nets::ConditionalUnet1d;
+use crate::optim::{AdamW, clip_grad_norm, ema_decay, ema_update, learning_rate};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use sim::seeds::{Purpose, mix, stream};
+use std::path::Path;
+use tch::{Device, Tensor};
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(
+        "training stopped at step {step}: the loss is {loss} (lower the learning rate, or check the data for outliers)"
+    )]
+    NonFiniteLoss { step: usize, loss: f64 },
+    #[error("configuration: {0}")]
+    Config(String),
+}
+
+/// Steps per logged mean loss.
+pub const LOSS_INTERVAL: usize = 50;
+
+pub struct Trainer {
+    pub meta: CheckpointMeta,
+    pub net: Network,
+    pub ema: Option<Network>,
+    opt: AdamW,
+    demos: Demos,
+    windows: Windows,
+    pending: (f64, usize),
+}
+
+/// The stream of training step `step` of a run seeded with `seed`.
+fn step_stream(seed: u64, step: usize) -> ChaCha8Rng {
+    stream(mix(seed).wrapping_add(step as u64), Purpose::Training)
+}
+
+/// Checks what the configuration promises against the data, and resolves the
+/// values derived from it (points read, workspace size).
+fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
+    let multiple = ConditionalUnet1d::horizon_multiple(&run.model.unet);
+    if run.horizons.pred() % multiple != 0 {
+        return Err(TrainError::Config(format!(
+            "the prediction horizon {} must divide by {multiple} for a UNet of {} levels",
+            run.horizons.pred(),
+            run.model.unet.down_dims.len()
+        )));
+    }
+    let t = &run.train;
+    if t.steps == 0 || t.batch == 0 || t.checkpoint_every == 0 || !(t.lr > 0.0) {
+        return Err(TrainError::Config(format!(
+            "steps ({}), batch ({}), checkpoint_every ({}) and lr ({}) must be positive",
+            t.steps, t.batch, t.checkpoint_every, t.lr
+        )));
+    }
+    if run.model.unet.down_dims.iter().any(|d| d % run.model.unet.groups != 0) {
+        return Err(TrainError::Config(format!(
+            "UNet widths {:?} must divide by its {} groups",
+            run.model.unet.down_dims, run.model.unet.groups
+        )));
+    }
+    run.model.encoder.points = run.model.encoder.points.min(demos.points());
+    if let Some(aug) = &mut run.train.augment {
+        aug.workspace_size = workspace_size(&demos.cloud);
+    }
+    Ok(run)
+}
+
+/// Fits the normaliser on the data the network will see: for DP3+Aug, on four
+/// augmented copies of every frame, so augmented samples stay near [−1, 1].
+fn fit_normalizer(run: &RunConfig, demos: &Demos, seed: u64) -> Normalizer {
+    let cloud = demos.cloud.narrow(1, 0, run.model.encoder.points as i64);
+    let Some(aug) = &run.train.augment else {
+        return Normalizer::fit(&cloud, &demos.state, &demos.action);
+    };
+    let mut rng = stream(mix(seed) ^ 0xA06, Purpose::Training);
+    let (mut clouds, mut states, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..4 {
+        let (r, t) = random_transforms(aug, demos.steps(), &mut rng);
+        clouds.push(transform_points(&cloud, &r, &t));
+        states.push(transform_poses(&demos.state, &r, &t));
+        actions.push(transform_poses(&demos.action, &r, &t));
+    }
+    Normalizer::fit(&Tensor::cat(&clouds, 0), &Tensor::cat(&states, 0), &Tensor::cat(&actions, 0))
+}
+
+impl Trainer {
+    /// A fresh run of `run` on `demos`, initialised from `seed`.
+    pub fn new(
+        run: RunConfig,
+        demos: Demos,
+        seed: u64,
+        device: Device,
+        provenance: serde_json::Value,
+    ) -> Result<Self, TrainError> {
+        let run = resolve(run, &demos)?;
+        let normalizer = fit_normalizer(&run, &demos, seed);
+        tch::manual_seed(mix(seed) as i64);
+        let net = Network::build(&run, demos.dim(), &normalizer, device);
+        let ema = run.train.ema.as_ref().map(|_| {
+            let mut e = Network::build(&run, demos.dim(), &normalizer, device);
+            e.vs.copy(&net.vs).expect("same structure");
+            e
+        });
+        let opt = AdamW::new(&net.parameters(), &run.train);
+        let meta = CheckpointMeta {
+            format_version: FORMAT_VERSION,
+            dim: demos.dim(),
+            run,
+            normalizer,
+            seed,
+            step: 0,
+            losses: Vec::new(),
+            provenance,
+        };
+        let windows = Windows::new(&demos.episode_ends, meta.run.horizons);
+        Ok(Self { meta, net, ema, opt, demos, windows, pending: (0.0, 0) })
+    }
+
+    /// Continues the run checkpointed in `run_dir`. `run` is what the caller asks
+    /// for: it must equal the checkpoint's, except for the number of steps (a
+    /// run may be extended).
+    pub fn resume(run_dir: &Path, run: RunConfig, demos: Demos, device: Device) -> Result<Self, TrainError> {
+        let dir = checkpoint::find(run_dir).ok_or_else(|| CheckpointError::Missing { path: run_dir.to_owned() })?;
+        let mut meta = checkpoint::read_meta(&dir)?;
+        let json = dir.join("checkpoint.json");
+        let mut wanted = resolve(run, &demos)?;
+        if let (Some(w), Some(m)) = (&mut wanted.train.augment, &meta.run.train.augment) {
+            // Resolved from the same data, but compared without float noise.
+            if (w.workspace_size - m.workspace_size).abs() < 1e-9 {
+                w.workspace_size = m.workspace_size;
+            }
+        }
+        let mut stored = meta.run.clone();
+        stored.train.steps = wanted.train.steps;
+        if stored != wanted {
+            return Err(CheckpointError::Invalid {
+                path: json,
+                what: format!(
+                    "was trained with another configuration:\n  checkpoint: {}\n  requested:  {}\n(train into another folder, or remove this one)",
+                    serde_json::to_string(&stored).expect("serialisable"),
+                    serde_json::to_string(&wanted).expect("serialisable")
+                ),
+            }
+            .into());
+        }
+        if meta.dim != demos.dim() {
+            return Err(CheckpointError::Invalid {
+                path: json,
+                what: format!("rows of width {}, the data has {}", meta.dim, demos.dim()),
+            }
+            .into());
+        }
+        meta.run.train.steps = wanted.train.steps;
+        let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
+        checkpoint::load_into(&dir.join("model.safetensors"), &net.parameters())?;
+        let ema = match &meta.run.train.ema {
+            Some(_) => {
+                let e = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
+                checkpoint::load_into(&dir.join("ema.safetensors"), &e.parameters())?;
+                Some(e)
+            }
+            None => None,
+        };
+        let params = net.parameters();
+        let mut opt = AdamW::new(&params, &meta.run.train);
+        let moments: Vec<(String, Tensor)> = params
+            .iter()
+            .enumerate()
+            .flat_map(|(i, (n, _))| {
+                [(format!("m.{n}"), opt.m[i].shallow_clone()), (format!("v.{n}"), opt.v[i].shallow_clone())]
+            })
+            .collect();
+        checkpoint::load_into(&dir.join("optimizer.safetensors"), &moments)?;
+        opt.step = meta.step;
+        let windows = Windows::new(&demos.episode_ends, meta.run.horizons);
+        Ok(Self { meta, net, ema, opt, demos, windows, pending: (0.0, 0) })
+    }
+
+    pub fn step_count(&self) -> usize {
+        self.meta.step
+    }
+
+    pub fn done(&self) -> bool {
+        self.meta.step >= self.meta.run.train.steps
+    }
+
+    /// The training batch of the current step (augmented for DP3+Aug), from its own stream.
+    fn batch(&self, rng: &mut ChaCha8Rng) -> Batch {
+        let n = self.windows.len();
+        let which: Vec<i64> = (0..self.meta.run.train.batch).map(|_| rng.gen_range(0..n) as i64).collect();
+        let batch = self.windows.batch(&self.demos, &which);
+        match &self.meta.run.train.augment {
+            None => batch,
+            Some(aug) => {
+                let (r, t) = random_transforms(aug, which.len(), rng);
+                Batch {
+                    obs: ObsBatch {
+                        cloud: transform_points(&batch.obs.cloud, &r, &t),
+                        state: transform_poses(&batch.obs.state, &r, &t),
+                    },
+                    action: transform_poses(&batch.action, &r, &t),
+                }
+            }
+        }
+    }
+
+    /// One optimisation step; returns its loss.
+    pub fn step(&mut self) -> Result<f64, TrainError> {
+        let step = self.meta.step;
+        let mut rng = step_stream(self.meta.seed, step);
+        let batch = self.batch(&mut rng);
+        let loss = self.net.model.loss(&batch, &mut rng);
+        let value = loss.double_value(&[]);
+        if !value.is_finite() {
+            return Err(TrainError::NonFiniteLoss { step, loss: value });
+        }
+        let params = self.net.parameters();
+        for (_, p) in &params {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+        loss.backward();
+        let train = &self.meta.run.train;
+        if let Some(max) = train.grad_clip {
+            clip_grad_norm(&params, max);
+        }
+        self.opt.update(&params, learning_rate(train, step));
+        if let (Some(ema), Some(cfg)) = (&self.ema, &train.ema) {
+            ema_update(&ema.parameters(), &params, ema_decay(cfg, step));
+        }
+        self.meta.step += 1;
+        self.pending.0 += value;
+        self.pending.1 += 1;
+        if self.pending.1 == LOSS_INTERVAL || self.done() {
+            self.meta.losses.push((self.meta.step, self.pending.0 / self.pending.1 as f64));
+            self.pending = (0.0, 0);
+        }
+        Ok(value)
+    }
+
+    /// Whether the step just done should be checkpointed.
+    pub fn checkpoint_due(&self) -> bool {
+        self.meta.step % self.meta.run.train.checkpoint_every == 0 || self.done()
+    }
+
+    pub fn save(&self, run_dir: &Path) -> Result<(), TrainError> {
+        let params = self.net.parameters();
+        let optimizer = params
+            .iter()
+            .enumerate()
+            .flat_map(|(i, (n, _))| {
+                [(format!("m.{n}"), self.opt.m[i].shallow_clone()), (format!("v.{n}"), self.opt.v[i].shallow_clone())]
+            })
+            .collect();
+        let tensors = CheckpointTensors { model: params, ema: self.ema.as_ref().map(|e| e.parameters()), optimizer };
+        Ok(checkpoint::save(run_dir, &self.meta, &tensors)?)
+    }
+}
