@@ -1,9 +1,15 @@
-//! `bench eval` for the controllers that need no training: the scripted expert
-//! (the tables' upper bound) and `still` (holds its pose; the lower bound).
+//! `bench eval`: rows of (task, method, setting) over seeded episodes, for the
+//! controllers that need no training — the scripted expert (the tables' upper
+//! bound) and `still` (holds its pose; the lower bound) — and for trained
+//! policies. Every row carries the geodesic distance of each rollout to the
+//! expert's trajectory from the same initial state.
 
+use crate::learned::{Cell, policy_rollouts};
 use anyhow::{Result, bail};
+use policy::policy::Policy;
 use rayon::prelude::*;
 use serde_json::json;
+use sim::se3::{Pose, trajectory_distance};
 use tasks::{Controller, Episode, Outcome, Rollout, Setting, Still, eval_seed, make, rollout};
 
 /// The methods `bench eval` runs without a checkpoint.
@@ -23,16 +29,31 @@ pub struct EvalRow {
     pub task: String,
     pub method: String,
     pub setting: Setting,
+    /// Base seed of the evaluation episodes.
+    pub seed: u64,
     pub rollouts: Vec<Rollout>,
+    /// Per rollout: the geodesic distance to the expert's trajectory (`None` where one is empty).
+    pub geodesic: Vec<Option<f64>>,
+    /// For trained policies: the cell's demos and training seed.
+    pub trained: Option<(usize, u64)>,
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    s / n as f64
 }
 
 impl EvalRow {
     pub fn success_rate(&self) -> f64 {
-        self.rollouts.iter().filter(|r| r.outcome == Outcome::Success).count() as f64 / self.rollouts.len() as f64
+        mean(self.rollouts.iter().map(|r| if r.outcome == Outcome::Success { 1.0 } else { 0.0 }))
     }
 
     pub fn progress_mean(&self) -> f64 {
-        self.rollouts.iter().map(|r| r.progress).sum::<f64>() / self.rollouts.len() as f64
+        mean(self.rollouts.iter().map(|r| r.progress))
+    }
+
+    pub fn geodesic_mean(&self) -> f64 {
+        mean(self.geodesic.iter().flatten().copied())
     }
 
     pub fn sim_failures(&self) -> Vec<(usize, String)> {
@@ -46,19 +67,63 @@ impl EvalRow {
             .collect()
     }
 
-    pub fn to_json(&self, seed: u64) -> serde_json::Value {
-        json!({
+    /// The row's summary, as `bench eval --json` prints it.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut v = json!({
             "task": self.task,
             "method": self.method,
             "setting": self.setting.as_str(),
             "episodes": self.rollouts.len(),
-            "seed": seed,
+            "seed": self.seed,
             "success_rate": self.success_rate(),
             "progress_mean": self.progress_mean(),
-            "steps_mean": self.rollouts.iter().map(|r| r.steps as f64).sum::<f64>() / self.rollouts.len() as f64,
+            "geodesic_mean": self.geodesic_mean(),
+            "steps_mean": mean(self.rollouts.iter().map(|r| r.steps as f64)),
             "sim_failures": self.sim_failures().iter().map(|(i, e)| json!({"episode": i, "error": e})).collect::<Vec<_>>(),
-        })
+        });
+        if let Some((demos, train_seed)) = self.trained {
+            v["demos"] = demos.into();
+            v["train_seed"] = train_seed.into();
+        }
+        v
     }
+
+    /// Every rollout's outcome, for the cell's result file.
+    pub fn rollouts_json(&self) -> serde_json::Value {
+        self.rollouts
+            .iter()
+            .zip(&self.geodesic)
+            .enumerate()
+            .map(|(i, (r, g))| {
+                json!({
+                    "episode_seed": eval_seed(self.seed, i),
+                    "outcome": match &r.outcome { Outcome::Success => "success".to_owned(), Outcome::Timeout => "timeout".to_owned(), Outcome::SimFailure(f) => format!("sim_failure: {f}") },
+                    "steps": r.steps,
+                    "progress": r.progress,
+                    "geodesic": g,
+                })
+            })
+            .collect()
+    }
+}
+
+/// The expert's trajectory of each evaluation episode (no observations needed).
+fn expert_trajectories(task: &str, setting: Setting, seeds: &[u64]) -> Result<Vec<Vec<Vec<Pose>>>> {
+    seeds
+        .par_iter()
+        .map(|&s| {
+            let mut ep = Episode::new(make(task)?, setting, s);
+            let mut expert = scripted_demos::expert_for(task)?;
+            Ok(rollout(&mut ep, &mut *expert, false, |_, _, _| {}).ee_trajectory)
+        })
+        .collect()
+}
+
+fn row(task: &str, method: &str, setting: Setting, seed: u64, rollouts: Vec<Rollout>) -> Result<EvalRow> {
+    let seeds: Vec<u64> = (0..rollouts.len()).map(|i| eval_seed(seed, i)).collect();
+    let reference = expert_trajectories(task, setting, &seeds)?;
+    let geodesic = rollouts.iter().zip(&reference).map(|(r, e)| trajectory_distance(&r.ee_trajectory, e)).collect();
+    Ok(EvalRow { task: task.to_owned(), method: method.to_owned(), setting, seed, rollouts, geodesic, trained: None })
 }
 
 /// Runs `episodes` rollouts of `method` on `task` in `setting`, episodes in
@@ -74,5 +139,15 @@ pub fn evaluate(task: &str, method: &str, setting: Setting, episodes: usize, see
             rollout(&mut ep, &mut *c, false, |_, _, _| {})
         })
         .collect();
-    Ok(EvalRow { task: task.to_owned(), method: method.to_owned(), setting, rollouts })
+    row(task, method, setting, seed, rollouts)
+}
+
+/// Runs `episodes` rollouts of a trained policy of `cell` in `setting`, batched;
+/// the episode seeds derive from the cell's seed (disjoint from every demo seed).
+pub fn evaluate_policy(policy: &mut dyn Policy, cell: &Cell, setting: Setting, episodes: usize) -> Result<EvalRow> {
+    let seeds: Vec<u64> = (0..episodes).map(|i| eval_seed(cell.seed, i)).collect();
+    let rollouts = policy_rollouts(policy, &cell.task, setting, &seeds)?;
+    let mut r = row(&cell.task, cell.method.as_str(), setting, cell.seed, rollouts)?;
+    r.trained = Some((cell.demos, cell.seed));
+    Ok(r)
 }

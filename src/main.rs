@@ -1,12 +1,14 @@
 //! `bench`: the one binary of equibench. Each subcommand is a thin layer over the
 //! library crates; errors surface here, once, through `anyhow`.
 
-mod eval;
-mod perf;
+use equibench::{eval, learned, perf};
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
+use equibench::learned::{Cell, DEFAULT_RUNS_DIR, TrainOptions};
+use policy::config::{Method, Size};
 use policy::device::{self, DeviceChoice};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 use tasks::Setting;
@@ -49,12 +51,38 @@ enum Command {
         #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
         out: std::path::PathBuf,
     },
-    /// Roll out a controller and print success and progress per setting.
+    /// Train one cell's policy (task, method, size, demos, seed) on its T demos; resumes from its last checkpoint.
+    Train {
+        /// Task name.
+        #[arg(long)]
+        task: String,
+        /// dp3 or dp3_aug.
+        #[arg(long)]
+        method: Method,
+        #[command(flatten)]
+        cell: CellArgs,
+        /// Optimisation steps (default: the size preset's).
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Train on this dataset instead of the cell's (it must hold the cell's task and demo count).
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        /// Folder that holds the datasets (built there when missing).
+        #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
+        data: PathBuf,
+        /// Base seed of the demo episodes.
+        #[arg(long, default_value_t = 0)]
+        demo_seed: u64,
+        /// cpu, or cuda.
+        #[arg(long, default_value = "cpu")]
+        device: DeviceChoice,
+    },
+    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug) and print success, progress and geodesic distance per setting.
     Eval {
         /// Task names, comma-separated (rotate_triangle, open_bottle_cap, open_door, calligraphy, fold_garment, fling_garment).
         #[arg(long, value_delimiter = ',', required = true)]
         task: Vec<String>,
-        /// expert (the scripted upper bound) or still (holds its pose).
+        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug.
         #[arg(long)]
         method: String,
         /// T, NP or both.
@@ -63,12 +91,14 @@ enum Command {
         /// Episodes per setting.
         #[arg(long, default_value_t = 100)]
         episodes: usize,
-        /// Base seed of the evaluation episodes (disjoint from every demo seed).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
         /// One JSON object per line per (task, method, setting).
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        cell: CellArgs,
+        /// cpu, or cuda (trained methods).
+        #[arg(long, default_value = "cpu")]
+        device: DeviceChoice,
     },
     /// Throughput of the simulator: per task, and for a fixed reference scene.
     Perf {
@@ -81,7 +111,52 @@ enum Command {
         /// One JSON object per line.
         #[arg(long)]
         json: bool,
+        /// What to time: sim (tasks, cloth, reference scene), policy (dp3 training and planning at both sizes), or all.
+        #[arg(long, default_value = "all")]
+        only: PerfPart,
+        /// Where the policy runs: cpu, or cuda.
+        #[arg(long, default_value = "cpu")]
+        device: DeviceChoice,
     },
+}
+
+/// `bench perf --only`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum PerfPart {
+    Sim,
+    Policy,
+    All,
+}
+
+/// The arguments that name a cell besides its task and method; `bench train`
+/// and `bench eval` given the same ones meet in the same run folder.
+#[derive(clap::Args, Debug, Clone)]
+struct CellArgs {
+    /// Network and schedule preset: small (minutes on a CPU) or paper.
+    #[arg(long, default_value = "small")]
+    size: Size,
+    /// Number of T demonstrations trained on.
+    #[arg(long, default_value_t = 25)]
+    demos: usize,
+    /// Seed of the cell: training, and the evaluation episodes (which are disjoint from every demo seed).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder of the run folders.
+    #[arg(long, default_value = DEFAULT_RUNS_DIR)]
+    runs: PathBuf,
+    /// This run folder instead of the cell's under --runs.
+    #[arg(long)]
+    run: Option<PathBuf>,
+}
+
+impl CellArgs {
+    fn cell(&self, task: &str, method: Method) -> Cell {
+        Cell { task: task.to_owned(), method, size: self.size, demos: self.demos, seed: self.seed }
+    }
+
+    fn run_dir(&self, cell: &Cell) -> PathBuf {
+        self.run.clone().unwrap_or_else(|| cell.run_dir(&self.runs))
+    }
 }
 
 /// `--setting`: one setting or both.
@@ -115,10 +190,20 @@ fn main() -> ExitCode {
     };
     let result = match command {
         Command::Env { device } => env(device, cli.threads),
-        Command::Perf { task, episodes, json } => perf_command(task, episodes, json),
+        Command::Perf { task, episodes, json, only, device } => perf_command(task, episodes, json, only, device),
         Command::Demos { task, setting, count, seed, out } => demos_command(task, setting, count, seed, &out),
-        Command::Eval { task, method, setting, episodes, seed, json } => {
-            eval_command(&task, &method, setting, episodes, seed, json)
+        Command::Train { task, method, cell, steps, dataset, data, demo_seed, device } => {
+            train_command(&task, method, &cell, steps, dataset, data, demo_seed, device)
+        }
+        Command::Eval { task, method, setting, episodes, json, cell, device } => {
+            if eval::METHODS.contains(&method.as_str()) {
+                eval_command(&task, &method, setting, episodes, cell.seed, json)
+            } else {
+                method
+                    .parse::<Method>()
+                    .map_err(|e| anyhow::anyhow!("--method: {e}, or one of {}", eval::METHODS.join(", ")))
+                    .and_then(|m| eval_trained(&task, m, &cell, setting, episodes, json, device))
+            }
         }
     };
     report(result)
@@ -183,33 +268,144 @@ fn eval_command(
         tasks::make(task)?;
         eval::controller(method, task)?;
     }
-    if !json {
-        println!(
-            "{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>8}",
-            "task", "method", "set", "episodes", "success", "progress", "simfail"
-        );
-    }
+    print_header(json);
     for task in tasks {
         for s in setting.settings() {
-            let row = eval::evaluate(task, method, s, episodes, seed)?;
-            if json {
-                println!("{}", row.to_json(seed));
-            } else {
-                println!(
-                    "{:<18} {:<8} {:<3} {:>8} {:>7.1}% {:>9.3} {:>8}",
-                    row.task,
-                    row.method,
-                    s,
-                    episodes,
-                    100.0 * row.success_rate(),
-                    row.progress_mean(),
-                    row.sim_failures().len()
-                );
-                for (i, e) in row.sim_failures() {
-                    eprintln!("  simulator failure in episode {i}: {e}");
-                }
-            }
+            print_row(&eval::evaluate(task, method, s, episodes, seed)?, json);
         }
+    }
+    Ok(())
+}
+
+fn print_header(json: bool) {
+    if !json {
+        println!(
+            "{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>9} {:>8}",
+            "task", "method", "set", "episodes", "success", "progress", "geodesic", "simfail"
+        );
+    }
+}
+
+fn print_row(row: &eval::EvalRow, json: bool) {
+    if json {
+        println!("{}", row.to_json());
+        return;
+    }
+    println!(
+        "{:<18} {:<8} {:<3} {:>8} {:>7.1}% {:>9.3} {:>9.4} {:>8}",
+        row.task,
+        row.method,
+        row.setting,
+        row.rollouts.len(),
+        100.0 * row.success_rate(),
+        row.progress_mean(),
+        row.geodesic_mean(),
+        row.sim_failures().len()
+    );
+    for (i, e) in row.sim_failures() {
+        eprintln!("  simulator failure in episode {i}: {e}");
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn train_command(
+    task: &str,
+    method: Method,
+    args: &CellArgs,
+    steps: Option<usize>,
+    dataset: Option<PathBuf>,
+    data_dir: PathBuf,
+    demo_seed: u64,
+    device: DeviceChoice,
+) -> Result<()> {
+    tasks::make(task)?;
+    if args.demos == 0 {
+        bail!("--demos must be at least 1");
+    }
+    let cell = args.cell(task, method);
+    let opts =
+        TrainOptions { steps, device: device.resolve()?, dataset, data_dir, demo_seed, run_dir: args.run_dir(&cell) };
+    let dir = learned::train(&cell, &opts)?;
+    println!("{}", dir.display());
+    Ok(())
+}
+
+/// Loads the cell's policy, checking that the checkpoint is of the method and size asked for.
+fn load_policy(cell: &Cell, dir: &Path, device: tch::Device) -> Result<policy::policy::DiffusionPolicy> {
+    let rng = sim::seeds::stream(cell.seed, sim::seeds::Purpose::Evaluation);
+    let p = policy::policy::DiffusionPolicy::load(dir, device, rng)?;
+    let run = &p.meta.run;
+    if run.method != cell.method || run.size != cell.size {
+        bail!(
+            "{}: a checkpoint of {} ({}), not of {} ({})",
+            dir.join("checkpoint").join("checkpoint.json").display(),
+            run.method,
+            run.size,
+            cell.method,
+            cell.size
+        );
+    }
+    let task = p.meta.provenance["task"].as_str().unwrap_or("");
+    if task != cell.task {
+        bail!(
+            "{}: a checkpoint of {task}, not of {}",
+            dir.join("checkpoint").join("checkpoint.json").display(),
+            cell.task
+        );
+    }
+    Ok(p)
+}
+
+/// `bench eval` of a trained method: rows per setting, and the cell's result
+/// file `<run>/eval.json` (written whole, then renamed into place).
+fn eval_trained(
+    tasks: &[String],
+    method: Method,
+    args: &CellArgs,
+    setting: SettingChoice,
+    episodes: usize,
+    json: bool,
+    device: DeviceChoice,
+) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let device = device.resolve()?;
+    let mut loaded = Vec::new();
+    for task in tasks {
+        tasks::make(task)?;
+        let cell = args.cell(task, method);
+        let dir = args.run_dir(&cell);
+        let policy = load_policy(&cell, &dir, device)?;
+        loaded.push((cell, dir, policy));
+    }
+    print_header(json);
+    for (cell, dir, mut policy) in loaded {
+        let mut rows = Vec::new();
+        for s in setting.settings() {
+            let start = Instant::now();
+            let row = eval::evaluate_policy(&mut policy, &cell, s, episodes)?;
+            print_row(&row, json);
+            rows.push((row, start.elapsed().as_secs_f64()));
+        }
+        let result = serde_json::json!({
+            "cell": {"task": cell.task, "method": cell.method.as_str(), "size": cell.size.as_str(), "demos": cell.demos, "seed": cell.seed},
+            "git_revision": env!("EQUIBENCH_GIT_REVISION"),
+            "checkpoint_step": policy.meta.step,
+            "run": policy.meta.run,
+            "settings": rows.iter().map(|(r, secs)| {
+                let mut v = r.to_json();
+                v["seconds"] = (*secs).into();
+                v["rollouts"] = r.rollouts_json();
+                v
+            }).collect::<Vec<_>>(),
+        });
+        let path = dir.join("eval.json");
+        let tmp = dir.join("eval.json.partial");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&result)?)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
+        std::fs::rename(&tmp, &path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        eprintln!("wrote {}", path.display());
     }
     Ok(())
 }
@@ -228,7 +424,19 @@ fn demos_command(task: String, setting: Setting, count: usize, seed: u64, out: &
     Ok(())
 }
 
-fn perf_command(mut tasks: Vec<String>, episodes: usize, json: bool) -> Result<()> {
+fn perf_command(
+    mut tasks: Vec<String>,
+    episodes: usize,
+    json: bool,
+    only: PerfPart,
+    device: DeviceChoice,
+) -> Result<()> {
+    if only != PerfPart::Sim {
+        perf::run_policy(device.resolve()?, json)?;
+    }
+    if only == PerfPart::Policy {
+        return Ok(());
+    }
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }

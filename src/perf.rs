@@ -3,6 +3,10 @@
 //! machine they ran on.
 
 use anyhow::Result;
+use policy::config::{Method, RunConfig, Size};
+use policy::data::{Demos, ObsBatch};
+use policy::policy::Policy;
+use policy::train::Trainer;
 use serde_json::json;
 use sim::rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, Vector};
 use std::time::Instant;
@@ -128,6 +132,98 @@ pub fn cloth_perf() -> (usize, f64, f64) {
     }
     let per_s = substeps as f64 / clock.elapsed().as_secs_f64();
     (cloth.len(), per_s, per_s * cloth.len() as f64)
+}
+
+/// Training and inference speed of one method at one size, on synthetic data of
+/// `open_door`'s shapes (1024 points, one arm).
+pub struct PolicyPerf {
+    pub method: Method,
+    pub size: Size,
+    pub parameters: i64,
+    pub batch: usize,
+    pub train_steps_per_s: f64,
+    /// One plan (all DDIM steps) for one episode, and for 20 at once (ms).
+    pub plan_ms: f64,
+    pub plan20_ms: f64,
+}
+
+pub fn policy_perf(method: Method, size: Size, device: tch::Device, timed_steps: usize) -> Result<PolicyPerf> {
+    let (episodes, len, points, dim) = (2usize, 40usize, 1024usize, 10usize);
+    let steps = episodes * len;
+    let mut rng = sim::seeds::stream(0, sim::seeds::Purpose::Training);
+    let mut draw = |n: usize| policy::random::randn(&mut rng, &[n as i64]);
+    let v = |t: tch::Tensor| Vec::<f32>::try_from(t).expect("f32");
+    let demos = Demos::new(
+        std::path::Path::new("synthetic"),
+        v(draw(steps * points * 6)),
+        points,
+        v(draw(steps * dim)),
+        v(draw(steps * dim)),
+        dim,
+        (1..=episodes).map(|e| e * len).collect(),
+    )?;
+    let mut run = RunConfig::preset(method, size);
+    run.train.steps = timed_steps + 2;
+    let batch = run.train.batch;
+    let mut trainer = Trainer::new(run, demos, 0, device, json!({}))?;
+    let parameters = trainer.net.parameter_count();
+    for _ in 0..2 {
+        trainer.step()?;
+    }
+    let start = Instant::now();
+    for _ in 0..timed_steps {
+        trainer.step()?;
+    }
+    let train_steps_per_s = timed_steps as f64 / start.elapsed().as_secs_f64();
+    let to = trainer.meta.run.horizons.obs() as i64;
+    let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
+    let obs = |b: i64| ObsBatch {
+        cloud: tch::Tensor::randn([b, to, points as i64, 6], (tch::Kind::Float, tch::Device::Cpu)),
+        state: tch::Tensor::randn([b, to, dim as i64], (tch::Kind::Float, tch::Device::Cpu)),
+    };
+    let mut time_plan = |b: i64, repeats: usize| {
+        let o = obs(b);
+        let _ = policy.act(&o);
+        let start = Instant::now();
+        for _ in 0..repeats {
+            let _ = policy.act(&o);
+        }
+        start.elapsed().as_secs_f64() * 1e3 / repeats as f64
+    };
+    let repeats = if size == Size::Small { 10 } else { 2 };
+    let plan_ms = time_plan(1, repeats);
+    let plan20_ms = time_plan(20, repeats);
+    Ok(PolicyPerf { method, size, parameters, batch, train_steps_per_s, plan_ms, plan20_ms })
+}
+
+/// Prints [`policy_perf`] of `dp3` at both sizes.
+pub fn run_policy(device: tch::Device, as_json: bool) -> Result<()> {
+    for size in Size::ALL {
+        let timed = if size == Size::Small { 20 } else { 2 };
+        let p = policy_perf(Method::Dp3, size, device, timed)?;
+        if as_json {
+            println!(
+                "{}",
+                json!({"method": p.method.as_str(), "size": p.size.as_str(), "parameters": p.parameters, "batch": p.batch,
+                       "train_steps_per_s": p.train_steps_per_s, "plan_ms": p.plan_ms, "plan20_ms": p.plan20_ms,
+                       "threads": tch::get_num_threads(), "device": format!("{device:?}")})
+            );
+        } else {
+            println!(
+                "{} {:<5} ({:.2} M parameters): training {:.2} steps/s at batch {}; plan ({} DDIM steps) {:.1} ms for 1 episode, {:.1} ms for 20 ({} threads)",
+                p.method,
+                p.size,
+                p.parameters as f64 / 1e6,
+                p.train_steps_per_s,
+                p.batch,
+                RunConfig::preset(p.method, p.size).model.diffusion.inference_steps,
+                p.plan_ms,
+                p.plan20_ms,
+                tch::get_num_threads()
+            );
+        }
+    }
+    Ok(())
 }
 
 pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {

@@ -28,7 +28,7 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "demos", "eval", "perf", "help"]);
+    assert_eq!(commands, ["env", "demos", "train", "eval", "perf", "help"]);
 }
 
 #[test]
@@ -69,6 +69,8 @@ fn eval_prints_one_json_object_per_setting() {
         assert_eq!(row["episodes"], 2);
         assert_eq!(row["success_rate"], 1.0);
         assert!(row["progress_mean"].as_f64().unwrap() > 0.99);
+        // The expert is its own reference trajectory.
+        assert_eq!(row["geodesic_mean"], 0.0);
     }
 }
 
@@ -77,6 +79,13 @@ fn bad_arguments_get_one_clear_line() {
     for (args, expect) in [
         (vec!["eval", "--task", "nope", "--method", "expert"], "unknown task 'nope'"),
         (vec!["eval", "--task", "open_door", "--method", "dp9"], "unknown method 'dp9'"),
+        (vec!["train", "--task", "open_door", "--method", "expert"], "unknown method 'expert'"),
+        (vec!["train", "--task", "open_door", "--method", "dp3", "--size", "huge"], "unknown size 'huge'"),
+        (vec!["train", "--task", "open_door", "--method", "dp3", "--demos", "0"], "--demos must be at least 1"),
+        (
+            vec!["eval", "--task", "open_door", "--method", "dp3", "--runs", "/nonexistent/runs"],
+            "no checkpoint here (train first",
+        ),
         (vec!["eval", "--task", "open_door", "--method", "still", "--episodes", "0"], "--episodes must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "0"], "--count must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "sideways", "--count", "1"], "unknown setting 'sideways'"),
@@ -114,4 +123,75 @@ fn demos_writes_a_dataset_and_prints_its_path() {
     let path = std::path::PathBuf::from(stdout.trim());
     assert!(path.starts_with(&out) && path.join("data/point_cloud/.zarray").exists(), "{stdout}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("equibench-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
+    let root = scratch("train-eval");
+    let (data, runs) = (root.join("demos"), root.join("runs"));
+    let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
+    let cell = ["--task", "open_door", "--method", "dp3", "--demos", "2", "--seed", "5", "--runs", runs];
+    let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "3", "--data", data]].concat());
+    assert!(ok, "{err}");
+    let run_dir = std::path::PathBuf::from(out.trim());
+    assert!(run_dir.join("checkpoint/model.safetensors").is_file(), "{out}");
+    // A second train of a finished cell does nothing and says so.
+    let (ok, _, err) = bench(&[&["train"][..], &cell, &["--steps", "3", "--data", data]].concat());
+    assert!(ok && err.contains("already trained"), "{err}");
+    let (ok, out, err) = bench(&[&["eval"][..], &cell, &["--episodes", "2", "--json"]].concat());
+    assert!(ok, "{err}");
+    let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 2);
+    for (row, setting) in rows.iter().zip(["T", "NP"]) {
+        assert_eq!((row["method"].as_str(), row["setting"].as_str()), (Some("dp3"), Some(setting)));
+        assert_eq!(
+            (row["demos"].as_u64(), row["train_seed"].as_u64(), row["seed"].as_u64()),
+            (Some(2), Some(5), Some(5))
+        );
+        assert!(row["geodesic_mean"].as_f64().unwrap() > 0.0, "{row}");
+        assert_eq!(row["episodes"], 2);
+    }
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(result["settings"][1]["rollouts"].as_array().unwrap().len(), 2);
+    assert_eq!(result["checkpoint_step"], 3);
+
+    // The same folder named as another method's: the error names checkpoint.json.
+    let (ok, _, err) = bench(&[
+        "eval",
+        "--task",
+        "open_door",
+        "--method",
+        "dp3_aug",
+        "--run",
+        run_dir.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]);
+    assert!(!ok && err.contains("checkpoint.json") && err.contains("a checkpoint of dp3"), "{err}");
+    // A dataset of another task.
+    let (ok, tri, err) =
+        bench(&["demos", "--task", "rotate_triangle", "--setting", "T", "--count", "2", "--out", data]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = bench(
+        &[
+            &["train", "--task", "open_door", "--method", "dp3", "--demos", "2", "--runs", runs][..],
+            &["--dataset", tri.trim(), "--seed", "6"],
+        ]
+        .concat(),
+    );
+    assert!(!ok && err.contains(tri.trim()) && err.contains("a dataset of rotate_triangle"), "{err}");
+    // A truncated checkpoint.
+    let weights = run_dir.join("checkpoint/ema.safetensors");
+    let bytes = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, &bytes[..100]).unwrap();
+    let (ok, _, err) = bench(&[&["eval"][..], &cell, &["--episodes", "1"]].concat());
+    assert!(!ok && err.contains("ema.safetensors") && !err.contains("panicked"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
 }

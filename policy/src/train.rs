@@ -10,6 +10,7 @@ use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
 use crate::model::Network;
 use crate::nets::ConditionalUnet1d;
 use crate::optim::{AdamW, clip_grad_norm, ema_decay, ema_update, learning_rate};
+use crate::policy::DiffusionPolicy;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::seeds::{Purpose, mix, stream};
@@ -270,5 +271,10 @@ impl Trainer {
             .collect();
         let tensors = CheckpointTensors { model: params, ema: self.ema.as_ref().map(|e| e.parameters()), optimizer };
         Ok(checkpoint::save(run_dir, &self.meta, &tensors)?)
+    }
+
+    /// The trained policy: the EMA weights when the run keeps them, as evaluation uses.
+    pub fn into_policy(self, rng: ChaCha8Rng) -> DiffusionPolicy {
+        DiffusionPolicy::from_network(self.meta, self.ema.unwrap_or(self.net), rng)
     }
 }

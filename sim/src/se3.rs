@@ -161,6 +161,25 @@ pub fn geodesic_distance(a: &Pose, b: &Pose) -> f64 {
     (angle * angle + dt.norm_squared()).sqrt()
 }
 
+/// The geodesic distance between two trajectories of several arms, `[steps][arms]`:
+/// time-aligned, the shorter padded with its last poses, averaged over steps and
+/// arms (the paper's Table 2 metric). `None` when either is empty or their arm
+/// counts differ.
+pub fn trajectory_distance(a: &[Vec<Pose>], b: &[Vec<Pose>]) -> Option<f64> {
+    let (la, lb) = (a.last()?, b.last()?);
+    if a.iter().chain(b).any(|s| s.len() != la.len()) || la.len() != lb.len() || la.is_empty() {
+        return None;
+    }
+    let steps = a.len().max(b.len());
+    let total: f64 = (0..steps)
+        .map(|i| {
+            let (sa, sb) = (a.get(i).unwrap_or(la), b.get(i).unwrap_or(lb));
+            sa.iter().zip(sb).map(|(p, q)| geodesic_distance(p, q)).sum::<f64>()
+        })
+        .sum();
+    Some(total / (steps * la.len()) as f64)
+}
+
 /// A Gaussian on SE(3) in the paper's sense (appendix A): `x = Exp(δ)·μ`,
 /// `δ ~ N(0, Σ)` in the `(u, ω)` coordinates.
 #[derive(Debug, Clone, PartialEq)]
@@ -491,5 +510,17 @@ mod tests {
         row[(3, 0)] = 0.5;
         assert!(matches!(from_matrix(&row), Err(Se3Error::BadBottomRow { .. })));
         assert!(from_quaternion([0.0; 4]).is_err());
+    }
+
+    #[test]
+    fn trajectory_distance_pads_the_shorter_and_averages() {
+        let p = |x: f64| Pose::translation(x, 0.0, 0.0);
+        let a = vec![vec![p(0.0)], vec![p(1.0)]];
+        let b = vec![vec![p(0.0)], vec![p(0.5)], vec![p(2.0)]];
+        // Steps: |0−0|, |1−0.5|, |1−2| (a padded with its last pose) → 1.5 / 3.
+        assert!((trajectory_distance(&a, &b).unwrap() - 0.5).abs() < 1e-12);
+        assert_eq!(trajectory_distance(&a, &a), Some(0.0));
+        assert_eq!(trajectory_distance(&a, &[]), None);
+        assert_eq!(trajectory_distance(&a, &[vec![p(0.0), p(0.0)]]), None);
     }
 }
