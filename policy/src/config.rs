@@ -186,7 +186,7 @@ impl RunConfig {
             Size::Small => (
                 Dp3Config {
                     encoder: EncoderConfig {
-                        points: 256,
+                        points: 128,
                         point_dims: vec![32, 64, 128],
                         cloud_out: 64,
                         state_dims: vec![64, 64],
@@ -196,7 +196,7 @@ impl RunConfig {
                     diffusion,
                 },
                 TrainConfig {
-                    steps: 5_000,
+                    steps: 6_000,
                     batch: 32,
                     lr: 3e-4,
                     betas: (0.95, 0.999),
