@@ -22,6 +22,7 @@ fn dp3_trained_on_one_demo_replays_it() {
     while !trainer.done() {
         trainer.step().unwrap();
     }
+    eprintln!("losses: {:?}", trainer.meta.losses.iter().step_by(5).collect::<Vec<_>>());
     let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
     let seed = demo_seed(0, 0);
     let replay = policy_rollouts(&mut policy, "open_door", Setting::T, &[seed]).unwrap().remove(0);
@@ -37,4 +38,4 @@ fn dp3_trained_on_one_demo_replays_it() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
-const OVERFIT_STEPS: usize = 800;
+const OVERFIT_STEPS: usize = 2000;

@@ -148,6 +148,12 @@ pub struct RunConfig {
 
 impl RunConfig {
     /// The preset of `method` at `size`. `workspace_size` is resolved from the data by the trainer.
+    ///
+    /// Both sizes read the clouds' rgb (DP3's `use_pc_color`, off in its defaults):
+    /// the tasks mark goals by colour (the triangle's target outline) and ET-SEED's
+    /// network reads rgb, so every method sees the same input. `small` departs from
+    /// the official sizes to train in minutes on 2 cores: 128 points, a 32/64/128
+    /// UNet, batch 32, 6000 steps at a higher learning rate with gradient clipping.
     pub fn preset(method: Method, size: Size) -> Self {
         let horizons = Horizons::new(2, 16, 8).expect("valid");
         let diffusion = DiffusionConfig {
@@ -165,7 +171,7 @@ impl RunConfig {
                         point_dims: vec![64, 128, 256],
                         cloud_out: 64,
                         state_dims: vec![64, 64],
-                        use_color: false,
+                        use_color: true,
                     },
                     unet: UnetConfig { down_dims: vec![512, 1024, 2048], kernel: 5, groups: 8, step_embed: 128 },
                     diffusion,

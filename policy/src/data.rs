@@ -195,8 +195,13 @@ impl Windows {
 }
 
 /// Min-max normalisation of one field to [−1, 1] per channel: `y = x·scale + offset`.
-/// A channel whose range is below `1e-4` (a constant gripper, the rgb of a
-/// one-coloured object) maps to 0 with unit scale, as Diffusion Policy does.
+///
+/// A channel whose range is below [`MIN_RANGE`] is centred and scaled as if its
+/// range were `MIN_RANGE`. Diffusion Policy's own floor (1e-4) leaves a nearly
+/// constant channel (the z of a planar motion, a rotation entry that barely moves)
+/// with a scale up to 2·10⁴: a 1 mm deviation at rollout then reads as 20, far
+/// outside anything trained on, and the network's output error on a constant
+/// channel passes to the action unscaled. With the floor the scale is at most 200.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FieldNorm {
@@ -204,7 +209,8 @@ pub struct FieldNorm {
     pub offset: Vec<f32>,
 }
 
-const RANGE_EPS: f64 = 1e-4;
+/// 1 cm for positions, 0.01 for rotation entries (about 0.6°) and colours.
+pub const MIN_RANGE: f64 = 0.01;
 
 impl FieldNorm {
     /// Fits on `x` `[..., C]`.
@@ -215,10 +221,9 @@ impl FieldNorm {
         let hi = Vec::<f64>::try_from(flat.amax([0], false)).expect("f64");
         let (mut scale, mut offset) = (Vec::new(), Vec::new());
         for (l, h) in lo.into_iter().zip(hi) {
-            let (s, o) =
-                if h - l < RANGE_EPS { (1.0, -(l + h) / 2.0) } else { (2.0 / (h - l), -1.0 - 2.0 * l / (h - l)) };
+            let s = 2.0 / (h - l).max(MIN_RANGE);
             scale.push(s as f32);
-            offset.push(o as f32);
+            offset.push((-(l + h) / 2.0 * s) as f32);
         }
         Self { scale, offset }
     }
@@ -320,11 +325,14 @@ mod tests {
 
     #[test]
     fn normaliser_maps_the_range_to_minus_one_one_and_back() {
-        let x = Tensor::from_slice(&[1.0f32, 5.0, 3.0, 5.0, -1.0, 5.0]).reshape([3, 2]);
+        // Channels: a range of 4, a constant, a range of 0.002 (below the floor).
+        let x = Tensor::from_slice(&[1.0f32, 5.0, 0.0, 3.0, 5.0, 0.001, -1.0, 5.0, 0.002]).reshape([3, 3]);
         let n = FieldNorm::fit(&x);
-        let y = n.normalize(&x);
-        assert_eq!(Vec::<f32>::try_from(y.reshape([-1])).unwrap(), vec![0.0, 0.0, 1.0, 0.0, -1.0, 0.0]);
-        let back = n.unnormalize(&y);
+        let y = Vec::<f32>::try_from(n.normalize(&x).reshape([-1])).unwrap();
+        let want = [0.0, 0.0, -0.2, 1.0, 0.0, 0.0, -1.0, 0.0, 0.2];
+        assert!(y.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-4), "{y:?}");
+        assert_eq!(n.scale[1], 200.0);
+        let back = n.unnormalize(&n.normalize(&x));
         assert!((back - &x).abs().max().double_value(&[]) < 1e-6);
     }
 }
