@@ -182,7 +182,22 @@ impl SettingChoice {
     }
 }
 
+/// Keeps freed memory in the process: glibc hands every allocation above its mmap
+/// threshold (at most 32 MiB) a fresh mapping and unmaps it on free, so each
+/// training step of a large network paid page faults for its activations again
+/// (a third of the time in `sys`). With mmap off and trimming off, the heap keeps
+/// and reuses what it has; peak memory is unchanged.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
 fn main() -> ExitCode {
+    keep_freed_memory();
     let cli = Cli::parse();
     device::set_threads(cli.threads);
     let Some(command) = cli.command else {

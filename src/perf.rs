@@ -137,8 +137,7 @@ pub fn cloth_perf() -> (usize, f64, f64) {
 /// Training and inference speed of one method at one size, on synthetic data of
 /// `open_door`'s shapes (1024 points, one arm).
 pub struct PolicyPerf {
-    pub method: Method,
-    pub size: Size,
+    pub label: String,
     pub parameters: i64,
     pub batch: usize,
     pub train_steps_per_s: f64,
@@ -147,7 +146,7 @@ pub struct PolicyPerf {
     pub plan20_ms: f64,
 }
 
-pub fn policy_perf(method: Method, size: Size, device: tch::Device, timed_steps: usize) -> Result<PolicyPerf> {
+pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_steps: usize) -> Result<PolicyPerf> {
     let (episodes, len, points, dim) = (2usize, 40usize, 1024usize, 10usize);
     let steps = episodes * len;
     let mut rng = sim::seeds::stream(0, sim::seeds::Purpose::Training);
@@ -162,7 +161,6 @@ pub fn policy_perf(method: Method, size: Size, device: tch::Device, timed_steps:
         dim,
         (1..=episodes).map(|e| e * len).collect(),
     )?;
-    let mut run = RunConfig::preset(method, size);
     run.train.steps = timed_steps + 2;
     let batch = run.train.batch;
     let mut trainer = Trainer::new(run, demos, 0, device, json!({}))?;
@@ -176,6 +174,7 @@ pub fn policy_perf(method: Method, size: Size, device: tch::Device, timed_steps:
     }
     let train_steps_per_s = timed_steps as f64 / start.elapsed().as_secs_f64();
     let to = trainer.meta.run.horizons.obs() as i64;
+    let repeats = if timed_steps >= 10 { 10 } else { 2 };
     let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
     let obs = |b: i64| ObsBatch {
         cloud: tch::Tensor::randn([b, to, points as i64, 6], (tch::Kind::Float, tch::Device::Cpu)),
@@ -190,33 +189,44 @@ pub fn policy_perf(method: Method, size: Size, device: tch::Device, timed_steps:
         }
         start.elapsed().as_secs_f64() * 1e3 / repeats as f64
     };
-    let repeats = if size == Size::Small { 10 } else { 2 };
     let plan_ms = time_plan(1, repeats);
     let plan20_ms = time_plan(20, repeats);
-    Ok(PolicyPerf { method, size, parameters, batch, train_steps_per_s, plan_ms, plan20_ms })
+    Ok(PolicyPerf { label: label.to_owned(), parameters, batch, train_steps_per_s, plan_ms, plan20_ms })
 }
 
-/// Prints [`policy_perf`] of `dp3` at both sizes.
+/// The configurations `bench perf` times: `dp3` at both sizes, and DP3's "simple"
+/// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
+/// the size of the PyTorch reference figures in the policy crate's issue.
+fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
+    let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
+    simple.model.unet.down_dims = vec![128, 256, 384];
+    simple.train.batch = 32;
+    vec![
+        ("dp3 small", RunConfig::preset(Method::Dp3, Size::Small), 20),
+        ("dp3 simple (UNet 128/256/384, batch 32)", simple, 5),
+        ("dp3 paper", RunConfig::preset(Method::Dp3, Size::Paper), 2),
+    ]
+}
+
+/// Prints [`policy_perf`] of each of [`perf_configs`].
 pub fn run_policy(device: tch::Device, as_json: bool) -> Result<()> {
-    for size in Size::ALL {
-        let timed = if size == Size::Small { 20 } else { 2 };
-        let p = policy_perf(Method::Dp3, size, device, timed)?;
+    for (label, run, timed) in perf_configs() {
+        let inference_steps = run.model.diffusion.inference_steps;
+        let p = policy_perf(label, run, device, timed)?;
         if as_json {
             println!(
                 "{}",
-                json!({"method": p.method.as_str(), "size": p.size.as_str(), "parameters": p.parameters, "batch": p.batch,
+                json!({"config": p.label, "parameters": p.parameters, "batch": p.batch,
                        "train_steps_per_s": p.train_steps_per_s, "plan_ms": p.plan_ms, "plan20_ms": p.plan20_ms,
                        "threads": tch::get_num_threads(), "device": format!("{device:?}")})
             );
         } else {
             println!(
-                "{} {:<5} ({:.2} M parameters): training {:.2} steps/s at batch {}; plan ({} DDIM steps) {:.1} ms for 1 episode, {:.1} ms for 20 ({} threads)",
-                p.method,
-                p.size,
+                "{} ({:.2} M parameters): training {:.2} steps/s at batch {}; plan ({inference_steps} DDIM steps) {:.1} ms for 1 episode, {:.1} ms for 20 at once ({} threads)",
+                p.label,
                 p.parameters as f64 / 1e6,
                 p.train_steps_per_s,
                 p.batch,
-                RunConfig::preset(p.method, p.size).model.diffusion.inference_steps,
                 p.plan_ms,
                 p.plan20_ms,
                 tch::get_num_threads()

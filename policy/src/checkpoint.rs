@@ -80,7 +80,10 @@ pub fn save(run_dir: &Path, meta: &CheckpointMeta, tensors: &CheckpointTensors) 
     fs::create_dir_all(&partial).map_err(io(&partial))?;
     let write = |name: &str, named: &[(String, Tensor)]| {
         let path = partial.join(name);
-        Tensor::write_safetensors(named, &path).map_err(|e| tch_err(&path, e))
+        // On the CPU, so that a checkpoint of a GPU run loads anywhere.
+        let cpu: Vec<(String, Tensor)> =
+            named.iter().map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu))).collect();
+        Tensor::write_safetensors(&cpu, &path).map_err(|e| tch_err(&path, e))
     };
     write("model.safetensors", &tensors.model)?;
     if let Some(ema) = &tensors.ema {

@@ -53,7 +53,7 @@ fn step_stream(seed: u64, step: usize) -> ChaCha8Rng {
 /// values derived from it (points read, workspace size).
 fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
     let multiple = ConditionalUnet1d::horizon_multiple(&run.model.unet);
-    if run.horizons.pred() % multiple != 0 {
+    if !run.horizons.pred().is_multiple_of(multiple) {
         return Err(TrainError::Config(format!(
             "the prediction horizon {} must divide by {multiple} for a UNet of {} levels",
             run.horizons.pred(),
@@ -61,7 +61,7 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
         )));
     }
     let t = &run.train;
-    if t.steps == 0 || t.batch == 0 || t.checkpoint_every == 0 || !(t.lr > 0.0) {
+    if t.steps == 0 || t.batch == 0 || t.checkpoint_every == 0 || t.lr.is_nan() || t.lr <= 0.0 {
         return Err(TrainError::Config(format!(
             "steps ({}), batch ({}), checkpoint_every ({}) and lr ({}) must be positive",
             t.steps, t.batch, t.checkpoint_every, t.lr
@@ -257,7 +257,7 @@ impl Trainer {
 
     /// Whether the step just done should be checkpointed.
     pub fn checkpoint_due(&self) -> bool {
-        self.meta.step % self.meta.run.train.checkpoint_every == 0 || self.done()
+        self.meta.step.is_multiple_of(self.meta.run.train.checkpoint_every) || self.done()
     }
 
     pub fn save(&self, run_dir: &Path) -> Result<(), TrainError> {
