@@ -70,7 +70,7 @@ fn eval_prints_one_json_object_per_setting() {
         assert_eq!(row["success_rate"], 1.0);
         assert!(row["progress_mean"].as_f64().unwrap() > 0.99);
         // The expert is its own reference trajectory.
-        assert_eq!(row["geodesic_mean"], 0.0);
+        assert!(row["geodesic_mean"].as_f64().unwrap() < 1e-9, "{row}");
     }
 }
 

@@ -71,11 +71,20 @@ fn encoder_and_unet_hold_their_documented_shapes() {
     let t = Tensor::from_slice(&[0i64, 50, 99]);
     assert_eq!(unet.forward(&x, &t, &cond).size(), [3, 16, DIM as i64]);
     assert_eq!(ConditionalUnet1d::horizon_multiple(&cfg.unet), 4);
-    // The encoder reads only its first `points` points and, without colour, only xyz.
-    let moved = cloud.copy();
-    let _ = moved.narrow(2, cfg.encoder.points as i64, 200 - cfg.encoder.points as i64).fill_(5.0);
-    let _ = moved.narrow(3, 3, 3).fill_(-1.0);
-    assert!(max_diff(&enc.forward(&moved, &state), &cond) == 0.0);
+    // The encoder reads only its first `points` points.
+    let beyond = cloud.copy();
+    let _ = beyond.narrow(2, cfg.encoder.points as i64, 200 - cfg.encoder.points as i64).fill_(5.0);
+    assert!(max_diff(&enc.forward(&beyond, &state), &cond) == 0.0);
+    // Colour is read when `use_color` is on (the presets), ignored when off.
+    let recoloured = cloud.copy();
+    let _ = recoloured.narrow(3, 3, 3).fill_(-1.0);
+    assert!(max_diff(&enc.forward(&recoloured, &state), &cond) > 0.0);
+    let xyz = Dp3Encoder::new(
+        vs.root() / "xyz",
+        DIM,
+        &policy::nets::EncoderConfig { use_color: false, ..cfg.encoder.clone() },
+    );
+    assert!(max_diff(&xyz.forward(&recoloured, &state), &xyz.forward(&cloud, &state)) == 0.0);
 }
 
 #[test]
