@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use policy::checkpoint;
 use policy::config::{Method, RunConfig, Size};
 use policy::data::{Demos, ObsBatch};
-use policy::policy::Policy;
+use policy::policy::{DiffusionPolicy, Policy};
 use policy::train::Trainer;
 use rayon::prelude::*;
 use scripted_demos::dataset::{self, DemoConfig};
@@ -154,6 +154,30 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
         eprintln!("already trained ({total} steps): {}", dir.display());
     }
     Ok(dir.clone())
+}
+
+/// Loads the cell's policy from `dir` (EMA weights, sampling noise from the cell's
+/// evaluation stream), checking that the checkpoint is of the cell's task, method and size.
+pub fn load_policy(cell: &Cell, dir: &Path, device: tch::Device) -> Result<DiffusionPolicy> {
+    let rng = sim::seeds::stream(cell.seed, sim::seeds::Purpose::Evaluation);
+    let p = DiffusionPolicy::load(dir, device, rng)?;
+    let json = checkpoint::find(dir).unwrap_or_else(|| checkpoint::current(dir)).join("checkpoint.json");
+    let run = &p.meta.run;
+    if run.method != cell.method || run.size != cell.size {
+        bail!(
+            "{}: a checkpoint of {} ({}), not of {} ({})",
+            json.display(),
+            run.method,
+            run.size,
+            cell.method,
+            cell.size
+        );
+    }
+    let task = p.meta.provenance["task"].as_str().unwrap_or("");
+    if task != cell.task {
+        bail!("{}: a checkpoint of {task}, not of {}", json.display(), cell.task);
+    }
+    Ok(p)
 }
 
 /// The 10 numbers of one arm's action back to a command: Gram–Schmidt on the two

@@ -1,14 +1,13 @@
 //! `bench`: the one binary of equibench. Each subcommand is a thin layer over the
 //! library crates; errors surface here, once, through `anyhow`.
 
-use equibench::{eval, learned, perf};
-
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use equibench::learned::{Cell, DEFAULT_RUNS_DIR, TrainOptions};
+use equibench::{eval, learned, perf};
 use policy::config::{Method, Size};
 use policy::device::{self, DeviceChoice};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 use tasks::Setting;
@@ -345,32 +344,6 @@ fn train_command(
     Ok(())
 }
 
-/// Loads the cell's policy, checking that the checkpoint is of the method and size asked for.
-fn load_policy(cell: &Cell, dir: &Path, device: tch::Device) -> Result<policy::policy::DiffusionPolicy> {
-    let rng = sim::seeds::stream(cell.seed, sim::seeds::Purpose::Evaluation);
-    let p = policy::policy::DiffusionPolicy::load(dir, device, rng)?;
-    let run = &p.meta.run;
-    if run.method != cell.method || run.size != cell.size {
-        bail!(
-            "{}: a checkpoint of {} ({}), not of {} ({})",
-            dir.join("checkpoint").join("checkpoint.json").display(),
-            run.method,
-            run.size,
-            cell.method,
-            cell.size
-        );
-    }
-    let task = p.meta.provenance["task"].as_str().unwrap_or("");
-    if task != cell.task {
-        bail!(
-            "{}: a checkpoint of {task}, not of {}",
-            dir.join("checkpoint").join("checkpoint.json").display(),
-            cell.task
-        );
-    }
-    Ok(p)
-}
-
 /// `bench eval` of a trained method: rows per setting, and the cell's result
 /// file `<run>/eval.json` (written whole, then renamed into place).
 fn eval_trained(
@@ -391,7 +364,7 @@ fn eval_trained(
         tasks::make(task)?;
         let cell = args.cell(task, method);
         let dir = args.run_dir(&cell);
-        let policy = load_policy(&cell, &dir, device)?;
+        let policy = learned::load_policy(&cell, &dir, device)?;
         loaded.push((cell, dir, policy));
     }
     print_header(json);
