@@ -115,6 +115,16 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the run folder", dir.display()))?;
     let mut trainer = if checkpoint::find(dir).is_some() {
         let t = Trainer::resume(dir, run, demos, opts.device)?;
+        let json = checkpoint::find(dir).expect("found above").join("checkpoint.json");
+        let trained_on = t.meta.provenance["dataset"].as_str().unwrap_or("");
+        ensure!(
+            t.meta.seed == cell.seed && trained_on == dataset_dir.display().to_string(),
+            "{}: trained with seed {} on {trained_on}, not seed {} on {} (train into another folder, or remove this one)",
+            json.display(),
+            t.meta.seed,
+            cell.seed,
+            dataset_dir.display()
+        );
         eprintln!("resuming {} at step {} of {}", dir.display(), t.step_count(), t.meta.run.train.steps);
         t
     } else {
