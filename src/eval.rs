@@ -119,11 +119,22 @@ fn expert_trajectories(task: &str, setting: Setting, seeds: &[u64]) -> Result<Ve
         .collect()
 }
 
-fn row(task: &str, method: &str, setting: Setting, seed: u64, rollouts: Vec<Rollout>) -> Result<EvalRow> {
-    let seeds: Vec<u64> = (0..rollouts.len()).map(|i| eval_seed(seed, i)).collect();
-    let reference = expert_trajectories(task, setting, &seeds)?;
-    let geodesic = rollouts.iter().zip(&reference).map(|(r, e)| trajectory_distance(&r.ee_trajectory, e)).collect();
-    Ok(EvalRow { task: task.to_owned(), method: method.to_owned(), setting, seed, rollouts, geodesic, trained: None })
+/// The row of `rollouts` (episode `i` seeded `eval_seed(seed, i)`), with each one's
+/// distance to `reference`, the expert's trajectory of the same episode.
+fn row(
+    task: &str,
+    method: &str,
+    setting: Setting,
+    seed: u64,
+    rollouts: Vec<Rollout>,
+    reference: &[Vec<Vec<Pose>>],
+) -> EvalRow {
+    let geodesic = rollouts.iter().zip(reference).map(|(r, e)| trajectory_distance(&r.ee_trajectory, e)).collect();
+    EvalRow { task: task.to_owned(), method: method.to_owned(), setting, seed, rollouts, geodesic, trained: None }
+}
+
+fn episode_seeds(seed: u64, episodes: usize) -> Vec<u64> {
+    (0..episodes).map(|i| eval_seed(seed, i)).collect()
 }
 
 /// Runs `episodes` rollouts of `method` on `task` in `setting`, episodes in
@@ -131,7 +142,7 @@ fn row(task: &str, method: &str, setting: Setting, seed: u64, rollouts: Vec<Roll
 pub fn evaluate(task: &str, method: &str, setting: Setting, episodes: usize, seed: u64) -> Result<EvalRow> {
     make(task)?;
     controller(method, task)?;
-    let rollouts = (0..episodes)
+    let rollouts: Vec<Rollout> = (0..episodes)
         .into_par_iter()
         .map(|i| {
             let mut ep = Episode::new(make(task).expect("checked"), setting, eval_seed(seed, i));
@@ -139,15 +150,21 @@ pub fn evaluate(task: &str, method: &str, setting: Setting, episodes: usize, see
             rollout(&mut ep, &mut *c, false, |_, _, _| {})
         })
         .collect();
-    row(task, method, setting, seed, rollouts)
+    // The expert is deterministic given the seed: its own rollouts are the reference.
+    let reference = match method {
+        "expert" => rollouts.iter().map(|r| r.ee_trajectory.clone()).collect(),
+        _ => expert_trajectories(task, setting, &episode_seeds(seed, episodes))?,
+    };
+    Ok(row(task, method, setting, seed, rollouts, &reference))
 }
 
 /// Runs `episodes` rollouts of a trained policy of `cell` in `setting`, batched;
 /// the episode seeds derive from the cell's seed (disjoint from every demo seed).
 pub fn evaluate_policy(policy: &mut dyn Policy, cell: &Cell, setting: Setting, episodes: usize) -> Result<EvalRow> {
-    let seeds: Vec<u64> = (0..episodes).map(|i| eval_seed(cell.seed, i)).collect();
+    let seeds = episode_seeds(cell.seed, episodes);
     let rollouts = policy_rollouts(policy, &cell.task, setting, &seeds)?;
-    let mut r = row(&cell.task, cell.method.as_str(), setting, cell.seed, rollouts)?;
+    let reference = expert_trajectories(&cell.task, setting, &seeds)?;
+    let mut r = row(&cell.task, cell.method.as_str(), setting, cell.seed, rollouts, &reference);
     r.trained = Some((cell.demos, cell.seed));
     Ok(r)
 }

@@ -113,9 +113,9 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
     );
     let dir = &opts.run_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the run folder", dir.display()))?;
-    let mut trainer = if checkpoint::find(dir).is_some() {
+    let mut trainer = if let Some(found) = checkpoint::find(dir) {
         let t = Trainer::resume(dir, run, demos, opts.device)?;
-        let json = checkpoint::find(dir).expect("found above").join("checkpoint.json");
+        let json = found.join("checkpoint.json");
         let trained_on = t.meta.provenance["dataset"].as_str().unwrap_or("");
         ensure!(
             t.meta.seed == cell.seed && trained_on == dataset_dir.display().to_string(),

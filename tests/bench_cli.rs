@@ -176,11 +176,13 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     ]);
     assert!(!ok && err.contains("checkpoint.json") && err.contains("a checkpoint of dp3"), "{err}");
     // The same folder asked to train with another seed.
-    let (ok, _, err) = bench(&[
-        &["train", "--task", "open_door", "--method", "dp3", "--demos", "2", "--seed", "6", "--steps", "3"][..],
-        &["--data", data, "--run", run_dir.to_str().unwrap()],
-    ]
-    .concat());
+    let (ok, _, err) = bench(
+        &[
+            &["train", "--task", "open_door", "--method", "dp3", "--demos", "2", "--seed", "6", "--steps", "3"][..],
+            &["--data", data, "--run", run_dir.to_str().unwrap()],
+        ]
+        .concat(),
+    );
     assert!(!ok && err.contains("checkpoint.json") && err.contains("trained with seed 5"), "{err}");
     // A dataset of another task.
     let (ok, tri, err) =

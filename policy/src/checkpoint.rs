@@ -52,9 +52,9 @@ pub struct CheckpointMeta {
 }
 
 /// The named tensors of one checkpoint.
-pub struct CheckpointTensors {
-    pub model: Vec<(String, Tensor)>,
-    pub ema: Option<Vec<(String, Tensor)>>,
+pub struct CheckpointTensors<'a> {
+    pub model: &'a [(String, Tensor)],
+    pub ema: Option<&'a [(String, Tensor)]>,
     pub optimizer: Vec<(String, Tensor)>,
 }
 
@@ -72,7 +72,7 @@ pub fn current(run_dir: &Path) -> PathBuf {
 }
 
 /// Writes a checkpoint of `run_dir` atomically (see the module doc).
-pub fn save(run_dir: &Path, meta: &CheckpointMeta, tensors: &CheckpointTensors) -> Result<(), CheckpointError> {
+pub fn save(run_dir: &Path, meta: &CheckpointMeta, tensors: &CheckpointTensors<'_>) -> Result<(), CheckpointError> {
     let partial = run_dir.join("checkpoint.partial");
     if partial.exists() {
         fs::remove_dir_all(&partial).map_err(io(&partial))?;
@@ -85,8 +85,8 @@ pub fn save(run_dir: &Path, meta: &CheckpointMeta, tensors: &CheckpointTensors) 
             named.iter().map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu))).collect();
         Tensor::write_safetensors(&cpu, &path).map_err(|e| tch_err(&path, e))
     };
-    write("model.safetensors", &tensors.model)?;
-    if let Some(ema) = &tensors.ema {
+    write("model.safetensors", tensors.model)?;
+    if let Some(ema) = tensors.ema {
         write("ema.safetensors", ema)?;
     }
     write("optimizer.safetensors", &tensors.optimizer)?;

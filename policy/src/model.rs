@@ -21,6 +21,9 @@ pub trait Model {
 pub struct Network {
     pub vs: nn::VarStore,
     pub model: Box<dyn Model>,
+    /// The VarStore's variables sorted by name, listed once: the optimiser, the EMA
+    /// and the checkpoints walk them in this order every step.
+    parameters: Vec<(String, Tensor)>,
 }
 
 impl Network {
@@ -29,17 +32,17 @@ impl Network {
     pub fn build(run: &RunConfig, dim: usize, normalizer: &Normalizer, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let model: Box<dyn Model> = Box::new(Dp3::new(vs.root(), &run.model, run.horizons, dim, normalizer.clone()));
-        Self { vs, model }
+        let mut parameters: Vec<_> = vs.variables().into_iter().collect();
+        parameters.sort_by(|a, b| a.0.cmp(&b.0));
+        Self { vs, model, parameters }
     }
 
-    /// Parameters, sorted by name: `(name, tensor)`.
-    pub fn parameters(&self) -> Vec<(String, Tensor)> {
-        let mut v: Vec<_> = self.vs.variables().into_iter().collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        v
+    /// Parameters, sorted by name: `(name, tensor)`; the tensors share the VarStore's storage.
+    pub fn parameters(&self) -> &[(String, Tensor)] {
+        &self.parameters
     }
 
     pub fn parameter_count(&self) -> i64 {
-        self.parameters().iter().map(|(_, t)| t.numel() as i64).sum()
+        self.parameters.iter().map(|(_, t)| t.numel() as i64).sum()
     }
 }

@@ -30,6 +30,17 @@ impl AdamW {
         }
     }
 
+    /// The moments as named tensors, `m.<name>` and `v.<name>` (what a checkpoint stores).
+    pub fn named_moments(&self, params: &[(String, Tensor)]) -> Vec<(String, Tensor)> {
+        params
+            .iter()
+            .enumerate()
+            .flat_map(|(i, (n, _))| {
+                [(format!("m.{n}"), self.m[i].shallow_clone()), (format!("v.{n}"), self.v[i].shallow_clone())]
+            })
+            .collect()
+    }
+
     /// One update of `params` from their gradients at learning rate `lr`.
     pub fn update(&mut self, params: &[(String, Tensor)], lr: f64) {
         self.step += 1;

@@ -33,7 +33,7 @@ impl DiffusionPolicy {
         let meta = checkpoint::read_meta(&dir)?;
         let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
         let weights = if meta.run.train.ema.is_some() { "ema.safetensors" } else { "model.safetensors" };
-        checkpoint::load_into(&dir.join(weights), &net.parameters())?;
+        checkpoint::load_into(&dir.join(weights), net.parameters())?;
         Ok(Self { meta, net, rng })
     }
 

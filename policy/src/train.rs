@@ -116,7 +116,7 @@ impl Trainer {
             e.vs.copy(&net.vs).expect("same structure");
             e
         });
-        let opt = AdamW::new(&net.parameters(), &run.train);
+        let opt = AdamW::new(net.parameters(), &run.train);
         let meta = CheckpointMeta {
             format_version: FORMAT_VERSION,
             dim: demos.dim(),
@@ -167,25 +167,17 @@ impl Trainer {
         }
         meta.run.train.steps = wanted.train.steps;
         let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
-        checkpoint::load_into(&dir.join("model.safetensors"), &net.parameters())?;
+        checkpoint::load_into(&dir.join("model.safetensors"), net.parameters())?;
         let ema = match &meta.run.train.ema {
             Some(_) => {
                 let e = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
-                checkpoint::load_into(&dir.join("ema.safetensors"), &e.parameters())?;
+                checkpoint::load_into(&dir.join("ema.safetensors"), e.parameters())?;
                 Some(e)
             }
             None => None,
         };
-        let params = net.parameters();
-        let mut opt = AdamW::new(&params, &meta.run.train);
-        let moments: Vec<(String, Tensor)> = params
-            .iter()
-            .enumerate()
-            .flat_map(|(i, (n, _))| {
-                [(format!("m.{n}"), opt.m[i].shallow_clone()), (format!("v.{n}"), opt.v[i].shallow_clone())]
-            })
-            .collect();
-        checkpoint::load_into(&dir.join("optimizer.safetensors"), &moments)?;
+        let mut opt = AdamW::new(net.parameters(), &meta.run.train);
+        checkpoint::load_into(&dir.join("optimizer.safetensors"), &opt.named_moments(net.parameters()))?;
         opt.step = meta.step;
         let windows = Windows::new(&demos.episode_ends, meta.run.horizons);
         Ok(Self { meta, net, ema, opt, demos, windows, pending: (0.0, 0) })
@@ -230,7 +222,7 @@ impl Trainer {
             return Err(TrainError::NonFiniteLoss { step, loss: value });
         }
         let params = self.net.parameters();
-        for (_, p) in &params {
+        for (_, p) in params {
             let mut g = p.grad();
             if g.defined() {
                 let _ = g.zero_();
@@ -239,11 +231,11 @@ impl Trainer {
         loss.backward();
         let train = &self.meta.run.train;
         if let Some(max) = train.grad_clip {
-            clip_grad_norm(&params, max);
+            clip_grad_norm(params, max);
         }
-        self.opt.update(&params, learning_rate(train, step));
+        self.opt.update(params, learning_rate(train, step));
         if let (Some(ema), Some(cfg)) = (&self.ema, &train.ema) {
-            ema_update(&ema.parameters(), &params, ema_decay(cfg, step));
+            ema_update(ema.parameters(), params, ema_decay(cfg, step));
         }
         self.meta.step += 1;
         self.pending.0 += value;
@@ -262,14 +254,11 @@ impl Trainer {
 
     pub fn save(&self, run_dir: &Path) -> Result<(), TrainError> {
         let params = self.net.parameters();
-        let optimizer = params
-            .iter()
-            .enumerate()
-            .flat_map(|(i, (n, _))| {
-                [(format!("m.{n}"), self.opt.m[i].shallow_clone()), (format!("v.{n}"), self.opt.v[i].shallow_clone())]
-            })
-            .collect();
-        let tensors = CheckpointTensors { model: params, ema: self.ema.as_ref().map(|e| e.parameters()), optimizer };
+        let tensors = CheckpointTensors {
+            model: params,
+            ema: self.ema.as_ref().map(|e| e.parameters()),
+            optimizer: self.opt.named_moments(params),
+        };
         Ok(checkpoint::save(run_dir, &self.meta, &tensors)?)
     }
 
