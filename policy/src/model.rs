@@ -27,11 +27,13 @@ pub struct Network {
 }
 
 impl Network {
-    /// The network of `run` for rows of width `dim`, initialised from libtorch's
-    /// generator (seed it first for a reproducible start).
-    pub fn build(run: &RunConfig, dim: usize, normalizer: &Normalizer, device: Device) -> Self {
+    /// The network of `run` for rows of width `dim`, its weights initialised from
+    /// `init_seed` (see [`crate::random::with_torch_seed`]).
+    pub fn build(run: &RunConfig, dim: usize, normalizer: &Normalizer, device: Device, init_seed: u64) -> Self {
         let vs = nn::VarStore::new(device);
-        let model: Box<dyn Model> = Box::new(Dp3::new(vs.root(), &run.model, run.horizons, dim, normalizer.clone()));
+        let model: Box<dyn Model> = crate::random::with_torch_seed(init_seed, || {
+            Box::new(Dp3::new(vs.root(), &run.model, run.horizons, dim, normalizer.clone()))
+        });
         let mut parameters: Vec<_> = vs.variables().into_iter().collect();
         parameters.sort_by(|a, b| a.0.cmp(&b.0));
         Self { vs, model, parameters }

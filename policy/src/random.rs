@@ -5,7 +5,22 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use std::sync::Mutex;
 use tch::Tensor;
+
+/// Guards libtorch's global generator, which tch's layers draw their initial
+/// weights from.
+static TORCH_GENERATOR: Mutex<()> = Mutex::new(());
+
+/// Runs `f` with libtorch's global generator seeded by `seed`, holding a
+/// process-wide lock: without it, two threads building networks at once (test
+/// harness threads, grid workers) interleave their draws and the same seed
+/// initialises differently from run to run.
+pub fn with_torch_seed<R>(seed: u64, f: impl FnOnce() -> R) -> R {
+    let _guard = TORCH_GENERATOR.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    tch::manual_seed(seed as i64);
+    f()
+}
 
 pub fn normal(rng: &mut ChaCha8Rng) -> f64 {
     rng.sample(StandardNormal)

@@ -109,10 +109,9 @@ impl Trainer {
     ) -> Result<Self, TrainError> {
         let run = resolve(run, &demos)?;
         let normalizer = fit_normalizer(&run, &demos, seed);
-        tch::manual_seed(mix(seed) as i64);
-        let net = Network::build(&run, demos.dim(), &normalizer, device);
+        let net = Network::build(&run, demos.dim(), &normalizer, device, mix(seed));
         let ema = run.train.ema.as_ref().map(|_| {
-            let mut e = Network::build(&run, demos.dim(), &normalizer, device);
+            let mut e = Network::build(&run, demos.dim(), &normalizer, device, mix(seed));
             e.vs.copy(&net.vs).expect("same structure");
             e
         });
@@ -166,11 +165,11 @@ impl Trainer {
             .into());
         }
         meta.run.train.steps = wanted.train.steps;
-        let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
+        let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device, 0);
         checkpoint::load_into(&dir.join("model.safetensors"), net.parameters())?;
         let ema = match &meta.run.train.ema {
             Some(_) => {
-                let e = Network::build(&meta.run, meta.dim, &meta.normalizer, device);
+                let e = Network::build(&meta.run, meta.dim, &meta.normalizer, device, 0);
                 checkpoint::load_into(&dir.join("ema.safetensors"), e.parameters())?;
                 Some(e)
             }

@@ -59,6 +59,12 @@ fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
 
 #[test]
 fn encoder_and_unet_hold_their_documented_shapes() {
+    // This test draws from libtorch's generator: hold its lock, so networks built
+    // by the tests beside it initialise as their seeds say.
+    policy::random::with_torch_seed(0, encoder_and_unet_shapes);
+}
+
+fn encoder_and_unet_shapes() {
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = RunConfig::preset(Method::Dp3, Size::Small).model;
     let enc = Dp3Encoder::new(vs.root() / "e", DIM, &cfg.encoder);
@@ -202,4 +208,20 @@ fn training_lowers_the_loss() {
     }
     let l = &t.meta.losses;
     assert!(l.last().unwrap().1 < 0.5 * l[0].1, "{l:?}");
+}
+
+#[test]
+fn networks_built_side_by_side_initialise_as_their_seed_says() {
+    let weights = || {
+        let t = Trainer::new(tiny_run(Method::Dp3), demos(), 6, Device::Cpu, serde_json::json!({})).unwrap();
+        t.into_policy(ChaCha8Rng::seed_from_u64(0)).predict(&obs(1))
+    };
+    let alone = weights();
+    let side_by_side: Vec<Tensor> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..4).map(|_| s.spawn(|| (0..5).map(|_| weights()).last().unwrap())).collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for out in &side_by_side {
+        assert_eq!(max_diff(out, &alone), 0.0);
+    }
 }
