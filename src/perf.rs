@@ -141,7 +141,7 @@ pub struct PolicyPerf {
     pub parameters: i64,
     pub batch: usize,
     pub train_steps_per_s: f64,
-    /// One plan (all DDIM steps) for one episode, and for 20 at once (ms).
+    /// One plan (all denoising steps) for one episode, and for 20 at once (ms).
     pub plan_ms: f64,
     pub plan20_ms: f64,
 }
@@ -194,24 +194,27 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     Ok(PolicyPerf { label: label.to_owned(), parameters, batch, train_steps_per_s, plan_ms, plan20_ms })
 }
 
-/// The configurations `bench perf` times: `dp3` at both sizes, and DP3's "simple"
+/// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
-/// the size of the PyTorch reference figures in the policy crate's issue.
+/// the size of the PyTorch reference figures in the policy crate's issue, and
+/// `equibot` at both sizes.
 fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
-    simple.model.unet.down_dims = vec![128, 256, 384];
+    simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
     simple.train.batch = 32;
     vec![
         ("dp3 small", RunConfig::preset(Method::Dp3, Size::Small), 20),
         ("dp3 simple (UNet 128/256/384, batch 32)", simple, 5),
         ("dp3 paper", RunConfig::preset(Method::Dp3, Size::Paper), 2),
+        ("equibot small", RunConfig::preset(Method::Equibot, Size::Small), 10),
+        ("equibot paper", RunConfig::preset(Method::Equibot, Size::Paper), 2),
     ]
 }
 
 /// Prints [`policy_perf`] of each of [`perf_configs`].
 pub fn run_policy(device: tch::Device, as_json: bool) -> Result<()> {
     for (label, run, timed) in perf_configs() {
-        let inference_steps = run.model.diffusion.inference_steps;
+        let denoising_steps = run.model.denoising_steps();
         let p = policy_perf(label, run, device, timed)?;
         if as_json {
             println!(
@@ -222,7 +225,7 @@ pub fn run_policy(device: tch::Device, as_json: bool) -> Result<()> {
             );
         } else {
             println!(
-                "{} ({:.2} M parameters): training {:.2} steps/s at batch {}; plan ({inference_steps} DDIM steps) {:.1} ms for 1 episode, {:.1} ms for 20 at once ({} threads)",
+                "{} ({:.2} M parameters): training {:.2} steps/s at batch {}; plan ({denoising_steps} denoising steps) {:.1} ms for 1 episode, {:.1} ms for 20 at once ({} threads)",
                 p.label,
                 p.parameters as f64 / 1e6,
                 p.train_steps_per_s,

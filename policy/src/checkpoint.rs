@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use tch::Tensor;
 
 /// Bumped whenever the checkpoint's layout or meaning changes.
-pub const FORMAT_VERSION: u64 = 1;
+pub const FORMAT_VERSION: u64 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {

@@ -4,7 +4,7 @@
 
 use crate::diffusion::{DiffusionConfig, Prediction};
 use crate::horizons::Horizons;
-use crate::nets::{EncoderConfig, UnetConfig};
+use crate::nets::{EncoderConfig, UnetConfig, VecEncoderConfig, VecUnetConfig};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -17,15 +17,18 @@ pub enum Method {
     Dp3,
     /// DP3 trained with the paper's SE(3) augmentation.
     Dp3Aug,
+    /// EquiBot: SIM(3) canonicalisation, vector-neuron encoder and UNet, DDPM.
+    Equibot,
 }
 
 impl Method {
-    pub const ALL: [Method; 2] = [Method::Dp3, Method::Dp3Aug];
+    pub const ALL: [Method; 3] = [Method::Dp3, Method::Dp3Aug, Method::Equibot];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Method::Dp3 => "dp3",
             Method::Dp3Aug => "dp3_aug",
+            Method::Equibot => "equibot",
         }
     }
 }
@@ -92,6 +95,70 @@ pub struct Dp3Config {
     pub diffusion: DiffusionConfig,
 }
 
+/// The EquiBot network and its diffusion (see [`crate::equibot`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EquibotConfig {
+    pub encoder: VecEncoderConfig,
+    pub unet: VecUnetConfig,
+    /// DDPM over every training step (`inference_steps = train_steps`), epsilon prediction.
+    pub diffusion: DiffusionConfig,
+    /// The clean sample's vectors are clipped to this norm while sampling (canonical
+    /// units: the training actions' positions reach norm 1, directions are unit).
+    pub clip_norm: f64,
+    /// Resolved from the data: the mean distance of a canonical cloud's points to
+    /// their centroid, chosen so that the training actions' canonical positions
+    /// reach norm 1 at most (EquiBot's `target_norm`, fitted on the data there too).
+    pub target_norm: f64,
+}
+
+/// A method's network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ModelConfig {
+    Dp3(Dp3Config),
+    Equibot(EquibotConfig),
+}
+
+impl ModelConfig {
+    /// Points of each observed cloud that the network reads.
+    pub fn points(&self) -> usize {
+        match self {
+            ModelConfig::Dp3(m) => m.encoder.points,
+            ModelConfig::Equibot(m) => m.encoder.points,
+        }
+    }
+
+    pub fn dp3(&self) -> Option<&Dp3Config> {
+        match self {
+            ModelConfig::Dp3(m) => Some(m),
+            _ => None,
+        }
+    }
+
+    pub fn dp3_mut(&mut self) -> Option<&mut Dp3Config> {
+        match self {
+            ModelConfig::Dp3(m) => Some(m),
+            _ => None,
+        }
+    }
+
+    pub fn equibot_mut(&mut self) -> Option<&mut EquibotConfig> {
+        match self {
+            ModelConfig::Equibot(m) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// DDPM or DDIM steps per plan.
+    pub fn denoising_steps(&self) -> usize {
+        match self {
+            ModelConfig::Dp3(m) => m.diffusion.inference_steps,
+            ModelConfig::Equibot(m) => m.diffusion.train_steps,
+        }
+    }
+}
+
 /// DP3+Aug's augmentation: each training sample is turned about x, y and z by
 /// angles uniform in [0, `max_angle`] (about the world origin, where task frames
 /// are centred) and shifted by a Gaussian offset — applied alike to the cloud,
@@ -142,7 +209,7 @@ pub struct RunConfig {
     pub method: Method,
     pub size: Size,
     pub horizons: Horizons,
-    pub model: Dp3Config,
+    pub model: ModelConfig,
     pub train: TrainConfig,
 }
 
@@ -155,6 +222,13 @@ impl RunConfig {
     /// the official sizes to train in minutes on 2 cores: 128 points, a 32/64/128
     /// UNet, batch 32, 6000 steps at a higher learning rate with gradient clipping.
     pub fn preset(method: Method, size: Size) -> Self {
+        match method {
+            Method::Dp3 | Method::Dp3Aug => Self::dp3(method, size),
+            Method::Equibot => Self::equibot(size),
+        }
+    }
+
+    fn dp3(method: Method, size: Size) -> Self {
         let horizons = Horizons::new(2, 16, 8).expect("valid");
         let diffusion = DiffusionConfig {
             train_steps: 100,
@@ -201,21 +275,10 @@ impl RunConfig {
                     unet: UnetConfig { down_dims: vec![32, 64, 128], kernel: 5, groups: 8, step_embed: 32 },
                     diffusion,
                 },
-                TrainConfig {
-                    steps: 6_000,
-                    batch: 32,
-                    lr: 3e-4,
-                    betas: (0.95, 0.999),
-                    weight_decay: 1e-6,
-                    warmup: 200,
-                    grad_clip: Some(1.0),
-                    ema: Some(EmaConfig { power: 0.75, max_decay: 0.999 }),
-                    augment: None,
-                    checkpoint_every: 500,
-                },
+                Self::small_training(),
             ),
         };
-        let mut run = Self { method, size, horizons, model, train };
+        let mut run = Self { method, size, horizons, model: ModelConfig::Dp3(model), train };
         if method == Method::Dp3Aug {
             run.train.augment = Some(AugmentConfig {
                 max_angle: std::f64::consts::FRAC_PI_2,
@@ -224,6 +287,67 @@ impl RunConfig {
             });
         }
         run
+    }
+
+    /// What `small` trains every method with: 6000 steps of batch 32 at a learning
+    /// rate raised for the short run, clipped gradients, a shorter EMA.
+    fn small_training() -> TrainConfig {
+        TrainConfig {
+            steps: 6_000,
+            batch: 32,
+            lr: 3e-4,
+            betas: (0.95, 0.999),
+            weight_decay: 1e-6,
+            warmup: 200,
+            grad_clip: Some(1.0),
+            ema: Some(EmaConfig { power: 0.75, max_decay: 0.999 }),
+            augment: None,
+            checkpoint_every: 500,
+        }
+    }
+
+    /// EquiBot's official settings at `paper` (1024 points, kNN 8, 32 hidden and
+    /// latent vector channels over 4 layers, a 256/512/1024 UNet of kernel 3, DDPM
+    /// with 100 steps and epsilon prediction, AdamW at 3e-5, batch 32, EMA). `small`
+    /// keeps the encoder's widths and shrinks the points and the UNet as DP3's does.
+    /// The clouds' rgb is read as at DP3 (see [`Self::preset`]): as invariant
+    /// scalars that gate the first layer's vectors, so equivariance is kept.
+    fn equibot(size: Size) -> Self {
+        let horizons = Horizons::new(2, 16, 8).expect("valid");
+        let diffusion = DiffusionConfig {
+            train_steps: 100,
+            inference_steps: 100,
+            prediction: Prediction::Epsilon,
+            clip_sample: false,
+            set_alpha_to_one: true,
+        };
+        let (points, down_dims, train) = match size {
+            Size::Paper => (
+                1024,
+                vec![256, 512, 1024],
+                TrainConfig {
+                    steps: 30_000,
+                    batch: 32,
+                    lr: 3e-5,
+                    betas: (0.95, 0.999),
+                    weight_decay: 1e-6,
+                    warmup: 500,
+                    grad_clip: None,
+                    ema: Some(EmaConfig { power: 0.75, max_decay: 0.9999 }),
+                    augment: None,
+                    checkpoint_every: 2_000,
+                },
+            ),
+            Size::Small => (128, vec![32, 64, 128], Self::small_training()),
+        };
+        let model = EquibotConfig {
+            encoder: VecEncoderConfig { points, knn: 8, hidden: 32, layers: 4, latent: 32, use_color: true },
+            unet: VecUnetConfig { down_dims, kernel: 3 },
+            diffusion,
+            clip_norm: 1.5,
+            target_norm: 0.0,
+        };
+        Self { method: Method::Equibot, size, horizons, model: ModelConfig::Equibot(model), train }
     }
 }
 
@@ -246,6 +370,6 @@ mod tests {
         let err = serde_json::from_value::<RunConfig>(v).unwrap_err().to_string();
         assert!(err.contains("learning_rate"), "{err}");
         assert_eq!("dp3_aug".parse::<Method>(), Ok(Method::Dp3Aug));
-        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug"));
+        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot"));
     }
 }

@@ -100,12 +100,21 @@ impl Diffusion {
 
     /// The clean sample and the noise implied by a network output at ᾱₜ (x₀ clipped if configured).
     fn split(&self, output: &Tensor, x: &Tensor, abar_t: f64) -> (Tensor, Tensor) {
+        let (x0, eps) = self.split_unclipped(output, x, abar_t);
+        (self.clip(x0), eps)
+    }
+
+    fn split_unclipped(&self, output: &Tensor, x: &Tensor, abar_t: f64) -> (Tensor, Tensor) {
         let (a, b) = (abar_t.sqrt(), (1.0 - abar_t).sqrt());
-        let (x0, eps) = match self.config.prediction {
+        match self.config.prediction {
             Prediction::Epsilon => ((x - output * b) / a, output.shallow_clone()),
             Prediction::Sample => (output.shallow_clone(), (x - output * a) / b),
-        };
-        (if self.config.clip_sample { x0.clamp(-1.0, 1.0) } else { x0 }, eps)
+        }
+    }
+
+    /// `clip_sample`: x₀ clamped to [−1, 1] element-wise.
+    fn clip(&self, x0: Tensor) -> Tensor {
+        if self.config.clip_sample { x0.clamp(-1.0, 1.0) } else { x0 }
     }
 
     /// DDIM's timesteps, descending: `k·(K / S)` for `k = S−1 … 0`.
@@ -133,10 +142,24 @@ impl Diffusion {
     /// One DDPM step from `t` to `t − 1` (posterior mean, plus `noise` scaled by the
     /// `fixed_small` standard deviation when `t > 0`).
     pub fn ddpm_step(&self, output: &Tensor, t: usize, x: &Tensor, noise: &Tensor) -> Tensor {
+        self.ddpm_step_clipped(output, t, x, noise, |x0| self.clip(x0))
+    }
+
+    /// [`Self::ddpm_step`] with the predicted x̂₀ passed through `clip` instead of
+    /// the configured element-wise clamp (EquiBot bounds vector norms, which keeps
+    /// the step equivariant).
+    pub fn ddpm_step_clipped(
+        &self,
+        output: &Tensor,
+        t: usize,
+        x: &Tensor,
+        noise: &Tensor,
+        clip: impl FnOnce(Tensor) -> Tensor,
+    ) -> Tensor {
         let ac = &self.schedule.alphas_cumprod;
         let (abar, abar_prev) = (ac[t], if t > 0 { ac[t - 1] } else { 1.0 });
         let (alpha, beta_prod, beta_prod_prev) = (abar / abar_prev, 1.0 - abar, 1.0 - abar_prev);
-        let (x0, _) = self.split(output, x, abar);
+        let x0 = clip(self.split_unclipped(output, x, abar).0);
         let mean =
             x0 * (abar_prev.sqrt() * (1.0 - alpha) / beta_prod) + x * (alpha.sqrt() * beta_prod_prev / beta_prod);
         if t == 0 {

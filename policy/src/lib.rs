@@ -15,6 +15,7 @@ pub mod data;
 pub mod device;
 pub mod diffusion;
 pub mod dp3;
+pub mod equibot;
 pub mod horizons;
 pub mod lie;
 pub mod model;

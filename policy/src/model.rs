@@ -2,13 +2,14 @@
 //! the methods: a [`Model`] turns a batch into a loss and observations into
 //! action chunks; a [`Network`] is a model with the `VarStore` that owns its weights.
 
-use crate::config::RunConfig;
+use crate::config::{ModelConfig, RunConfig};
 use crate::data::{Batch, Normalizer, ObsBatch};
 use crate::dp3::Dp3;
+use crate::equibot::Equibot;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Tensor, nn};
 
-/// A method's network. Both methods read and return world units; what a
+/// A method's network. Every method reads and return world units; what a
 /// method normalises, canonicalises or augments inside is its own affair.
 pub trait Model {
     /// The scalar training loss of `batch` (on the CPU or the model's device),
@@ -32,7 +33,13 @@ impl Network {
     pub fn build(run: &RunConfig, dim: usize, normalizer: &Normalizer, device: Device, init_seed: u64) -> Self {
         let vs = nn::VarStore::new(device);
         let model: Box<dyn Model> = crate::random::with_torch_seed(init_seed, || {
-            Box::new(Dp3::new(vs.root(), &run.model, run.horizons, dim, normalizer.clone()))
+            let p = vs.root();
+            match &run.model {
+                ModelConfig::Dp3(m) => Box::new(Dp3::new(p, m, run.horizons, dim, normalizer.clone())) as Box<dyn Model>,
+                // EquiBot's canonicalisation takes the place of the min-max normaliser,
+                // whose per-channel scaling no rotation commutes with.
+                ModelConfig::Equibot(m) => Box::new(Equibot::new(p, m, run.horizons, dim)),
+            }
         });
         let mut parameters: Vec<_> = vs.variables().into_iter().collect();
         parameters.sort_by(|a, b| a.0.cmp(&b.0));

@@ -5,7 +5,9 @@
 
 use crate::augment::{random_transforms, transform_points, transform_poses, workspace_size};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, CheckpointTensors, FORMAT_VERSION};
-use crate::config::RunConfig;
+use crate::config::{Method, ModelConfig, RunConfig};
+use crate::diffusion::Prediction;
+use crate::equibot::{ARM_DIM, fit_target_norm};
 use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
 use crate::model::Network;
 use crate::nets::ConditionalUnet1d;
@@ -50,16 +52,8 @@ fn step_stream(seed: u64, step: usize) -> ChaCha8Rng {
 }
 
 /// Checks what the configuration promises against the data, and resolves the
-/// values derived from it (points read, workspace size).
+/// values derived from it (points read, workspace size, EquiBot's target norm).
 fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
-    let multiple = ConditionalUnet1d::horizon_multiple(&run.model.unet);
-    if !run.horizons.pred().is_multiple_of(multiple) {
-        return Err(TrainError::Config(format!(
-            "the prediction horizon {} must divide by {multiple} for a UNet of {} levels",
-            run.horizons.pred(),
-            run.model.unet.down_dims.len()
-        )));
-    }
     let t = &run.train;
     if t.steps == 0 || t.batch == 0 || t.checkpoint_every == 0 || t.lr.is_nan() || t.lr <= 0.0 {
         return Err(TrainError::Config(format!(
@@ -67,13 +61,50 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
             t.steps, t.batch, t.checkpoint_every, t.lr
         )));
     }
-    if run.model.unet.down_dims.iter().any(|d| d % run.model.unet.groups != 0) {
+    let (levels, multiple) = match &run.model {
+        ModelConfig::Dp3(m) => (m.unet.down_dims.len(), ConditionalUnet1d::horizon_multiple(&m.unet)),
+        ModelConfig::Equibot(m) => (m.unet.down_dims.len(), m.unet.horizon_multiple()),
+    };
+    if !run.horizons.pred().is_multiple_of(multiple) {
         return Err(TrainError::Config(format!(
-            "UNet widths {:?} must divide by its {} groups",
-            run.model.unet.down_dims, run.model.unet.groups
+            "the prediction horizon {} must divide by {multiple} for a UNet of {levels} levels",
+            run.horizons.pred(),
         )));
     }
-    run.model.encoder.points = run.model.encoder.points.min(demos.points());
+    let wanted_model = match run.method {
+        Method::Dp3 | Method::Dp3Aug => matches!(run.model, ModelConfig::Dp3(_)),
+        Method::Equibot => matches!(run.model, ModelConfig::Equibot(_)),
+    };
+    if !wanted_model {
+        return Err(TrainError::Config(format!("method {} cannot train this network configuration", run.method)));
+    }
+    let points = demos.points();
+    match &mut run.model {
+        ModelConfig::Dp3(m) => {
+            if m.unet.down_dims.iter().any(|d| d % m.unet.groups != 0) {
+                return Err(TrainError::Config(format!(
+                    "UNet widths {:?} must divide by its {} groups",
+                    m.unet.down_dims, m.unet.groups
+                )));
+            }
+            m.encoder.points = m.encoder.points.min(points);
+        }
+        ModelConfig::Equibot(m) => {
+            if !demos.dim().is_multiple_of(ARM_DIM) {
+                return Err(TrainError::Config(format!(
+                    "EquiBot reads rows of {ARM_DIM} numbers per arm; the data has {}",
+                    demos.dim()
+                )));
+            }
+            if m.diffusion.inference_steps != m.diffusion.train_steps || m.diffusion.prediction != Prediction::Epsilon {
+                return Err(TrainError::Config(
+                    "EquiBot samples by DDPM over every training step with epsilon prediction".into(),
+                ));
+            }
+            m.encoder.points = m.encoder.points.min(points);
+            m.target_norm = fit_target_norm(&demos.cloud.narrow(1, 0, m.encoder.points as i64), &demos.action);
+        }
+    }
     if let Some(aug) = &mut run.train.augment {
         aug.workspace_size = workspace_size(&demos.cloud);
     }
@@ -83,7 +114,7 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
 /// Fits the normaliser on the data the network will see: for DP3+Aug, on four
 /// augmented copies of every frame, so augmented samples stay near [−1, 1].
 fn fit_normalizer(run: &RunConfig, demos: &Demos, seed: u64) -> Normalizer {
-    let cloud = demos.cloud.narrow(1, 0, run.model.encoder.points as i64);
+    let cloud = demos.cloud.narrow(1, 0, run.model.points() as i64);
     let Some(aug) = &run.train.augment else {
         return Normalizer::fit(&cloud, &demos.state, &demos.action);
     };

@@ -28,10 +28,11 @@ fn demos() -> Demos {
 
 fn tiny_run(method: Method) -> RunConfig {
     let mut run = RunConfig::preset(method, Size::Small);
-    run.model.encoder.point_dims = vec![16, 16];
-    run.model.encoder.cloud_out = 16;
-    run.model.encoder.state_dims = vec![16];
-    run.model.unet = UnetConfig { down_dims: vec![16, 32], kernel: 3, groups: 8, step_embed: 16 };
+    let m = run.model.dp3_mut().expect("a DP3 method");
+    m.encoder.point_dims = vec![16, 16];
+    m.encoder.cloud_out = 16;
+    m.encoder.state_dims = vec![16];
+    m.unet = UnetConfig { down_dims: vec![16, 32], kernel: 3, groups: 8, step_embed: 16 };
     run.train.batch = 4;
     run.train.steps = 6;
     run.train.warmup = 2;
@@ -66,7 +67,7 @@ fn encoder_and_unet_hold_their_documented_shapes() {
 
 fn encoder_and_unet_shapes() {
     let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = RunConfig::preset(Method::Dp3, Size::Small).model;
+    let cfg = RunConfig::preset(Method::Dp3, Size::Small).model.dp3().unwrap().clone();
     let enc = Dp3Encoder::new(vs.root() / "e", DIM, &cfg.encoder);
     let cloud = Tensor::randn([3, 2, 200, 6], (Kind::Float, Device::Cpu));
     let state = Tensor::randn([3, 2, DIM as i64], (Kind::Float, Device::Cpu));
@@ -159,19 +160,19 @@ fn mismatched_or_truncated_checkpoints_are_errors_naming_the_file() {
     t.save(&dir).unwrap();
     // Resuming with another configuration names checkpoint.json.
     let mut other = tiny_run(Method::Dp3);
-    other.model.unet.down_dims = vec![16, 64];
+    other.model.dp3_mut().unwrap().unet.down_dims = vec![16, 64];
     let err = Trainer::resume(&dir, other, demos(), Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("checkpoint.json") && err.contains("another configuration"), "{err}");
     // Weights of another size: named tensor and file.
     let json = checkpoint::current(&dir).join("checkpoint.json");
     let mut meta = checkpoint::read_meta(&checkpoint::current(&dir)).unwrap();
-    meta.run.model.unet.down_dims = vec![16, 64];
+    meta.run.model.dp3_mut().unwrap().unet.down_dims = vec![16, 64];
     std::fs::write(&json, serde_json::to_string(&meta).unwrap()).unwrap();
     let rng = ChaCha8Rng::seed_from_u64(0);
     let err = DiffusionPolicy::load(&dir, Device::Cpu, rng.clone()).err().unwrap().to_string();
     assert!(err.contains("ema.safetensors") && err.contains("shape"), "{err}");
     // A truncated weights file.
-    meta.run.model.unet.down_dims = vec![16, 32];
+    meta.run.model.dp3_mut().unwrap().unet.down_dims = vec![16, 32];
     std::fs::write(&json, serde_json::to_string(&meta).unwrap()).unwrap();
     let weights = checkpoint::current(&dir).join("ema.safetensors");
     let bytes = std::fs::read(&weights).unwrap();

@@ -1,0 +1,345 @@
+//! EquiBot (Yang et al., 2024): a SIM(3)-equivariant diffusion policy.
+//!
+//! - Canonicalisation: each observed cloud is centred on its centroid and divided
+//!   by its scale (the mean distance of its points to the centroid, over the
+//!   fitted `target_norm`); the state and the actions use the last observation
+//!   frame's centroid and scale for their positions, and keep their directions
+//!   (the two rotation columns) as they are. Translation and scale are thereby
+//!   removed exactly; what is left is a rotation, which every layer commutes with.
+//! - Per arm, a row's position and two rotation columns are three vectors and its
+//!   gripper (mapped from [0, 1] to [−1, 1]) one invariant scalar.
+//! - The vector-neuron PointNet encodes each frame's canonical cloud; its latent
+//!   vectors and the state's vectors condition a vector-neuron UNet, whose scalar
+//!   condition is the grippers and the diffusion-step embedding.
+//! - DDPM with epsilon prediction over every training step. The official code
+//!   clamps x̂₀ element-wise (`clip_sample`), which no rotation commutes with;
+//!   here each vector of x̂₀ is clipped to a norm (`clip_norm`) instead, and the
+//!   grippers to [−1, 1], so sampling stays equivariant.
+//!
+//! Unlike the official code (xyz only, gravity direction in the state), the cloud's
+//! rgb gates the encoder's first layer (the tasks mark goals by colour, and the
+//! other methods read it), and the state holds what every method's state holds.
+
+use crate::config::EquibotConfig;
+use crate::data::{Batch, ObsBatch};
+use crate::diffusion::Diffusion;
+use crate::horizons::Horizons;
+use crate::model::Model;
+use crate::nets::{VecConditionalUnet1d, VecPointNet};
+use crate::random::{randn, uniform};
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Kind, Tensor, nn};
+
+/// Numbers per arm in a state or action row: position, two rotation columns, gripper.
+pub const ARM_DIM: usize = 10;
+
+#[derive(Debug)]
+pub struct Equibot {
+    encoder: VecPointNet,
+    unet: VecConditionalUnet1d,
+    diffusion: Diffusion,
+    config: EquibotConfig,
+    horizons: Horizons,
+    arms: usize,
+    device: Device,
+}
+
+/// The SIM(3) frame that canonicalises an observation: the last frame's cloud
+/// centroid `[B, 3]` and scale `[B]`.
+#[derive(Debug)]
+pub struct Frame {
+    pub centre: Tensor,
+    pub scale: Tensor,
+}
+
+/// The network's condition: vectors `[B, To·(latent + 3·arms), 3]` and scalars `[B, To·arms]`.
+#[derive(Debug)]
+pub struct Condition {
+    pub vectors: Tensor,
+    pub scalars: Tensor,
+    pub frame: Frame,
+}
+
+/// A chunk in canonical form: vectors `[B, 3·arms, 3, T]` and grippers `[B, arms, T]`.
+#[derive(Debug)]
+pub struct Chunk {
+    pub vectors: Tensor,
+    pub scalars: Tensor,
+}
+
+impl Equibot {
+    /// `dim` = D = 10·arms, the width of a state or action row.
+    pub fn new(p: nn::Path, config: &EquibotConfig, horizons: Horizons, dim: usize) -> Self {
+        assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "EquiBot rows hold {ARM_DIM} numbers per arm, not {dim}");
+        let arms = dim / ARM_DIM;
+        let to = horizons.obs();
+        let cond_vectors = to * (config.encoder.latent + 3 * arms);
+        // EquiBot sizes the step embedding like the vector condition (kept even for the sinusoid).
+        let step_dim = cond_vectors.div_ceil(2) * 2;
+        Self {
+            encoder: VecPointNet::new(&p / "encoder", &config.encoder),
+            unet: VecConditionalUnet1d::new(&p / "unet", 3 * arms, arms, cond_vectors, to * arms, step_dim, &config.unet),
+            diffusion: Diffusion::new(config.diffusion),
+            config: config.clone(),
+            horizons,
+            arms,
+            device: p.device(),
+        }
+    }
+
+    /// Centroids `[B, T, 3]` and scales `[B, T]` of clouds `xyz [B, T, N, 3]`.
+    fn centroid_and_scale(&self, xyz: &Tensor) -> (Tensor, Tensor) {
+        let centre = xyz.mean_dim(2, false, None::<Kind>);
+        let radius = (xyz - centre.unsqueeze(2)).norm_scalaropt_dim(2.0, [-1], false).mean_dim(-1, false, None::<Kind>);
+        (centre, radius.clamp_min(1e-6) / self.config.target_norm)
+    }
+
+    /// Rows `[B, T, D]` in world units → their canonical chunk in `frame`.
+    pub fn to_canonical(&self, rows: &Tensor, frame: &Frame) -> Chunk {
+        let s = rows.size();
+        let (b, t, a) = (s[0], s[1], self.arms as i64);
+        let r = rows.reshape([b, t, a, ARM_DIM as i64]);
+        let position = (r.narrow(3, 0, 3) - frame.centre.reshape([b, 1, 1, 3])) / frame.scale.reshape([b, 1, 1, 1]);
+        let vectors = Tensor::stack(&[position, r.narrow(3, 3, 3), r.narrow(3, 6, 3)], 3)
+            .reshape([b, t, 3 * a, 3])
+            .permute([0, 2, 3, 1]);
+        let scalars = (r.select(3, 9) * 2.0 - 1.0).permute([0, 2, 1]);
+        Chunk { vectors, scalars }
+    }
+
+    /// The inverse of [`Self::to_canonical`]: rows `[B, T, D]` in world units.
+    pub fn from_canonical(&self, chunk: &Chunk, frame: &Frame) -> Tensor {
+        let s = chunk.vectors.size();
+        let (b, t, a) = (s[0], s[3], self.arms as i64);
+        let v = chunk.vectors.permute([0, 3, 1, 2]).reshape([b, t, a, 9]);
+        let position = v.narrow(3, 0, 3) * frame.scale.reshape([b, 1, 1, 1]) + frame.centre.reshape([b, 1, 1, 3]);
+        let gripper = ((chunk.scalars.permute([0, 2, 1]) + 1.0) / 2.0).unsqueeze(3);
+        Tensor::cat(&[position, v.narrow(3, 3, 6), gripper], 3).reshape([b, t, a * ARM_DIM as i64])
+    }
+
+    /// The condition of `obs` (on the model's device).
+    pub fn condition(&self, obs: &ObsBatch) -> Condition {
+        let obs = obs.to_device(self.device);
+        let cloud = obs.cloud.narrow(2, 0, self.config.encoder.points as i64);
+        let s = cloud.size();
+        let (b, to, n) = (s[0], s[1], s[2]);
+        let (xyz, rgb) = (cloud.narrow(3, 0, 3), cloud.narrow(3, 3, 3));
+        let (centres, scales) = self.centroid_and_scale(&xyz);
+        let canonical = (xyz - centres.unsqueeze(2)) / scales.reshape([b, to, 1, 1]);
+        let latent = self.encoder.forward(&canonical.reshape([b * to, n, 3]), &rgb.reshape([b * to, n, 3]));
+        let latent = latent.reshape([b, -1, 3]);
+        let frame = Frame { centre: centres.select(1, to - 1), scale: scales.select(1, to - 1) };
+        let state = self.to_canonical(&obs.state, &frame);
+        let state_vectors = state.vectors.permute([0, 3, 1, 2]).reshape([b, -1, 3]);
+        Condition {
+            vectors: Tensor::cat(&[latent, state_vectors], 1),
+            scalars: state.scalars.permute([0, 2, 1]).reshape([b, -1]),
+            frame,
+        }
+    }
+
+    /// The predicted noise of the canonical chunk `x` at timesteps `t [B]`.
+    pub fn predict_noise(&self, x: &Chunk, t: &Tensor, cond: &Condition) -> Chunk {
+        let (vectors, scalars) = self.unet.forward(&x.vectors, &x.scalars, t, &cond.vectors, &cond.scalars);
+        Chunk { vectors, scalars }
+    }
+
+    /// Each vector of `x0 [B, V, 3, T]` scaled down to at most `clip_norm`.
+    fn clip_vectors(&self, x0: Tensor) -> Tensor {
+        let norm = x0.norm_scalaropt_dim(2.0, [2], true).clamp_min(1e-12);
+        let factor = (norm.reciprocal() * self.config.clip_norm).clamp_max(1.0);
+        x0 * factor
+    }
+
+    fn noise_like(&self, rng: &mut ChaCha8Rng, x: &Tensor) -> Tensor {
+        randn(rng, &x.size()).to_device(self.device)
+    }
+}
+
+impl Model for Equibot {
+    fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
+        let b = batch.obs.batch_size();
+        let cond = self.condition(&batch.obs);
+        let x0 = self.to_canonical(&batch.action.to_device(self.device), &cond.frame);
+        let noise = Chunk { vectors: self.noise_like(rng, &x0.vectors), scalars: self.noise_like(rng, &x0.scalars) };
+        let t = self.diffusion.timesteps_from_uniform(&uniform(rng, b)).to_device(self.device);
+        let noisy = Chunk {
+            vectors: self.diffusion.add_noise(&x0.vectors, &noise.vectors, &t),
+            scalars: self.diffusion.add_noise(&x0.scalars, &noise.scalars, &t),
+        };
+        let out = self.predict_noise(&noisy, &t, &cond);
+        let squared = (out.vectors - noise.vectors).square().sum(Kind::Float)
+            + (out.scalars - noise.scalars).square().sum(Kind::Float);
+        squared / (x0.vectors.numel() + x0.scalars.numel()) as f64
+    }
+
+    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor {
+        let b = obs.batch_size() as i64;
+        let (tp, a) = (self.horizons.pred() as i64, self.arms as i64);
+        let cond = self.condition(obs);
+        let mut x = Chunk {
+            vectors: randn(rng, &[b, 3 * a, 3, tp]).to_device(self.device),
+            scalars: randn(rng, &[b, a, tp]).to_device(self.device),
+        };
+        for t in (0..self.diffusion.config.train_steps).rev() {
+            let steps = Tensor::full([b], t as i64, (Kind::Int64, self.device));
+            let eps = self.predict_noise(&x, &steps, &cond);
+            let (zv, zs) = (self.noise_like(rng, &x.vectors), self.noise_like(rng, &x.scalars));
+            x = Chunk {
+                vectors: self.diffusion.ddpm_step_clipped(&eps.vectors, t, &x.vectors, &zv, |x0| self.clip_vectors(x0)),
+                scalars: self.diffusion.ddpm_step_clipped(&eps.scalars, t, &x.scalars, &zs, |x0| x0.clamp(-1.0, 1.0)),
+            };
+        }
+        self.from_canonical(&x, &cond.frame)
+    }
+}
+
+/// EquiBot's `target_norm` for `cloud [T, N, 6]` and `action [T, D]`: the mean
+/// point distance a canonical cloud gets so that no training action's canonical
+/// position (relative to its own frame's centroid) exceeds norm 1.
+pub fn fit_target_norm(cloud: &Tensor, action: &Tensor) -> f64 {
+    let xyz = cloud.narrow(2, 0, 3).to_kind(Kind::Double);
+    let centre = xyz.mean_dim(1, false, None::<Kind>);
+    let radius = (&xyz - centre.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false).mean_dim(-1, false, None::<Kind>);
+    let t = action.size()[0];
+    let positions = action.to_kind(Kind::Double).reshape([t, -1, ARM_DIM as i64]).narrow(2, 0, 3);
+    let distance = (positions - centre.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false);
+    let ratio = distance / radius.clamp_min(1e-6).unsqueeze(1);
+    1.0 / ratio.max().double_value(&[]).max(1e-6)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Method, ModelConfig, RunConfig, Size};
+    use crate::nets::vn::tests::{rotate, rotation};
+
+    fn model(vs: &nn::VarStore) -> Equibot {
+        let ModelConfig::Equibot(mut cfg) = RunConfig::preset(Method::Equibot, Size::Small).model else { unreachable!() };
+        cfg.encoder.points = 48;
+        cfg.encoder.hidden = 8;
+        cfg.encoder.latent = 6;
+        cfg.unet.down_dims = vec![8, 16];
+        cfg.target_norm = 0.7;
+        Equibot::new(vs.root(), &cfg, Horizons::new(2, 8, 4).unwrap(), 20)
+    }
+
+    /// A random SIM(3) element: scale in [0.5, 2], rotation, translation.
+    fn element(seed: i64) -> (f64, Tensor, Tensor) {
+        let r = rotation(seed);
+        tch::manual_seed(seed + 1000);
+        let s = 0.5 + 1.5 * Tensor::rand([1], (Kind::Double, Device::Cpu)).double_value(&[0]);
+        (s, r, Tensor::randn([3], (Kind::Float, Device::Cpu)))
+    }
+
+    /// Random observations: clouds `[B, 2, 60, 6]`, states of two arms with proper rotation columns.
+    fn observation(b: i64) -> ObsBatch {
+        let f = |d: &[i64]| Tensor::randn(d, (Kind::Float, Device::Cpu));
+        let cloud = Tensor::cat(&[f(&[b, 2, 60, 3]) * 0.3, Tensor::rand([b, 2, 60, 3], (Kind::Float, Device::Cpu))], 3);
+        ObsBatch { cloud, state: rows(b, 2) }
+    }
+
+    /// `[B, T, 20]` rows of two arms, each a position, two orthonormal columns and a gripper in [0, 1].
+    fn rows(b: i64, t: i64) -> Tensor {
+        let f = |d: &[i64]| Tensor::randn(d, (Kind::Float, Device::Cpu));
+        let r = crate::lie::gram_schmidt(&f(&[b, t, 2, 3]).to_kind(Kind::Double), &f(&[b, t, 2, 3]).to_kind(Kind::Double))
+            .to_kind(Kind::Float);
+        let cols = crate::lie::matrix_to_rot6d(&r);
+        let grip = Tensor::rand([b, t, 2, 1], (Kind::Float, Device::Cpu));
+        Tensor::cat(&[f(&[b, t, 2, 3]) * 0.3, cols, grip], 3).reshape([b, t, 20])
+    }
+
+    /// `g = (s, R, t)` on rows `[B, T, 10·arms]` and clouds `[B, T, N, 6]`.
+    fn act_rows(g: &(f64, Tensor, Tensor), x: &Tensor) -> Tensor {
+        let (s, r, t) = g;
+        let size = x.size();
+        let a = x.reshape([-1, 10]);
+        let p = a.narrow(1, 0, 3).matmul(&r.tr()) * *s + t;
+        let c1 = a.narrow(1, 3, 3).matmul(&r.tr());
+        let c2 = a.narrow(1, 6, 3).matmul(&r.tr());
+        Tensor::cat(&[p, c1, c2, a.narrow(1, 9, 1)], 1).reshape(size)
+    }
+
+    fn act_cloud(g: &(f64, Tensor, Tensor), c: &Tensor) -> Tensor {
+        let (s, r, t) = g;
+        Tensor::cat(&[c.narrow(3, 0, 3).matmul(&r.tr()) * *s + t, c.narrow(3, 3, 3)], 3)
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    #[test]
+    fn canonical_form_round_trips() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = model(&vs);
+        let obs = observation(3);
+        let cond = m.condition(&obs);
+        let x = rows(3, 8);
+        assert!(max_diff(&m.from_canonical(&m.to_canonical(&x, &cond.frame), &cond.frame), &x) < 1e-5);
+    }
+
+    #[test]
+    fn encoder_and_noise_prediction_are_sim3_equivariant() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = model(&vs);
+        let t = Tensor::from_slice(&[5i64, 60, 99]);
+        for seed in 0..20 {
+            let g = element(300 + seed);
+            let (s, r, shift) = &g;
+            let obs = observation(3);
+            let moved = ObsBatch { cloud: act_cloud(&g, &obs.cloud), state: act_rows(&g, &obs.state) };
+            let (c, cg) = (m.condition(&obs), m.condition(&moved));
+            // The frame moves with g; the condition's vectors turn with R, its scalars stay.
+            let want_centre = c.frame.centre.matmul(&r.tr()) * *s + shift;
+            assert!(max_diff(&cg.frame.centre, &want_centre) < 1e-4);
+            assert!(max_diff(&cg.frame.scale, &(&c.frame.scale * *s)) < 1e-4);
+            let e = max_diff(&rotate(&c.vectors.unsqueeze(-1), r), &cg.vectors.unsqueeze(-1));
+            assert!(e < 1e-4, "encoder and state vectors: {e}");
+            assert!(max_diff(&c.scalars, &cg.scalars) < 1e-5);
+            // The noise predicted for a rotated canonical sample is the rotated noise.
+            let x = Chunk {
+                vectors: Tensor::randn([3, 6, 3, 8], (Kind::Float, Device::Cpu)),
+                scalars: Tensor::randn([3, 2, 8], (Kind::Float, Device::Cpu)),
+            };
+            let xr = Chunk { vectors: rotate(&x.vectors, r), scalars: x.scalars.shallow_clone() };
+            let (e0, e1) = (m.predict_noise(&x, &t, &c), m.predict_noise(&xr, &t, &cg));
+            let e = max_diff(&rotate(&e0.vectors, r), &e1.vectors);
+            assert!(e < 1e-4, "noise vectors: {e}");
+            assert!(max_diff(&e0.scalars, &e1.scalars) < 1e-4);
+        }
+    }
+
+    #[test]
+    fn sampling_follows_a_translated_and_scaled_scene_exactly() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = model(&vs);
+        let obs = observation(2);
+        let g = (1.7, Tensor::eye(3, (Kind::Float, Device::Cpu)), Tensor::from_slice(&[0.4f32, -1.0, 2.0]));
+        let moved = ObsBatch { cloud: act_cloud(&g, &obs.cloud), state: act_rows(&g, &obs.state) };
+        let rng = || <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+        let (a, b) = tch::no_grad(|| (m.sample(&obs, &mut rng()), m.sample(&moved, &mut rng())));
+        assert_eq!(a.size(), [2, 8, 20]);
+        assert!(max_diff(&act_rows(&g, &a), &b) < 1e-4);
+        // Clipped: no canonical vector of the result is longer than clip_norm.
+        let frame = m.condition(&obs).frame;
+        let norms = m.to_canonical(&a, &frame).vectors.norm_scalaropt_dim(2.0, [2], false);
+        assert!(norms.max().double_value(&[]) <= m.config.clip_norm + 1e-5);
+    }
+
+    #[test]
+    fn the_target_norm_bounds_canonical_action_positions() {
+        let cloud = Tensor::cat(
+            &[Tensor::randn([5, 40, 3], (Kind::Float, Device::Cpu)), Tensor::zeros([5, 40, 3], (Kind::Float, Device::Cpu))],
+            2,
+        );
+        let action = rows(1, 5).reshape([5, 20]);
+        let n = fit_target_norm(&cloud, &action);
+        let xyz = cloud.narrow(2, 0, 3).to_kind(Kind::Double);
+        let c = xyz.mean_dim(1, false, None::<Kind>);
+        let radius = (&xyz - c.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false).mean_dim(-1, false, None::<Kind>);
+        let p = action.to_kind(Kind::Double).reshape([5, 2, 10]).narrow(2, 0, 3);
+        let canonical = (p - c.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false) / (radius / n).unsqueeze(1);
+        assert!((canonical.max().double_value(&[]) - 1.0).abs() < 1e-9);
+    }
+}

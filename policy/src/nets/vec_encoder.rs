@@ -1,0 +1,110 @@
+//! EquiBot's vector-neuron PointNet: kNN edge features (cross product, offset,
+//! position) → per-point vector features → layers that mix each point with the
+//! cloud's mean → a mean-pooled latent of vectors. SO(3)-equivariant; the caller
+//! canonicalises translation and scale.
+
+use super::vn::{Act, VecLinear, VecLinearAct, normalize};
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor, nn};
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VecEncoderConfig {
+    /// Points read (the first of the farthest-point-sampled cloud).
+    pub points: usize,
+    /// Neighbours per point (the point itself included, as `knn_points` does).
+    pub knn: usize,
+    /// Hidden vector channels.
+    pub hidden: usize,
+    pub layers: usize,
+    /// Output vector channels.
+    pub latent: usize,
+    /// Read the points' rgb as invariant scalars gating the first layer's vectors.
+    pub use_color: bool,
+}
+
+#[derive(Debug)]
+pub struct VecPointNet {
+    input: VecLinearAct,
+    layers: Vec<(VecLinearAct, VecLinearAct)>,
+    output: VecLinear,
+    knn: i64,
+    use_color: bool,
+}
+
+impl VecPointNet {
+    pub fn new(p: nn::Path, config: &VecEncoderConfig) -> Self {
+        let h = config.hidden as i64;
+        let colour_scalars = if config.use_color { 6 } else { 0 };
+        Self {
+            input: VecLinearAct::new(&p / "input", 3, h, colour_scalars, Act::Relu),
+            layers: (0..config.layers)
+                .map(|i| {
+                    let q = &p / format!("layer{i}");
+                    (
+                        VecLinearAct::new(&q / "local", h, h, 0, Act::Relu),
+                        VecLinearAct::new(&q / "global", 2 * h, h, 0, Act::Relu),
+                    )
+                })
+                .collect(),
+            output: VecLinear::new(&p / "output", h * config.layers as i64, config.latent as i64, 0, 0),
+            knn: config.knn as i64,
+            use_color: config.use_color,
+        }
+    }
+
+    /// `xyz [B, N, 3]` (canonical: centred, scaled), `rgb [B, N, 3]` → latent `[B, latent, 3]`.
+    pub fn forward(&self, xyz: &Tensor, rgb: &Tensor) -> Tensor {
+        let s = xyz.size();
+        let (b, n) = (s[0], s[1]);
+        let k = self.knn.min(n);
+        // [B, N, K] neighbour indices by distance (rotation-invariant), computed
+        // directly rather than by |x|² + |y|² − 2x·y, whose rounding could reorder
+        // near neighbours between a cloud and its rotated copy.
+        let (_, idx) = tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k, -1, false, true));
+        let flat = (idx + Tensor::arange(b, (Kind::Int64, xyz.device())).reshape([b, 1, 1]) * n).reshape([-1]);
+        let gather = |x: &Tensor| x.reshape([b * n, -1]).index_select(0, &flat).reshape([b, n, k, -1]);
+        let neighbours = gather(xyz);
+        let centre = xyz.unsqueeze(2).expand_as(&neighbours);
+        let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
+        // [B, 3 channels, 3, N, K]
+        let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], 1).permute([0, 1, 4, 2, 3]);
+        let scalars = self.use_color.then(|| {
+            let own = rgb.unsqueeze(2).expand([b, n, k, 3], false);
+            Tensor::cat(&[own, gather(rgb)], -1).permute([0, 3, 1, 2])
+        });
+        let mut y = self.input.forward(&edges, scalars.as_ref()).mean_dim(-1, false, None::<Kind>);
+        let mut features = Vec::with_capacity(self.layers.len());
+        for (local, global) in &self.layers {
+            let h = local.forward(&y, None);
+            let pooled = h.mean_dim(-1, true, None::<Kind>).expand_as(&h);
+            y = global.forward(&Tensor::cat(&[h, pooled], 1), None);
+            features.push(y.shallow_clone());
+        }
+        self.output.vectors(&Tensor::cat(&features, 1), None).mean_dim(-1, false, None::<Kind>)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nets::vn::tests::{rotate, rotation};
+    use tch::Device;
+
+    #[test]
+    fn the_latent_turns_with_the_cloud() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = VecEncoderConfig { points: 64, knn: 8, hidden: 16, layers: 3, latent: 8, use_color: true };
+        let enc = VecPointNet::new(vs.root(), &cfg);
+        for seed in 0..20 {
+            let r = rotation(100 + seed);
+            let xyz = Tensor::randn([2, 64, 3], (Kind::Float, Device::Cpu));
+            let rgb = Tensor::rand([2, 64, 3], (Kind::Float, Device::Cpu));
+            let z = enc.forward(&xyz, &rgb);
+            assert_eq!(z.size(), [2, 8, 3]);
+            let zr = enc.forward(&xyz.matmul(&r.tr()), &rgb);
+            let err = (rotate(&z, &r) - zr).abs().max().double_value(&[]);
+            assert!(err < 1e-5, "{err}");
+        }
+    }
+}
