@@ -55,7 +55,7 @@ enum Command {
         /// Task name.
         #[arg(long)]
         task: String,
-        /// dp3 or dp3_aug.
+        /// dp3, dp3_aug or equibot.
         #[arg(long)]
         method: Method,
         #[command(flatten)]

@@ -309,7 +309,8 @@ impl RunConfig {
     /// EquiBot's official settings at `paper` (1024 points, kNN 8, 32 hidden and
     /// latent vector channels over 4 layers, a 256/512/1024 UNet of kernel 3, DDPM
     /// with 100 steps and epsilon prediction, AdamW at 3e-5, batch 32, EMA). `small`
-    /// keeps the encoder's widths and shrinks the points and the UNet as DP3's does.
+    /// reads 128 points with 16 vector channels (the encoder's edge layer costs
+    /// ~3× a DP3 small step at 32) and a 32/64/128 UNet, trained as DP3's `small`.
     /// The clouds' rgb is read as at DP3 (see [`Self::preset`]): as invariant
     /// scalars that gate the first layer's vectors, so equivariance is kept.
     fn equibot(size: Size) -> Self {
@@ -321,9 +322,10 @@ impl RunConfig {
             clip_sample: false,
             set_alpha_to_one: true,
         };
-        let (points, down_dims, train) = match size {
+        let (points, width, down_dims, train) = match size {
             Size::Paper => (
                 1024,
+                32,
                 vec![256, 512, 1024],
                 TrainConfig {
                     steps: 30_000,
@@ -338,10 +340,10 @@ impl RunConfig {
                     checkpoint_every: 2_000,
                 },
             ),
-            Size::Small => (128, vec![32, 64, 128], Self::small_training()),
+            Size::Small => (128, 16, vec![32, 64, 128], Self::small_training()),
         };
         let model = EquibotConfig {
-            encoder: VecEncoderConfig { points, knn: 8, hidden: 32, layers: 4, latent: 32, use_color: true },
+            encoder: VecEncoderConfig { points, knn: 8, hidden: width, layers: 4, latent: width, use_color: true },
             unet: VecUnetConfig { down_dims, kernel: 3 },
             diffusion,
             clip_norm: 1.5,

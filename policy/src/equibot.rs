@@ -25,6 +25,7 @@ use crate::data::{Batch, ObsBatch};
 use crate::diffusion::Diffusion;
 use crate::horizons::Horizons;
 use crate::model::Model;
+use crate::nets::vn::vector_norm;
 use crate::nets::{VecConditionalUnet1d, VecPointNet};
 use crate::random::{randn, uniform};
 use rand_chacha::ChaCha8Rng;
@@ -90,7 +91,7 @@ impl Equibot {
     /// Centroids `[B, T, 3]` and scales `[B, T]` of clouds `xyz [B, T, N, 3]`.
     fn centroid_and_scale(&self, xyz: &Tensor) -> (Tensor, Tensor) {
         let centre = xyz.mean_dim(2, false, None::<Kind>);
-        let radius = (xyz - centre.unsqueeze(2)).norm_scalaropt_dim(2.0, [-1], false).mean_dim(-1, false, None::<Kind>);
+        let radius = vector_norm(&(xyz - centre.unsqueeze(2)), -1).mean_dim([-2, -1].as_slice(), false, None::<Kind>);
         (centre, radius.clamp_min(1e-6) / self.config.target_norm)
     }
 
@@ -146,8 +147,7 @@ impl Equibot {
 
     /// Each vector of `x0 [B, V, 3, T]` scaled down to at most `clip_norm`.
     fn clip_vectors(&self, x0: Tensor) -> Tensor {
-        let norm = x0.norm_scalaropt_dim(2.0, [2], true).clamp_min(1e-12);
-        let factor = (norm.reciprocal() * self.config.clip_norm).clamp_max(1.0);
+        let factor = (vector_norm(&x0, 2).reciprocal() * self.config.clip_norm).clamp_max(1.0);
         x0 * factor
     }
 

@@ -40,6 +40,20 @@ fn tiny_run(method: Method) -> RunConfig {
     run
 }
 
+fn tiny_equibot() -> RunConfig {
+    let mut run = RunConfig::preset(Method::Equibot, Size::Small);
+    let m = run.model.equibot_mut().expect("EquiBot's network");
+    (m.encoder.hidden, m.encoder.latent, m.encoder.layers) = (8, 8, 2);
+    m.unet.down_dims = vec![8, 16];
+    m.diffusion.train_steps = 20;
+    m.diffusion.inference_steps = 20;
+    run.train.batch = 4;
+    run.train.steps = 6;
+    run.train.warmup = 2;
+    run.train.checkpoint_every = 3;
+    run
+}
+
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("equibench-policy-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -209,6 +223,45 @@ fn training_lowers_the_loss() {
     }
     let l = &t.meta.losses;
     assert!(l.last().unwrap().1 < 0.5 * l[0].1, "{l:?}");
+}
+
+#[test]
+fn equibot_trains_resumes_and_round_trips_through_its_checkpoint() {
+    let (whole, split) = (scratch("equibot-whole"), scratch("equibot-split"));
+    let mut run = tiny_equibot();
+    (run.train.steps, run.train.lr, run.train.grad_clip) = (120, 3e-3, None);
+    let mut t = Trainer::new(run.clone(), demos(), 7, Device::Cpu, serde_json::json!({})).unwrap();
+    let norm = t.meta.run.model.equibot_mut().unwrap().target_norm;
+    assert!(norm > 0.0 && norm.is_finite(), "target_norm {norm}");
+    while !t.done() {
+        t.step().unwrap();
+    }
+    let l = &t.meta.losses;
+    assert!(l.last().unwrap().1 < 0.7 * l[0].1, "{l:?}");
+    t.save(&whole).unwrap();
+    let rng = || ChaCha8Rng::seed_from_u64(4);
+    let o = obs(2);
+    let a = t.into_policy(rng()).predict(&o);
+    assert_eq!(a.size(), [2, 16, DIM as i64]);
+    let mut loaded = DiffusionPolicy::load(&whole, Device::Cpu, rng()).unwrap();
+    assert_eq!(max_diff(&a, &loaded.predict(&o)), 0.0);
+    // Resumed half-way, the run ends where the uninterrupted one did.
+    let mut t = Trainer::new(run.clone(), demos(), 7, Device::Cpu, serde_json::json!({})).unwrap();
+    for _ in 0..60 {
+        t.step().unwrap();
+    }
+    t.save(&split).unwrap();
+    let mut t = Trainer::resume(&split, run, demos(), Device::Cpu).unwrap();
+    while !t.done() {
+        t.step().unwrap();
+    }
+    assert_eq!(max_diff(&t.into_policy(rng()).predict(&o), &a), 0.0);
+    // A DP3 configuration does not read EquiBot's weights.
+    let err = Trainer::resume(&whole, tiny_run(Method::Dp3), demos(), Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("checkpoint.json"), "{err}");
+    for d in [whole, split] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! EquiBot's vector-neuron PointNet: kNN edge features (cross product, offset,
-//! position) → per-point vector features → layers that mix each point with the
-//! cloud's mean → a mean-pooled latent of vectors. SO(3)-equivariant; the caller
-//! canonicalises translation and scale.
+//! position) → per-point vector features (mean over the neighbours) → layers that
+//! mix each point with the cloud's mean → a mean-pooled latent of vectors.
+//! SO(3)-equivariant; the caller canonicalises translation and scale.
 
 use super::vn::{Act, VecLinear, VecLinearAct, normalize};
 use serde::{Deserialize, Serialize};
@@ -19,7 +19,8 @@ pub struct VecEncoderConfig {
     pub layers: usize,
     /// Output vector channels.
     pub latent: usize,
-    /// Read the points' rgb as invariant scalars gating the first layer's vectors.
+    /// Read the points' rgb as invariant scalars that gate the vectors of the first
+    /// per-point layer (EquiBot itself reads xyz only).
     pub use_color: bool,
 }
 
@@ -35,14 +36,14 @@ pub struct VecPointNet {
 impl VecPointNet {
     pub fn new(p: nn::Path, config: &VecEncoderConfig) -> Self {
         let h = config.hidden as i64;
-        let colour_scalars = if config.use_color { 6 } else { 0 };
+        let colour = if config.use_color { 3 } else { 0 };
         Self {
-            input: VecLinearAct::new(&p / "input", 3, h, colour_scalars, Act::Relu),
+            input: VecLinearAct::new(&p / "input", 3, h, 0, Act::Relu),
             layers: (0..config.layers)
                 .map(|i| {
                     let q = &p / format!("layer{i}");
                     (
-                        VecLinearAct::new(&q / "local", h, h, 0, Act::Relu),
+                        VecLinearAct::new(&q / "local", h, h, if i == 0 { colour } else { 0 }, Act::Relu),
                         VecLinearAct::new(&q / "global", 2 * h, h, 0, Act::Relu),
                     )
                 })
@@ -69,14 +70,13 @@ impl VecPointNet {
         let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
         // [B, 3 channels, 3, N, K]
         let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], 1).permute([0, 1, 4, 2, 3]);
-        let scalars = self.use_color.then(|| {
-            let own = rgb.unsqueeze(2).expand([b, n, k, 3], false);
-            Tensor::cat(&[own, gather(rgb)], -1).permute([0, 3, 1, 2])
-        });
-        let mut y = self.input.forward(&edges, scalars.as_ref()).mean_dim(-1, false, None::<Kind>);
+        let mut y = self.input.forward(&edges, None).mean_dim(-1, false, None::<Kind>);
+        // [B, 3, N]: per-point colour, read by the first layer (gating on the
+        // edges instead cost as much as the rest of the encoder).
+        let colour = self.use_color.then(|| rgb.transpose(1, 2));
         let mut features = Vec::with_capacity(self.layers.len());
-        for (local, global) in &self.layers {
-            let h = local.forward(&y, None);
+        for (i, (local, global)) in self.layers.iter().enumerate() {
+            let h = local.forward(&y, if i == 0 { colour.as_ref() } else { None });
             let pooled = h.mean_dim(-1, true, None::<Kind>).expand_as(&h);
             y = global.forward(&Tensor::cat(&[h, pooled], 1), None);
             features.push(y.shallow_clone());
