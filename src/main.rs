@@ -76,12 +76,12 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
     },
-    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug) and print success, progress and geodesic distance per setting.
+    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug, equibot) and print success, progress and geodesic distance per setting.
     Eval {
         /// Task names, comma-separated (rotate_triangle, open_bottle_cap, open_door, calligraphy, fold_garment, fling_garment).
         #[arg(long, value_delimiter = ',', required = true)]
         task: Vec<String>,
-        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug.
+        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug, equibot.
         #[arg(long)]
         method: String,
         /// T, NP or both.
@@ -110,9 +110,12 @@ enum Command {
         /// One JSON object per line.
         #[arg(long)]
         json: bool,
-        /// What to time: sim (tasks, cloth, reference scene), policy (dp3 training and planning at both sizes), or all.
+        /// What to time: sim (tasks, cloth, reference scene), policy (training and planning of each method at both sizes), or all.
         #[arg(long, default_value = "all")]
         only: PerfPart,
+        /// Time only these methods' networks (all by default).
+        #[arg(long, value_delimiter = ',')]
+        method: Vec<Method>,
         /// Where the policy runs: cpu, or cuda.
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
@@ -204,7 +207,9 @@ fn main() -> ExitCode {
     };
     let result = match command {
         Command::Env { device } => env(device, cli.threads),
-        Command::Perf { task, episodes, json, only, device } => perf_command(task, episodes, json, only, device),
+        Command::Perf { task, episodes, json, only, method, device } => {
+            perf_command(task, episodes, json, only, &method, device)
+        }
         Command::Demos { task, setting, count, seed, out } => demos_command(task, setting, count, seed, &out),
         Command::Train { task, method, cell, steps, dataset, data, demo_seed, device } => {
             train_command(&task, method, &cell, steps, dataset, data, demo_seed, device)
@@ -417,10 +422,11 @@ fn perf_command(
     episodes: usize,
     json: bool,
     only: PerfPart,
+    methods: &[Method],
     device: DeviceChoice,
 ) -> Result<()> {
     if only != PerfPart::Sim {
-        perf::run_policy(device.resolve()?, json)?;
+        perf::run_policy(device.resolve()?, methods, json)?;
     }
     if only == PerfPart::Policy {
         return Ok(());

@@ -174,7 +174,9 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     }
     let train_steps_per_s = timed_steps as f64 / start.elapsed().as_secs_f64();
     let to = trainer.meta.run.horizons.obs() as i64;
-    let repeats = if timed_steps >= 10 { 10 } else { 2 };
+    // Paper-sized configurations (timed over a couple of steps) time one plan, with
+    // no warm-up call: EquiBot's 100 DDPM steps at that size take minutes.
+    let (repeats, warm_up) = if timed_steps >= 10 { (10, true) } else { (1, false) };
     let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
     let obs = |b: i64| ObsBatch {
         cloud: tch::Tensor::randn([b, to, points as i64, 6], (tch::Kind::Float, tch::Device::Cpu)),
@@ -182,7 +184,9 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     };
     let mut time_plan = |b: i64, repeats: usize| {
         let o = obs(b);
-        let _ = policy.act(&o);
+        if warm_up {
+            let _ = policy.act(&o);
+        }
         let start = Instant::now();
         for _ in 0..repeats {
             let _ = policy.act(&o);
@@ -211,9 +215,10 @@ fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
     ]
 }
 
-/// Prints [`policy_perf`] of each of [`perf_configs`].
-pub fn run_policy(device: tch::Device, as_json: bool) -> Result<()> {
-    for (label, run, timed) in perf_configs() {
+/// Prints [`policy_perf`] of each of [`perf_configs`] of `methods` (all when empty).
+pub fn run_policy(device: tch::Device, methods: &[Method], as_json: bool) -> Result<()> {
+    let wanted = |run: &RunConfig| methods.is_empty() || methods.contains(&run.method);
+    for (label, run, timed) in perf_configs().into_iter().filter(|(_, run, _)| wanted(run)) {
         let denoising_steps = run.model.denoising_steps();
         let p = policy_perf(label, run, device, timed)?;
         if as_json {

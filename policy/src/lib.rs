@@ -23,4 +23,5 @@ pub mod nets;
 pub mod optim;
 pub mod policy;
 pub mod random;
+pub mod so3;
 pub mod train;
