@@ -1,0 +1,446 @@
+//! SE(3)-Transformer layers (Fuchs et al., 2020) on tch, in the dense form that
+//! keeps e3nn's structure: features of each degree `l` are `[nodes, C_l, 2l + 1]`;
+//! a convolution mixes channels on the nodes, gathers them onto the edges and
+//! applies the tensor-field kernel `Σ_J w_J(|x|) · Q_J Y_J(x̂)` with one radial
+//! weight per channel and path; attention dots keys from such a convolution with
+//! queries from the nodes and normalises over each node's incoming edges.
+//!
+//! The graph, its spherical harmonics and the kernel bases depend on the cloud
+//! only, so [`Graph`] computes them once and every layer (and every denoising step
+//! of a plan) reuses them.
+
+use crate::so3::{kernel_basis, spherical_harmonics_up_to};
+use std::collections::HashMap;
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+/// Channels per degree: `fibre[l]` for `l = 0 ..= lmax` (0 leaves a degree out).
+pub type Fibre = Vec<usize>;
+
+/// Features per degree, `features[l]: [nodes, fibre[l], 2l + 1]` (absent degrees: `None`).
+pub type Features = Vec<Option<Tensor>>;
+
+/// A directed graph over a batch of clouds with what the kernels need of it.
+#[derive(Debug)]
+pub struct Graph {
+    /// `[E]` source and destination node (flat over the batch: `b·N + i`).
+    pub src: Tensor,
+    pub dst: Tensor,
+    /// `[E, 1]` edge lengths.
+    pub length: Tensor,
+    pub nodes: i64,
+    /// `(l, k)` → the stacked kernel bases `[E, 2k + 1, n_J·(2l + 1)]`, J ascending.
+    bases: HashMap<(usize, usize), Tensor>,
+}
+
+impl Graph {
+    /// The kNN graph of each cloud `xyz [B, N, 3]`: every node receives edges from its
+    /// `k` nearest other points (no self loops: the zero vector has no direction).
+    /// Bases for every degree pair up to `lmax`.
+    pub fn knn(xyz: &Tensor, k: usize, lmax: usize) -> Self {
+        let s = xyz.size();
+        let (b, n) = (s[0], s[1]);
+        let k = (k as i64).min(n - 1);
+        let (_, idx) = tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k + 1, -1, false, true));
+        let offset = Tensor::arange(b, (Kind::Int64, xyz.device())).reshape([b, 1, 1]) * n;
+        let src = (idx.narrow(2, 1, k) + &offset).reshape([-1]);
+        let dst = (Tensor::arange(n, (Kind::Int64, xyz.device())).reshape([1, n, 1]).expand([b, n, k], false) + offset)
+            .reshape([-1]);
+        let flat = xyz.reshape([b * n, 3]);
+        let rel = flat.index_select(0, &dst) - flat.index_select(0, &src);
+        Self::from_edges(src, dst, &rel, b * n, lmax)
+    }
+
+    /// A graph of the given edges; `rel [E, 3]` = position of dst − position of src.
+    pub fn from_edges(src: Tensor, dst: Tensor, rel: &Tensor, nodes: i64, lmax: usize) -> Self {
+        let length = rel.square().sum_dim_intlist(-1, true, None::<Kind>).sqrt();
+        let harmonics = spherical_harmonics_up_to(2 * lmax, rel);
+        let mut bases = HashMap::new();
+        for l in 0..=lmax {
+            for k in 0..=lmax {
+                let per_j: Vec<Tensor> = kernel_basis(l, k)
+                    .into_iter()
+                    .map(|(j, q)| {
+                        let q = q.to_kind(rel.kind()).to_device(rel.device());
+                        // [E, 2k+1, 2l+1]: W_J(x)[a, b] = Σ_m Q[a, b, m] Y_J^m(x̂), transposed.
+                        Tensor::einsum("abm,em->eba", &[&q, &harmonics[j]], None::<i64>)
+                    })
+                    .collect();
+                bases.insert((l, k), Tensor::cat(&per_j, 2).contiguous());
+            }
+        }
+        Self { src, dst, length, nodes, bases }
+    }
+
+    pub fn edges(&self) -> i64 {
+        self.src.size()[0]
+    }
+
+    /// Paths (values of J) from degree `k` to degree `l`.
+    pub fn paths(l: usize, k: usize) -> usize {
+        2 * l.min(k) + 1
+    }
+}
+
+/// The radial network of a convolution: edge length → one weight per output
+/// channel and path, `Linear(1→h) LN ReLU Linear(h→h) LN ReLU Linear(h→Σ C·n_J)`.
+#[derive(Debug)]
+struct Radial {
+    layers: (nn::Linear, nn::LayerNorm, nn::Linear, nn::LayerNorm, nn::Linear),
+}
+
+impl Radial {
+    fn new(p: nn::Path, hidden: i64, out: i64) -> Self {
+        Self {
+            layers: (
+                nn::linear(&p / "l0", 1, hidden, Default::default()),
+                nn::layer_norm(&p / "n0", vec![hidden], Default::default()),
+                nn::linear(&p / "l1", hidden, hidden, Default::default()),
+                nn::layer_norm(&p / "n1", vec![hidden], Default::default()),
+                nn::linear(&p / "l2", hidden, out, Default::default()),
+            ),
+        }
+    }
+
+    /// `[E, 1]` → `[E, out]`.
+    fn forward(&self, length: &Tensor) -> Tensor {
+        let (a, na, b, nb, c) = &self.layers;
+        c.forward(&nb.forward(&b.forward(&na.forward(&a.forward(length)).relu())).relu())
+    }
+}
+
+/// Channel mixing per degree, `[nodes, C_in, 2l+1]` → `[nodes, C_out, 2l+1]`
+/// (a bias on degree 0 only: a constant vector would not turn).
+#[derive(Debug)]
+pub struct SelfInteraction {
+    weights: Vec<Option<(Tensor, Option<Tensor>)>>,
+}
+
+impl SelfInteraction {
+    pub fn new(p: nn::Path, fibre_in: &Fibre, fibre_out: &Fibre) -> Self {
+        let weights = (0..fibre_out.len())
+            .map(|l| {
+                let (ci, co) = (*fibre_in.get(l).unwrap_or(&0) as i64, fibre_out[l] as i64);
+                (ci > 0 && co > 0).then(|| {
+                    let b = 1.0 / (ci as f64).sqrt();
+                    let w = p.var(&format!("w{l}"), &[co, ci], nn::Init::Uniform { lo: -b, up: b });
+                    (w, (l == 0).then(|| p.var("b0", &[co, 1], nn::Init::Const(0.0))))
+                })
+            })
+            .collect();
+        Self { weights }
+    }
+
+    pub fn forward(&self, f: &Features) -> Features {
+        self.weights
+            .iter()
+            .enumerate()
+            .map(|(l, w)| {
+                let (w, bias) = w.as_ref()?;
+                let x = f.get(l)?.as_ref()?;
+                let y = w.matmul(x);
+                Some(match bias {
+                    Some(b) => y + b,
+                    None => y,
+                })
+            })
+            .collect()
+    }
+}
+
+/// The equivariant convolution: for each output degree `l`, the message on edge
+/// `e = (s → d)` is `Σ_k Σ_J w_{lkJ,c}(|x_e|) · W_J(x_e) (M_{lk} f^k)_c[s]`, with `M_{lk}`
+/// a channel mixing on the nodes and one radial weight per output channel and path.
+#[derive(Debug)]
+pub struct Conv {
+    /// `(l, k)` pairs with both degrees present, and each pair's mixing `[C_l, C_k]`.
+    pairs: Vec<(usize, usize, Tensor)>,
+    radial: Radial,
+    /// Offsets of each pair's weights in the radial output.
+    offsets: Vec<i64>,
+    fibre_out: Fibre,
+}
+
+impl Conv {
+    pub fn new(p: nn::Path, fibre_in: &Fibre, fibre_out: &Fibre, radial_hidden: usize) -> Self {
+        let mut pairs = Vec::new();
+        let mut offsets = vec![0i64];
+        for (l, &co) in fibre_out.iter().enumerate() {
+            for (k, &ci) in fibre_in.iter().enumerate() {
+                if co == 0 || ci == 0 {
+                    continue;
+                }
+                let b = 1.0 / ((ci * fibre_in.iter().filter(|&&c| c > 0).count()) as f64).sqrt();
+                let m = p.var(&format!("mix{l}{k}"), &[co as i64, ci as i64], nn::Init::Uniform { lo: -b, up: b });
+                pairs.push((l, k, m));
+                offsets.push(offsets.last().unwrap() + (co * Graph::paths(l, k)) as i64);
+            }
+        }
+        let radial = Radial::new(&p / "radial", radial_hidden as i64, *offsets.last().unwrap());
+        Self { pairs, radial, offsets, fibre_out: fibre_out.clone() }
+    }
+
+    /// Messages per output degree, `[E, C_l, 2l+1]`.
+    pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
+        let weights = self.radial.forward(&graph.length);
+        let e = graph.edges();
+        let mut out: Features = (0..self.fibre_out.len()).map(|_| None).collect();
+        for (i, (l, k, mix)) in self.pairs.iter().enumerate() {
+            let Some(x) = f.get(*k).and_then(|x| x.as_ref()) else { continue };
+            let (l, k) = (*l, *k);
+            let c = self.fibre_out[l] as i64;
+            let paths = Graph::paths(l, k) as i64;
+            // [E, C_l, 2k+1] → × basis [E, 2k+1, n_J (2l+1)] → [E, C_l, n_J, 2l+1]
+            let gathered = mix.matmul(x).index_select(0, &graph.src);
+            let kernel = gathered.bmm(&graph.bases[&(l, k)]).reshape([e, c, paths, (2 * l + 1) as i64]);
+            let w = weights.narrow(1, self.offsets[i], c * paths).reshape([e, c, paths, 1]);
+            let message = (kernel * w).sum_dim_intlist(2, false, None::<Kind>);
+            out[l] = Some(match out[l].take() {
+                Some(acc) => acc + message,
+                None => message,
+            });
+        }
+        out
+    }
+}
+
+/// Per degree, the norms of each channel's vectors go through LayerNorm and ReLU,
+/// and the vectors are rescaled to them (directions kept).
+#[derive(Debug)]
+pub struct NormNonlinearity {
+    norms: Vec<Option<nn::LayerNorm>>,
+}
+
+impl NormNonlinearity {
+    pub fn new(p: nn::Path, fibre: &Fibre) -> Self {
+        let norms = fibre
+            .iter()
+            .enumerate()
+            .map(|(l, &c)| (c > 0).then(|| nn::layer_norm(&p / format!("ln{l}"), vec![c as i64], Default::default())))
+            .collect();
+        Self { norms }
+    }
+
+    pub fn forward(&self, f: &Features) -> Features {
+        f.iter()
+            .zip(&self.norms)
+            .map(|(x, ln)| {
+                let (x, ln) = (x.as_ref()?, ln.as_ref()?);
+                let norm = x.square().sum_dim_intlist(-1, false, None::<Kind>).clamp_min(1e-12).sqrt();
+                let scale = ln.forward(&norm).relu() / &norm;
+                Some(x * scale.unsqueeze(-1))
+            })
+            .collect()
+    }
+}
+
+/// One SE(3)-Transformer attention block (one head): keys and values from
+/// convolutions of the source nodes, queries from a channel mixing of the
+/// destination node, logits `⟨k, q⟩ / √dim` softmaxed over each node's incoming
+/// edges, and the attended values concatenated with the input (the skip) into an
+/// output projection, then the norm non-linearity.
+#[derive(Debug)]
+pub struct AttentionBlock {
+    key: Conv,
+    value: Conv,
+    query: SelfInteraction,
+    project: SelfInteraction,
+    norm: NormNonlinearity,
+    key_fibre: Fibre,
+    value_fibre: Fibre,
+}
+
+impl AttentionBlock {
+    pub fn new(p: nn::Path, fibre_in: &Fibre, fibre_out: &Fibre, radial_hidden: usize) -> Self {
+        let key_fibre = fibre_out.clone();
+        let value_fibre = fibre_out.clone();
+        let cat: Fibre =
+            (0..fibre_out.len()).map(|l| value_fibre[l] + fibre_in.get(l).copied().unwrap_or(0)).collect();
+        Self {
+            key: Conv::new(&p / "key", fibre_in, &key_fibre, radial_hidden),
+            value: Conv::new(&p / "value", fibre_in, &value_fibre, radial_hidden),
+            query: SelfInteraction::new(&p / "query", fibre_in, &key_fibre),
+            project: SelfInteraction::new(&p / "project", &cat, fibre_out),
+            norm: NormNonlinearity::new(&p / "norm", fibre_out),
+            key_fibre,
+            value_fibre,
+        }
+    }
+
+    pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
+        let keys = self.key.forward(graph, f);
+        let values = self.value.forward(graph, f);
+        let queries = self.query.forward(f);
+        let dim: usize = self.key_fibre.iter().enumerate().map(|(l, c)| c * (2 * l + 1)).sum();
+        let mut logits: Option<Tensor> = None;
+        for (k, q) in keys.iter().zip(&queries) {
+            let (Some(k), Some(q)) = (k, q) else { continue };
+            let dot = (k * q.index_select(0, &graph.dst)).sum_dim_intlist([1, 2].as_slice(), false, None::<Kind>);
+            logits = Some(match logits {
+                Some(acc) => acc + dot,
+                None => dot,
+            });
+        }
+        let logits = logits.expect("keys of some degree") / (dim as f64).sqrt();
+        let alpha = edge_softmax(&logits, &graph.dst, graph.nodes);
+        let attended: Features = values
+            .iter()
+            .enumerate()
+            .map(|(l, v)| {
+                let v = v.as_ref()?;
+                let c = self.value_fibre[l] as i64;
+                let zeros = Tensor::zeros([graph.nodes, c, (2 * l + 1) as i64], (v.kind(), v.device()));
+                Some(zeros.index_add(0, &graph.dst, &(v * alpha.reshape([-1, 1, 1]))))
+            })
+            .collect();
+        let cat: Features = (0..self.value_fibre.len())
+            .map(|l| match (attended.get(l).and_then(|x| x.as_ref()), f.get(l).and_then(|x| x.as_ref())) {
+                (Some(a), Some(x)) => Some(Tensor::cat(&[a, x], 1)),
+                (Some(a), None) => Some(a.shallow_clone()),
+                (None, Some(x)) => Some(x.shallow_clone()),
+                (None, None) => None,
+            })
+            .collect();
+        self.norm.forward(&self.project.forward(&cat))
+    }
+}
+
+/// Softmax of `logits [E]` over the edges that share a destination node.
+pub fn edge_softmax(logits: &Tensor, dst: &Tensor, nodes: i64) -> Tensor {
+    let init = Tensor::full([nodes], f64::NEG_INFINITY, (logits.kind(), logits.device()));
+    let max = tch::no_grad(|| init.index_reduce(0, dst, logits, "amax", true));
+    let e = (logits - max.index_select(0, dst)).exp();
+    let sum = Tensor::zeros([nodes], (logits.kind(), logits.device())).index_add(0, dst, &e);
+    e / sum.index_select(0, dst)
+}
+
+/// A stack of attention blocks and a final convolution (aggregated by mean over
+/// each node's incoming edges) to the output fibre.
+#[derive(Debug)]
+pub struct Se3Transformer {
+    blocks: Vec<AttentionBlock>,
+    output: Conv,
+    fibre_out: Fibre,
+}
+
+impl Se3Transformer {
+    pub fn new(p: nn::Path, fibre_in: &Fibre, hidden: &Fibre, layers: usize, fibre_out: &Fibre, radial_hidden: usize) -> Self {
+        let blocks = (0..layers)
+            .map(|i| AttentionBlock::new(&p / format!("block{i}"), if i == 0 { fibre_in } else { hidden }, hidden, radial_hidden))
+            .collect();
+        let last = if layers == 0 { fibre_in } else { hidden };
+        Self { blocks, output: Conv::new(&p / "output", last, fibre_out, radial_hidden), fibre_out: fibre_out.clone() }
+    }
+
+    /// Node features of the output fibre.
+    pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
+        let mut h: Features = f.iter().map(|x| x.as_ref().map(|t| t.shallow_clone())).collect();
+        for b in &self.blocks {
+            h = b.forward(graph, &h);
+        }
+        let messages = self.output.forward(graph, &h);
+        let ones = Tensor::ones([graph.edges()], (graph.length.kind(), graph.length.device()));
+        let degree = Tensor::zeros([graph.nodes], (graph.length.kind(), graph.length.device()))
+            .index_add(0, &graph.dst, &ones)
+            .clamp_min(1.0);
+        messages
+            .into_iter()
+            .enumerate()
+            .map(|(l, m)| {
+                let m = m?;
+                let c = self.fibre_out[l] as i64;
+                let zeros = Tensor::zeros([graph.nodes, c, (2 * l + 1) as i64], (m.kind(), m.device()));
+                Some(zeros.index_add(0, &graph.dst, &m) / degree.reshape([-1, 1, 1]))
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::so3::wigner_d;
+    use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+    use tch::Device;
+
+    const F64: (Kind, Device) = (Kind::Double, Device::Cpu);
+
+    fn rotation(seed: u64) -> Matrix3<f64> {
+        let a = [0.3 + seed as f64, -0.2 * seed as f64, 1.0];
+        *Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::from(a)), 0.4 + 0.37 * seed as f64).matrix()
+    }
+
+    /// `D_l(R)` applied to features `[n, C, 2l+1]`.
+    fn turn(f: &Features, r: &Matrix3<f64>) -> Features {
+        f.iter()
+            .enumerate()
+            .map(|(l, x)| {
+                let x = x.as_ref()?;
+                let d = wigner_d(l, r);
+                let dt = Tensor::from_slice(d.as_slice()).reshape([(2 * l + 1) as i64; 2]); // Dᵀ (column-major)
+                Some(x.matmul(&dt))
+            })
+            .collect()
+    }
+
+    fn max_diff(a: &Features, b: &Features) -> f64 {
+        a.iter()
+            .zip(b)
+            .filter_map(|(x, y)| Some((x.as_ref()? - y.as_ref()?).abs().max().double_value(&[])))
+            .fold(0.0, f64::max)
+    }
+
+    fn features(n: i64, fibre: &Fibre) -> Features {
+        fibre
+            .iter()
+            .enumerate()
+            .map(|(l, &c)| (c > 0).then(|| Tensor::randn([n, c as i64, (2 * l + 1) as i64], F64)))
+            .collect()
+    }
+
+    fn cloud_and_turned(r: &Matrix3<f64>) -> (Tensor, Tensor) {
+        let xyz = Tensor::randn([2, 40, 3], F64);
+        let rt = Tensor::from_slice(r.as_slice()).reshape([3, 3]);
+        let shift = Tensor::from_slice(&[0.5, -2.0, 1.0]);
+        (xyz.shallow_clone(), xyz.matmul(&rt) + shift)
+    }
+
+    #[test]
+    fn every_layer_is_equivariant_in_f64() {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let fin: Fibre = vec![5, 3];
+        let hidden: Fibre = vec![4, 4, 4, 4];
+        let conv = Conv::new(vs.root() / "conv", &fin, &hidden, 16);
+        let si = SelfInteraction::new(vs.root() / "si", &hidden, &fin);
+        let norm = NormNonlinearity::new(vs.root() / "norm", &hidden);
+        let block = AttentionBlock::new(vs.root() / "att", &fin, &hidden, 16);
+        let net = Se3Transformer::new(vs.root() / "net", &fin, &hidden, 2, &vec![2, 1], 16);
+        vs.double();
+        for seed in 0..5 {
+            let r = rotation(seed);
+            let (xyz, turned) = cloud_and_turned(&r);
+            let (g, gr) = (Graph::knn(&xyz, 8, 3), Graph::knn(&turned, 8, 3));
+            assert_eq!(Vec::<i64>::try_from(&g.src).unwrap(), Vec::<i64>::try_from(&gr.src).unwrap(), "same graph");
+            let f = features(80, &fin);
+            let fr = turn(&f, &r);
+            let h = features(80, &hidden);
+            let e = max_diff(&turn(&conv.forward(&g, &f), &r), &conv.forward(&gr, &fr));
+            assert!(e < 1e-9, "conv {e}");
+            assert!(max_diff(&turn(&si.forward(&h), &r), &si.forward(&turn(&h, &r))) < 1e-9, "self-interaction");
+            assert!(max_diff(&turn(&norm.forward(&h), &r), &norm.forward(&turn(&h, &r))) < 1e-9, "norm");
+            let e = max_diff(&turn(&block.forward(&g, &f), &r), &block.forward(&gr, &fr));
+            assert!(e < 1e-9, "attention {e}");
+            let e = max_diff(&turn(&net.forward(&g, &f), &r), &net.forward(&gr, &fr));
+            assert!(e < 1e-9, "transformer {e}");
+        }
+    }
+
+    #[test]
+    fn edge_softmax_normalises_over_each_destination() {
+        let logits = Tensor::from_slice(&[1.0, 2.0, 3.0, 0.5, 100.0]);
+        let dst = Tensor::from_slice(&[0i64, 0, 1, 1, 2]);
+        let a = Vec::<f64>::try_from(edge_softmax(&logits, &dst, 4)).unwrap();
+        let s = |x: f64, y: f64| x.exp() / (x.exp() + y.exp());
+        assert!((a[0] - s(1.0, 2.0)).abs() < 1e-12 && (a[2] - s(3.0, 0.5)).abs() < 1e-12 && (a[4] - 1.0).abs() < 1e-12);
+    }
+}
