@@ -23,5 +23,6 @@ pub mod nets;
 pub mod optim;
 pub mod policy;
 pub mod random;
+pub mod se3_diffusion;
 pub mod so3;
 pub mod train;
