@@ -16,6 +16,7 @@ pub mod device;
 pub mod diffusion;
 pub mod dp3;
 pub mod equibot;
+pub mod etseed;
 pub mod horizons;
 pub mod lie;
 pub mod model;

@@ -1,0 +1,340 @@
+//! ET-SEED (the paper's method): SE(3) diffusion of the action poses themselves,
+//! denoised by an SE(3)-invariant network for steps K … 2 and an SE(3)-equivariant
+//! network for the last step, both pairs of SE(3)-Transformers (a position net and
+//! an orientation net) over a kNN graph of the latest cloud.
+//!
+//! Node inputs, for every point: type-0 — its rgb, the 9 numbers of every noisy pose
+//! (translation and the two rotation columns, as scalars: the invariant steps run in
+//! a frame the observation does not move), k/K, and the observed grippers; type-1 —
+//! per arm and observation frame, the end-effector position relative to the point
+//! and the two rotation columns (the state, which the official code does not read;
+//! every other method here does, and as relative vectors it keeps equivariance).
+//!
+//! - Invariant net: type-0 outputs mean-pooled over the points: a translation and six
+//!   numbers (→ Gram–Schmidt) per pose, the relative transform `Ĥ^{k→0}`.
+//! - Equivariant net: per pose, a heat map over the points (softmax → weighted
+//!   centroid c), a type-0 offset o and two type-1 vectors (→ Gram–Schmidt → R):
+//!   `Ĥ^{1→0} = (R, c + R·o)`. Both transform with the cloud, so `H⁰ = Ĥ^{1→0} H¹`
+//!   does (Proposition 2).
+//! - The gripper, which the paper does not diffuse, is one type-0 output per pose of
+//!   each position net, regressed (mean squared error) to the clean action's; the
+//!   sampler uses the equivariant net's.
+//!
+//! Training draws the equivariant net with probability `equivariant_probability`
+//! (the official 0.1) at k = 1, otherwise the invariant net at k uniform in 2 ..= K.
+
+use crate::data::{Batch, ObsBatch};
+use crate::equibot::ARM_DIM;
+use crate::horizons::Horizons;
+use crate::lie;
+use crate::model::Model;
+use crate::nets::se3t::{Features, Fibre, Graph, Se3Transformer};
+use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor, nn};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EtseedConfig {
+    /// Points of the latest cloud read (the first of the farthest-point-sampled cloud).
+    pub points: usize,
+    /// Neighbours per point in the graph.
+    pub knn: usize,
+    /// Hidden channels per degree.
+    pub channels: usize,
+    /// Attention blocks per SE(3)-Transformer.
+    pub layers: usize,
+    /// Highest hidden degree of the position nets and of the orientation nets.
+    pub position_degree: usize,
+    pub orientation_degree: usize,
+    /// Width of the radial networks.
+    pub radial_hidden: usize,
+    pub diffusion: Se3DiffusionConfig,
+    pub equivariant_probability: f64,
+}
+
+/// One of the two networks: a position and an orientation transformer.
+#[derive(Debug)]
+struct Backbone {
+    position: Se3Transformer,
+    orientation: Se3Transformer,
+}
+
+#[derive(Debug)]
+pub struct Etseed {
+    invariant: Backbone,
+    equivariant: Backbone,
+    diffusion: Se3Diffusion,
+    config: EtseedConfig,
+    horizons: Horizons,
+    arms: usize,
+    device: Device,
+}
+
+/// Type-1 features are stored in the spherical harmonics' order (y, z, x).
+fn to_harmonic_order(v: &Tensor) -> Tensor {
+    Tensor::stack(&[v.select(-1, 1), v.select(-1, 2), v.select(-1, 0)], -1)
+}
+
+fn from_harmonic_order(v: &Tensor) -> Tensor {
+    Tensor::stack(&[v.select(-1, 2), v.select(-1, 0), v.select(-1, 1)], -1)
+}
+
+fn fibre(degree: usize, channels: usize) -> Fibre {
+    vec![channels; degree + 1]
+}
+
+impl Etseed {
+    /// `dim` = D = 10·arms.
+    pub fn new(p: nn::Path, config: &EtseedConfig, horizons: Horizons, dim: usize) -> Self {
+        assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "ET-SEED rows hold {ARM_DIM} numbers per arm, not {dim}");
+        let arms = dim / ARM_DIM;
+        let poses = horizons.pred() * arms;
+        let frames = horizons.obs() * arms;
+        let input: Fibre = vec![3 + 9 * poses + 1 + frames, 3 * frames];
+        let c = config.channels;
+        let t = |q: nn::Path, degree: usize, out: Fibre| {
+            Se3Transformer::new(q, &input, &fibre(degree, c), config.layers, &out, config.radial_hidden)
+        };
+        let invariant = Backbone {
+            position: t(&p / "invariant" / "position", config.position_degree, vec![4 * poses]),
+            orientation: t(&p / "invariant" / "orientation", config.orientation_degree, vec![6 * poses]),
+        };
+        let equivariant = Backbone {
+            position: t(&p / "equivariant" / "position", config.position_degree, vec![5 * poses]),
+            orientation: t(&p / "equivariant" / "orientation", config.orientation_degree, vec![0, 2 * poses]),
+        };
+        Self {
+            invariant,
+            equivariant,
+            diffusion: Se3Diffusion::new(config.diffusion),
+            config: config.clone(),
+            horizons,
+            arms,
+            device: p.device(),
+        }
+    }
+
+    fn poses(&self) -> i64 {
+        (self.horizons.pred() * self.arms) as i64
+    }
+
+    /// The latest cloud's xyz `[B, N, 3]` and rgb, and its graph.
+    fn scene(&self, obs: &ObsBatch) -> (Tensor, Tensor, Graph) {
+        let to = obs.cloud.size()[1];
+        let cloud = obs.cloud.select(1, to - 1).narrow(1, 0, self.config.points as i64).to_device(self.device);
+        let xyz = cloud.narrow(2, 0, 3);
+        let degree = self.config.position_degree.max(self.config.orientation_degree);
+        let graph = Graph::knn(&xyz, self.config.knn, degree);
+        (xyz, cloud.narrow(2, 3, 3), graph)
+    }
+
+    /// Rows `[B, T, D]` → poses `[B, T·arms, 4, 4]` and grippers `[B, T·arms]`.
+    pub fn rows_to_poses(&self, rows: &Tensor) -> (Tensor, Tensor) {
+        let s = rows.size();
+        let r = rows.reshape([s[0], -1, ARM_DIM as i64]);
+        let rotation = lie::rot6d_to_matrix(&r.narrow(2, 3, 6));
+        (lie::from_rt(&rotation, &r.narrow(2, 0, 3)), r.select(2, 9))
+    }
+
+    /// The inverse of [`Self::rows_to_poses`]: `[B, T, D]`.
+    pub fn poses_to_rows(&self, poses: &Tensor, grippers: &Tensor) -> Tensor {
+        let b = poses.size()[0];
+        let (r, t) = lie::to_rt(poses);
+        let rows = Tensor::cat(&[t, lie::matrix_to_rot6d(&r), grippers.unsqueeze(-1)], -1);
+        rows.reshape([b, self.horizons.pred() as i64, -1])
+    }
+
+    /// Node features `[B·N, C, 2l+1]` of noisy poses `hk [B, P, 4, 4]` at step `k`.
+    fn node_features(&self, obs: &ObsBatch, xyz: &Tensor, rgb: &Tensor, hk: &Tensor, k: usize) -> Features {
+        let s = xyz.size();
+        let (b, n) = (s[0], s[1]);
+        let (r, t) = lie::to_rt(hk);
+        let pose_numbers = Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
+        let step = Tensor::full([b, n, 1], k as f64 / self.config.diffusion.steps as f64, (xyz.kind(), xyz.device()));
+        let state = obs.state.to_device(self.device);
+        let frames = state.reshape([b, -1, ARM_DIM as i64]);
+        let grippers = frames.select(2, 9).unsqueeze(1).expand([b, n, -1], false);
+        let scalars = Tensor::cat(&[rgb.shallow_clone(), pose_numbers, step, grippers], -1);
+        // [B, N, F, 3] per frame: position − point, column 1, column 2.
+        let f = frames.size()[1];
+        let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
+        let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
+        let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
+        vec![
+            Some(scalars.reshape([b * n, -1, 1])),
+            Some(to_harmonic_order(&vectors).reshape([b * n, -1, 3])),
+        ]
+    }
+
+    /// Mean over each cloud's points of node features `[B·N, C, m]` → `[B, C, m]`.
+    fn pool(x: &Tensor, b: i64) -> Tensor {
+        let s = x.size();
+        x.reshape([b, -1, s[1], s[2]]).mean_dim(1, false, None::<Kind>)
+    }
+
+    /// The invariant net's relative transforms `[B, P, 4, 4]` and grippers `[B, P]`.
+    fn invariant_step(&self, graph: &Graph, f: &Features, b: i64) -> (Tensor, Tensor) {
+        let p = self.poses();
+        let pos = Self::pool(self.invariant.position.forward(graph, f)[0].as_ref().unwrap(), b).reshape([b, p, 4]);
+        let ori = Self::pool(self.invariant.orientation.forward(graph, f)[0].as_ref().unwrap(), b).reshape([b, p, 6]);
+        let rotation = lie::rot6d_to_matrix(&ori);
+        (lie::from_rt(&rotation, &pos.narrow(2, 0, 3)), pos.select(2, 3))
+    }
+
+    /// The equivariant net's relative transforms `[B, P, 4, 4]` and grippers `[B, P]`.
+    fn equivariant_step(&self, graph: &Graph, f: &Features, xyz: &Tensor) -> (Tensor, Tensor) {
+        let s = xyz.size();
+        let (b, n, p) = (s[0], s[1], self.poses());
+        let out = self.equivariant.position.forward(graph, f)[0].as_ref().unwrap().reshape([b, n, 5 * p]);
+        let heat = out.narrow(2, 0, p).softmax(1, None::<Kind>); // [B, N, P]
+        let centroid = heat.transpose(1, 2).bmm(xyz); // [B, P, 3]
+        let pooled = out.narrow(2, p, 4 * p).mean_dim(1, false, None::<Kind>).reshape([b, p, 4]);
+        let vectors = self.equivariant.orientation.forward(graph, f)[1].as_ref().unwrap().shallow_clone();
+        let v = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, p, 2, 3]);
+        let rotation = lie::gram_schmidt(&v.select(2, 0), &v.select(2, 1));
+        let offset = rotation.matmul(&pooled.narrow(2, 0, 3).unsqueeze(-1)).squeeze_dim(-1);
+        (lie::from_rt(&rotation, &(centroid + offset)), pooled.select(2, 3))
+    }
+
+    /// The whole sampler from given initial poses `h [B, P, 4, 4]` (the identity in
+    /// [`Model::sample`]): poses `[B, P, 4, 4]` and grippers `[B, P]`.
+    pub fn denoise(&self, obs: &ObsBatch, h: Tensor) -> (Tensor, Tensor) {
+        let (xyz, rgb, graph) = self.scene(obs);
+        let b = xyz.size()[0];
+        let mut h = h.to_device(self.device);
+        for k in (2..=self.config.diffusion.steps).rev() {
+            let f = self.node_features(obs, &xyz, &rgb, &h, k);
+            let (relative, _) = self.invariant_step(&graph, &f, b);
+            h = self.diffusion.step(&relative, &h, k);
+        }
+        let f = self.node_features(obs, &xyz, &rgb, &h, 1);
+        let (relative, gripper) = self.equivariant_step(&graph, &f, &xyz);
+        (Se3Diffusion::last_step(&relative, &h), gripper)
+    }
+}
+
+impl Model for Etseed {
+    fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
+        let b = batch.obs.batch_size();
+        let (xyz, rgb, graph) = self.scene(&batch.obs);
+        let (h0, grippers) = self.rows_to_poses(&batch.action.to_device(self.device));
+        let last = rng.gen_bool(self.config.equivariant_probability);
+        let k = if last { 1 } else { rng.gen_range(2..=self.config.diffusion.steps) };
+        let eps = crate::random::randn(rng, &[b as i64, self.poses(), 6]).to_device(self.device);
+        let hk = self.diffusion.add_noise(&h0, &eps, &vec![k; b]);
+        let f = self.node_features(&batch.obs, &xyz, &rgb, &hk, k);
+        let (relative, gripper) =
+            if last { self.equivariant_step(&graph, &f, &xyz) } else { self.invariant_step(&graph, &f, b as i64) };
+        Se3Diffusion::loss(&relative, &Se3Diffusion::target(&h0, &hk)) + (gripper - grippers).square().mean(Kind::Float)
+    }
+
+    fn sample(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Tensor {
+        let b = obs.batch_size() as i64;
+        let start = lie::identity(&[b, self.poses()], (Kind::Float, self.device));
+        let (poses, grippers) = self.denoise(obs, start);
+        self.poses_to_rows(&poses, &grippers.clamp(0.0, 1.0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Unit, Vector3};
+
+    fn config() -> EtseedConfig {
+        EtseedConfig {
+            points: 24,
+            knn: 6,
+            channels: 4,
+            layers: 1,
+            position_degree: 1,
+            orientation_degree: 2,
+            radial_hidden: 8,
+            diffusion: Se3DiffusionConfig { steps: 4, rotation_scale: 0.05, translation_scale: 0.03 },
+            equivariant_probability: 0.1,
+        }
+    }
+
+    /// A random rigid motion as (R `[3, 3]`, t `[3]`) f64 tensors.
+    fn motion(seed: u64) -> (Tensor, Tensor) {
+        let axis = Unit::new_normalize(Vector3::new(0.2 + seed as f64, -1.0, 0.5 * seed as f64 - 0.3));
+        let m = Rotation3::from_axis_angle(&axis, 0.3 + 0.29 * seed as f64);
+        let r = Tensor::from_slice(m.matrix().transpose().as_slice()).reshape([3, 3]); // row-major R
+        (r, Tensor::from_slice(&[0.3 * seed as f64, -0.5, 1.0]))
+    }
+
+    fn observation(b: i64) -> ObsBatch {
+        let xyz = Tensor::randn([b, 2, 24, 3], (Kind::Double, Device::Cpu)) * 0.2;
+        let rgb = Tensor::rand([b, 2, 24, 3], (Kind::Double, Device::Cpu));
+        let (poses, grip) = (lie::exp(&(Tensor::randn([b, 2, 6], (Kind::Double, Device::Cpu)) * 0.4)), Tensor::rand([b, 2, 1], (Kind::Double, Device::Cpu)));
+        let (r, t) = lie::to_rt(&poses);
+        let state = Tensor::cat(&[t, lie::matrix_to_rot6d(&r), grip], -1);
+        ObsBatch { cloud: Tensor::cat(&[xyz, rgb], -1), state }
+    }
+
+    fn moved(obs: &ObsBatch, r: &Tensor, t: &Tensor) -> ObsBatch {
+        let xyz = obs.cloud.narrow(3, 0, 3).matmul(&r.tr()) + t;
+        let s = &obs.state;
+        let p = s.narrow(2, 0, 3).matmul(&r.tr()) + t;
+        let c1 = s.narrow(2, 3, 3).matmul(&r.tr());
+        let c2 = s.narrow(2, 6, 3).matmul(&r.tr());
+        ObsBatch {
+            cloud: Tensor::cat(&[xyz, obs.cloud.narrow(3, 3, 3)], 3),
+            state: Tensor::cat(&[p, c1, c2, s.narrow(2, 9, 1)], 2),
+        }
+    }
+
+    #[test]
+    fn the_sampler_returns_the_moved_poses_for_a_moved_scene() {
+        // Proposition 2, in f64: from the same initial poses, a cloud and state moved
+        // by g give g·A⁰, and every intermediate A^k is unchanged.
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10);
+        vs.double();
+        let obs = observation(2);
+        let start = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.3));
+        let (a0, g0) = tch::no_grad(|| m.denoise(&obs, start.shallow_clone()));
+        for seed in 0..3 {
+            let (r, t) = motion(seed);
+            let (a1, g1) = tch::no_grad(|| m.denoise(&moved(&obs, &r, &t), start.shallow_clone()));
+            let g = lie::from_rt(&r, &t);
+            let err = (lie::compose(&g, &a0) - a1).abs().max().double_value(&[]);
+            assert!(err < 1e-9, "poses: {err}");
+            assert!((&g0 - g1).abs().max().double_value(&[]) < 1e-9, "grippers");
+        }
+    }
+
+    #[test]
+    fn rows_round_trip_through_poses_and_training_gives_a_finite_loss() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10);
+        let obs = observation(3);
+        let obs = ObsBatch { cloud: obs.cloud.to_kind(Kind::Float), state: obs.state.to_kind(Kind::Float) };
+        let poses = lie::exp(&(Tensor::randn([3, 4, 6], (Kind::Float, Device::Cpu)) * 0.4));
+        let grip = Tensor::rand([3, 4], (Kind::Float, Device::Cpu));
+        let rows = m.poses_to_rows(&poses, &grip);
+        let (p2, g2) = m.rows_to_poses(&rows);
+        assert!((p2 - &poses).abs().max().double_value(&[]) < 1e-5 && (g2 - &grip).abs().max().double_value(&[]) < 1e-6);
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        for _ in 0..4 {
+            let loss = m.loss(&Batch { obs: obs.shallow_clone_obs(), action: rows.shallow_clone() }, &mut rng);
+            assert!(loss.double_value(&[]).is_finite());
+            loss.backward();
+        }
+        let out = m.sample(&obs, &mut rng);
+        assert_eq!(out.size(), [3, 4, 10]);
+    }
+
+    trait ShallowObs {
+        fn shallow_clone_obs(&self) -> ObsBatch;
+    }
+
+    impl ShallowObs for ObsBatch {
+        fn shallow_clone_obs(&self) -> ObsBatch {
+            ObsBatch { cloud: self.cloud.shallow_clone(), state: self.state.shallow_clone() }
+        }
+    }
+}
