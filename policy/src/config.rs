@@ -3,6 +3,8 @@
 //! the whole is written next to each checkpoint, so a run can be read back exactly.
 
 use crate::diffusion::{DiffusionConfig, Prediction};
+use crate::etseed::EtseedConfig;
+use crate::se3_diffusion::Se3DiffusionConfig;
 use crate::horizons::Horizons;
 use crate::nets::{EncoderConfig, UnetConfig, VecEncoderConfig, VecUnetConfig};
 use serde::{Deserialize, Serialize};
@@ -19,16 +21,19 @@ pub enum Method {
     Dp3Aug,
     /// EquiBot: SIM(3) canonicalisation, vector-neuron encoder and UNet, DDPM.
     Equibot,
+    /// ET-SEED: SE(3) diffusion of the poses, invariant and equivariant SE(3)-Transformers.
+    Etseed,
 }
 
 impl Method {
-    pub const ALL: [Method; 3] = [Method::Dp3, Method::Dp3Aug, Method::Equibot];
+    pub const ALL: [Method; 4] = [Method::Dp3, Method::Dp3Aug, Method::Equibot, Method::Etseed];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Method::Dp3 => "dp3",
             Method::Dp3Aug => "dp3_aug",
             Method::Equibot => "equibot",
+            Method::Etseed => "etseed",
         }
     }
 }
@@ -118,6 +123,7 @@ pub struct EquibotConfig {
 pub enum ModelConfig {
     Dp3(Dp3Config),
     Equibot(EquibotConfig),
+    Etseed(EtseedConfig),
 }
 
 impl ModelConfig {
@@ -126,6 +132,7 @@ impl ModelConfig {
         match self {
             ModelConfig::Dp3(m) => m.encoder.points,
             ModelConfig::Equibot(m) => m.encoder.points,
+            ModelConfig::Etseed(m) => m.points,
         }
     }
 
@@ -155,6 +162,7 @@ impl ModelConfig {
         match self {
             ModelConfig::Dp3(m) => m.diffusion.inference_steps,
             ModelConfig::Equibot(m) => m.diffusion.train_steps,
+            ModelConfig::Etseed(m) => m.diffusion.steps,
         }
     }
 }
@@ -225,7 +233,61 @@ impl RunConfig {
         match method {
             Method::Dp3 | Method::Dp3Aug => Self::dp3(method, size),
             Method::Equibot => Self::equibot(size),
+            Method::Etseed => Self::etseed(size),
         }
+    }
+
+    /// ET-SEED's official settings at `paper` (1024 points, 8 channels per degree, 4
+    /// attention blocks, position nets to degree 2 and orientation nets to degree 3,
+    /// radial width 32, K = 100, γ = 0.05 rad / 0.03 m, the equivariant net trained
+    /// in 10% of the steps; AdamW at 1e-4, no EMA; predict 4 poses, execute 4), over
+    /// kNN-16 graphs instead of the official 0.12 m radius. `small` shrinks the graph
+    /// and the degrees to train in about half an hour on 2 cores.
+    fn etseed(size: Size) -> Self {
+        let horizons = Horizons::new(1, 4, 4).expect("valid");
+        let diffusion = Se3DiffusionConfig { steps: 100, rotation_scale: 0.05, translation_scale: 0.03 };
+        let (model, train) = match size {
+            Size::Paper => (
+                EtseedConfig {
+                    points: 1024,
+                    knn: 16,
+                    channels: 8,
+                    layers: 4,
+                    position_degree: 2,
+                    orientation_degree: 3,
+                    radial_hidden: 32,
+                    diffusion,
+                    equivariant_probability: 0.1,
+                },
+                TrainConfig {
+                    steps: 30_000,
+                    batch: 32,
+                    lr: 1e-4,
+                    betas: (0.95, 0.999),
+                    weight_decay: 1e-6,
+                    warmup: 500,
+                    grad_clip: None,
+                    ema: None,
+                    augment: None,
+                    checkpoint_every: 2_000,
+                },
+            ),
+            Size::Small => (
+                EtseedConfig {
+                    points: 64,
+                    knn: 8,
+                    channels: 8,
+                    layers: 2,
+                    position_degree: 1,
+                    orientation_degree: 1,
+                    radial_hidden: 16,
+                    diffusion,
+                    equivariant_probability: 0.1,
+                },
+                TrainConfig { batch: 16, ema: None, ..Self::small_training() },
+            ),
+        };
+        Self { method: Method::Etseed, size, horizons, model: ModelConfig::Etseed(model), train }
     }
 
     fn dp3(method: Method, size: Size) -> Self {
@@ -372,6 +434,6 @@ mod tests {
         let err = serde_json::from_value::<RunConfig>(v).unwrap_err().to_string();
         assert!(err.contains("learning_rate"), "{err}");
         assert_eq!("dp3_aug".parse::<Method>(), Ok(Method::Dp3Aug));
-        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot"));
+        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot, etseed"));
     }
 }

@@ -6,6 +6,7 @@ use crate::config::{ModelConfig, RunConfig};
 use crate::data::{Batch, Normalizer, ObsBatch};
 use crate::dp3::Dp3;
 use crate::equibot::Equibot;
+use crate::etseed::Etseed;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Tensor, nn};
 
@@ -39,6 +40,7 @@ impl Network {
                 // EquiBot's canonicalisation takes the place of the min-max normaliser,
                 // whose per-channel scaling no rotation commutes with.
                 ModelConfig::Equibot(m) => Box::new(Equibot::new(p, m, run.horizons, dim)),
+                ModelConfig::Etseed(m) => Box::new(Etseed::new(p, m, run.horizons, dim)),
             }
         });
         let mut parameters: Vec<_> = vs.variables().into_iter().collect();

@@ -64,6 +64,7 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
     let (levels, multiple) = match &run.model {
         ModelConfig::Dp3(m) => (m.unet.down_dims.len(), ConditionalUnet1d::horizon_multiple(&m.unet)),
         ModelConfig::Equibot(m) => (m.unet.down_dims.len(), m.unet.horizon_multiple()),
+        ModelConfig::Etseed(_) => (0, 1),
     };
     if !run.horizons.pred().is_multiple_of(multiple) {
         return Err(TrainError::Config(format!(
@@ -74,6 +75,7 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
     let wanted_model = match run.method {
         Method::Dp3 | Method::Dp3Aug => matches!(run.model, ModelConfig::Dp3(_)),
         Method::Equibot => matches!(run.model, ModelConfig::Equibot(_)),
+        Method::Etseed => matches!(run.model, ModelConfig::Etseed(_)),
     };
     if !wanted_model {
         return Err(TrainError::Config(format!("method {} cannot train this network configuration", run.method)));
@@ -103,6 +105,21 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
             }
             m.encoder.points = m.encoder.points.min(points);
             m.target_norm = fit_target_norm(&demos.cloud.narrow(1, 0, m.encoder.points as i64), &demos.action);
+        }
+        ModelConfig::Etseed(m) => {
+            if !demos.dim().is_multiple_of(ARM_DIM) {
+                return Err(TrainError::Config(format!(
+                    "ET-SEED reads rows of {ARM_DIM} numbers per arm; the data has {}",
+                    demos.dim()
+                )));
+            }
+            if m.diffusion.steps < 2 || !(0.0..=1.0).contains(&m.equivariant_probability) || m.knn == 0 {
+                return Err(TrainError::Config(format!(
+                    "ET-SEED needs K ≥ 2 (got {}), knn ≥ 1 (got {}) and an equivariant probability in [0, 1] (got {})",
+                    m.diffusion.steps, m.knn, m.equivariant_probability
+                )));
+            }
+            m.points = m.points.min(points);
         }
     }
     if let Some(aug) = &mut run.train.augment {

@@ -190,9 +190,16 @@ impl Conv {
             let (l, k) = (*l, *k);
             let c = self.fibre_out[l] as i64;
             let paths = Graph::paths(l, k) as i64;
-            // [E, C_l, 2k+1] → × basis [E, 2k+1, n_J (2l+1)] → [E, C_l, n_J, 2l+1]
+            // [E, C_l, 2k+1] × basis [E, 2k+1, n_J (2l+1)] → [E, C_l, n_J, 2l+1], as a
+            // sum of 2k+1 broadcast products: a batched matmul of E tiny matrices costs
+            // more in per-matrix overhead than in arithmetic.
             let gathered = mix.matmul(x).index_select(0, &graph.src);
-            let kernel = gathered.bmm(&graph.bases[&(l, k)]).reshape([e, c, paths, (2 * l + 1) as i64]);
+            let basis = &graph.bases[&(l, k)];
+            let mut kernel = gathered.narrow(2, 0, 1) * basis.narrow(1, 0, 1);
+            for b in 1..(2 * k + 1) as i64 {
+                kernel += gathered.narrow(2, b, 1) * basis.narrow(1, b, 1);
+            }
+            let kernel = kernel.reshape([e, c, paths, (2 * l + 1) as i64]);
             let w = weights.narrow(1, self.offsets[i], c * paths).reshape([e, c, paths, 1]);
             let message = (kernel * w).sum_dim_intlist(2, false, None::<Kind>);
             out[l] = Some(match out[l].take() {
@@ -305,11 +312,12 @@ impl AttentionBlock {
     }
 }
 
-/// Softmax of `logits [E]` over the edges that share a destination node.
+/// Softmax of `logits [E]` over the edges that share a destination node. Shifted
+/// by the largest logit of all (a softmax does not change under a shift), not per
+/// node: libtorch's per-index maximum (`index_reduce`) is a beta API that warns.
 pub fn edge_softmax(logits: &Tensor, dst: &Tensor, nodes: i64) -> Tensor {
-    let init = Tensor::full([nodes], f64::NEG_INFINITY, (logits.kind(), logits.device()));
-    let max = tch::no_grad(|| init.index_reduce(0, dst, logits, "amax", true));
-    let e = (logits - max.index_select(0, dst)).exp();
+    let max = tch::no_grad(|| logits.max());
+    let e = (logits - max).exp();
     let sum = Tensor::zeros([nodes], (logits.kind(), logits.device())).index_add(0, dst, &e);
     e / sum.index_select(0, dst)
 }
