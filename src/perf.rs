@@ -201,7 +201,7 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
 /// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
 /// the size of the PyTorch reference figures in the policy crate's issue, and
-/// `equibot` at both sizes.
+/// `equibot` and `etseed` at both sizes.
 fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
@@ -212,6 +212,8 @@ fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
         ("dp3 paper", RunConfig::preset(Method::Dp3, Size::Paper), 2),
         ("equibot small", RunConfig::preset(Method::Equibot, Size::Small), 10),
         ("equibot paper", RunConfig::preset(Method::Equibot, Size::Paper), 2),
+        ("etseed small", RunConfig::preset(Method::Etseed, Size::Small), 10),
+        ("etseed paper", RunConfig::preset(Method::Etseed, Size::Paper), 2),
     ]
 }
 
@@ -220,15 +222,38 @@ pub fn run_policy(device: tch::Device, methods: &[Method], as_json: bool) -> Res
     let wanted = |run: &RunConfig| methods.is_empty() || methods.contains(&run.method);
     for (label, run, timed) in perf_configs().into_iter().filter(|(_, run, _)| wanted(run)) {
         let denoising_steps = run.model.denoising_steps();
+        // Graph edges per cloud, for the methods on a point graph.
+        let edges = match &run.model {
+            policy::config::ModelConfig::Etseed(m) => Some(m.points.min(1024) * m.knn),
+            _ => None,
+        };
         let p = policy_perf(label, run, device, timed)?;
+        // µs per edge: of a training step over its batch's graphs, and of one
+        // denoising step of a plan (all K steps' time over K graphs' edges).
+        let per_edge = edges.map(|e| {
+            let e = e as f64;
+            (
+                1e6 / p.train_steps_per_s / (e * p.batch as f64),
+                1e3 * p.plan_ms / (e * denoising_steps as f64),
+                1e3 * p.plan20_ms / (20.0 * e * denoising_steps as f64),
+            )
+        });
         if as_json {
             println!(
                 "{}",
                 json!({"config": p.label, "parameters": p.parameters, "batch": p.batch,
                        "train_steps_per_s": p.train_steps_per_s, "plan_ms": p.plan_ms, "plan20_ms": p.plan20_ms,
+                       "train_us_per_edge": per_edge.map(|x| x.0), "plan_us_per_edge": per_edge.map(|x| x.1),
+                       "plan20_us_per_edge": per_edge.map(|x| x.2),
                        "threads": tch::get_num_threads(), "device": format!("{device:?}")})
             );
         } else {
+            if let Some((train, plan, plan20)) = per_edge {
+                println!(
+                    "{}: {train:.2} µs per edge per training step; {plan:.2} µs per edge per denoising step (1 episode), {plan20:.2} (20 at once)",
+                    p.label
+                );
+            }
             println!(
                 "{} ({:.2} M parameters): training {:.2} steps/s at batch {}; plan ({denoising_steps} denoising steps) {:.1} ms for 1 episode, {:.1} ms for 20 at once ({} threads)",
                 p.label,

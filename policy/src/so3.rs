@@ -157,10 +157,15 @@ fn invariant_tensor(l1: usize, l2: usize, l3: usize) -> Vec<f64> {
         let k = kron(&kron(&wigner_d(l1, &r), &wigner_d(l2, &r)), &wigner_d(l3, &r)) - DMatrix::identity(n, n);
         gram += k.transpose() * &k;
     }
-    let eig = nalgebra::SymmetricEigen::new(gram);
-    let (i, _) = eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).expect("non-empty");
-    let mut v: DVector<f64> = eig.eigenvectors.column(i).into_owned();
-    v /= v.norm();
+    // The null vector by inverse iteration: the Gram matrix's smallest eigenvalue is
+    // 0 and the next is of order 1, so a few solves converge to machine precision
+    // (a full eigendecomposition of the up to 637 × 637 matrix took seconds).
+    let lu = (gram + DMatrix::identity(n, n) * 1e-9).lu();
+    let mut v = DVector::from_fn(n, |i, _| 1.0 + (i as f64 * 0.618).sin());
+    for _ in 0..4 {
+        v = lu.solve(&v).expect("regularised");
+        v /= v.norm();
+    }
     if let Some(first) = v.iter().find(|x| x.abs() > 1e-9)
         && *first < 0.0
     {
