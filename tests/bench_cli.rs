@@ -204,3 +204,25 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     assert!(!ok && err.contains("ema.safetensors") && !err.contains("panicked"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
+    let root = scratch("equivariant");
+    let (data, runs) = (root.join("demos"), root.join("runs"));
+    let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
+    for method in ["equibot", "etseed"] {
+        let cell = ["--task", "open_door", "--method", method, "--demos", "2", "--seed", "1", "--runs", runs];
+        let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
+        assert!(ok, "{method}: {err}");
+        let run_dir = std::path::PathBuf::from(out.trim());
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
+        assert_eq!(meta["run"]["method"], method);
+        let (ok, out, err) = bench(&[&["eval"][..], &cell, &["--episodes", "1", "--json"]].concat());
+        assert!(ok, "{method}: {err}");
+        let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        assert_eq!(rows.len(), 2, "{out}");
+        assert!(rows.iter().all(|r| r["method"] == method && r["geodesic_mean"].as_f64().unwrap() > 0.0), "{out}");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
