@@ -259,18 +259,7 @@ impl RunConfig {
                     diffusion,
                     equivariant_probability: 0.1,
                 },
-                TrainConfig {
-                    steps: 30_000,
-                    batch: 32,
-                    lr: 1e-4,
-                    betas: (0.95, 0.999),
-                    weight_decay: 1e-6,
-                    warmup: 500,
-                    grad_clip: None,
-                    ema: None,
-                    augment: None,
-                    checkpoint_every: 2_000,
-                },
+                Self::paper_training(32, 1e-4, false),
             ),
             Size::Small => (
                 EtseedConfig {
@@ -312,18 +301,7 @@ impl RunConfig {
                     unet: UnetConfig { down_dims: vec![512, 1024, 2048], kernel: 5, groups: 8, step_embed: 128 },
                     diffusion,
                 },
-                TrainConfig {
-                    steps: 30_000,
-                    batch: 128,
-                    lr: 1e-4,
-                    betas: (0.95, 0.999),
-                    weight_decay: 1e-6,
-                    warmup: 500,
-                    grad_clip: None,
-                    ema: Some(EmaConfig { power: 0.75, max_decay: 0.9999 }),
-                    augment: None,
-                    checkpoint_every: 2_000,
-                },
+                Self::paper_training(128, 1e-4, true),
             ),
             Size::Small => (
                 Dp3Config {
@@ -349,6 +327,24 @@ impl RunConfig {
             });
         }
         run
+    }
+
+    /// The official codes' schedule: 30 000 steps of AdamW (betas 0.95/0.999, weight
+    /// decay 1e-6) with 500 warm-up steps, unclipped, with or without Diffusion
+    /// Policy's EMA (power 0.75, up to 0.9999).
+    fn paper_training(batch: usize, lr: f64, ema: bool) -> TrainConfig {
+        TrainConfig {
+            steps: 30_000,
+            batch,
+            lr,
+            betas: (0.95, 0.999),
+            weight_decay: 1e-6,
+            warmup: 500,
+            grad_clip: None,
+            ema: ema.then_some(EmaConfig { power: 0.75, max_decay: 0.9999 }),
+            augment: None,
+            checkpoint_every: 2_000,
+        }
     }
 
     /// What `small` trains every method with: 6000 steps of batch 32 at a learning
@@ -389,18 +385,7 @@ impl RunConfig {
                 1024,
                 32,
                 vec![256, 512, 1024],
-                TrainConfig {
-                    steps: 30_000,
-                    batch: 32,
-                    lr: 3e-5,
-                    betas: (0.95, 0.999),
-                    weight_decay: 1e-6,
-                    warmup: 500,
-                    grad_clip: None,
-                    ema: Some(EmaConfig { power: 0.75, max_decay: 0.9999 }),
-                    augment: None,
-                    checkpoint_every: 2_000,
-                },
+                Self::paper_training(32, 3e-5, true),
             ),
             Size::Small => (128, 16, vec![32, 64, 128], Self::small_training()),
         };
