@@ -320,21 +320,11 @@ mod tests {
         assert!((p2 - &poses).abs().max().double_value(&[]) < 1e-5 && (g2 - &grip).abs().max().double_value(&[]) < 1e-6);
         let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
         for _ in 0..4 {
-            let loss = m.loss(&Batch { obs: obs.shallow_clone_obs(), action: rows.shallow_clone() }, &mut rng);
+            let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows.shallow_clone() }, &mut rng);
             assert!(loss.double_value(&[]).is_finite());
             loss.backward();
         }
         let out = m.sample(&obs, &mut rng);
         assert_eq!(out.size(), [3, 4, 10]);
-    }
-
-    trait ShallowObs {
-        fn shallow_clone_obs(&self) -> ObsBatch;
-    }
-
-    impl ShallowObs for ObsBatch {
-        fn shallow_clone_obs(&self) -> ObsBatch {
-            ObsBatch { cloud: self.cloud.shallow_clone(), state: self.state.shallow_clone() }
-        }
     }
 }

@@ -10,7 +10,7 @@ use crate::etseed::Etseed;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Tensor, nn};
 
-/// A method's network. Every method reads and return world units; what a
+/// A method's network. Every method reads and returns world units; what a
 /// method normalises, canonicalises or augments inside is its own affair.
 pub trait Model {
     /// The scalar training loss of `batch` (on the CPU or the model's device),

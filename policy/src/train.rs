@@ -80,6 +80,15 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
     if !wanted_model {
         return Err(TrainError::Config(format!("method {} cannot train this network configuration", run.method)));
     }
+    // The equivariant methods read each arm's row as vectors and a gripper.
+    let per_arm = matches!(run.model, ModelConfig::Equibot(_) | ModelConfig::Etseed(_));
+    if per_arm && !demos.dim().is_multiple_of(ARM_DIM) {
+        return Err(TrainError::Config(format!(
+            "{} reads rows of {ARM_DIM} numbers per arm; the data has {}",
+            run.method,
+            demos.dim()
+        )));
+    }
     let points = demos.points();
     match &mut run.model {
         ModelConfig::Dp3(m) => {
@@ -92,12 +101,6 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
             m.encoder.points = m.encoder.points.min(points);
         }
         ModelConfig::Equibot(m) => {
-            if !demos.dim().is_multiple_of(ARM_DIM) {
-                return Err(TrainError::Config(format!(
-                    "EquiBot reads rows of {ARM_DIM} numbers per arm; the data has {}",
-                    demos.dim()
-                )));
-            }
             if m.diffusion.inference_steps != m.diffusion.train_steps || m.diffusion.prediction != Prediction::Epsilon {
                 return Err(TrainError::Config(
                     "EquiBot samples by DDPM over every training step with epsilon prediction".into(),
@@ -107,12 +110,6 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
             m.target_norm = fit_target_norm(&demos.cloud.narrow(1, 0, m.encoder.points as i64), &demos.action);
         }
         ModelConfig::Etseed(m) => {
-            if !demos.dim().is_multiple_of(ARM_DIM) {
-                return Err(TrainError::Config(format!(
-                    "ET-SEED reads rows of {ARM_DIM} numbers per arm; the data has {}",
-                    demos.dim()
-                )));
-            }
             if m.diffusion.steps < 2 || !(0.0..=1.0).contains(&m.equivariant_probability) || m.knn == 0 {
                 return Err(TrainError::Config(format!(
                     "ET-SEED needs K ≥ 2 (got {}), knn ≥ 1 (got {}) and an equivariant probability in [0, 1] (got {})",
