@@ -206,6 +206,10 @@ fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
     simple.train.batch = 32;
+    // At its batch of 32 (524 k edges a step), ET-SEED's paper network does not fit
+    // in 24 GiB for training (killed by the OOM killer); batch 4 is timed instead.
+    let mut etseed_paper = RunConfig::preset(Method::Etseed, Size::Paper);
+    etseed_paper.train.batch = 4;
     vec![
         ("dp3 small", RunConfig::preset(Method::Dp3, Size::Small), 20),
         ("dp3 simple (UNet 128/256/384, batch 32)", simple, 5),
@@ -213,7 +217,7 @@ fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
         ("equibot small", RunConfig::preset(Method::Equibot, Size::Small), 10),
         ("equibot paper", RunConfig::preset(Method::Equibot, Size::Paper), 2),
         ("etseed small", RunConfig::preset(Method::Etseed, Size::Small), 10),
-        ("etseed paper", RunConfig::preset(Method::Etseed, Size::Paper), 2),
+        ("etseed paper (training at batch 4)", etseed_paper, 2),
     ]
 }
 
