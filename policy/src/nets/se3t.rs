@@ -10,7 +10,9 @@
 //! of a plan) reuses them.
 
 use crate::so3::{kernel_basis, spherical_harmonics_up_to};
+use std::cell::RefCell;
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
@@ -31,6 +33,11 @@ pub struct Graph {
     pub nodes: i64,
     /// `(l, k)` → the stacked kernel bases `[E, 2k + 1, n_J·(2l + 1)]`, J ascending.
     bases: HashMap<(usize, usize), Tensor>,
+    /// Each convolution's radial weights on these edges, by the convolution's id:
+    /// they depend on the edge lengths only, so the K denoising steps of a plan
+    /// compute them once. A graph must therefore not outlive a change of weights
+    /// (training builds one per step).
+    radial: RefCell<HashMap<usize, Tensor>>,
 }
 
 impl Graph {
@@ -69,7 +76,17 @@ impl Graph {
                 bases.insert((l, k), Tensor::cat(&per_j, 2).contiguous());
             }
         }
-        Self { src, dst, length, nodes, bases }
+        Self { src, dst, length, nodes, bases, radial: RefCell::new(HashMap::new()) }
+    }
+
+    /// The radial weights of convolution `id`, computed by `compute` on first use.
+    fn radial_weights(&self, id: usize, compute: impl FnOnce() -> Tensor) -> Tensor {
+        if let Some(w) = self.radial.borrow().get(&id) {
+            return w.shallow_clone();
+        }
+        let w = compute();
+        self.radial.borrow_mut().insert(id, w.shallow_clone());
+        w
     }
 
     pub fn edges(&self) -> i64 {
@@ -159,7 +176,11 @@ pub struct Conv {
     /// Offsets of each pair's weights in the radial output.
     offsets: Vec<i64>,
     fibre_out: Fibre,
+    /// Unique per convolution: the key of its radial weights in a [`Graph`].
+    id: usize,
 }
+
+static NEXT_CONV: AtomicUsize = AtomicUsize::new(0);
 
 impl Conv {
     pub fn new(p: nn::Path, fibre_in: &Fibre, fibre_out: &Fibre, radial_hidden: usize) -> Self {
@@ -177,12 +198,12 @@ impl Conv {
             }
         }
         let radial = Radial::new(&p / "radial", radial_hidden as i64, *offsets.last().unwrap());
-        Self { pairs, radial, offsets, fibre_out: fibre_out.clone() }
+        Self { pairs, radial, offsets, fibre_out: fibre_out.clone(), id: NEXT_CONV.fetch_add(1, Ordering::Relaxed) }
     }
 
     /// Messages per output degree, `[E, C_l, 2l+1]`.
     pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
-        let weights = self.radial.forward(&graph.length);
+        let weights = graph.radial_weights(self.id, || self.radial.forward(&graph.length));
         let e = graph.edges();
         let mut out: Features = (0..self.fibre_out.len()).map(|_| None).collect();
         for (i, (l, k, mix)) in self.pairs.iter().enumerate() {
@@ -441,6 +462,22 @@ mod tests {
             let e = max_diff(&turn(&net.forward(&g, &f), &r), &net.forward(&gr, &fr));
             assert!(e < 1e-9, "transformer {e}");
         }
+    }
+
+    #[test]
+    fn a_graph_reused_across_passes_gives_what_a_fresh_one_gives() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let fin: Fibre = vec![3, 2];
+        let net = Se3Transformer::new(vs.root(), &fin, &vec![4, 4], 2, &vec![2, 1], 8);
+        let xyz = Tensor::randn([2, 30, 3], (Kind::Float, Device::Cpu));
+        let f = features(60, &fin).into_iter().map(|x| x.map(|t| t.to_kind(Kind::Float))).collect::<Features>();
+        let reused = Graph::knn(&xyz, 6, 1);
+        for _ in 0..3 {
+            let a = net.forward(&reused, &f);
+            let b = net.forward(&Graph::knn(&xyz, 6, 1), &f);
+            assert_eq!(max_diff(&a, &b), 0.0);
+        }
+        assert_eq!(reused.radial.borrow().len(), 2 * 2 + 1, "key and value of two blocks, the output");
     }
 
     #[test]
