@@ -55,7 +55,7 @@ enum Command {
         /// Task name.
         #[arg(long)]
         task: String,
-        /// dp3, dp3_aug or equibot.
+        /// dp3, dp3_aug, equibot or etseed.
         #[arg(long)]
         method: Method,
         #[command(flatten)]
@@ -76,12 +76,12 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
     },
-    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug, equibot) and print success, progress and geodesic distance per setting.
+    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug, equibot, etseed) and print success, progress and geodesic distance per setting.
     Eval {
         /// Task names, comma-separated (rotate_triangle, open_bottle_cap, open_door, calligraphy, fold_garment, fling_garment).
         #[arg(long, value_delimiter = ',', required = true)]
         task: Vec<String>,
-        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug, equibot.
+        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug, equibot, etseed.
         #[arg(long)]
         method: String,
         /// T, NP or both.

@@ -144,6 +144,8 @@ pub struct PolicyPerf {
     /// One plan (all denoising steps) for one episode, and for 20 at once (ms).
     pub plan_ms: f64,
     pub plan20_ms: f64,
+    /// Graph edges per cloud, for the methods on a point graph.
+    pub edges_per_cloud: Option<usize>,
 }
 
 pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_steps: usize) -> Result<PolicyPerf> {
@@ -174,6 +176,10 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     }
     let train_steps_per_s = timed_steps as f64 / start.elapsed().as_secs_f64();
     let to = trainer.meta.run.horizons.obs() as i64;
+    let edges_per_cloud = match &trainer.meta.run.model {
+        policy::config::ModelConfig::Etseed(m) => Some(m.points * m.knn),
+        _ => None,
+    };
     // Paper-sized configurations (timed over a couple of steps) time one plan, with
     // no warm-up call: EquiBot's 100 DDPM steps at that size take minutes.
     let (repeats, warm_up) = if timed_steps >= 10 { (10, true) } else { (1, false) };
@@ -195,7 +201,7 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     };
     let plan_ms = time_plan(1, repeats);
     let plan20_ms = time_plan(20, repeats);
-    Ok(PolicyPerf { label: label.to_owned(), parameters, batch, train_steps_per_s, plan_ms, plan20_ms })
+    Ok(PolicyPerf { label: label.to_owned(), parameters, batch, train_steps_per_s, plan_ms, plan20_ms, edges_per_cloud })
 }
 
 /// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
@@ -226,15 +232,10 @@ pub fn run_policy(device: tch::Device, methods: &[Method], as_json: bool) -> Res
     let wanted = |run: &RunConfig| methods.is_empty() || methods.contains(&run.method);
     for (label, run, timed) in perf_configs().into_iter().filter(|(_, run, _)| wanted(run)) {
         let denoising_steps = run.model.denoising_steps();
-        // Graph edges per cloud, for the methods on a point graph.
-        let edges = match &run.model {
-            policy::config::ModelConfig::Etseed(m) => Some(m.points.min(1024) * m.knn),
-            _ => None,
-        };
         let p = policy_perf(label, run, device, timed)?;
         // µs per edge: of a training step over its batch's graphs, and of one
         // denoising step of a plan (all K steps' time over K graphs' edges).
-        let per_edge = edges.map(|e| {
+        let per_edge = p.edges_per_cloud.map(|e| {
             let e = e as f64;
             (
                 1e6 / p.train_steps_per_s / (e * p.batch as f64),

@@ -90,9 +90,8 @@ impl Equibot {
 
     /// Centroids `[B, T, 3]` and scales `[B, T]` of clouds `xyz [B, T, N, 3]`.
     fn centroid_and_scale(&self, xyz: &Tensor) -> (Tensor, Tensor) {
-        let centre = xyz.mean_dim(2, false, None::<Kind>);
-        let radius = vector_norm(&(xyz - centre.unsqueeze(2)), -1).mean_dim([-2, -1].as_slice(), false, None::<Kind>);
-        (centre, radius.clamp_min(1e-6) / self.config.target_norm)
+        let (centre, radius) = centroid_and_radius(xyz);
+        (centre, radius / self.config.target_norm)
     }
 
     /// Rows `[B, T, D]` in world units → their canonical chunk in `frame`.
@@ -198,14 +197,20 @@ impl Model for Equibot {
 /// point distance a canonical cloud gets so that no training action's canonical
 /// position (relative to its own frame's centroid) exceeds norm 1.
 pub fn fit_target_norm(cloud: &Tensor, action: &Tensor) -> f64 {
-    let xyz = cloud.narrow(2, 0, 3).to_kind(Kind::Double);
-    let centre = xyz.mean_dim(1, false, None::<Kind>);
-    let radius = (&xyz - centre.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false).mean_dim(-1, false, None::<Kind>);
+    let (centre, radius) = centroid_and_radius(&cloud.narrow(2, 0, 3).to_kind(Kind::Double));
     let t = action.size()[0];
     let positions = action.to_kind(Kind::Double).reshape([t, -1, ARM_DIM as i64]).narrow(2, 0, 3);
-    let distance = (positions - centre.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false);
-    let ratio = distance / radius.clamp_min(1e-6).unsqueeze(1);
+    let distance = vector_norm(&(positions - centre.unsqueeze(1)), -1).squeeze_dim(-1);
+    let ratio = distance / radius.unsqueeze(1);
     1.0 / ratio.max().double_value(&[]).max(1e-6)
+}
+
+/// The centroid `[..., 3]` of clouds `xyz [..., N, 3]` and their mean distance to it
+/// `[...]` (floored at 1 µm), the two numbers EquiBot canonicalises by.
+fn centroid_and_radius(xyz: &Tensor) -> (Tensor, Tensor) {
+    let centre = xyz.mean_dim(-2, false, None::<Kind>);
+    let radius = vector_norm(&(xyz - centre.unsqueeze(-2)), -1).mean_dim([-2, -1].as_slice(), false, None::<Kind>);
+    (centre, radius.clamp_min(1e-6))
 }
 
 #[cfg(test)]

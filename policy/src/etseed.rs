@@ -73,6 +73,19 @@ pub struct Etseed {
     device: Device,
 }
 
+/// The parts of the network input fixed by the observation (see [`Etseed::scene`]).
+struct Scene {
+    /// `[B, N, 3]`
+    xyz: Tensor,
+    graph: Graph,
+    /// `[B, N, 3]`
+    rgb: Tensor,
+    /// The observed grippers, `[B, N, To·arms]` (the same on every point).
+    grippers: Tensor,
+    /// Type-1 inputs `[B·N, 3·To·arms, 3]`.
+    vectors: Tensor,
+}
+
 /// Type-1 features are stored in the spherical harmonics' order (y, z, x).
 fn to_harmonic_order(v: &Tensor) -> Tensor {
     Tensor::stack(&[v.select(-1, 1), v.select(-1, 2), v.select(-1, 0)], -1)
@@ -121,14 +134,31 @@ impl Etseed {
         (self.horizons.pred() * self.arms) as i64
     }
 
-    /// The latest cloud's xyz `[B, N, 3]` and rgb, and its graph.
-    fn scene(&self, obs: &ObsBatch) -> (Tensor, Tensor, Graph) {
+    /// What the networks read of an observation that does not change over the K
+    /// denoising steps of a plan: the latest cloud, its graph, and the node inputs
+    /// other than the noisy poses and the step.
+    fn scene(&self, obs: &ObsBatch) -> Scene {
         let to = obs.cloud.size()[1];
         let cloud = obs.cloud.select(1, to - 1).narrow(1, 0, self.config.points as i64).to_device(self.device);
         let xyz = cloud.narrow(2, 0, 3);
+        let s = xyz.size();
+        let (b, n) = (s[0], s[1]);
         let degree = self.config.position_degree.max(self.config.orientation_degree);
         let graph = Graph::knn(&xyz, self.config.knn, degree);
-        (xyz, cloud.narrow(2, 3, 3), graph)
+        let frames = obs.state.to_device(self.device).reshape([b, -1, ARM_DIM as i64]);
+        let f = frames.size()[1];
+        let grippers = frames.select(2, 9).unsqueeze(1).expand([b, n, f], false);
+        // [B, N, 3F, 3]: per frame, the position relative to the point and the two columns.
+        let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
+        let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
+        let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
+        Scene {
+            rgb: cloud.narrow(2, 3, 3),
+            grippers,
+            vectors: to_harmonic_order(&vectors).reshape([b * n, -1, 3]),
+            xyz,
+            graph,
+        }
     }
 
     /// Rows `[B, T, D]` → poses `[B, T·arms, 4, 4]` and grippers `[B, T·arms]`.
@@ -148,25 +178,14 @@ impl Etseed {
     }
 
     /// Node features `[B·N, C, 2l+1]` of noisy poses `hk [B, P, 4, 4]` at step `k`.
-    fn node_features(&self, obs: &ObsBatch, xyz: &Tensor, rgb: &Tensor, hk: &Tensor, k: usize) -> Features {
-        let s = xyz.size();
+    fn node_features(&self, scene: &Scene, hk: &Tensor, k: usize) -> Features {
+        let s = scene.xyz.size();
         let (b, n) = (s[0], s[1]);
         let (r, t) = lie::to_rt(hk);
         let pose_numbers = Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
-        let step = Tensor::full([b, n, 1], k as f64 / self.config.diffusion.steps as f64, (xyz.kind(), xyz.device()));
-        let state = obs.state.to_device(self.device);
-        let frames = state.reshape([b, -1, ARM_DIM as i64]);
-        let grippers = frames.select(2, 9).unsqueeze(1).expand([b, n, -1], false);
-        let scalars = Tensor::cat(&[rgb.shallow_clone(), pose_numbers, step, grippers], -1);
-        // [B, N, F, 3] per frame: position − point, column 1, column 2.
-        let f = frames.size()[1];
-        let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
-        let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
-        let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
-        vec![
-            Some(scalars.reshape([b * n, -1, 1])),
-            Some(to_harmonic_order(&vectors).reshape([b * n, -1, 3])),
-        ]
+        let step = scene.rgb.narrow(2, 0, 1).full_like(k as f64 / self.config.diffusion.steps as f64);
+        let scalars = Tensor::cat(&[scene.rgb.shallow_clone(), pose_numbers, step, scene.grippers.shallow_clone()], -1);
+        vec![Some(scalars.reshape([b * n, -1, 1])), Some(scene.vectors.shallow_clone())]
     }
 
     /// Mean over each cloud's points of node features `[B·N, C, m]` → `[B, C, m]`.
@@ -202,16 +221,16 @@ impl Etseed {
     /// The whole sampler from given initial poses `h [B, P, 4, 4]` (the identity in
     /// [`Model::sample`]): poses `[B, P, 4, 4]` and grippers `[B, P]`.
     pub fn denoise(&self, obs: &ObsBatch, h: Tensor) -> (Tensor, Tensor) {
-        let (xyz, rgb, graph) = self.scene(obs);
-        let b = xyz.size()[0];
+        let scene = self.scene(obs);
+        let b = scene.xyz.size()[0];
         let mut h = h.to_device(self.device);
         for k in (2..=self.config.diffusion.steps).rev() {
-            let f = self.node_features(obs, &xyz, &rgb, &h, k);
-            let (relative, _) = self.invariant_step(&graph, &f, b);
+            let f = self.node_features(&scene, &h, k);
+            let (relative, _) = self.invariant_step(&scene.graph, &f, b);
             h = self.diffusion.step(&relative, &h, k);
         }
-        let f = self.node_features(obs, &xyz, &rgb, &h, 1);
-        let (relative, gripper) = self.equivariant_step(&graph, &f, &xyz);
+        let f = self.node_features(&scene, &h, 1);
+        let (relative, gripper) = self.equivariant_step(&scene.graph, &f, &scene.xyz);
         (Se3Diffusion::last_step(&relative, &h), gripper)
     }
 }
@@ -219,15 +238,18 @@ impl Etseed {
 impl Model for Etseed {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
         let b = batch.obs.batch_size();
-        let (xyz, rgb, graph) = self.scene(&batch.obs);
+        let scene = self.scene(&batch.obs);
         let (h0, grippers) = self.rows_to_poses(&batch.action.to_device(self.device));
         let last = rng.gen_bool(self.config.equivariant_probability);
         let k = if last { 1 } else { rng.gen_range(2..=self.config.diffusion.steps) };
         let eps = crate::random::randn(rng, &[b as i64, self.poses(), 6]).to_device(self.device);
         let hk = self.diffusion.add_noise(&h0, &eps, &vec![k; b]);
-        let f = self.node_features(&batch.obs, &xyz, &rgb, &hk, k);
-        let (relative, gripper) =
-            if last { self.equivariant_step(&graph, &f, &xyz) } else { self.invariant_step(&graph, &f, b as i64) };
+        let f = self.node_features(&scene, &hk, k);
+        let (relative, gripper) = if last {
+            self.equivariant_step(&scene.graph, &f, &scene.xyz)
+        } else {
+            self.invariant_step(&scene.graph, &f, b as i64)
+        };
         Se3Diffusion::loss(&relative, &Se3Diffusion::target(&h0, &hk)) + (gripper - grippers).square().mean(Kind::Float)
     }
 
@@ -276,14 +298,11 @@ mod tests {
     }
 
     fn moved(obs: &ObsBatch, r: &Tensor, t: &Tensor) -> ObsBatch {
-        let xyz = obs.cloud.narrow(3, 0, 3).matmul(&r.tr()) + t;
-        let s = &obs.state;
-        let p = s.narrow(2, 0, 3).matmul(&r.tr()) + t;
-        let c1 = s.narrow(2, 3, 3).matmul(&r.tr());
-        let c2 = s.narrow(2, 6, 3).matmul(&r.tr());
+        let b = obs.cloud.size()[0];
+        let (r, t) = (r.expand([b, 3, 3], false), t.expand([b, 3], false));
         ObsBatch {
-            cloud: Tensor::cat(&[xyz, obs.cloud.narrow(3, 3, 3)], 3),
-            state: Tensor::cat(&[p, c1, c2, s.narrow(2, 9, 1)], 2),
+            cloud: crate::augment::transform_points(&obs.cloud, &r, &t),
+            state: crate::augment::transform_poses(&obs.state, &r, &t),
         }
     }
 

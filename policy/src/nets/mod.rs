@@ -10,6 +10,19 @@ pub mod vec_unet;
 pub mod vn;
 
 pub use encoder::{Dp3Encoder, EncoderConfig};
+
+use tch::{Kind, Tensor};
+
+/// The `k` nearest points of each point of the clouds `xyz [B, N, 3]`, nearest first
+/// (the point itself first), as indices flat over the batch (`b·N + j`) `[B, N, k]`.
+/// Distances are computed directly rather than by |x|² + |y|² − 2x·y, whose rounding
+/// could reorder near neighbours between a cloud and its rotated copy.
+pub fn knn_flat(xyz: &Tensor, k: i64) -> Tensor {
+    let s = xyz.size();
+    let (b, n) = (s[0], s[1]);
+    let (_, idx) = tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k.min(n), -1, false, true));
+    idx + Tensor::arange(b, (Kind::Int64, xyz.device())).reshape([b, 1, 1]) * n
+}
 pub use unet::{ConditionalUnet1d, UnetConfig};
 pub use vec_encoder::{VecEncoderConfig, VecPointNet};
 pub use vec_unet::{VecConditionalUnet1d, VecUnetConfig};

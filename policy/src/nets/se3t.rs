@@ -48,11 +48,8 @@ impl Graph {
         let s = xyz.size();
         let (b, n) = (s[0], s[1]);
         let k = (k as i64).min(n - 1);
-        let (_, idx) = tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k + 1, -1, false, true));
-        let offset = Tensor::arange(b, (Kind::Int64, xyz.device())).reshape([b, 1, 1]) * n;
-        let src = (idx.narrow(2, 1, k) + &offset).reshape([-1]);
-        let dst = (Tensor::arange(n, (Kind::Int64, xyz.device())).reshape([1, n, 1]).expand([b, n, k], false) + offset)
-            .reshape([-1]);
+        let src = super::knn_flat(xyz, k + 1).narrow(2, 1, k).reshape([-1]);
+        let dst = Tensor::arange(b * n, (Kind::Int64, xyz.device())).reshape([b * n, 1]).expand([b * n, k], false).reshape([-1]);
         let flat = xyz.reshape([b * n, 3]);
         let rel = flat.index_select(0, &dst) - flat.index_select(0, &src);
         Self::from_edges(src, dst, &rel, b * n, lmax)
@@ -77,6 +74,13 @@ impl Graph {
             }
         }
         Self { src, dst, length, nodes, bases, radial: RefCell::new(HashMap::new()) }
+    }
+
+    /// Edge values `x [E, …]` summed onto their destination nodes: `[nodes, …]`.
+    pub fn sum_at_destinations(&self, x: &Tensor) -> Tensor {
+        let mut size = x.size();
+        size[0] = self.nodes;
+        Tensor::zeros(size, (x.kind(), x.device())).index_add(0, &self.dst, x)
     }
 
     /// The radial weights of convolution `id`, computed by `compute` on first use.
@@ -311,16 +315,9 @@ impl AttentionBlock {
         }
         let logits = logits.expect("keys of some degree") / (dim as f64).sqrt();
         let alpha = edge_softmax(&logits, &graph.dst, graph.nodes);
-        let attended: Features = values
-            .iter()
-            .enumerate()
-            .map(|(l, v)| {
-                let v = v.as_ref()?;
-                let c = self.value_fibre[l] as i64;
-                let zeros = Tensor::zeros([graph.nodes, c, (2 * l + 1) as i64], (v.kind(), v.device()));
-                Some(zeros.index_add(0, &graph.dst, &(v * alpha.reshape([-1, 1, 1]))))
-            })
-            .collect();
+        let alpha = alpha.reshape([-1, 1, 1]);
+        let attended: Features =
+            values.iter().map(|v| Some(graph.sum_at_destinations(&(v.as_ref()? * &alpha)))).collect();
         let cat: Features = (0..self.value_fibre.len())
             .map(|l| match (attended.get(l).and_then(|x| x.as_ref()), f.get(l).and_then(|x| x.as_ref())) {
                 (Some(a), Some(x)) => Some(Tensor::cat(&[a, x], 1)),
@@ -349,7 +346,6 @@ pub fn edge_softmax(logits: &Tensor, dst: &Tensor, nodes: i64) -> Tensor {
 pub struct Se3Transformer {
     blocks: Vec<AttentionBlock>,
     output: Conv,
-    fibre_out: Fibre,
 }
 
 impl Se3Transformer {
@@ -358,7 +354,7 @@ impl Se3Transformer {
             .map(|i| AttentionBlock::new(&p / format!("block{i}"), if i == 0 { fibre_in } else { hidden }, hidden, radial_hidden))
             .collect();
         let last = if layers == 0 { fibre_in } else { hidden };
-        Self { blocks, output: Conv::new(&p / "output", last, fibre_out, radial_hidden), fibre_out: fibre_out.clone() }
+        Self { blocks, output: Conv::new(&p / "output", last, fibre_out, radial_hidden) }
     }
 
     /// Node features of the output fibre.
@@ -368,20 +364,8 @@ impl Se3Transformer {
             h = b.forward(graph, &h);
         }
         let messages = self.output.forward(graph, &h);
-        let ones = Tensor::ones([graph.edges()], (graph.length.kind(), graph.length.device()));
-        let degree = Tensor::zeros([graph.nodes], (graph.length.kind(), graph.length.device()))
-            .index_add(0, &graph.dst, &ones)
-            .clamp_min(1.0);
-        messages
-            .into_iter()
-            .enumerate()
-            .map(|(l, m)| {
-                let m = m?;
-                let c = self.fibre_out[l] as i64;
-                let zeros = Tensor::zeros([graph.nodes, c, (2 * l + 1) as i64], (m.kind(), m.device()));
-                Some(zeros.index_add(0, &graph.dst, &m) / degree.reshape([-1, 1, 1]))
-            })
-            .collect()
+        let degree = graph.sum_at_destinations(&graph.length.ones_like()).clamp_min(1.0).reshape([-1, 1, 1]);
+        messages.into_iter().map(|m| Some(graph.sum_at_destinations(&m?) / &degree)).collect()
     }
 }
 

@@ -59,11 +59,7 @@ impl VecPointNet {
         let s = xyz.size();
         let (b, n) = (s[0], s[1]);
         let k = self.knn.min(n);
-        // [B, N, K] neighbour indices by distance (rotation-invariant), computed
-        // directly rather than by |x|² + |y|² − 2x·y, whose rounding could reorder
-        // near neighbours between a cloud and its rotated copy.
-        let (_, idx) = tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k, -1, false, true));
-        let flat = (idx + Tensor::arange(b, (Kind::Int64, xyz.device())).reshape([b, 1, 1]) * n).reshape([-1]);
+        let flat = super::knn_flat(xyz, k).reshape([-1]);
         let gather = |x: &Tensor| x.reshape([b * n, -1]).index_select(0, &flat).reshape([b, n, k, -1]);
         let neighbours = gather(xyz);
         let centre = xyz.unsqueeze(2).expand_as(&neighbours);

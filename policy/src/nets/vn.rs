@@ -205,22 +205,7 @@ pub(crate) mod tests {
     /// A random rotation `[3, 3]` (f32) from a seeded draw.
     pub fn rotation(seed: i64) -> Tensor {
         tch::manual_seed(seed);
-        let q = Tensor::randn([4], (Kind::Double, Device::Cpu));
-        let q = &q / q.norm();
-        let v: Vec<f64> = q.try_into().unwrap();
-        let (w, x, y, z) = (v[0], v[1], v[2], v[3]);
-        let m = [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ];
-        Tensor::from_slice(&m).reshape([3, 3]).to_kind(Kind::Float)
+        crate::lie::quaternion_to_matrix(&Tensor::randn([4], (Kind::Double, Device::Cpu))).to_kind(Kind::Float)
     }
 
     /// `R` applied to the vector axis 2 of `[B, C, 3, …]`.
