@@ -1,0 +1,285 @@
+//! The paper's two tables from summary rows: tasks in blocks of three (the paper's
+//! order), each task split into T and NP and each setting into demo counts, a row per
+//! method. Rendered as Markdown, LaTeX (booktabs, the paper's layout) or CSV.
+
+use crate::paper::{Metric, PaperTable, PaperValue};
+use crate::summary::{SummaryRow, to_csv};
+
+/// The paper's task order (its Tables 1 and 2 read in two blocks of three).
+pub const TASK_ORDER: [&str; 6] =
+    ["open_bottle_cap", "open_door", "rotate_triangle", "calligraphy", "fold_garment", "fling_garment"];
+
+/// Row order: the baselines, ET-SEED and its ablations, the expert (the upper bound) last.
+pub const METHOD_ORDER: [&str; 7] =
+    ["dp3", "dp3_aug", "equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "expert"];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Markdown,
+    Csv,
+    Tex,
+}
+
+impl std::str::FromStr for Format {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "md" => Ok(Self::Markdown),
+            "csv" => Ok(Self::Csv),
+            "tex" => Ok(Self::Tex),
+            other => Err(format!("unknown format '{other}' (known: md, csv, tex)")),
+        }
+    }
+}
+
+pub fn task_title(task: &str) -> String {
+    task.split('_').map(|w| w[..1].to_uppercase() + &w[1..]).collect::<Vec<_>>().join(" ")
+}
+
+pub fn method_title(method: &str) -> String {
+    match method {
+        "dp3" => "DP3".into(),
+        "dp3_aug" => "DP3+Aug".into(),
+        "equibot" => "EquiBot".into(),
+        "etseed" => "ET-SEED".into(),
+        "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
+        "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),
+        "expert" => "Expert".into(),
+        other => other.into(),
+    }
+}
+
+fn order<'a>(names: impl Iterator<Item = &'a str>, known: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = names.map(str::to_string).collect();
+    v.sort_by_key(|n| (known.iter().position(|k| k == n).unwrap_or(known.len()), n.clone()));
+    v.dedup();
+    v
+}
+
+/// The tables' axes, from the rows: tasks, methods and demo counts that occur.
+struct Layout {
+    tasks: Vec<String>,
+    methods: Vec<String>,
+    demos: Vec<usize>,
+}
+
+impl Layout {
+    fn of(rows: &[SummaryRow]) -> Self {
+        let mut demos: Vec<usize> = rows.iter().map(|r| r.demos).filter(|&d| d > 0).collect();
+        demos.sort();
+        demos.dedup();
+        if demos.is_empty() {
+            demos.push(0); // only the expert: one column per setting
+        }
+        Self {
+            tasks: order(rows.iter().map(|r| r.task.as_str()), &TASK_ORDER),
+            methods: order(rows.iter().map(|r| r.method.as_str()), &METHOD_ORDER),
+            demos,
+        }
+    }
+}
+
+/// What one table cell shows: ours, and the paper's beside it when asked.
+fn cell_text(
+    rows: &[SummaryRow],
+    paper: Option<&PaperTable>,
+    metric: Metric,
+    (task, method, setting, demos): (&str, &str, &str, usize),
+    pm: &str,
+) -> String {
+    // The expert trains on nothing: its one row (demos 0) stands under every demo count.
+    let ours = rows.iter().find(|r| {
+        r.task == task && r.method == method && r.setting == setting && (r.demos == demos || r.method == "expert")
+    });
+    let num = |mean: f64, std: f64, seeds: usize| match metric {
+        Metric::Success if seeds > 1 => format!("{mean:.1}{pm}{std:.1}"),
+        Metric::Success => format!("{mean:.1}"),
+        Metric::Geodesic if seeds > 1 => format!("{mean:.3}{pm}{std:.3}"),
+        Metric::Geodesic => format!("{mean:.3}"),
+    };
+    let mut s = match ours {
+        Some(r) if metric == Metric::Success => num(r.success_mean, r.success_std, r.seeds),
+        Some(r) => num(r.geodesic_mean, r.geodesic_std, r.seeds),
+        None => "–".into(),
+    };
+    if let Some(p) = paper.and_then(|p| p.get(metric, task, method, setting, demos)) {
+        let PaperValue { mean, std } = p;
+        s += &match std {
+            Some(sd) => format!(" ({mean}{pm}{sd})"),
+            None => format!(" ({mean})"),
+        };
+    }
+    s
+}
+
+fn caption(metric: Metric, paper: bool) -> String {
+    let what = match metric {
+        Metric::Success => "Table 1: success rate (%, ↑), mean ± std over seeds",
+        Metric::Geodesic => "Table 2: SE(3) geodesic distance to the expert's trajectory (↓), mean ± std over seeds",
+    };
+    if paper { format!("{what}; the paper's figure in parentheses") } else { what.into() }
+}
+
+/// Both tables (or, for CSV, the summary rows, with the paper's figures as three
+/// more columns when `paper` is given).
+pub fn render(rows: &[SummaryRow], format: Format, paper: Option<&PaperTable>) -> String {
+    match format {
+        Format::Csv => csv(rows, paper),
+        Format::Markdown => [Metric::Success, Metric::Geodesic].map(|m| markdown(rows, m, paper)).join("\n"),
+        Format::Tex => [Metric::Success, Metric::Geodesic].map(|m| tex(rows, m, paper)).join("\n"),
+    }
+}
+
+fn columns(layout: &Layout, block: &[String]) -> Vec<(String, &'static str, usize)> {
+    let mut cols = Vec::new();
+    for t in block {
+        for s in ["T", "NP"] {
+            for &d in &layout.demos {
+                cols.push((t.clone(), s, d));
+            }
+        }
+    }
+    cols
+}
+
+fn markdown(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> String {
+    let layout = Layout::of(rows);
+    let mut out = format!("**{}**\n", caption(metric, paper.is_some()));
+    for block in layout.tasks.chunks(3) {
+        let cols = columns(&layout, block);
+        let head: Vec<String> = cols
+            .iter()
+            .map(
+                |(t, s, d)| {
+                    if *d > 0 { format!("{} {s} {d}", task_title(t)) } else { format!("{} {s}", task_title(t)) }
+                },
+            )
+            .collect();
+        out += &format!("\n| method | {} |\n|---|{}\n", head.join(" | "), "---|".repeat(cols.len()));
+        for m in &layout.methods {
+            let cells: Vec<String> =
+                cols.iter().map(|(t, s, d)| cell_text(rows, paper, metric, (t, m, s, *d), " ± ")).collect();
+            out += &format!("| {} | {} |\n", method_title(m), cells.join(" | "));
+        }
+    }
+    out
+}
+
+fn tex(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> String {
+    let layout = Layout::of(rows);
+    let nd = layout.demos.len();
+    let mut out = format!("% {}\n", caption(metric, paper.is_some()));
+    for block in layout.tasks.chunks(3) {
+        let cols = columns(&layout, block);
+        out += &format!("\\begin{{tabular}}{{@{{}}l{}@{{}}}}\n\\toprule\n", "c".repeat(cols.len()));
+        let tasks: Vec<String> =
+            block.iter().map(|t| format!("\\multicolumn{{{}}}{{c}}{{{}}}", 2 * nd, task_title(t))).collect();
+        out += &format!("& {} \\\\\n", tasks.join(" & "));
+        let rule = |width: usize, groups: usize| {
+            (0..groups)
+                .map(|g| format!("\\cmidrule(lr){{{}-{}}}", 2 + g * width, 1 + (g + 1) * width))
+                .collect::<String>()
+        };
+        out += &format!("{}\n", rule(2 * nd, block.len()));
+        let settings: Vec<String> =
+            (0..block.len() * 2).map(|i| format!("\\multicolumn{{{nd}}}{{c}}{{{}}}", ["T", "NP"][i % 2])).collect();
+        out += &format!("& {} \\\\\n", settings.join(" & "));
+        if nd > 1 || layout.demos[0] > 0 {
+            out += &format!("{}\n", rule(nd, block.len() * 2));
+            let demos: Vec<String> = cols.iter().map(|c| c.2.to_string()).collect();
+            out += &format!("Method & {} \\\\\n", demos.join(" & "));
+        }
+        out += "\\midrule\n";
+        for m in &layout.methods {
+            let cells: Vec<String> =
+                cols.iter().map(|(t, s, d)| cell_text(rows, paper, metric, (t, m, s, *d), "\\textpm")).collect();
+            out +=
+                &format!("{} & {} \\\\\n", method_title(m).replace('&', "\\&"), cells.join(" & ").replace('–', "--"));
+        }
+        out += "\\bottomrule\n\\end{tabular}\n";
+    }
+    out
+}
+
+fn csv(rows: &[SummaryRow], paper: Option<&PaperTable>) -> String {
+    let plain = to_csv(rows);
+    let Some(p) = paper else { return plain };
+    let fmt = |v: Option<PaperValue>, std: bool| match v {
+        Some(v) if std => v.std.map(|s| s.to_string()).unwrap_or_default(),
+        Some(v) => v.mean.to_string(),
+        None => String::new(),
+    };
+    let mut lines = plain.lines();
+    let mut out = format!("{},paper_success_mean,paper_success_std,paper_geodesic_mean\n", lines.next().unwrap());
+    for (line, r) in lines.zip(rows) {
+        let s = p.get(Metric::Success, &r.task, &r.method, &r.setting, r.demos);
+        let g = p.get(Metric::Geodesic, &r.task, &r.method, &r.setting, r.demos);
+        out += &format!("{line},{},{},{}\n", fmt(s, false), fmt(s, true), fmt(g, false));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::tests::cell;
+    use crate::summary::summarise;
+
+    fn rows() -> Vec<SummaryRow> {
+        summarise(&[
+            cell("open_door", "etseed", 25, 0, [13, 12], 20),
+            cell("open_door", "etseed", 25, 1, [14, 12], 20),
+            cell("open_door", "dp3", 25, 0, [12, 2], 20),
+            cell("rotate_triangle", "dp3", 25, 0, [10, 1], 20),
+            cell("open_door", "expert", 0, 0, [20, 20], 20),
+        ])
+        .unwrap()
+    }
+
+    #[test]
+    fn markdown_has_the_papers_layout() {
+        let md = render(&rows(), Format::Markdown, None);
+        let lines: Vec<&str> = md.lines().collect();
+        assert!(lines[0].starts_with("**Table 1"));
+        assert!(
+            lines.contains(
+                &"| method | Open Door T 25 | Open Door NP 25 | Rotate Triangle T 25 | Rotate Triangle NP 25 |"
+            )
+        );
+        // Methods in the paper's order, the expert last; two seeds give mean ± std, one seed a mean.
+        let body: Vec<&&str> = lines.iter().filter(|l| l.starts_with("| ") && !l.starts_with("| method")).collect();
+        assert_eq!(body[0], &"| DP3 | 60.0 | 10.0 | 50.0 | 5.0 |");
+        assert_eq!(body[1], &"| ET-SEED | 67.5 ± 3.5 | 60.0 ± 0.0 | – | – |");
+        assert_eq!(body[2], &"| Expert | 100.0 | 100.0 | – | – |");
+        assert!(md.contains("**Table 2"));
+        assert!(md.contains("| ET-SEED | 0.150 ± 0.071 | 0.150 ± 0.071 | – | – |"), "{md}");
+    }
+
+    #[test]
+    fn the_paper_column_sits_beside_ours() {
+        let md = render(&rows(), Format::Markdown, Some(&PaperTable::load()));
+        assert!(md.contains("| ET-SEED | 67.5 ± 3.5 (66 ± 2.24) | 60.0 ± 0.0 (66 ± 2.74) |"), "{md}");
+        assert!(md.contains("| DP3 | 0.100 (0.384) |"), "{md}");
+        let csv = render(&rows(), Format::Csv, Some(&PaperTable::load()));
+        assert!(csv.lines().next().unwrap().ends_with(",paper_success_mean,paper_success_std,paper_geodesic_mean"));
+        assert!(csv.contains("open_door,etseed,NP,25,60.0000,0.0000,0.150000,0.070711,2,20,66,2.74,"), "{csv}");
+    }
+
+    #[test]
+    fn tex_is_a_booktabs_tabular_per_block() {
+        let tex = render(&rows(), Format::Tex, None);
+        assert_eq!(tex.matches("\\begin{tabular}").count(), 2, "one block per table here");
+        assert!(tex.contains("& \\multicolumn{2}{c}{Open Door} & \\multicolumn{2}{c}{Rotate Triangle} \\\\"), "{tex}");
+        assert!(tex.contains("ET-SEED & 67.5\\textpm3.5 & 60.0\\textpm0.0 & -- & -- \\\\"), "{tex}");
+        assert!(!tex.contains('–'));
+    }
+
+    #[test]
+    fn seven_tasks_make_three_blocks() {
+        let cells: Vec<_> =
+            TASK_ORDER.iter().chain(&["extra_task"]).map(|t| cell(t, "dp3", 25, 0, [1, 1], 2)).collect();
+        let md = render(&summarise(&cells).unwrap(), Format::Markdown, None);
+        assert_eq!(md.matches("| method |").count(), 6, "three blocks in each of two tables");
+        assert!(md.contains("| method | Open Bottle Cap T 25"), "the paper's order");
+    }
+}
