@@ -8,6 +8,7 @@ use crate::learned::{Cell, policy_rollouts};
 use anyhow::{Result, bail};
 use policy::policy::Policy;
 use rayon::prelude::*;
+use results::cell::RolloutRecord;
 use serde_json::json;
 use sim::se3::{Pose, trajectory_distance};
 use tasks::{Controller, Episode, Outcome, Rollout, Setting, Still, eval_seed, make, rollout};
@@ -88,20 +89,23 @@ impl EvalRow {
         v
     }
 
-    /// Every rollout's outcome, for the cell's result file.
-    pub fn rollouts_json(&self) -> serde_json::Value {
+    /// Every rollout's seed, outcome, progress and geodesic distance, as cell files hold them.
+    pub fn records(&self) -> Vec<RolloutRecord> {
         self.rollouts
             .iter()
             .zip(&self.geodesic)
             .enumerate()
-            .map(|(i, (r, g))| {
-                json!({
-                    "episode_seed": eval_seed(self.seed, i),
-                    "outcome": match &r.outcome { Outcome::Success => "success".to_owned(), Outcome::Timeout => "timeout".to_owned(), Outcome::SimFailure(f) => format!("sim_failure: {f}") },
-                    "steps": r.steps,
-                    "progress": r.progress,
-                    "geodesic": g,
-                })
+            .map(|(i, (r, g))| RolloutRecord {
+                episode_seed: eval_seed(self.seed, i),
+                success: r.outcome == Outcome::Success,
+                outcome: match &r.outcome {
+                    Outcome::Success => "success".to_owned(),
+                    Outcome::Timeout => "timeout".to_owned(),
+                    Outcome::SimFailure(f) => format!("sim_failure: {f}"),
+                },
+                steps: r.steps,
+                progress: r.progress,
+                geodesic: *g,
             })
             .collect()
     }

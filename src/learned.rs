@@ -77,9 +77,17 @@ pub fn load_demos(dir: &Path, task: &str) -> Result<Demos> {
     )?)
 }
 
-/// Trains `cell` to the end of its schedule, resuming from its last checkpoint;
-/// returns the run folder.
-pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
+/// The style of a training bar (`bench train`, and each grid worker's).
+pub fn train_bar_style() -> ProgressStyle {
+    ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} {per_sec} eta {eta}")
+        .expect("valid template")
+        .progress_chars("=> ")
+}
+
+/// Trains `cell` to the end of its schedule, resuming from its last checkpoint,
+/// showing progress on `bar` (its messages print above it); returns the run folder.
+pub fn train(cell: &Cell, opts: &TrainOptions, bar: &ProgressBar) -> Result<PathBuf> {
+    let say = |msg: String| bar.suspend(|| eprintln!("{msg}"));
     let mut run = RunConfig::preset(cell.method, cell.size);
     if let Some(steps) = opts.steps {
         run.train.steps = steps;
@@ -92,13 +100,13 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
             let start = Instant::now();
             let (dir, reused) = dataset::build(&cfg, &opts.data_dir)?;
             if !reused {
-                eprintln!(
+                say(format!(
                     "recorded {} {} demos in {:.1} s: {}",
                     cell.demos,
                     cell.task,
                     start.elapsed().as_secs_f64(),
                     dir.display()
-                );
+                ));
             }
             dir
         }
@@ -125,7 +133,7 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
             cell.seed,
             dataset_dir.display()
         );
-        eprintln!("resuming {} at step {} of {}", dir.display(), t.step_count(), t.meta.run.train.steps);
+        say(format!("resuming {} at step {} of {}", dir.display(), t.step_count(), t.meta.run.train.steps));
         t
     } else {
         let provenance = json!({
@@ -137,12 +145,10 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
         Trainer::new(run, demos, cell.seed, opts.device, provenance)?
     };
     let total = trainer.meta.run.train.steps;
-    let bar = ProgressBar::new(total as u64).with_position(trainer.step_count() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} {per_sec} eta {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    bar.set_length(total as u64);
+    bar.set_position(trainer.step_count() as u64);
+    bar.reset_eta();
+    bar.set_style(train_bar_style());
     bar.set_prefix(format!("train {} {} n{} s{}", cell.task, cell.method, cell.demos, cell.seed));
     let start = Instant::now();
     let first = trainer.step_count();
@@ -154,14 +160,24 @@ pub fn train(cell: &Cell, opts: &TrainOptions) -> Result<PathBuf> {
             trainer.save(dir)?;
         }
     }
-    bar.finish_and_clear();
+    // A schedule of zero steps still leaves a (freshly initialised) policy to evaluate.
+    if checkpoint::find(dir).is_none() {
+        trainer.save(dir)?;
+    }
     let done = trainer.step_count() - first;
     let secs = start.elapsed().as_secs_f64();
     let last = trainer.meta.losses.last().map(|l| l.1).unwrap_or(f64::NAN);
     if done > 0 {
-        eprintln!("trained {done} steps in {secs:.1} s ({:.2} steps/s), last mean loss {last:.5}", done as f64 / secs);
+        say(format!(
+            "trained {} {} n{} s{}: {done} steps in {secs:.1} s ({:.2} steps/s), last mean loss {last:.5}",
+            cell.task,
+            cell.method,
+            cell.demos,
+            cell.seed,
+            done as f64 / secs
+        ));
     } else {
-        eprintln!("already trained ({total} steps): {}", dir.display());
+        say(format!("already trained ({total} steps): {}", dir.display()));
     }
     Ok(dir.clone())
 }

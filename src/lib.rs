@@ -3,5 +3,6 @@
 //! policy, the evaluation rows and the throughput figures live here.
 
 pub mod eval;
+pub mod grid;
 pub mod learned;
 pub mod perf;

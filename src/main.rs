@@ -3,10 +3,12 @@
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
+use equibench::grid::{self, Grid, GridMethod, Preset, RunOptions, Shard};
 use equibench::learned::{Cell, DEFAULT_RUNS_DIR, TrainOptions};
 use equibench::{eval, learned, perf};
 use policy::config::{Method, Size};
 use policy::device::{self, DeviceChoice};
+use results::table::Format;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -99,6 +101,33 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
     },
+    /// Run a preset's grid (cells in parallel, resumable, shardable), write each cell's result and print both tables.
+    Run(RunArgs),
+    /// Print Table 1 (success) and Table 2 (geodesic distance) from saved results.
+    Table {
+        #[command(flatten)]
+        results: ResultsArgs,
+        /// md, csv or tex.
+        #[arg(long, default_value = "md")]
+        format: Format,
+        /// Put the paper's figures beside ours.
+        #[arg(long)]
+        paper: bool,
+        /// Also write the success figure as <out>/success.png and <out>/success.svg.
+        #[arg(long)]
+        plot: bool,
+    },
+    /// Exit non-zero, naming the cells, when saved success rates fall below a baseline CSV by more than a binomial tolerance.
+    Check {
+        #[command(flatten)]
+        results: ResultsArgs,
+        /// A summary CSV (`bench table --format csv`), e.g. results/baselines/ci.csv.
+        #[arg(long)]
+        baseline: PathBuf,
+        /// Width of the tolerance in standard deviations of the Wilson interval (1.96: 95%).
+        #[arg(long, default_value_t = results::check::DEFAULT_Z)]
+        z: f64,
+    },
     /// Throughput of the simulator: per task, and for a fixed reference scene.
     Perf {
         /// Tasks to time (all by default).
@@ -161,6 +190,88 @@ impl CellArgs {
     }
 }
 
+/// Which results folder `table` and `check` read: `--out`, else the preset's default.
+#[derive(clap::Args, Debug, Clone)]
+struct ResultsArgs {
+    /// The preset whose default folder (results/out/<preset>) is read when --out is not given.
+    #[arg(long, default_value = "default")]
+    preset: Preset,
+    /// The results folder (default: results/out/<preset>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+impl ResultsArgs {
+    fn dir(&self) -> PathBuf {
+        self.out.clone().unwrap_or_else(|| grid::default_out(self.preset))
+    }
+}
+
+/// `bench run`: a preset and what overrides it.
+#[derive(clap::Args, Debug, Clone)]
+struct RunArgs {
+    /// ci (minutes, the CI gate), default (all tasks and methods on a CPU) or paper (the paper's protocol and sizes).
+    #[arg(long, default_value = "default")]
+    preset: Preset,
+    /// The results folder: cell files, training runs, tables, figure (default: results/out/<preset>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Tasks, comma-separated (default: the preset's).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Vec<String>,
+    /// Methods, comma-separated: dp3, dp3_aug, equibot, etseed, expert (default: the preset's).
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<GridMethod>,
+    /// Demo counts, comma-separated (default: the preset's).
+    #[arg(long, value_delimiter = ',')]
+    demos: Vec<usize>,
+    /// Number of seeds: 0..N (default: the preset's).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Rollouts per setting and seed (default: the preset's).
+    #[arg(long)]
+    rollouts: Option<usize>,
+    /// Training steps of every trained method (default: the preset's schedule).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Run only every n-th cell from the i-th: i/n, 1 ≤ i ≤ n (a job array's task i of n).
+    #[arg(long, default_value = "1/1")]
+    shard: Shard,
+    /// Cells at once (default: cores / --threads); workers × threads may not exceed the cores.
+    #[arg(long)]
+    workers: Option<usize>,
+    /// cpu, or cuda.
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+    /// Folder that holds the datasets (built there when missing).
+    #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
+    data: PathBuf,
+}
+
+impl RunArgs {
+    fn grid(&self) -> Grid {
+        let mut g = Grid::preset(self.preset);
+        if !self.tasks.is_empty() {
+            g.tasks = self.tasks.clone();
+        }
+        if !self.methods.is_empty() {
+            g.methods = self.methods.clone();
+        }
+        if !self.demos.is_empty() {
+            g.demos = self.demos.clone();
+        }
+        g.seeds = self.seeds.unwrap_or(g.seeds);
+        g.rollouts = self.rollouts.unwrap_or(g.rollouts);
+        g.steps = self.steps.or(g.steps);
+        g.shard = self.shard;
+        g
+    }
+
+    fn out(&self) -> PathBuf {
+        self.out.clone().unwrap_or_else(|| grid::default_out(self.preset))
+    }
+}
+
 /// `--setting`: one setting or both.
 #[derive(Debug, Clone, Copy)]
 enum SettingChoice {
@@ -203,9 +314,12 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     device::set_threads(cli.threads);
     let Some(command) = cli.command else {
-        return report(main_job(cli.threads));
+        return report(run_command(&default_run(), cli.threads));
     };
     let result = match command {
+        Command::Run(args) => run_command(&args, cli.threads),
+        Command::Table { results, format, paper, plot } => table_command(&results.dir(), format, paper, plot),
+        Command::Check { results, baseline, z } => check_command(&results.dir(), &baseline, z),
         Command::Env { device } => env(device, cli.threads),
         Command::Perf { task, episodes, json, only, method, device } => {
             perf_command(task, episodes, json, only, &method, device)
@@ -259,16 +373,74 @@ fn env(choice: DeviceChoice, threads: usize) -> Result<()> {
     Ok(())
 }
 
-/// What `bench` runs with no arguments, until the benchmark grid exists: the
-/// environment report, then the bounds of the tables to come — the scripted
-/// expert and `still` on every task, 50 episodes per setting.
-fn main_job(threads: usize) -> Result<()> {
-    env(DeviceChoice::Cpu, threads)?;
-    println!();
-    let all: Vec<String> = tasks::TASKS.iter().map(|t| t.to_string()).collect();
-    for method in eval::METHODS {
-        eval_command(&all, method, SettingChoice::Both, 50, 0, false)?;
+/// What `bench` runs with no arguments: the default preset, as `bench run` would.
+fn default_run() -> RunArgs {
+    match Cli::parse_from(["bench", "run"]).command {
+        Some(Command::Run(args)) => args,
+        _ => unreachable!("`bench run` parses as the run command"),
     }
+}
+
+/// `bench run`: the grid, then the tables (printed) and the tables and figure (written into the results folder).
+fn run_command(args: &RunArgs, threads: usize) -> Result<()> {
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let workers = args.workers.unwrap_or((cores / threads.max(1)).max(1));
+    if workers == 0 || workers * threads > cores {
+        bail!("--workers {workers} × --threads {threads} exceeds the {cores} cores of this machine");
+    }
+    let grid = args.grid();
+    let out = args.out();
+    let opts = RunOptions { out: out.clone(), data_dir: args.data.clone(), device: args.device.resolve()?, workers };
+    let start = Instant::now();
+    let done = grid::run(&grid, &opts)?;
+    eprintln!(
+        "grid done in {:.1} min: {} cells run, {} already done",
+        start.elapsed().as_secs_f64() / 60.0,
+        done.computed,
+        done.skipped
+    );
+    let rows = grid::summary(&out)?;
+    let written = grid::write_report(&out, &rows)?;
+    println!("{}", results::table::render(&rows, Format::Markdown, None));
+    eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    Ok(())
+}
+
+fn table_command(out: &std::path::Path, format: Format, paper: bool, plot: bool) -> Result<()> {
+    let rows = grid::summary(out)?;
+    let paper_table = paper.then(results::paper::PaperTable::load);
+    print!("{}", results::table::render(&rows, format, paper_table.as_ref()));
+    if plot {
+        let written = grid::write_plot(out, &rows)?;
+        eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    Ok(())
+}
+
+fn check_command(out: &std::path::Path, baseline: &std::path::Path, z: f64) -> Result<()> {
+    if !(z.is_finite() && z > 0.0) {
+        bail!("--z must be a positive number, not {z}");
+    }
+    let base = results::summary::read_csv(baseline).map_err(anyhow::Error::msg)?;
+    let rows = grid::summary(out)?;
+    let report = results::check::check(&base, &rows, z);
+    for r in &report.regressions {
+        println!(
+            "REGRESSION {}: {:.1}% < {:.1}% (baseline {:.1}%, tolerance at {} rollouts, z = {z})",
+            r.label, r.measured, r.floor, r.baseline, r.rollouts
+        );
+    }
+    for m in &report.missing {
+        println!("MISSING {m}: in {} but not in {}", baseline.display(), out.display());
+    }
+    if !report.ok() {
+        bail!(
+            "{} of {} baseline cells regressed or are missing",
+            report.regressions.len() + report.missing.len(),
+            base.len()
+        );
+    }
+    println!("ok: {} cells within tolerance of {}", report.passed, baseline.display());
     Ok(())
 }
 
@@ -344,7 +516,9 @@ fn train_command(
     let cell = args.cell(task, method);
     let opts =
         TrainOptions { steps, device: device.resolve()?, dataset, data_dir, demo_seed, run_dir: args.run_dir(&cell) };
-    let dir = learned::train(&cell, &opts)?;
+    let bar = indicatif::ProgressBar::new(0);
+    let dir = learned::train(&cell, &opts, &bar)?;
+    bar.finish_and_clear();
     println!("{}", dir.display());
     Ok(())
 }
@@ -389,7 +563,7 @@ fn eval_trained(
             "settings": rows.iter().map(|(r, secs)| {
                 let mut v = r.to_json();
                 v["seconds"] = (*secs).into();
-                v["rollouts"] = r.rollouts_json();
+                v["rollouts"] = serde_json::to_value(r.records()).expect("records serialise");
                 v
             }).collect::<Vec<_>>(),
         });

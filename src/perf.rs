@@ -201,7 +201,15 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     };
     let plan_ms = time_plan(1, repeats);
     let plan20_ms = time_plan(20, repeats);
-    Ok(PolicyPerf { label: label.to_owned(), parameters, batch, train_steps_per_s, plan_ms, plan20_ms, edges_per_cloud })
+    Ok(PolicyPerf {
+        label: label.to_owned(),
+        parameters,
+        batch,
+        train_steps_per_s,
+        plan_ms,
+        plan20_ms,
+        edges_per_cloud,
+    })
 }
 
 /// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"

@@ -28,7 +28,7 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "demos", "train", "eval", "perf", "help"]);
+    assert_eq!(commands, ["env", "demos", "train", "eval", "run", "table", "check", "perf", "help"]);
 }
 
 #[test]
@@ -216,7 +216,8 @@ fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
         assert!(ok, "{method}: {err}");
         let run_dir = std::path::PathBuf::from(out.trim());
         let meta: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint/checkpoint.json")).unwrap())
+                .unwrap();
         assert_eq!(meta["run"]["method"], method);
         let (ok, out, err) = bench(&[&["eval"][..], &cell, &["--episodes", "1", "--json"]].concat());
         assert!(ok, "{method}: {err}");

@@ -4,9 +4,9 @@
 
 use crate::diffusion::{DiffusionConfig, Prediction};
 use crate::etseed::EtseedConfig;
-use crate::se3_diffusion::Se3DiffusionConfig;
 use crate::horizons::Horizons;
 use crate::nets::{EncoderConfig, UnetConfig, VecEncoderConfig, VecUnetConfig};
+use crate::se3_diffusion::Se3DiffusionConfig;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -381,12 +381,7 @@ impl RunConfig {
             set_alpha_to_one: true,
         };
         let (points, width, down_dims, train) = match size {
-            Size::Paper => (
-                1024,
-                32,
-                vec![256, 512, 1024],
-                Self::paper_training(32, 3e-5, true),
-            ),
+            Size::Paper => (1024, 32, vec![256, 512, 1024], Self::paper_training(32, 3e-5, true)),
             Size::Small => (128, 16, vec![32, 64, 128], Self::small_training()),
         };
         let model = EquibotConfig {

@@ -79,7 +79,15 @@ impl Equibot {
         let step_dim = cond_vectors.div_ceil(2) * 2;
         Self {
             encoder: VecPointNet::new(&p / "encoder", &config.encoder),
-            unet: VecConditionalUnet1d::new(&p / "unet", 3 * arms, arms, cond_vectors, to * arms, step_dim, &config.unet),
+            unet: VecConditionalUnet1d::new(
+                &p / "unet",
+                3 * arms,
+                arms,
+                cond_vectors,
+                to * arms,
+                step_dim,
+                &config.unet,
+            ),
             diffusion: Diffusion::new(config.diffusion),
             config: config.clone(),
             horizons,
@@ -220,7 +228,9 @@ mod tests {
     use crate::nets::vn::tests::{rotate, rotation};
 
     fn model(vs: &nn::VarStore) -> Equibot {
-        let ModelConfig::Equibot(mut cfg) = RunConfig::preset(Method::Equibot, Size::Small).model else { unreachable!() };
+        let ModelConfig::Equibot(mut cfg) = RunConfig::preset(Method::Equibot, Size::Small).model else {
+            unreachable!()
+        };
         cfg.encoder.points = 48;
         cfg.encoder.hidden = 8;
         cfg.encoder.latent = 6;
@@ -247,8 +257,9 @@ mod tests {
     /// `[B, T, 20]` rows of two arms, each a position, two orthonormal columns and a gripper in [0, 1].
     fn rows(b: i64, t: i64) -> Tensor {
         let f = |d: &[i64]| Tensor::randn(d, (Kind::Float, Device::Cpu));
-        let r = crate::lie::gram_schmidt(&f(&[b, t, 2, 3]).to_kind(Kind::Double), &f(&[b, t, 2, 3]).to_kind(Kind::Double))
-            .to_kind(Kind::Float);
+        let r =
+            crate::lie::gram_schmidt(&f(&[b, t, 2, 3]).to_kind(Kind::Double), &f(&[b, t, 2, 3]).to_kind(Kind::Double))
+                .to_kind(Kind::Float);
         let cols = crate::lie::matrix_to_rot6d(&r);
         let grip = Tensor::rand([b, t, 2, 1], (Kind::Float, Device::Cpu));
         Tensor::cat(&[f(&[b, t, 2, 3]) * 0.3, cols, grip], 3).reshape([b, t, 20])
@@ -335,7 +346,10 @@ mod tests {
     #[test]
     fn the_target_norm_bounds_canonical_action_positions() {
         let cloud = Tensor::cat(
-            &[Tensor::randn([5, 40, 3], (Kind::Float, Device::Cpu)), Tensor::zeros([5, 40, 3], (Kind::Float, Device::Cpu))],
+            &[
+                Tensor::randn([5, 40, 3], (Kind::Float, Device::Cpu)),
+                Tensor::zeros([5, 40, 3], (Kind::Float, Device::Cpu)),
+            ],
             2,
         );
         let action = rows(1, 5).reshape([5, 20]);

@@ -182,7 +182,8 @@ impl Etseed {
         let s = scene.xyz.size();
         let (b, n) = (s[0], s[1]);
         let (r, t) = lie::to_rt(hk);
-        let pose_numbers = Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
+        let pose_numbers =
+            Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
         let step = scene.rgb.narrow(2, 0, 1).full_like(k as f64 / self.config.diffusion.steps as f64);
         let scalars = Tensor::cat(&[scene.rgb.shallow_clone(), pose_numbers, step, scene.grippers.shallow_clone()], -1);
         vec![Some(scalars.reshape([b * n, -1, 1])), Some(scene.vectors.shallow_clone())]
@@ -291,7 +292,10 @@ mod tests {
     fn observation(b: i64) -> ObsBatch {
         let xyz = Tensor::randn([b, 2, 24, 3], (Kind::Double, Device::Cpu)) * 0.2;
         let rgb = Tensor::rand([b, 2, 24, 3], (Kind::Double, Device::Cpu));
-        let (poses, grip) = (lie::exp(&(Tensor::randn([b, 2, 6], (Kind::Double, Device::Cpu)) * 0.4)), Tensor::rand([b, 2, 1], (Kind::Double, Device::Cpu)));
+        let (poses, grip) = (
+            lie::exp(&(Tensor::randn([b, 2, 6], (Kind::Double, Device::Cpu)) * 0.4)),
+            Tensor::rand([b, 2, 1], (Kind::Double, Device::Cpu)),
+        );
         let (r, t) = lie::to_rt(&poses);
         let state = Tensor::cat(&[t, lie::matrix_to_rot6d(&r), grip], -1);
         ObsBatch { cloud: Tensor::cat(&[xyz, rgb], -1), state }
@@ -336,7 +340,9 @@ mod tests {
         let grip = Tensor::rand([3, 4], (Kind::Float, Device::Cpu));
         let rows = m.poses_to_rows(&poses, &grip);
         let (p2, g2) = m.rows_to_poses(&rows);
-        assert!((p2 - &poses).abs().max().double_value(&[]) < 1e-5 && (g2 - &grip).abs().max().double_value(&[]) < 1e-6);
+        assert!(
+            (p2 - &poses).abs().max().double_value(&[]) < 1e-5 && (g2 - &grip).abs().max().double_value(&[]) < 1e-6
+        );
         let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
         for _ in 0..4 {
             let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows.shallow_clone() }, &mut rng);

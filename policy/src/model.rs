@@ -36,7 +36,9 @@ impl Network {
         let model: Box<dyn Model> = crate::random::with_torch_seed(init_seed, || {
             let p = vs.root();
             match &run.model {
-                ModelConfig::Dp3(m) => Box::new(Dp3::new(p, m, run.horizons, dim, normalizer.clone())) as Box<dyn Model>,
+                ModelConfig::Dp3(m) => {
+                    Box::new(Dp3::new(p, m, run.horizons, dim, normalizer.clone())) as Box<dyn Model>
+                }
                 // EquiBot's canonicalisation takes the place of the min-max normaliser,
                 // whose per-channel scaling no rotation commutes with.
                 ModelConfig::Equibot(m) => Box::new(Equibot::new(p, m, run.horizons, dim)),

@@ -250,14 +250,16 @@ mod tests {
             let rhs = to_matrix(&spherical_harmonics(l, &x)) * d1.transpose();
             assert!((lhs - rhs).abs().max() < 1e-10, "Y(Rx) = D Y(x), l = {l}");
         }
-        assert!((wigner_d(1, &r1) - {
-            // In the (y, z, x) order of Y₁, D₁ is R with rows and columns permuted.
-            let p = [1, 2, 0];
-            DMatrix::from_fn(3, 3, |i, j| r1[(p[i], p[j])])
-        })
-        .abs()
-        .max()
-            < 1e-10);
+        assert!(
+            (wigner_d(1, &r1) - {
+                // In the (y, z, x) order of Y₁, D₁ is R with rows and columns permuted.
+                let p = [1, 2, 0];
+                DMatrix::from_fn(3, 3, |i, j| r1[(p[i], p[j])])
+            })
+            .abs()
+            .max()
+                < 1e-10
+        );
     }
 
     #[test]

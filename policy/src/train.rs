@@ -6,9 +6,9 @@
 use crate::augment::{random_transforms, transform_points, transform_poses, workspace_size};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, CheckpointTensors, FORMAT_VERSION};
 use crate::config::{Method, ModelConfig, RunConfig};
+use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
 use crate::diffusion::Prediction;
 use crate::equibot::{ARM_DIM, fit_target_norm};
-use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
 use crate::model::Network;
 use crate::nets::ConditionalUnet1d;
 use crate::optim::{AdamW, clip_grad_norm, ema_decay, ema_update, learning_rate};

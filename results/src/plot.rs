@@ -27,6 +27,7 @@ const PALETTE: [Rgb; 8] = [
     [120, 120, 120],
     [240, 228, 66],
 ];
+const SUBTITLE: &str = "bars: mean over seeds, whiskers: std";
 const BLACK: Rgb = [0, 0, 0];
 const GRID: Rgb = [220, 220, 220];
 const BAR: f64 = 12.0;
@@ -80,13 +81,16 @@ impl Figure {
             .collect();
         let show_demos = groups.iter().any(|g| g.2 != groups[0].2);
         let group_w = methods.len() as f64 * BAR + GAP;
-        let width = (LEFT + groups.len() as f64 * group_w + 24.0).max(420.0);
+        let legend: f64 = methods.iter().map(|m| 30.0 + 8.0 * method_title(m).len() as f64).sum();
+        let width = (LEFT + groups.len() as f64 * group_w + 24.0)
+            .max(LEFT + legend.max(SUBTITLE.len() as f64 * 8.0 + 16.0 * 17.0) + 16.0);
         Self { width, height: TOP + PLOT_H + BOTTOM, methods, groups, show_demos }
     }
 
     fn draw(&self, c: &mut dyn Canvas) {
         c.rect(0.0, 0.0, self.width, self.height, [255, 255, 255]);
-        c.text(LEFT, 8.0, "Success rate (%), mean and std over seeds", 2, false, BLACK);
+        c.text(LEFT, 8.0, "Success rate (%)", 2, false, BLACK);
+        c.text(LEFT + 16.0 * 17.0, 14.0, SUBTITLE, 1, false, BLACK);
         // Legend: one swatch per method.
         let mut x = LEFT;
         for (i, m) in self.methods.iter().enumerate() {

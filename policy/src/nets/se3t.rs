@@ -49,7 +49,10 @@ impl Graph {
         let (b, n) = (s[0], s[1]);
         let k = (k as i64).min(n - 1);
         let src = super::knn_flat(xyz, k + 1).narrow(2, 1, k).reshape([-1]);
-        let dst = Tensor::arange(b * n, (Kind::Int64, xyz.device())).reshape([b * n, 1]).expand([b * n, k], false).reshape([-1]);
+        let dst = Tensor::arange(b * n, (Kind::Int64, xyz.device()))
+            .reshape([b * n, 1])
+            .expand([b * n, k], false)
+            .reshape([-1]);
         let flat = xyz.reshape([b * n, 3]);
         let rel = flat.index_select(0, &dst) - flat.index_select(0, &src);
         Self::from_edges(src, dst, &rel, b * n, lmax)
@@ -286,8 +289,7 @@ impl AttentionBlock {
     pub fn new(p: nn::Path, fibre_in: &Fibre, fibre_out: &Fibre, radial_hidden: usize) -> Self {
         let key_fibre = fibre_out.clone();
         let value_fibre = fibre_out.clone();
-        let cat: Fibre =
-            (0..fibre_out.len()).map(|l| value_fibre[l] + fibre_in.get(l).copied().unwrap_or(0)).collect();
+        let cat: Fibre = (0..fibre_out.len()).map(|l| value_fibre[l] + fibre_in.get(l).copied().unwrap_or(0)).collect();
         Self {
             key: Conv::new(&p / "key", fibre_in, &key_fibre, radial_hidden),
             value: Conv::new(&p / "value", fibre_in, &value_fibre, radial_hidden),
@@ -349,9 +351,23 @@ pub struct Se3Transformer {
 }
 
 impl Se3Transformer {
-    pub fn new(p: nn::Path, fibre_in: &Fibre, hidden: &Fibre, layers: usize, fibre_out: &Fibre, radial_hidden: usize) -> Self {
+    pub fn new(
+        p: nn::Path,
+        fibre_in: &Fibre,
+        hidden: &Fibre,
+        layers: usize,
+        fibre_out: &Fibre,
+        radial_hidden: usize,
+    ) -> Self {
         let blocks = (0..layers)
-            .map(|i| AttentionBlock::new(&p / format!("block{i}"), if i == 0 { fibre_in } else { hidden }, hidden, radial_hidden))
+            .map(|i| {
+                AttentionBlock::new(
+                    &p / format!("block{i}"),
+                    if i == 0 { fibre_in } else { hidden },
+                    hidden,
+                    radial_hidden,
+                )
+            })
             .collect();
         let last = if layers == 0 { fibre_in } else { hidden };
         Self { blocks, output: Conv::new(&p / "output", last, fibre_out, radial_hidden) }

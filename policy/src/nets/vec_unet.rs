@@ -9,8 +9,8 @@
 use super::unet::sinusoidal_embedding;
 use super::vn::{Act, VecActivation, VecConv1d, VecLinear, VecLinearAct};
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -35,7 +35,10 @@ struct VecConvBlock {
 
 impl VecConvBlock {
     fn new(p: nn::Path, c_in: i64, c_out: i64, kernel: i64) -> Self {
-        Self { conv: VecConv1d::new(&p / "conv", c_in, c_out, kernel, 1, kernel / 2), act: VecActivation::new(p / "act", c_out, Act::Mish) }
+        Self {
+            conv: VecConv1d::new(&p / "conv", c_in, c_out, kernel, 1, kernel / 2),
+            act: VecActivation::new(p / "act", c_out, Act::Mish),
+        }
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
@@ -127,7 +130,11 @@ impl VecConditionalUnet1d {
             .map(|i| {
                 let q = &p / format!("down{i}");
                 let (a, b) = (widths[i], widths[i + 1]);
-                (res(&q / "res0", a, b), res(&q / "res1", b, b), (i + 1 < levels).then(|| VecConv1d::new(&q / "downsample", b, b, 3, 2, 1)))
+                (
+                    res(&q / "res0", a, b),
+                    res(&q / "res1", b, b),
+                    (i + 1 < levels).then(|| VecConv1d::new(&q / "downsample", b, b, 3, 2, 1)),
+                )
             })
             .collect();
         let mid_dim = dims[levels - 1];

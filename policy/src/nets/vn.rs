@@ -151,7 +151,10 @@ pub struct VecLinearAct {
 
 impl VecLinearAct {
     pub fn new(p: nn::Path, v_in: i64, v_out: i64, s_in: i64, act: Act) -> Self {
-        Self { linear: VecLinear::new(&p / "linear", v_in, v_out, s_in, 0), act: VecActivation::new(p / "act", v_out, act) }
+        Self {
+            linear: VecLinear::new(&p / "linear", v_in, v_out, s_in, 0),
+            act: VecActivation::new(p / "act", v_out, act),
+        }
     }
 
     pub fn forward(&self, v: &Tensor, s: Option<&Tensor>) -> Tensor {

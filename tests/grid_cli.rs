@@ -1,0 +1,179 @@
+//! End-to-end tests of the grid: `bench run`, `bench table`, `bench check`. Tiny grids
+//! (two demos, a few dozen training steps, two rollouts per setting) so that each
+//! runs in seconds; what they check does not depend on the policies being good.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bench(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_bench")).args(args).output().expect("bench runs");
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    (out.status.success(), text(&out.stdout), text(&out.stderr))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("equibench-grid-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A grid of four cells: dp3 and the expert on `open_door`, two seeds.
+fn tiny_grid<'a>(out: &'a str, data: &'a str) -> Vec<&'a str> {
+    let args = "run --preset ci --methods dp3,expert --demos 2 --seeds 2 --rollouts 2 --steps 40";
+    let mut v: Vec<&str> = args.split(' ').collect();
+    v.extend(["--out", out, "--data", data]);
+    v
+}
+
+fn csv_table(out: &str) -> String {
+    let (ok, table, err) = bench(&["table", "--format", "csv", "--out", out]);
+    assert!(ok, "{err}");
+    table
+}
+
+fn cell_files(out: &Path) -> usize {
+    let dir = out.join("cells/open_door");
+    ["dp3", "expert"].iter().filter_map(|m| std::fs::read_dir(dir.join(m)).ok()).map(|d| d.count()).sum()
+}
+
+#[test]
+fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
+    let data = scratch("data");
+    let data = data.to_str().unwrap();
+    // Uninterrupted.
+    let whole = scratch("whole");
+    let (ok, stdout, err) = bench(&tiny_grid(whole.to_str().unwrap(), data));
+    assert!(ok, "{err}");
+    assert!(
+        stdout.contains("**Table 1") && stdout.contains("**Table 2") && stdout.contains("| Expert | 100.0"),
+        "{stdout}"
+    );
+    for f in ["table.md", "table.csv", "table.tex", "success.png", "success.svg"] {
+        assert!(whole.join(f).is_file(), "{f}");
+    }
+    let expected = csv_table(whole.to_str().unwrap());
+    assert_eq!(expected.lines().count(), 1 + 4, "dp3 and expert × T and NP: {expected}");
+    assert!(expected.contains("open_door,expert,T,0,100.0000,0.0000,0.000000,0.000000,2,2"), "{expected}");
+
+    // Killed (SIGKILL) once the first cell is written, then run again.
+    let killed = scratch("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(tiny_grid(killed.to_str().unwrap(), data))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while cell_files(&killed) == 0 && start.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = cell_files(&killed);
+    assert!((1..4).contains(&before), "killed with {before} of 4 cells written");
+    let (ok, _, err) = bench(&tiny_grid(killed.to_str().unwrap(), data));
+    assert!(ok, "{err}");
+    assert!(err.contains(&format!("{before} already done")), "{err}");
+    assert_eq!(csv_table(killed.to_str().unwrap()), expected);
+
+    // Two shards into one folder; the first shard's rerun does nothing.
+    let sharded = scratch("sharded");
+    for shard in ["2/2", "1/2", "1/2"] {
+        let mut args = tiny_grid(sharded.to_str().unwrap(), data);
+        args.extend(["--shard", shard]);
+        let (ok, _, err) = bench(&args);
+        assert!(ok, "{err}");
+        assert!(err.contains("(shard ") && err.contains(" 2 cells"), "{err}");
+    }
+    assert_eq!(csv_table(sharded.to_str().unwrap()), expected);
+
+    // A corrupt cell file is named and recomputed, never counted.
+    let corrupt = sharded.join("cells/open_door/expert/n0_s1.json");
+    std::fs::write(&corrupt, "{\"format_version\": 1,").unwrap();
+    let (ok, _, err) = bench(&["table", "--format", "csv", "--out", sharded.to_str().unwrap()]);
+    assert!(ok && err.contains("n0_s1.json: not a cell result"), "{err}");
+    let (ok, _, err) = bench(&tiny_grid(sharded.to_str().unwrap(), data));
+    assert!(ok && err.contains("n0_s1.json: not a cell result") && err.contains("1 to run"), "{err}");
+    assert_eq!(csv_table(sharded.to_str().unwrap()), expected);
+}
+
+#[test]
+fn check_names_an_injected_regression_and_passes_an_unchanged_grid() {
+    let data = scratch("check-data");
+    let out = scratch("check");
+    let (ok, _, err) = bench(&tiny_grid(out.to_str().unwrap(), data.to_str().unwrap()));
+    assert!(ok, "{err}");
+    let out = out.to_str().unwrap();
+    let baseline = Path::new(out).join("baseline.csv");
+    // The grid against its own table passes.
+    std::fs::write(&baseline, csv_table(out)).unwrap();
+    let (ok, stdout, err) = bench(&["check", "--out", out, "--baseline", baseline.to_str().unwrap()]);
+    assert!(ok, "{stdout}{err}");
+    assert!(stdout.contains("ok: 4 cells within tolerance"), "{stdout}");
+    // A baseline in which the expert fails everywhere: measuring 100% is no regression.
+    // One in which dp3 succeeded in NP: the untrained dp3 (0%) regresses, by name.
+    let table = csv_table(out);
+    let edited: String = table
+        .lines()
+        .map(|l| if l.starts_with("open_door,dp3,NP,2,") { l.replacen(",0.0000,", ",100.0000,", 1) } else { l.into() })
+        .map(|l| if l.starts_with("open_door,expert,") { l.replacen(",100.0000,", ",0.0000,", 1) } else { l })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(&baseline, edited).unwrap();
+    let (ok, stdout, err) = bench(&["check", "--out", out, "--baseline", baseline.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(stdout.contains("REGRESSION open_door dp3 NP n2: 0.0% < "), "{stdout}");
+    assert_eq!(stdout.matches("REGRESSION").count(), 1, "{stdout}");
+    assert!(err.contains("1 of 4 baseline cells regressed or are missing"), "{err}");
+}
+
+#[test]
+fn the_committed_ci_baseline_catches_a_policy_trained_for_zero_steps() {
+    // The ci preset's dp3, untrained, on half of the baseline's rollouts.
+    let out = scratch("zero");
+    let data = scratch("zero-data");
+    let (ok, _, err) = bench(&[
+        "run",
+        "--preset",
+        "ci",
+        "--methods",
+        "dp3",
+        "--steps",
+        "0",
+        "--rollouts",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let baseline = concat!(env!("CARGO_MANIFEST_DIR"), "/results/baselines/ci.csv");
+    let (ok, stdout, _) = bench(&["check", "--out", out.to_str().unwrap(), "--baseline", baseline]);
+    assert!(!ok);
+    assert!(stdout.contains("REGRESSION open_door dp3 T n25"), "{stdout}");
+}
+
+#[test]
+fn bad_grid_arguments_get_one_clear_line() {
+    let missing = scratch("missing");
+    let missing = missing.to_str().unwrap();
+    for (args, expect) in [
+        (vec!["run", "--tasks", "nope"], "--tasks: unknown task 'nope'"),
+        (vec!["run", "--methods", "dp9"], "unknown method 'dp9'"),
+        (vec!["run", "--shard", "3/2"], "'3/2' is not i/n with 1 ≤ i ≤ n"),
+        (vec!["run", "--rollouts", "0", "--out", missing], "--rollouts must be at least 1"),
+        (vec!["run", "--workers", "1000"], "exceeds the"),
+        (vec!["run", "--preset", "huge"], "invalid value 'huge'"),
+        (vec!["table", "--out", missing], &format!("results folder {missing}: No such file")),
+        (vec!["table", "--format", "xls", "--out", missing], "unknown format 'xls'"),
+        (vec!["check", "--out", missing, "--baseline", "/nonexistent.csv"], "/nonexistent.csv"),
+    ] {
+        let (ok, _, err) = bench(&args);
+        assert!(!ok, "{args:?} succeeded");
+        let first = err.lines().next().unwrap_or_default();
+        assert!(first.contains(expect), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
