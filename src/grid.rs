@@ -286,7 +286,10 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         for _ in 0..opts.workers.max(1) {
             s.spawn(|| {
                 let bar = multi.insert_before(&total, ProgressBar::new(0));
-                while let Some(key) = queue.lock().expect("queue").pop_front() {
+                loop {
+                    // Taken in its own statement: a `while let` would hold the lock for the whole cell.
+                    let next = queue.lock().expect("queue").pop_front();
+                    let Some(key) = next else { break };
                     let start = Instant::now();
                     match run_cell(grid, opts, &key, &bar) {
                         Ok(cell) => {

@@ -12,7 +12,7 @@
 //!
 //! `T` counts control steps over all episodes. The key — task, setting, count, seed
 //! and a hash of the task's and expert's configuration — names the folder, so a
-//! dataset is rebuilt only when its key changes; it is written to a `.partial`
+//! dataset is rebuilt only when its key changes; it is written to a `.partial-<pid>`
 //! folder first and renamed when complete, so a killed run leaves no half dataset.
 
 use crate::expert_for;
@@ -226,12 +226,21 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
         "expert_ee_pose_layout": "per arm: position xyz (m, world), quaternion w x y z; the pose reached after the step",
         "generator": concat!("equibench scripted_demos ", env!("CARGO_PKG_VERSION")),
     });
-    let partial = dir.with_extension("zarr.partial");
+    // One partial folder per process: shards of a job array may record the same
+    // dataset at once into a shared folder. The same key gives the same bytes, so
+    // when another process's copy lands first, ours is dropped and theirs used.
+    let partial = dir.with_extension(format!("zarr.partial-{}", std::process::id()));
     if partial.exists() {
         std::fs::remove_dir_all(&partial).map_err(|error| ZarrError::Io { path: partial.clone(), error })?;
     }
     write(&partial, &accepted, &spec, &attrs)?;
-    std::fs::rename(&partial, &dir).map_err(|error| ZarrError::Io { path: dir.clone(), error })?;
+    if let Err(error) = std::fs::rename(&partial, &dir) {
+        if dir.join(".zattrs").is_file() {
+            std::fs::remove_dir_all(&partial).map_err(|error| ZarrError::Io { path: partial.clone(), error })?;
+            return Ok((dir, true));
+        }
+        return Err(ZarrError::Io { path: dir.clone(), error }.into());
+    }
     Ok((dir, false))
 }
 
