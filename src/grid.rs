@@ -165,16 +165,20 @@ impl Grid {
         Ok(())
     }
 
-    /// Every cell of the grid in a fixed order (task, method, demos, seed); the expert
-    /// has one cell per task and seed (demos 0).
+    /// Every cell of the grid in a fixed order (task, method, demos, seed), each once
+    /// however often the command line names it; the expert has one cell per task and
+    /// seed (demos 0).
     pub fn cells(&self) -> Vec<CellKey> {
-        let mut cells = Vec::new();
+        let mut cells: Vec<CellKey> = Vec::new();
         for task in &self.tasks {
             for &m in &self.methods {
                 let demos = if m == GridMethod::Expert { vec![0] } else { self.demos.clone() };
                 for d in demos {
                     for seed in 0..self.seeds as u64 {
-                        cells.push(CellKey { task: task.clone(), method: m.as_str().into(), demos: d, seed });
+                        let key = CellKey { task: task.clone(), method: m.as_str().into(), demos: d, seed };
+                        if !cells.contains(&key) {
+                            cells.push(key);
+                        }
                     }
                 }
             }
@@ -451,6 +455,15 @@ mod tests {
         let mut sorted = all.clone();
         sorted.sort();
         assert_eq!(seen, sorted);
+    }
+
+    #[test]
+    fn a_cell_named_twice_runs_once() {
+        let mut g = Grid::preset(Preset::Ci);
+        g.tasks = vec!["open_door".into(), "open_door".into()];
+        g.methods = vec![GridMethod::Expert, GridMethod::Trained(Method::Dp3), GridMethod::Expert];
+        g.demos = vec![25, 25];
+        assert_eq!(g.cells().len(), 2);
     }
 
     #[test]

@@ -55,10 +55,11 @@ fn step_stream(seed: u64, step: usize) -> ChaCha8Rng {
 /// values derived from it (points read, workspace size, EquiBot's target norm).
 fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
     let t = &run.train;
-    if t.steps == 0 || t.batch == 0 || t.checkpoint_every == 0 || t.lr.is_nan() || t.lr <= 0.0 {
+    // Zero steps is allowed: the policy as initialised (what an injected regression in CI looks like).
+    if t.batch == 0 || t.checkpoint_every == 0 || t.lr.is_nan() || t.lr <= 0.0 {
         return Err(TrainError::Config(format!(
-            "steps ({}), batch ({}), checkpoint_every ({}) and lr ({}) must be positive",
-            t.steps, t.batch, t.checkpoint_every, t.lr
+            "batch ({}), checkpoint_every ({}) and lr ({}) must be positive",
+            t.batch, t.checkpoint_every, t.lr
         )));
     }
     let (levels, multiple) = match &run.model {
