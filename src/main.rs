@@ -128,6 +128,20 @@ enum Command {
         #[arg(long, default_value_t = results::check::DEFAULT_Z)]
         z: f64,
     },
+    /// The paper's appendix experiment: P1Net, P2Net and P3Net trained on the same clouds, and the Inv.+Eqv. and Pure Eqv. processes; loss curves as CSV and figures.
+    Appendix {
+        /// Training epochs of every net.
+        #[arg(long, default_value_t = 20)]
+        epochs: usize,
+        /// Training clouds (random rotations of one shape).
+        #[arg(long, default_value_t = 64)]
+        samples: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Where the CSV files and figures go.
+        #[arg(long, default_value = "results/out/appendix")]
+        out: PathBuf,
+    },
     /// Throughput of the simulator: per task, and for a fixed reference scene.
     Perf {
         /// Tasks to time (all by default).
@@ -320,6 +334,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run_command(&args, cli.threads),
         Command::Table { results, format, paper, plot } => table_command(&results.dir(), format, paper, plot),
         Command::Check { results, baseline, z } => check_command(&results.dir(), &baseline, z),
+        Command::Appendix { epochs, samples, seed, out } => appendix_command(epochs, samples, seed, &out),
         Command::Env { device } => env(device, cli.threads),
         Command::Perf { task, episodes, json, only, method, device } => {
             perf_command(task, episodes, json, only, &method, device)
@@ -574,6 +589,43 @@ fn eval_trained(
         std::fs::rename(&tmp, &path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         eprintln!("wrote {}", path.display());
     }
+    Ok(())
+}
+
+/// `bench appendix`: both experiments, their CSV files and figures, and the last epoch's losses.
+fn appendix_command(epochs: usize, samples: usize, seed: u64, out: &std::path::Path) -> Result<()> {
+    use policy::appendix::{AppendixConfig, multi_step, single_step};
+    if epochs == 0 || samples == 0 {
+        bail!("--epochs and --samples must be at least 1");
+    }
+    let cfg = AppendixConfig { epochs, samples, seed, ..Default::default() };
+    std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+    let start = Instant::now();
+    let experiments = [
+        ("single_step", "Single step: training loss", single_step(&cfg)),
+        ("multi_step", "Multi step: final loss", multi_step(&cfg)),
+    ];
+    for (name, title, curves) in &experiments {
+        let figure = results::plot::Curves { title, names: &curves.names, values: &curves.values };
+        for (file, bytes) in [
+            (format!("{name}.csv"), curves.to_csv().into_bytes()),
+            (format!("{name}.svg"), figure.svg().into_bytes()),
+            (format!("{name}.png"), figure.png()),
+        ] {
+            let path = out.join(file);
+            results::write_atomic(&path, &bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        }
+        let last = curves.values.last().expect("at least one epoch");
+        let first = &curves.values[0];
+        let cells: Vec<String> =
+            curves.names.iter().zip(first.iter().zip(last)).map(|(n, (a, b))| format!("{n} {a:.4} → {b:.4}")).collect();
+        println!("{name} (epoch 1 → {epochs}): {}", cells.join(", "));
+    }
+    eprintln!(
+        "wrote {}/{{single_step,multi_step}}.{{csv,svg,png}} in {:.1} s",
+        out.display(),
+        start.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

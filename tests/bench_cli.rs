@@ -28,7 +28,7 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "demos", "train", "eval", "run", "table", "check", "perf", "help"]);
+    assert_eq!(commands, ["env", "demos", "train", "eval", "run", "table", "check", "appendix", "perf", "help"]);
 }
 
 #[test]
@@ -226,4 +226,24 @@ fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
         assert!(rows.iter().all(|r| r["method"] == method && r["geodesic_mean"].as_f64().unwrap() > 0.0), "{out}");
     }
     let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn appendix_writes_both_experiments_curves_and_figures() {
+    let out = std::env::temp_dir().join(format!("equibench-cli-appendix-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (ok, stdout, err) = bench(&["appendix", "--epochs", "2", "--samples", "8", "--out", out.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(
+        stdout.contains("single_step (epoch 1 → 2): p1net") && stdout.contains("multi_step (epoch 1 → 2): inv_eqv"),
+        "{stdout}"
+    );
+    for (name, header) in [("single_step", "epoch,p1net,p2net,p3net"), ("multi_step", "epoch,inv_eqv,pure_eqv")] {
+        let csv = std::fs::read_to_string(out.join(format!("{name}.csv"))).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], header);
+        assert_eq!(lines.len(), 3, "{csv}");
+        assert!(lines[2].starts_with("2,"));
+        assert!(out.join(format!("{name}.png")).is_file() && out.join(format!("{name}.svg")).is_file());
+    }
 }

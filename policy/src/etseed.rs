@@ -28,7 +28,7 @@ use crate::equibot::ARM_DIM;
 use crate::horizons::Horizons;
 use crate::lie;
 use crate::model::Model;
-use crate::nets::se3t::{Features, Fibre, Graph, Se3Transformer};
+use crate::nets::se3t::{Features, Fibre, Graph, Se3Transformer, from_harmonic_order, to_harmonic_order};
 use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -84,15 +84,6 @@ struct Scene {
     grippers: Tensor,
     /// Type-1 inputs `[B·N, 3·To·arms, 3]`.
     vectors: Tensor,
-}
-
-/// Type-1 features are stored in the spherical harmonics' order (y, z, x).
-fn to_harmonic_order(v: &Tensor) -> Tensor {
-    Tensor::stack(&[v.select(-1, 1), v.select(-1, 2), v.select(-1, 0)], -1)
-}
-
-fn from_harmonic_order(v: &Tensor) -> Tensor {
-    Tensor::stack(&[v.select(-1, 2), v.select(-1, 0), v.select(-1, 1)], -1)
 }
 
 fn fibre(degree: usize, channels: usize) -> Fibre {

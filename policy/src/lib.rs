@@ -8,6 +8,7 @@
 //! A method plugs in as a [`model::Model`] (a loss and a sampler); data,
 //! training, checkpoints and rollouts are shared.
 
+pub mod appendix;
 pub mod augment;
 pub mod checkpoint;
 pub mod config;

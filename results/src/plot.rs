@@ -1,7 +1,8 @@
-//! The success-rate figure: one group of bars per (task, setting[, demos]), a bar
-//! per method with its std over seeds as an error bar, as SVG and PNG. Both come
-//! from one drawing routine over a two-primitive canvas (filled rectangles and
-//! text), so the two files always show the same figure.
+//! The figures, as SVG and PNG: the success rates (one group of bars per (task,
+//! setting[, demos]), a bar per method with its std over seeds as an error bar) and
+//! loss curves (log scale, a line per series). Each comes from one drawing routine
+//! over a three-primitive canvas (filled rectangles, lines, text), so the two files
+//! always show the same figure.
 
 use crate::summary::SummaryRow;
 use crate::table::{METHOD_ORDER, TASK_ORDER, method_title, task_title};
@@ -11,6 +12,8 @@ type Rgb = [u8; 3];
 /// What a figure is drawn on.
 trait Canvas {
     fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, color: Rgb);
+    /// A 2 px line.
+    fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, color: Rgb);
     /// Text whose top edge is at `y`, centred on `x` when `centre`, else starting there;
     /// `scale` 1 is 8 px glyphs.
     fn text(&mut self, x: f64, y: f64, text: &str, scale: u32, centre: bool, color: Rgb);
@@ -87,7 +90,7 @@ impl Figure {
         Self { width, height: TOP + PLOT_H + BOTTOM, methods, groups, show_demos }
     }
 
-    fn draw(&self, c: &mut dyn Canvas) {
+    fn draw_bars(&self, c: &mut dyn Canvas) {
         c.rect(0.0, 0.0, self.width, self.height, [255, 255, 255]);
         c.text(LEFT, 8.0, "Success rate (%)", 2, false, BLACK);
         c.text(LEFT + 16.0 * 17.0, 14.0, SUBTITLE, 1, false, BLACK);
@@ -145,6 +148,11 @@ impl Figure {
 struct Svg(String);
 
 impl Canvas for Svg {
+    fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, [r, g, b]: Rgb) {
+        self.0 += &format!(
+            "<line x1=\"{x0:.1}\" y1=\"{y0:.1}\" x2=\"{x1:.1}\" y2=\"{y1:.1}\" stroke=\"rgb({r},{g},{b})\" stroke-width=\"2\"/>\n"
+        );
+    }
     fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, [r, g, b]: Rgb) {
         self.0 += &format!(
             "<rect x=\"{x:.1}\" y=\"{y:.1}\" width=\"{w:.1}\" height=\"{h:.1}\" fill=\"rgb({r},{g},{b})\"/>\n"
@@ -178,6 +186,16 @@ impl Raster {
 }
 
 impl Canvas for Raster {
+    fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, color: Rgb) {
+        let steps = (2.0 * (x1 - x0).abs().max((y1 - y0).abs())).ceil().max(1.0) as usize;
+        for i in 0..=steps {
+            let t = i as f64 / steps as f64;
+            let (x, y) = ((x0 + t * (x1 - x0)).round() as i64, (y0 + t * (y1 - y0)).round() as i64);
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                self.put(x + dx, y + dy, color);
+            }
+        }
+    }
     fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, color: Rgb) {
         if w <= 0.0 || h <= 0.0 {
             return;
@@ -213,23 +231,35 @@ impl Canvas for Raster {
     }
 }
 
-/// The figure as an SVG document.
-pub fn svg(rows: &[SummaryRow]) -> String {
-    let fig = Figure::of(rows);
+/// What both backends render.
+trait Drawing {
+    fn size(&self) -> (f64, f64);
+    fn draw(&self, c: &mut dyn Canvas);
+}
+
+impl Drawing for Figure {
+    fn size(&self) -> (f64, f64) {
+        (self.width, self.height)
+    }
+    fn draw(&self, c: &mut dyn Canvas) {
+        self.draw_bars(c)
+    }
+}
+
+fn render_svg(d: &dyn Drawing) -> String {
+    let (w, h) = d.size();
     let mut c = Svg(format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{0:.0}\" height=\"{1:.0}\" viewBox=\"0 0 {0:.0} {1:.0}\">\n",
-        fig.width, fig.height
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w:.0}\" height=\"{h:.0}\" viewBox=\"0 0 {w:.0} {h:.0}\">\n"
     ));
-    fig.draw(&mut c);
+    d.draw(&mut c);
     c.0 + "</svg>\n"
 }
 
-/// The figure as a PNG file's bytes.
-pub fn png(rows: &[SummaryRow]) -> Vec<u8> {
-    let fig = Figure::of(rows);
-    let (w, h) = (fig.width.ceil() as usize, fig.height.ceil() as usize);
+fn render_png(d: &dyn Drawing) -> Vec<u8> {
+    let (w, h) = d.size();
+    let (w, h) = (w.ceil() as usize, h.ceil() as usize);
     let mut c = Raster { width: w, height: h, pixels: vec![255; 3 * w * h] };
-    fig.draw(&mut c);
+    d.draw(&mut c);
     let mut bytes = Vec::new();
     let mut enc = png::Encoder::new(&mut bytes, w as u32, h as u32);
     enc.set_color(png::ColorType::Rgb);
@@ -238,6 +268,92 @@ pub fn png(rows: &[SummaryRow]) -> Vec<u8> {
     writer.write_image_data(&c.pixels).expect("PNG data into memory");
     writer.finish().expect("PNG end into memory");
     bytes
+}
+
+/// The success figure as an SVG document.
+pub fn svg(rows: &[SummaryRow]) -> String {
+    render_svg(&Figure::of(rows))
+}
+
+/// The success figure as a PNG file's bytes.
+pub fn png(rows: &[SummaryRow]) -> Vec<u8> {
+    render_png(&Figure::of(rows))
+}
+
+/// Loss curves: a line per series over epochs 1, 2, …, on a log scale.
+pub struct Curves<'a> {
+    pub title: &'a str,
+    pub names: &'a [String],
+    /// `[epoch][series]`, positive.
+    pub values: &'a [Vec<f64>],
+}
+
+const CURVE_W: f64 = 480.0;
+
+impl Curves<'_> {
+    /// Decades spanning the values: (lowest, highest) exponent.
+    fn decades(&self) -> (i32, i32) {
+        let finite: Vec<f64> = self.values.iter().flatten().copied().filter(|v| *v > 0.0 && v.is_finite()).collect();
+        let lo = finite.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = finite.iter().copied().fold(0.0, f64::max);
+        if finite.is_empty() {
+            (-1, 0)
+        } else {
+            (lo.log10().floor() as i32, (hi.log10().ceil() as i32).max(lo.log10().floor() as i32 + 1))
+        }
+    }
+}
+
+impl Drawing for Curves<'_> {
+    fn size(&self) -> (f64, f64) {
+        (LEFT + CURVE_W + 24.0, TOP + PLOT_H + BOTTOM)
+    }
+
+    fn draw(&self, c: &mut dyn Canvas) {
+        let (w, h) = self.size();
+        c.rect(0.0, 0.0, w, h, [255, 255, 255]);
+        c.text(LEFT, 8.0, self.title, 2, false, BLACK);
+        let mut x = LEFT;
+        for (i, name) in self.names.iter().enumerate() {
+            c.rect(x, 34.0, 10.0, 10.0, PALETTE[i % PALETTE.len()]);
+            c.text(x + 14.0, 35.0, name, 1, false, BLACK);
+            x += 14.0 + 8.0 * name.len() as f64 + 16.0;
+        }
+        let (lo, hi) = self.decades();
+        let y_of = |v: f64| {
+            let t = (v.max(10f64.powi(lo)).log10() - lo as f64) / (hi - lo) as f64;
+            TOP + PLOT_H * (1.0 - t.clamp(0.0, 1.0))
+        };
+        for e in lo..=hi {
+            let y = y_of(10f64.powi(e));
+            c.rect(LEFT, y, CURVE_W, 1.0, GRID);
+            let label = format!("1e{e}");
+            c.text(LEFT - 6.0 - 8.0 * label.len() as f64, y - 4.0, &label, 1, false, BLACK);
+        }
+        c.rect(LEFT, TOP, 1.0, PLOT_H, BLACK);
+        c.rect(LEFT, TOP + PLOT_H, CURVE_W, 1.0, BLACK);
+        let epochs = self.values.len().max(2);
+        let x_of = |e: usize| LEFT + CURVE_W * e as f64 / (epochs - 1) as f64;
+        for (s, _) in self.names.iter().enumerate() {
+            for e in 1..self.values.len() {
+                let (a, b) = (self.values[e - 1][s], self.values[e][s]);
+                c.line(x_of(e - 1), y_of(a), x_of(e), y_of(b), PALETTE[s % PALETTE.len()]);
+            }
+        }
+        c.text(LEFT, TOP + PLOT_H + 8.0, "1", 1, true, BLACK);
+        c.text(LEFT + CURVE_W, TOP + PLOT_H + 8.0, &self.values.len().to_string(), 1, true, BLACK);
+        c.text(LEFT + CURVE_W / 2.0, TOP + PLOT_H + 24.0, "epoch", 1, true, BLACK);
+    }
+}
+
+impl Curves<'_> {
+    pub fn svg(&self) -> String {
+        render_svg(self)
+    }
+
+    pub fn png(&self) -> Vec<u8> {
+        render_png(self)
+    }
 }
 
 #[cfg(test)]
@@ -275,6 +391,27 @@ mod tests {
         let x_et = x + BAR as usize;
         let et = (0..h).filter(|&y| at(x_et, y) == PALETTE[1]).count() as f64;
         assert!((et - 0.6 * PLOT_H).abs() <= 2.0 + 1.0, "{et} px for 60%");
+    }
+
+    #[test]
+    fn loss_curves_draw_one_line_per_series() {
+        let names = vec!["falls".to_string(), "flat".to_string()];
+        let values: Vec<Vec<f64>> = (0..5).map(|e| vec![10f64.powi(-e), 0.5]).collect();
+        let c = Curves { title: "loss", names: &names, values: &values };
+        assert_eq!(c.decades(), (-4, 0));
+        let svg = c.svg();
+        assert_eq!(svg.matches("<line").count(), 2 * 4, "4 segments per series");
+        assert!(svg.contains(">falls<") && svg.contains(">1e-4<"));
+        let decoder = png::Decoder::new(std::io::Cursor::new(c.png()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        let w = info.width as usize;
+        let coloured = |col: Rgb| buf.chunks(3).filter(|p| *p == col).count();
+        // The flat series is a horizontal line across the plot (2 px thick), plus its swatch.
+        assert!(coloured(PALETTE[1]) >= 2 * CURVE_W as usize, "{}", coloured(PALETTE[1]));
+        assert!(coloured(PALETTE[0]) > 2 * PLOT_H as usize, "the falling series spans the height");
+        assert!(w >= CURVE_W as usize);
     }
 
     #[test]

@@ -22,6 +22,17 @@ pub type Fibre = Vec<usize>;
 /// Features per degree, `features[l]: [nodes, fibre[l], 2l + 1]` (absent degrees: `None`).
 pub type Features = Vec<Option<Tensor>>;
 
+/// Type-1 features are stored in the spherical harmonics' order (y, z, x):
+/// `[…, 3]` xyz → yzx.
+pub fn to_harmonic_order(v: &Tensor) -> Tensor {
+    Tensor::stack(&[v.select(-1, 1), v.select(-1, 2), v.select(-1, 0)], -1)
+}
+
+/// `[…, 3]` yzx → xyz.
+pub fn from_harmonic_order(v: &Tensor) -> Tensor {
+    Tensor::stack(&[v.select(-1, 2), v.select(-1, 0), v.select(-1, 1)], -1)
+}
+
 /// A directed graph over a batch of clouds with what the kernels need of it.
 #[derive(Debug)]
 pub struct Graph {
