@@ -297,17 +297,15 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                     let start = Instant::now();
                     match run_cell(grid, opts, &key, &bar) {
                         Ok(cell) => {
-                            let t = |s: &str| {
-                                cell.setting(s).map(|r| {
-                                    100.0 * r.rollouts.iter().filter(|x| x.success).count() as f64
-                                        / r.rollouts.len() as f64
-                                })
-                            };
+                            let t = |s: &str| cell.setting(s).map_or(f64::NAN, |r| r.success_percent());
+                            // A line per cell, for logs where the bars are hidden (CI, a cluster).
                             total.suspend(|| {
                                 eprintln!(
-                                    "done {key}: T {:.0}%, NP {:.0}% ({:.0} s)",
-                                    t("T").unwrap_or(f64::NAN),
-                                    t("NP").unwrap_or(f64::NAN),
+                                    "[{}/{}] done {key}: T {:.0}%, NP {:.0}% ({:.0} s)",
+                                    total.position() + 1,
+                                    total.length().unwrap_or(0),
+                                    t("T"),
+                                    t("NP"),
                                     start.elapsed().as_secs_f64()
                                 )
                             });

@@ -79,6 +79,13 @@ pub enum CellError {
     Invalid { path: PathBuf, why: String },
 }
 
+impl SettingResult {
+    /// Successes as a percentage of the rollouts.
+    pub fn success_percent(&self) -> f64 {
+        100.0 * self.rollouts.iter().filter(|r| r.success).count() as f64 / self.rollouts.len() as f64
+    }
+}
+
 impl CellResult {
     /// The rollouts of `setting`, if the file has them.
     pub fn setting(&self, setting: &str) -> Option<&SettingResult> {

@@ -54,7 +54,7 @@ pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
         for (si, s) in SETTINGS.iter().enumerate() {
             let Some(r) = c.setting(s) else { continue };
             let n = r.rollouts.len();
-            let success = 100.0 * r.rollouts.iter().filter(|x| x.success).count() as f64 / n as f64;
+            let success = r.success_percent();
             let geodesic: Vec<f64> = r.rollouts.iter().filter_map(|x| x.geodesic).collect();
             groups.entry((c.key.task.clone(), c.key.method.clone(), si, c.key.demos)).or_default().push((
                 success,
