@@ -28,7 +28,7 @@ pub fn default_out(preset: Preset) -> PathBuf {
 pub enum Preset {
     /// `open_door` with the expert, `dp3` and `equibot`, short schedules: the CI gate (about 10 minutes here).
     Ci,
-    /// All six tasks, all four methods and the expert, 25 demos, one seed, short schedules (about 90 minutes here).
+    /// All six tasks, all four methods and the expert, 25 demos, one seed, short schedules (about 2 hours here).
     Default,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
     Paper,
