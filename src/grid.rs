@@ -299,11 +299,11 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                         Ok(cell) => {
                             let t = |s: &str| cell.setting(s).map_or(f64::NAN, |r| r.success_percent());
                             // A line per cell, for logs where the bars are hidden (CI, a cluster).
+                            // Read before `suspend`, which holds the bar's state.
+                            let (done, of) = (total.position() + 1, total.length().unwrap_or(0));
                             total.suspend(|| {
                                 eprintln!(
-                                    "[{}/{}] done {key}: T {:.0}%, NP {:.0}% ({:.0} s)",
-                                    total.position() + 1,
-                                    total.length().unwrap_or(0),
+                                    "[{done}/{of}] done {key}: T {:.0}%, NP {:.0}% ({:.0} s)",
                                     t("T"),
                                     t("NP"),
                                     start.elapsed().as_secs_f64()
