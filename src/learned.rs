@@ -77,13 +77,6 @@ pub fn load_demos(dir: &Path, task: &str) -> Result<Demos> {
     )?)
 }
 
-/// The style of a training bar (`bench train`, and each grid worker's).
-pub fn train_bar_style() -> ProgressStyle {
-    ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} {per_sec} eta {eta}")
-        .expect("valid template")
-        .progress_chars("=> ")
-}
-
 /// Trains `cell` to the end of its schedule, resuming from its last checkpoint,
 /// showing progress on `bar` (its messages print above it); returns the run folder.
 pub fn train(cell: &Cell, opts: &TrainOptions, bar: &ProgressBar) -> Result<PathBuf> {
@@ -148,7 +141,11 @@ pub fn train(cell: &Cell, opts: &TrainOptions, bar: &ProgressBar) -> Result<Path
     bar.set_length(total as u64);
     bar.set_position(trainer.step_count() as u64);
     bar.reset_eta();
-    bar.set_style(train_bar_style());
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} {per_sec} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
     bar.set_prefix(format!("train {} {} n{} s{}", cell.task, cell.method, cell.demos, cell.seed));
     let start = Instant::now();
     let first = trainer.step_count();

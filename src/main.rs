@@ -583,10 +583,8 @@ fn eval_trained(
             }).collect::<Vec<_>>(),
         });
         let path = dir.join("eval.json");
-        let tmp = dir.join("eval.json.partial");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&result)?)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        results::write_atomic(&path, serde_json::to_string_pretty(&result)?.as_bytes())
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         eprintln!("wrote {}", path.display());
     }
     Ok(())

@@ -132,10 +132,8 @@ impl CellResult {
         };
         let dir = path.parent().expect("a cell path has a folder");
         std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let tmp = path.with_extension("json.partial");
         let text = serde_json::to_string_pretty(self).expect("a cell result serialises");
-        std::fs::write(&tmp, text).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, &path).map_err(io(&path))?;
+        crate::write_atomic(&path, text.as_bytes()).map_err(io(&path))?;
         Ok(path)
     }
 }
