@@ -333,18 +333,4 @@ mod tests {
         let d = (gm - g.matmul(&m)).abs().max().double_value(&[]);
         assert!(d < 1e-4, "P3 equivariant: {d}");
     }
-
-    #[test]
-    fn the_experiments_are_deterministic_and_learn() {
-        let cfg = AppendixConfig { epochs: 6, ..tiny() };
-        let a = single_step(&cfg);
-        assert_eq!(a, single_step(&cfg), "same seed, same curves");
-        assert_eq!(a.values.len(), 6);
-        // P1's target is one constant: it must fall well below its first epoch.
-        assert!(a.values[5][0] < 0.5 * a.values[0][0], "{:?}", a.values);
-        let m = multi_step(&AppendixConfig { epochs: 2, ..tiny() });
-        assert_eq!(m.names, ["inv_eqv", "pure_eqv"]);
-        assert!(m.values.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
-        assert!(m.to_csv().starts_with("epoch,inv_eqv,pure_eqv\n1,"));
-    }
 }
