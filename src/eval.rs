@@ -112,7 +112,7 @@ impl EvalRow {
 }
 
 /// The expert's trajectory of each evaluation episode (no observations needed).
-fn expert_trajectories(task: &str, setting: Setting, seeds: &[u64]) -> Result<Vec<Vec<Vec<Pose>>>> {
+pub fn expert_trajectories(task: &str, setting: Setting, seeds: &[u64]) -> Result<Vec<Vec<Vec<Pose>>>> {
     seeds
         .par_iter()
         .map(|&s| {
@@ -137,7 +137,8 @@ fn row(
     EvalRow { task: task.to_owned(), method: method.to_owned(), setting, seed, rollouts, geodesic, trained: None }
 }
 
-fn episode_seeds(seed: u64, episodes: usize) -> Vec<u64> {
+/// The seeds of evaluation episodes 0 … episodes − 1 of a cell seeded `seed`.
+pub fn episode_seeds(seed: u64, episodes: usize) -> Vec<u64> {
     (0..episodes).map(|i| eval_seed(seed, i)).collect()
 }
 

@@ -222,10 +222,41 @@ fn frame(obs: &Observation) -> Frame {
     Frame { cloud: obs.cloud.iter().flatten().copied().collect(), state: dataset::state_vector(obs) }
 }
 
+/// Sees batched rollouts step by step (the recordings of `bench viz`).
+pub trait RolloutObserver {
+    /// Episode `i` before its control step `episode.steps`, with the observation
+    /// captured for that step (only steps a coming plan reads have one).
+    fn before_step(&mut self, i: usize, episode: &Episode, observation: Option<&Observation>);
+    /// Episode `i` planned at this step: its whole chunk `[Tp][D]` and the chunks
+    /// the sampler passed through `[S][Tp][D]` (see [`policy::policy::Plan`]).
+    fn planned(&mut self, i: usize, episode: &Episode, chunk: &[Vec<f32>], path: &[Vec<Vec<f32>>]);
+    /// Episode `i` has ended.
+    fn finished(&mut self, i: usize, episode: &Episode);
+}
+
+/// Rows `[B, T, D]` → per batch element, T rows of D.
+fn rows_per_episode(t: &tch::Tensor) -> Vec<Vec<Vec<f32>>> {
+    let s = t.size();
+    let flat = Vec::<f32>::try_from(t.reshape([-1])).expect("f32 rows");
+    flat.chunks((s[1] * s[2]) as usize).map(|e| e.chunks(s[2] as usize).map(<[f32]>::to_vec).collect()).collect()
+}
+
 /// Runs one episode per seed of `task` in `setting` under `policy`, all in
 /// lockstep: episodes whose action queue is empty are planned for together.
 /// Observations are captured only on the steps that a coming plan reads.
 pub fn policy_rollouts(policy: &mut dyn Policy, task: &str, setting: Setting, seeds: &[u64]) -> Result<Vec<Rollout>> {
+    rollouts_observed(policy, task, setting, seeds, None)
+}
+
+/// [`policy_rollouts`] shown to `observer`, which then also gets each plan's
+/// chunk and denoising path ([`Policy::plan`]); without one nothing is copied.
+pub fn rollouts_observed(
+    policy: &mut dyn Policy,
+    task: &str,
+    setting: Setting,
+    seeds: &[u64],
+    mut observer: Option<&mut dyn RolloutObserver>,
+) -> Result<Vec<Rollout>> {
     let h = policy.horizons();
     let mut episodes: Vec<Episode> =
         seeds.par_iter().map(|&s| Ok(Episode::new(make(task)?, setting, s))).collect::<Result<_>>()?;
@@ -240,13 +271,19 @@ pub fn policy_rollouts(policy: &mut dyn Policy, task: &str, setting: Setting, se
             break;
         }
         // Observe where the next plan (when the queue runs dry) will read this frame.
-        let frames: Vec<(usize, Frame)> = episodes
+        let observations: Vec<(usize, Observation)> = episodes
             .par_iter_mut()
             .enumerate()
             .filter(|(i, e)| e.outcome().is_none() && queue[*i].len() < h.obs())
-            .map(|(i, e)| (i, frame(&e.observe())))
+            .map(|(i, e)| (i, e.observe()))
             .collect();
-        for (i, f) in frames {
+        if let Some(o) = observer.as_deref_mut() {
+            for &i in &active {
+                o.before_step(i, &episodes[i], observations.iter().find(|(j, _)| *j == i).map(|(_, obs)| obs));
+            }
+        }
+        for (i, obs) in observations {
+            let f = frame(&obs);
             let hist = &mut history[i];
             // The first frame stands in for the frames before the episode began, as in Diffusion Policy.
             if hist.is_empty() {
@@ -271,7 +308,19 @@ pub fn policy_rollouts(policy: &mut dyn Policy, task: &str, setting: Setting, se
                 cloud: tch::Tensor::from_slice(&cloud).reshape([b, to, points as i64, 6]),
                 state: tch::Tensor::from_slice(&state).reshape([b, to, dim as i64]),
             };
-            let actions = policy.act(&obs); // [B, Ta, D]
+            let actions = match observer.as_deref_mut() {
+                None => policy.act(&obs),
+                Some(o) => {
+                    let p = policy.plan(&obs);
+                    let chunks = rows_per_episode(&p.chunk);
+                    let steps: Vec<_> = p.path.iter().map(rows_per_episode).collect();
+                    for (k, &i) in plan.iter().enumerate() {
+                        let path: Vec<Vec<Vec<f32>>> = steps.iter().map(|s| s[k].clone()).collect();
+                        o.planned(i, &episodes[i], &chunks[k], &path);
+                    }
+                    p.actions
+                }
+            }; // [B, Ta, D]
             let rows = Vec::<f32>::try_from(actions.reshape([-1])).expect("f32 actions");
             let per_plan = h.exec() * dim;
             for (k, &i) in plan.iter().enumerate() {
@@ -290,6 +339,11 @@ pub fn policy_rollouts(policy: &mut dyn Policy, task: &str, setting: Setting, se
         });
         for &i in &active {
             trajectories[i].push(episodes[i].world().arms.iter().map(|a| a.pose).collect());
+            if let Some(o) = observer.as_deref_mut()
+                && episodes[i].outcome().is_some()
+            {
+                o.finished(i, &episodes[i]);
+            }
         }
     }
     Ok(episodes

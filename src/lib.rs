@@ -6,3 +6,5 @@ pub mod eval;
 pub mod grid;
 pub mod learned;
 pub mod perf;
+#[cfg(feature = "viz")]
+pub mod viz;

@@ -51,6 +51,9 @@ enum Command {
         /// Folder that holds the datasets.
         #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
         out: std::path::PathBuf,
+        /// Also record the demonstrations into this rerun file (.rrd).
+        #[arg(long)]
+        viz: Option<PathBuf>,
     },
     /// Train one cell's policy (task, method, size, demos, seed) on its T demos; resumes from its last checkpoint.
     Train {
@@ -95,6 +98,36 @@ enum Command {
         /// One JSON object per line per (task, method, setting).
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        cell: CellArgs,
+        /// cpu, or cuda (trained methods).
+        #[arg(long, default_value = "cpu")]
+        device: DeviceChoice,
+    },
+    /// Record rollouts (scene, cloud, end effectors, executed and expert paths, predicted chunks, ET-SEED's denoising poses, progress) for the rerun viewer.
+    #[command(group(clap::ArgGroup::new("target").required(true).args(["out", "spawn"])))]
+    Viz {
+        /// Task name.
+        #[arg(long)]
+        task: String,
+        /// expert, still, or a trained method: dp3, dp3_aug, equibot, etseed.
+        #[arg(long)]
+        method: String,
+        /// T or NP.
+        #[arg(long)]
+        setting: Setting,
+        /// The trained method's run folder (or its checkpoint folder) instead of the cell's.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Episodes to record (those of `bench eval` with the same --seed, in order).
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Write the recording to this .rrd file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Stream the recording to a rerun viewer started for it.
+        #[arg(long)]
+        spawn: bool,
         #[command(flatten)]
         cell: CellArgs,
         /// cpu, or cuda (trained methods).
@@ -339,7 +372,12 @@ fn main() -> ExitCode {
         Command::Perf { task, episodes, json, only, method, device } => {
             perf_command(task, episodes, json, only, &method, device)
         }
-        Command::Demos { task, setting, count, seed, out } => demos_command(task, setting, count, seed, &out),
+        Command::Demos { task, setting, count, seed, out, viz } => {
+            demos_command(task, setting, count, seed, &out, viz.as_deref())
+        }
+        Command::Viz { task, method, setting, checkpoint, episodes, out, spawn: _, cell, device } => {
+            viz_command(&task, &method, setting, checkpoint, episodes, out, &cell, device)
+        }
         Command::Train { task, method, cell, steps, dataset, data, demo_seed, device } => {
             train_command(&task, method, &cell, steps, dataset, data, demo_seed, device)
         }
@@ -627,7 +665,14 @@ fn appendix_command(epochs: usize, samples: usize, seed: u64, out: &std::path::P
     Ok(())
 }
 
-fn demos_command(task: String, setting: Setting, count: usize, seed: u64, out: &std::path::Path) -> Result<()> {
+fn demos_command(
+    task: String,
+    setting: Setting,
+    count: usize,
+    seed: u64,
+    out: &std::path::Path,
+    viz: Option<&std::path::Path>,
+) -> Result<()> {
     use scripted_demos::dataset::{DemoConfig, build};
     let cfg = DemoConfig { task, setting, count, seed };
     let start = Instant::now();
@@ -638,7 +683,99 @@ fn demos_command(task: String, setting: Setting, count: usize, seed: u64, out: &
         eprintln!("recorded {count} {} demos ({setting}) in {:.1} s", cfg.task, start.elapsed().as_secs_f64());
     }
     println!("{}", path.display());
+    if let Some(file) = viz {
+        record_demos(&cfg.task, setting, &path, file)?;
+    }
     Ok(())
+}
+
+/// `bench demos --viz`: the dataset's episodes, by their recorded seeds.
+#[cfg(feature = "viz")]
+fn record_demos(task: &str, setting: Setting, dataset: &std::path::Path, file: &std::path::Path) -> Result<()> {
+    use anyhow::Context;
+    let attrs = scripted_demos::dataset::read(dataset)?.attrs;
+    let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone())
+        .with_context(|| format!("{}: .zattrs field episode_seeds", dataset.display()))?;
+    let start = Instant::now();
+    equibench::viz::record_demos(task, setting, &seeds, &equibench::viz::Target::File(file.to_owned()))?;
+    eprintln!("recorded {} demos into {} in {:.1} s", seeds.len(), file.display(), start.elapsed().as_secs_f64());
+    Ok(())
+}
+
+#[cfg(not(feature = "viz"))]
+fn record_demos(_: &str, _: Setting, _: &std::path::Path, _: &std::path::Path) -> Result<()> {
+    bail!(NO_VIZ)
+}
+
+#[cfg(not(feature = "viz"))]
+const NO_VIZ: &str = "this bench was built without the `viz` feature (rerun); rebuild with default features";
+
+/// `bench viz`: rollouts of a controller or a trained cell into a recording.
+#[allow(clippy::too_many_arguments)]
+#[cfg(feature = "viz")]
+fn viz_command(
+    task: &str,
+    method: &str,
+    setting: Setting,
+    checkpoint: Option<PathBuf>,
+    episodes: usize,
+    out: Option<PathBuf>,
+    cell_args: &CellArgs,
+    device: DeviceChoice,
+) -> Result<()> {
+    use equibench::viz::{self, Driver, Target};
+    tasks::make(task)?;
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let target = out.map_or(Target::Spawn, Target::File);
+    let seeds = eval::episode_seeds(cell_args.seed, episodes);
+    let start = Instant::now();
+    let rollouts = if eval::METHODS.contains(&method) {
+        viz::record_rollouts(task, Driver::Controller(method), setting, &seeds, &target)?
+    } else {
+        let m = method
+            .parse::<Method>()
+            .map_err(|e| anyhow::anyhow!("--method: {e}, or one of {}", eval::METHODS.join(", ")))?;
+        let cell = cell_args.cell(task, m);
+        // A checkpoint folder's parent is its run folder.
+        let dir = match checkpoint {
+            Some(c) if c.join("checkpoint.json").is_file() => c.parent().map(PathBuf::from).unwrap_or(c),
+            Some(c) => c,
+            None => cell_args.run_dir(&cell),
+        };
+        let mut policy = learned::load_policy(&cell, &dir, device.resolve()?)?;
+        viz::record_rollouts(task, Driver::Policy(&mut policy), setting, &seeds, &target)?
+    };
+    for (i, (r, seed)) in rollouts.iter().zip(&seeds).enumerate() {
+        eprintln!("episode_{i} (seed {seed}): {:?} after {} steps, progress {:.2}", r.outcome, r.steps, r.progress);
+    }
+    match &target {
+        Target::File(f) => eprintln!(
+            "recorded {episodes} {task} {setting} episodes into {} in {:.1} s; open it with `rerun {}` (rerun {})",
+            f.display(),
+            start.elapsed().as_secs_f64(),
+            f.display(),
+            viz::RERUN_VERSION
+        ),
+        Target::Spawn => eprintln!("streamed {episodes} episodes to the viewer"),
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+#[cfg(not(feature = "viz"))]
+fn viz_command(
+    _: &str,
+    _: &str,
+    _: Setting,
+    _: Option<PathBuf>,
+    _: usize,
+    _: Option<PathBuf>,
+    _: &CellArgs,
+    _: DeviceChoice,
+) -> Result<()> {
+    bail!(NO_VIZ)
 }
 
 fn perf_command(

@@ -3,12 +3,26 @@
 //! network for the last step, both pairs of SE(3)-Transformers (a position net and
 //! an orientation net) over a kNN graph of the latest cloud.
 //!
-//! Node inputs, for every point: type-0 — its rgb, the 9 numbers of every noisy pose
-//! (translation and the two rotation columns, as scalars: the invariant steps run in
-//! a frame the observation does not move), k/K, and the observed grippers; type-1 —
-//! per arm and observation frame, the end-effector position relative to the point
-//! and the two rotation columns (the state, which the official code does not read;
-//! every other method here does, and as relative vectors it keeps equivariance).
+//! **Where the chain lives.** The invariant steps cannot place poses in the world (an
+//! invariant output does not move with the scene), so the chain runs on the chunk
+//! *relative to the latest observed end-effector pose* E of its arm, `C = E⁻¹ H⁰`,
+//! which the scene's motion leaves unchanged: the forward process noises C toward the
+//! identity (E itself), the invariant net predicts `Ĥ^{k→0} ≈ C (H^k)⁻¹` for k ≥ 2,
+//! and the equivariant last step maps the canonical H¹ into the world,
+//! `Ĥ^{1→0} ≈ H⁰ (H¹)⁻¹`, which moves with the scene as its output does. Every target
+//! is then a function of what its net reads, and the sampler, started at the identity
+//! like the paper's, visits the states training noised (the paper noises the world
+//! pose toward the world origin, whose intermediate states an invariant net cannot
+//! predict: trained that way it did not learn `open_door`, 2% T). Proposition 2 holds
+//! exactly either way.
+//!
+//! Node inputs, for every point: type-0 — its rgb, the 9 numbers of every noisy
+//! canonical pose (translation and the two rotation columns, as scalars), k/K, the
+//! observed grippers, and the point in each arm's latest end-effector frame
+//! (`E⁻¹ x`, invariant); type-1 — per arm and observation frame, the end-effector
+//! position relative to the point and the two rotation columns. The official code
+//! reads neither of the last two (nor the state at all); every other method here reads
+//! the state, and in these forms it keeps the nets exactly invariant and equivariant.
 //!
 //! - Invariant net: type-0 outputs mean-pooled over the points: a translation and six
 //!   numbers (→ Gram–Schmidt) per pose, the relative transform `Ĥ^{k→0}`.
@@ -82,8 +96,13 @@ struct Scene {
     rgb: Tensor,
     /// The observed grippers, `[B, N, To·arms]` (the same on every point).
     grippers: Tensor,
+    /// The point in each arm's latest end-effector frame, `[B, N, 3·arms]`.
+    local: Tensor,
     /// Type-1 inputs `[B·N, 3·To·arms, 3]`.
     vectors: Tensor,
+    /// The latest end-effector pose E of each predicted pose's arm, `[B, P, 4, 4]`:
+    /// the frame of the canonical chunk.
+    frame: Tensor,
 }
 
 fn fibre(degree: usize, channels: usize) -> Fibre {
@@ -97,7 +116,7 @@ impl Etseed {
         let arms = dim / ARM_DIM;
         let poses = horizons.pred() * arms;
         let frames = horizons.obs() * arms;
-        let input: Fibre = vec![3 + 9 * poses + 1 + frames, 3 * frames];
+        let input: Fibre = vec![3 + 9 * poses + 1 + frames + 3 * arms, 3 * frames];
         let c = config.channels;
         let t = |q: nn::Path, degree: usize, out: Fibre| {
             Se3Transformer::new(q, &input, &fibre(degree, c), config.layers, &out, config.radial_hidden)
@@ -143,10 +162,19 @@ impl Etseed {
         let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
         let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
         let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
+        // [B, arms, 4, 4]: the latest frame's pose of each arm.
+        let arms = self.arms as i64;
+        let latest = frames.narrow(1, f - arms, arms);
+        let e = lie::from_rt(&lie::rot6d_to_matrix(&latest.narrow(2, 3, 6)), &latest.narrow(2, 0, 3));
+        let (er, et) = lie::to_rt(&e);
+        // Rᵀ(x − t) per arm: [B, N, arms, 3].
+        let local = (xyz.unsqueeze(2) - et.unsqueeze(1)).unsqueeze(-2).matmul(&er.unsqueeze(1)).squeeze_dim(-2);
         Scene {
             rgb: cloud.narrow(2, 3, 3),
             grippers,
+            local: local.reshape([b, n, 3 * arms]),
             vectors: to_harmonic_order(&vectors).reshape([b * n, -1, 3]),
+            frame: e.repeat([1, self.horizons.pred() as i64, 1, 1]),
             xyz,
             graph,
         }
@@ -168,7 +196,7 @@ impl Etseed {
         rows.reshape([b, self.horizons.pred() as i64, -1])
     }
 
-    /// Node features `[B·N, C, 2l+1]` of noisy poses `hk [B, P, 4, 4]` at step `k`.
+    /// Node features `[B·N, C, 2l+1]` of noisy canonical poses `hk [B, P, 4, 4]` at step `k`.
     fn node_features(&self, scene: &Scene, hk: &Tensor, k: usize) -> Features {
         let s = scene.xyz.size();
         let (b, n) = (s[0], s[1]);
@@ -176,7 +204,10 @@ impl Etseed {
         let pose_numbers =
             Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
         let step = scene.rgb.narrow(2, 0, 1).full_like(k as f64 / self.config.diffusion.steps as f64);
-        let scalars = Tensor::cat(&[scene.rgb.shallow_clone(), pose_numbers, step, scene.grippers.shallow_clone()], -1);
+        let scalars = Tensor::cat(
+            &[scene.rgb.shallow_clone(), pose_numbers, step, scene.grippers.shallow_clone(), scene.local.shallow_clone()],
+            -1,
+        );
         vec![Some(scalars.reshape([b * n, -1, 1])), Some(scene.vectors.shallow_clone())]
     }
 
@@ -210,20 +241,31 @@ impl Etseed {
         (lie::from_rt(&rotation, &(centroid + offset)), pooled.select(2, 3))
     }
 
-    /// The whole sampler from given initial poses `h [B, P, 4, 4]` (the identity in
-    /// [`Model::sample`]): poses `[B, P, 4, 4]` and grippers `[B, P]`.
+    /// The whole sampler from given initial canonical poses `h [B, P, 4, 4]` (the
+    /// identity in [`Model::sample`]): world poses `[B, P, 4, 4]` and grippers `[B, P]`.
     pub fn denoise(&self, obs: &ObsBatch, h: Tensor) -> (Tensor, Tensor) {
+        self.denoise_along(obs, h, None)
+    }
+
+    /// [`Self::denoise`], pushing each intermediate H^K … H¹ placed in the world
+    /// (`E·H^k`, `[B, P, 4, 4]`) onto `path` when one is given.
+    fn denoise_along(&self, obs: &ObsBatch, h: Tensor, mut path: Option<&mut Vec<Tensor>>) -> (Tensor, Tensor) {
         let scene = self.scene(obs);
         let b = scene.xyz.size()[0];
         let mut h = h.to_device(self.device);
-        for k in (2..=self.config.diffusion.steps).rev() {
+        for k in (1..=self.config.diffusion.steps).rev() {
+            if let Some(path) = path.as_deref_mut() {
+                path.push(lie::compose(&scene.frame, &h));
+            }
             let f = self.node_features(&scene, &h, k);
+            if k == 1 {
+                let (relative, gripper) = self.equivariant_step(&scene.graph, &f, &scene.xyz);
+                return (Se3Diffusion::last_step(&relative, &h), gripper);
+            }
             let (relative, _) = self.invariant_step(&scene.graph, &f, b);
             h = self.diffusion.step(&relative, &h, k);
         }
-        let f = self.node_features(&scene, &h, 1);
-        let (relative, gripper) = self.equivariant_step(&scene.graph, &f, &scene.xyz);
-        (Se3Diffusion::last_step(&relative, &h), gripper)
+        unreachable!("K ≥ 1 steps end in the equivariant one")
     }
 }
 
@@ -232,17 +274,20 @@ impl Model for Etseed {
         let b = batch.obs.batch_size();
         let scene = self.scene(&batch.obs);
         let (h0, grippers) = self.rows_to_poses(&batch.action.to_device(self.device));
+        let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
         let last = rng.gen_bool(self.config.equivariant_probability);
         let k = if last { 1 } else { rng.gen_range(2..=self.config.diffusion.steps) };
         let eps = crate::random::randn(rng, &[b as i64, self.poses(), 6]).to_device(self.device);
-        let hk = self.diffusion.add_noise(&h0, &eps, &vec![k; b]);
+        let hk = self.diffusion.add_noise(&canonical, &eps, &vec![k; b]);
         let f = self.node_features(&scene, &hk, k);
-        let (relative, gripper) = if last {
-            self.equivariant_step(&scene.graph, &f, &scene.xyz)
+        let (relative, gripper, clean) = if last {
+            let (r, g) = self.equivariant_step(&scene.graph, &f, &scene.xyz);
+            (r, g, h0)
         } else {
-            self.invariant_step(&scene.graph, &f, b as i64)
+            let (r, g) = self.invariant_step(&scene.graph, &f, b as i64);
+            (r, g, canonical)
         };
-        Se3Diffusion::loss(&relative, &Se3Diffusion::target(&h0, &hk)) + (gripper - grippers).square().mean(Kind::Float)
+        Se3Diffusion::loss(&relative, &Se3Diffusion::target(&clean, &hk)) + (gripper - grippers).square().mean(Kind::Float)
     }
 
     fn sample(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Tensor {
@@ -250,6 +295,17 @@ impl Model for Etseed {
         let start = lie::identity(&[b, self.poses()], (Kind::Float, self.device));
         let (poses, grippers) = self.denoise(obs, start);
         self.poses_to_rows(&poses, &grippers.clamp(0.0, 1.0))
+    }
+
+    /// The intermediate poses are shown with the sample's grippers.
+    fn sample_path(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+        let b = obs.batch_size() as i64;
+        let start = lie::identity(&[b, self.poses()], (Kind::Float, self.device));
+        let mut path = Vec::new();
+        let (poses, grippers) = self.denoise_along(obs, start, Some(&mut path));
+        let grippers = grippers.clamp(0.0, 1.0);
+        path.push(poses);
+        path.iter().map(|p| self.poses_to_rows(p, &grippers)).collect()
     }
 }
 
@@ -270,6 +326,10 @@ mod tests {
             diffusion: Se3DiffusionConfig { steps: 4, rotation_scale: 0.05, translation_scale: 0.03 },
             equivariant_probability: 0.1,
         }
+    }
+
+    fn cfg_steps() -> usize {
+        config().diffusion.steps
     }
 
     /// A random rigid motion as (R `[3, 3]`, t `[3]`) f64 tensors.
@@ -322,6 +382,33 @@ mod tests {
     }
 
     #[test]
+    fn the_training_loss_is_unchanged_when_scene_and_demonstration_move_together() {
+        // Both targets are well-posed: the invariant steps' is a function of the
+        // canonical chunk, the equivariant step's moves with the scene as its output.
+        for equivariant_probability in [0.0, 1.0] {
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let cfg = EtseedConfig { equivariant_probability, ..config() };
+            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10);
+            vs.double();
+            let obs = observation(2);
+            let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
+            let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
+            let loss = |obs: ObsBatch, action: Tensor| {
+                let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+                m.loss(&Batch { obs, action }, &mut rng).double_value(&[])
+            };
+            let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
+            for seed in 0..3 {
+                let (r, t) = motion(seed);
+                let moved_action =
+                    crate::augment::transform_poses(&action, &r.expand([2, 3, 3], false), &t.expand([2, 3], false));
+                let l1 = loss(moved(&obs, &r, &t), moved_action);
+                assert!((l1 - l0).abs() < 1e-9, "p_eqv {equivariant_probability}: {l0} vs {l1}");
+            }
+        }
+    }
+
+    #[test]
     fn rows_round_trip_through_poses_and_training_gives_a_finite_loss() {
         let vs = nn::VarStore::new(Device::Cpu);
         let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10);
@@ -342,5 +429,14 @@ mod tests {
         }
         let out = m.sample(&obs, &mut rng);
         assert_eq!(out.size(), [3, 4, 10]);
+        // The recorded path: H^K … H¹ in the world, then the same sample.
+        let path = m.sample_path(&obs, &mut rng);
+        assert_eq!(path.len(), cfg_steps() + 1);
+        assert!(path.iter().all(|p| p.size() == [3, 4, 10]));
+        assert_eq!(path.last().unwrap(), &out);
+        // H^K is the identity of the canonical chunk: the latest end-effector pose.
+        let latest = obs.state.select(1, 1).narrow(1, 0, 9);
+        let first = path[0].narrow(2, 0, 9);
+        assert!((first - latest.unsqueeze(1)).abs().max().double_value(&[]) < 1e-5);
     }
 }

@@ -18,6 +18,12 @@ pub trait Model {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor;
     /// A predicted chunk `[B, Tp, D]` (world units, on the model's device) for `obs`.
     fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor;
+    /// [`sample`](Self::sample) with the chunks it passed through, noisiest first,
+    /// the sample last (each `[B, Tp, D]`), for recordings. Methods whose intermediate
+    /// samples are not poses return the sample alone.
+    fn sample_path(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+        vec![self.sample(obs, rng)]
+    }
 }
 
 pub struct Network {

@@ -16,6 +16,22 @@ pub trait Policy {
     /// first) → the actions to execute, `[B, Ta, D]` on the CPU: per arm target
     /// position, 6-D rotation (map it back with Gram–Schmidt) and gripper.
     fn act(&mut self, obs: &ObsBatch) -> Tensor;
+    /// [`act`](Self::act) with what recordings show of the plan behind it.
+    fn plan(&mut self, obs: &ObsBatch) -> Plan {
+        let actions = self.act(obs);
+        Plan { chunk: actions.shallow_clone(), actions, path: Vec::new() }
+    }
+}
+
+/// One plan for a batch of episodes, on the CPU.
+pub struct Plan {
+    /// What the episodes execute, `[B, Ta, D]` (as [`Policy::act`]).
+    pub actions: Tensor,
+    /// The whole predicted chunk `[B, Tp, D]`.
+    pub chunk: Tensor,
+    /// The chunks the sampler passed through, noisiest first, each `[B, Tp, D]`
+    /// (ET-SEED's denoising poses; empty for the other methods).
+    pub path: Vec<Tensor>,
 }
 
 /// A trained diffusion policy: a network with its weights (the EMA ones when the
@@ -56,5 +72,15 @@ impl Policy for DiffusionPolicy {
     fn act(&mut self, obs: &ObsBatch) -> Tensor {
         let h = self.horizons();
         self.predict(obs).narrow(1, h.first_exec() as i64, h.exec() as i64)
+    }
+
+    fn plan(&mut self, obs: &ObsBatch) -> Plan {
+        let h = self.horizons();
+        let mut path: Vec<Tensor> = tch::no_grad(|| self.net.model.sample_path(obs, &mut self.rng))
+            .iter()
+            .map(|t| t.to_device(Device::Cpu))
+            .collect();
+        let chunk = path.pop().expect("a path ends in its sample");
+        Plan { actions: chunk.narrow(1, h.first_exec() as i64, h.exec() as i64), chunk, path }
     }
 }

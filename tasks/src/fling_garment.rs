@@ -142,6 +142,10 @@ impl Task for FlingGarment {
         self.scene.as_mut().expect("reset before use").refresh_view();
     }
 
+    fn cloth(&self) -> Option<&Cloth> {
+        Some(self.cloth())
+    }
+
     fn as_any(&self) -> &dyn Any {
         self
     }

@@ -175,6 +175,10 @@ impl Task for FoldGarment {
         self.scene.as_mut().expect("reset before use").refresh_view();
     }
 
+    fn cloth(&self) -> Option<&Cloth> {
+        Some(self.cloth())
+    }
+
     fn as_any(&self) -> &dyn Any {
         self
     }

@@ -53,6 +53,11 @@ pub trait Task: Send {
     /// Brings what the cameras see up to date (a deforming mesh); called before
     /// each capture.
     fn prepare_observation(&mut self) {}
+    /// The simulated cloth, if the task has one (for recordings: the cameras see it
+    /// through a sensor mesh refreshed only before captures).
+    fn cloth(&self) -> Option<&sim::cloth::Cloth> {
+        None
+    }
     /// For experts, which read the true state of their own task type.
     fn as_any(&self) -> &dyn Any;
 }
