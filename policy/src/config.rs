@@ -157,6 +157,13 @@ impl ModelConfig {
         }
     }
 
+    pub fn etseed_mut(&mut self) -> Option<&mut EtseedConfig> {
+        match self {
+            ModelConfig::Etseed(m) => Some(m),
+            _ => None,
+        }
+    }
+
     /// DDPM or DDIM steps per plan.
     pub fn denoising_steps(&self) -> usize {
         match self {
@@ -258,6 +265,7 @@ impl RunConfig {
                     radial_hidden: 32,
                     diffusion,
                     equivariant_probability: 0.1,
+                    revision: crate::etseed::REVISION,
                 },
                 Self::paper_training(32, 1e-4, false),
             ),
@@ -272,6 +280,7 @@ impl RunConfig {
                     radial_hidden: 16,
                     diffusion,
                     equivariant_probability: 0.1,
+                    revision: crate::etseed::REVISION,
                 },
                 TrainConfig { batch: 16, ema: None, ..Self::small_training() },
             ),

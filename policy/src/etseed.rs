@@ -67,6 +67,19 @@ pub struct EtseedConfig {
     pub radial_hidden: usize,
     pub diffusion: Se3DiffusionConfig,
     pub equivariant_probability: f64,
+    /// What the model computes, raised when that changes, so that checkpoints and
+    /// grid results of an older ET-SEED are refused or recomputed rather than taken
+    /// for this one: 1 = the chain on world poses (files without the field),
+    /// 2 = the chain relative to the end effector (this module).
+    #[serde(default = "first_revision")]
+    pub revision: u32,
+}
+
+/// The revision of this module's model (see [`EtseedConfig::revision`]).
+pub const REVISION: u32 = 2;
+
+fn first_revision() -> u32 {
+    1
 }
 
 /// One of the two networks: a position and an orientation transformer.
@@ -113,6 +126,7 @@ impl Etseed {
     /// `dim` = D = 10·arms.
     pub fn new(p: nn::Path, config: &EtseedConfig, horizons: Horizons, dim: usize) -> Self {
         assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "ET-SEED rows hold {ARM_DIM} numbers per arm, not {dim}");
+        assert_eq!(config.revision, REVISION, "an ET-SEED of revision {} is not this model", config.revision);
         let arms = dim / ARM_DIM;
         let poses = horizons.pred() * arms;
         let frames = horizons.obs() * arms;
@@ -325,6 +339,7 @@ mod tests {
             radial_hidden: 8,
             diffusion: Se3DiffusionConfig { steps: 4, rotation_scale: 0.05, translation_scale: 0.03 },
             equivariant_probability: 0.1,
+            revision: REVISION,
         }
     }
 

@@ -276,3 +276,26 @@ fn networks_built_side_by_side_initialise_as_their_seed_says() {
         assert_eq!(max_diff(out, &alone), 0.0);
     }
 }
+
+#[test]
+fn a_checkpoint_of_an_older_etseed_is_refused_by_name() {
+    // ET-SEED's chain moved from world poses (revision 1, files without the field)
+    // to poses relative to the end effector: such a checkpoint must not load.
+    let dir = scratch("etseed-revision");
+    let mut run = RunConfig::preset(Method::Etseed, Size::Small);
+    let m = run.model.etseed_mut().expect("ET-SEED's network");
+    (m.points, m.knn, m.channels, m.layers, m.radial_hidden, m.diffusion.steps) = (16, 4, 2, 1, 4, 3);
+    (run.train.batch, run.train.steps, run.train.warmup) = (2, 1, 0);
+    let mut t = Trainer::new(run, demos(), 7, Device::Cpu, serde_json::json!({})).unwrap();
+    t.step().unwrap();
+    t.save(&dir).unwrap();
+    let rng = ChaCha8Rng::seed_from_u64(0);
+    assert!(DiffusionPolicy::load(&dir, Device::Cpu, rng.clone()).is_ok());
+    let json = checkpoint::current(&dir).join("checkpoint.json");
+    let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    meta["run"]["model"]["etseed"].as_object_mut().expect("the model's fields").remove("revision");
+    std::fs::write(&json, meta.to_string()).unwrap();
+    let err = DiffusionPolicy::load(&dir, Device::Cpu, rng).err().unwrap().to_string();
+    assert!(err.contains("checkpoint.json") && err.contains("revision 1"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
