@@ -129,10 +129,10 @@ impl Recorder {
             }
             let n = handle.into_raw_parts().0;
             let entity = format!("{root}/bodies/{n}");
-            if self.meshes.insert((i, n)) {
-                if let Some(mesh) = mesh_of(collider.shape(), palette(n as usize)) {
-                    self.log_static(entity.clone(), &mesh);
-                }
+            if self.meshes.insert((i, n))
+                && let Some(mesh) = mesh_of(collider.shape(), palette(n as usize))
+            {
+                self.log_static(entity.clone(), &mesh);
             }
             self.log(entity, &transform(&world.to_world(&pose_from_glam(collider.position()))));
         }
