@@ -13,7 +13,8 @@
 //! - `arm_<a>/executed`: the end-effector path so far;
 //!   `arm_<a>/expert`: the expert's path from the same seed (static, rollouts only);
 //! - `arm_<a>/chunk`: each predicted chunk's positions, at the step it was planned;
-//! - `arm_<a>/denoising`: ET-SEED's intermediate poses of that plan, H^K red → H¹ green;
+//! - `arm_<a>/denoising`: ET-SEED's intermediate poses of that plan, H^K red → H¹ green
+//!   (points at the positions, arrows along the grippers' z axes);
 //! - `progress` (the task's score in [0, 1]) and `success` (0 or 1), every step;
 //!   `outcome`: one text line when the episode ends.
 
@@ -22,7 +23,7 @@ use crate::learned::{self, RolloutObserver};
 use anyhow::{Context, Result, anyhow};
 use policy::policy::Policy;
 use re_sdk::{RecordingStream, RecordingStreamBuilder};
-use re_sdk_types::archetypes::{LineStrips3D, Mesh3D, Points3D, Scalars, TextLog, Transform3D, TransformAxes3D};
+use re_sdk_types::archetypes::{Arrows3D, LineStrips3D, Mesh3D, Points3D, Scalars, TextLog, Transform3D, TransformAxes3D};
 use re_sdk_types::datatypes::Quaternion;
 use sim::convert::pose_from_glam;
 use sim::rapier3d::parry::shape::Shape;
@@ -203,8 +204,12 @@ impl Recorder {
                     let t = if s > 1 { k as f32 / (s - 1) as f32 } else { 1.0 };
                     std::iter::repeat_n(rgb([1.0 - t, t, 0.2]), rows.len())
                 });
-                let cloud = Points3D::new(points).with_colors(colours).with_radii([0.002]);
+                let colours: Vec<u32> = colours.collect();
+                let approach: Vec<[f32; 3]> = path.iter().flat_map(|rows| approach(rows, a)).collect();
+                let cloud = Points3D::new(points.clone()).with_colors(colours.clone()).with_radii([0.002]);
                 self.log(format!("{arm_root}/denoising"), &cloud);
+                let arrows = Arrows3D::from_vectors(approach).with_origins(points).with_colors(colours);
+                self.log(format!("{arm_root}/denoising"), &arrows);
             }
         }
     }
@@ -306,6 +311,18 @@ impl RolloutObserver for Recorder {
     fn finished(&mut self, i: usize, episode: &Episode) {
         self.end(i, episode);
     }
+}
+
+/// The gripper's z axis (2 cm) of each row of arm `a`: the cross product of the two
+/// rotation columns the row holds.
+fn approach(rows: &[Vec<f32>], a: usize) -> Vec<[f32; 3]> {
+    rows.iter()
+        .map(|r| {
+            let c = |i: usize| nalgebra::Vector3::new(r[10 * a + i], r[10 * a + i + 1], r[10 * a + i + 2]);
+            let z = c(3).cross(&c(6));
+            (z * (0.02 / z.norm().max(1e-9))).into()
+        })
+        .collect()
 }
 
 fn position(p: &Pose) -> [f32; 3] {

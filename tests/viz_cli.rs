@@ -84,6 +84,7 @@ fn an_etseed_rollout_on_open_door_np_records_every_entity() {
     has(&entities, "episode_0/arm_0/expert", "LineStrips3D");
     has(&entities, "episode_0/arm_0/chunk", "LineStrips3D");
     has(&entities, "episode_0/arm_0/denoising", "Points3D");
+    has(&entities, "episode_0/arm_0/denoising", "Arrows3D");
     assert!(!entities.contains_key("episode_0/cloth"), "the door has no cloth");
     assert!(!entities.keys().any(|k| k.starts_with("episode_1")), "one episode asked for");
 
