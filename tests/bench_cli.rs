@@ -28,7 +28,7 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "demos", "train", "eval", "run", "table", "check", "appendix", "perf", "help"]);
+    assert_eq!(commands, ["env", "demos", "train", "eval", "viz", "run", "table", "check", "appendix", "perf", "help"]);
 }
 
 #[test]
