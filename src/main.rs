@@ -375,9 +375,12 @@ fn main() -> ExitCode {
         Command::Demos { task, setting, count, seed, out, viz } => {
             demos_command(task, setting, count, seed, &out, viz.as_deref())
         }
+        #[cfg(feature = "viz")]
         Command::Viz { task, method, setting, checkpoint, episodes, out, spawn: _, cell, device } => {
             viz_command(&task, &method, setting, checkpoint, episodes, out, &cell, device)
         }
+        #[cfg(not(feature = "viz"))]
+        Command::Viz { .. } => Err(anyhow::anyhow!(NO_VIZ)),
         Command::Train { task, method, cell, steps, dataset, data, demo_seed, device } => {
             train_command(&task, method, &cell, steps, dataset, data, demo_seed, device)
         }
@@ -693,7 +696,7 @@ fn demos_command(
 #[cfg(feature = "viz")]
 fn record_demos(task: &str, setting: Setting, dataset: &std::path::Path, file: &std::path::Path) -> Result<()> {
     use anyhow::Context;
-    let attrs = scripted_demos::dataset::read(dataset)?.attrs;
+    let attrs = scripted_demos::zarr::read_attrs(dataset)?;
     let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone())
         .with_context(|| format!("{}: .zattrs field episode_seeds", dataset.display()))?;
     let start = Instant::now();
@@ -763,20 +766,6 @@ fn viz_command(
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-#[cfg(not(feature = "viz"))]
-fn viz_command(
-    _: &str,
-    _: &str,
-    _: Setting,
-    _: Option<PathBuf>,
-    _: usize,
-    _: Option<PathBuf>,
-    _: &CellArgs,
-    _: DeviceChoice,
-) -> Result<()> {
-    bail!(NO_VIZ)
-}
 
 fn perf_command(
     mut tasks: Vec<String>,

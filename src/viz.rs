@@ -104,15 +104,17 @@ impl Recorder {
     }
 
     fn log(&mut self, path: String, what: &impl re_sdk::AsComponents) {
-        if let Err(e) = self.rec.log(path.as_str(), what)
-            && self.error.is_none()
-        {
-            self.error = Some(anyhow!("logging {path}: {e}"));
-        }
+        let logged = self.rec.log(path.as_str(), what);
+        self.keep_first_error(&path, logged);
     }
 
     fn log_static(&mut self, path: String, what: &impl re_sdk::AsComponents) {
-        if let Err(e) = self.rec.log_static(path.as_str(), what)
+        let logged = self.rec.log_static(path.as_str(), what);
+        self.keep_first_error(&path, logged);
+    }
+
+    fn keep_first_error(&mut self, path: &str, logged: re_sdk::RecordingStreamResult<()>) {
+        if let Err(e) = logged
             && self.error.is_none()
         {
             self.error = Some(anyhow!("logging {path}: {e}"));
@@ -190,22 +192,24 @@ impl Recorder {
     pub fn plan(&mut self, i: usize, episode: &Episode, chunk: &[Vec<f32>], path: &[Vec<Vec<f32>>]) {
         self.rec.set_time_sequence(TIMELINE, episode.steps as i64);
         let arms = episode.world().arms.len();
-        let positions = |rows: &[Vec<f32>], a: usize| -> Vec<[f32; 3]> {
-            rows.iter().map(|r| [r[10 * a], r[10 * a + 1], r[10 * a + 2]]).collect()
-        };
         for a in 0..arms {
             let arm_root = format!("episode_{i}/arm_{a}");
-            let strip = LineStrips3D::new([positions(chunk, a)]).with_colors([0xFF_AA_00_FF]);
+            let strip = LineStrips3D::new([poses(chunk, a).iter().map(position).collect::<Vec<_>>()])
+                .with_colors([0xFF_AA_00_FF]);
             self.log(format!("{arm_root}/chunk"), &strip);
             if !path.is_empty() {
                 let s = path.len();
-                let points: Vec<[f32; 3]> = path.iter().flat_map(|rows| positions(rows, a)).collect();
-                let colours = path.iter().enumerate().flat_map(|(k, rows)| {
-                    let t = if s > 1 { k as f32 / (s - 1) as f32 } else { 1.0 };
-                    std::iter::repeat_n(rgb([1.0 - t, t, 0.2]), rows.len())
-                });
-                let colours: Vec<u32> = colours.collect();
-                let approach: Vec<[f32; 3]> = path.iter().flat_map(|rows| approach(rows, a)).collect();
+                let steps: Vec<Vec<Pose>> = path.iter().map(|rows| poses(rows, a)).collect();
+                let points: Vec<[f32; 3]> = steps.iter().flatten().map(position).collect();
+                // The gripper's z axis, 2 cm long.
+                let approach: Vec<[f32; 3]> =
+                    steps.iter().flatten().map(|p| (p.rotation * nalgebra::Vector3::z() * 0.02).cast::<f32>().into()).collect();
+                let colours: Vec<u32> = (0..s)
+                    .flat_map(|k| {
+                        let t = if s > 1 { k as f32 / (s - 1) as f32 } else { 1.0 };
+                        std::iter::repeat_n(rgb([1.0 - t, t, 0.2]), steps[k].len())
+                    })
+                    .collect();
                 let cloud = Points3D::new(points.clone()).with_colors(colours.clone()).with_radii([0.002]);
                 self.log(format!("{arm_root}/denoising"), &cloud);
                 let arrows = Arrows3D::from_vectors(approach).with_origins(points).with_colors(colours);
@@ -257,14 +261,21 @@ pub fn record_rollouts(
     seeds: &[u64],
     target: &Target,
 ) -> Result<Vec<Rollout>> {
+    let driver_is_expert = matches!(driver, Driver::Controller("expert"));
     let mut rec = Recorder::new(target)?;
-    for (i, path) in eval::expert_trajectories(task, setting, seeds)?.iter().enumerate() {
-        rec.expert(i, path);
-    }
     let rollouts = match driver {
         Driver::Controller(method) => record_controller(&mut rec, task, method, setting, seeds)?,
         Driver::Policy(policy) => learned::rollouts_observed(policy, task, setting, seeds, Some(&mut rec))?,
     };
+    // The expert is deterministic given the seed: its own rollouts are the reference.
+    let experts = if driver_is_expert {
+        rollouts.iter().map(|r| r.ee_trajectory.clone()).collect()
+    } else {
+        eval::expert_trajectories(task, setting, seeds)?
+    };
+    for (i, path) in experts.iter().enumerate() {
+        rec.expert(i, path);
+    }
     rec.finish()?;
     Ok(rollouts)
 }
@@ -313,16 +324,9 @@ impl RolloutObserver for Recorder {
     }
 }
 
-/// The gripper's z axis (2 cm) of each row of arm `a`: the cross product of the two
-/// rotation columns the row holds.
-fn approach(rows: &[Vec<f32>], a: usize) -> Vec<[f32; 3]> {
-    rows.iter()
-        .map(|r| {
-            let c = |i: usize| nalgebra::Vector3::new(r[10 * a + i], r[10 * a + i + 1], r[10 * a + i + 2]);
-            let z = c(3).cross(&c(6));
-            (z * (0.02 / z.norm().max(1e-9))).into()
-        })
-        .collect()
+/// Arm `a`'s pose in each action row, read as the rollouts read it.
+fn poses(rows: &[Vec<f32>], a: usize) -> Vec<Pose> {
+    rows.iter().map(|r| learned::arm_command(&r[10 * a..10 * (a + 1)], &Pose::identity()).target).collect()
 }
 
 fn position(p: &Pose) -> [f32; 3] {

@@ -126,19 +126,10 @@ pub fn read_meta(dir: &Path) -> Result<CheckpointMeta, CheckpointError> {
     }
     let meta: CheckpointMeta =
         serde_json::from_value(value).map_err(|e| CheckpointError::Invalid { path: path.clone(), what: e.to_string() })?;
-    if let crate::config::ModelConfig::Etseed(m) = &meta.run.model
-        && m.revision != crate::etseed::REVISION
-    {
-        return Err(CheckpointError::Invalid {
-            path,
-            what: format!(
-                "an ET-SEED of revision {} (its chain ran on world poses); this build's model is revision {}: train it again",
-                m.revision,
-                crate::etseed::REVISION
-            ),
-        });
+    match meta.run.model.outdated() {
+        Some(what) => Err(CheckpointError::Invalid { path, what }),
+        None => Ok(meta),
     }
-    Ok(meta)
 }
 
 /// Copies the tensors of `file` into `into` (same names, same shapes, nothing

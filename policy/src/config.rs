@@ -157,6 +157,19 @@ impl ModelConfig {
         }
     }
 
+    /// Why a network of this configuration, saved by an older build, is not the one
+    /// this build computes (so its weights must not be loaded); `None` when it is.
+    pub fn outdated(&self) -> Option<String> {
+        match self {
+            ModelConfig::Etseed(m) if m.revision != crate::etseed::REVISION => Some(format!(
+                "an ET-SEED of revision {} (its chain ran on world poses); this build's model is revision {}: train it again",
+                m.revision,
+                crate::etseed::REVISION
+            )),
+            _ => None,
+        }
+    }
+
     pub fn etseed_mut(&mut self) -> Option<&mut EtseedConfig> {
         match self {
             ModelConfig::Etseed(m) => Some(m),

@@ -158,6 +158,11 @@ impl Etseed {
         (self.horizons.pred() * self.arms) as i64
     }
 
+    /// Where every plan starts, H^K = I (the latest end-effector poses), `[B, P, 4, 4]`.
+    fn start(&self, obs: &ObsBatch) -> Tensor {
+        lie::identity(&[obs.batch_size() as i64, self.poses()], (Kind::Float, self.device))
+    }
+
     /// What the networks read of an observation that does not change over the K
     /// denoising steps of a plan: the latest cloud, its graph, and the node inputs
     /// other than the noisy poses and the step.
@@ -305,18 +310,14 @@ impl Model for Etseed {
     }
 
     fn sample(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Tensor {
-        let b = obs.batch_size() as i64;
-        let start = lie::identity(&[b, self.poses()], (Kind::Float, self.device));
-        let (poses, grippers) = self.denoise(obs, start);
+        let (poses, grippers) = self.denoise(obs, self.start(obs));
         self.poses_to_rows(&poses, &grippers.clamp(0.0, 1.0))
     }
 
     /// The intermediate poses are shown with the sample's grippers.
     fn sample_path(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Vec<Tensor> {
-        let b = obs.batch_size() as i64;
-        let start = lie::identity(&[b, self.poses()], (Kind::Float, self.device));
         let mut path = Vec::new();
-        let (poses, grippers) = self.denoise_along(obs, start, Some(&mut path));
+        let (poses, grippers) = self.denoise_along(obs, self.start(obs), Some(&mut path));
         let grippers = grippers.clamp(0.0, 1.0);
         path.push(poses);
         path.iter().map(|p| self.poses_to_rows(p, &grippers)).collect()
@@ -341,10 +342,6 @@ mod tests {
             equivariant_probability: 0.1,
             revision: REVISION,
         }
-    }
-
-    fn cfg_steps() -> usize {
-        config().diffusion.steps
     }
 
     /// A random rigid motion as (R `[3, 3]`, t `[3]`) f64 tensors.
@@ -446,7 +443,7 @@ mod tests {
         assert_eq!(out.size(), [3, 4, 10]);
         // The recorded path: H^K … H¹ in the world, then the same sample.
         let path = m.sample_path(&obs, &mut rng);
-        assert_eq!(path.len(), cfg_steps() + 1);
+        assert_eq!(path.len(), config().diffusion.steps + 1);
         assert!(path.iter().all(|p| p.size() == [3, 4, 10]));
         assert_eq!(path.last().unwrap(), &out);
         // H^K is the identity of the canonical chunk: the latest end-effector pose.
