@@ -766,7 +766,6 @@ fn viz_command(
     Ok(())
 }
 
-
 fn perf_command(
     mut tasks: Vec<String>,
     episodes: usize,

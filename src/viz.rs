@@ -23,7 +23,9 @@ use crate::learned::{self, RolloutObserver};
 use anyhow::{Context, Result, anyhow};
 use policy::policy::Policy;
 use re_sdk::{RecordingStream, RecordingStreamBuilder};
-use re_sdk_types::archetypes::{Arrows3D, LineStrips3D, Mesh3D, Points3D, Scalars, TextLog, Transform3D, TransformAxes3D};
+use re_sdk_types::archetypes::{
+    Arrows3D, LineStrips3D, Mesh3D, Points3D, Scalars, TextLog, Transform3D, TransformAxes3D,
+};
 use re_sdk_types::datatypes::Quaternion;
 use sim::convert::pose_from_glam;
 use sim::rapier3d::parry::shape::Shape;
@@ -141,11 +143,8 @@ impl Recorder {
         }
         if let Some(cloth) = episode.task.cloth().and_then(|c| c.trimesh()) {
             let f = world.frame.cast::<f32>();
-            let vertices: Vec<[f32; 3]> = cloth
-                .vertices()
-                .iter()
-                .map(|v| (f * nalgebra::Point3::new(v.x, v.y, v.z)).coords.into())
-                .collect();
+            let vertices: Vec<[f32; 3]> =
+                cloth.vertices().iter().map(|v| (f * nalgebra::Point3::new(v.x, v.y, v.z)).coords.into()).collect();
             let mesh = Mesh3D::new(vertices)
                 .with_triangle_indices(cloth.indices().iter().copied())
                 .with_albedo_factor(0xD9_73_4A_FF);
@@ -202,8 +201,11 @@ impl Recorder {
                 let steps: Vec<Vec<Pose>> = path.iter().map(|rows| poses(rows, a)).collect();
                 let points: Vec<[f32; 3]> = steps.iter().flatten().map(position).collect();
                 // The gripper's z axis, 2 cm long.
-                let approach: Vec<[f32; 3]> =
-                    steps.iter().flatten().map(|p| (p.rotation * nalgebra::Vector3::z() * 0.02).cast::<f32>().into()).collect();
+                let approach: Vec<[f32; 3]> = steps
+                    .iter()
+                    .flatten()
+                    .map(|p| (p.rotation * nalgebra::Vector3::z() * 0.02).cast::<f32>().into())
+                    .collect();
                 let colours: Vec<u32> = (0..s)
                     .flat_map(|k| {
                         let t = if s > 1 { k as f32 / (s - 1) as f32 } else { 1.0 };
@@ -227,7 +229,13 @@ impl Recorder {
             Some(Outcome::SimFailure(f)) => format!("simulator failure: {f}"),
             None => "stopped".to_owned(),
         };
-        let line = format!("{} {} seed {}: {how} after {} steps", episode.spec().name, episode.setting, episode.seed, episode.steps);
+        let line = format!(
+            "{} {} seed {}: {how} after {} steps",
+            episode.spec().name,
+            episode.setting,
+            episode.seed,
+            episode.steps
+        );
         self.log(format!("episode_{i}/outcome"), &TextLog::new(line));
     }
 }
@@ -349,7 +357,8 @@ fn rgb(c: [f32; 3]) -> u32 {
 
 /// A colour per collider, so neighbouring bodies stand apart.
 fn palette(n: usize) -> u32 {
-    const COLOURS: [u32; 6] = [0x8C_8C_8C_FF, 0x4C_72_B0_FF, 0xDD_84_52_FF, 0x55_A8_68_FF, 0xC4_4E_52_FF, 0x81_72_B3_FF];
+    const COLOURS: [u32; 6] =
+        [0x8C_8C_8C_FF, 0x4C_72_B0_FF, 0xDD_84_52_FF, 0x55_A8_68_FF, 0xC4_4E_52_FF, 0x81_72_B3_FF];
     COLOURS[n % COLOURS.len()]
 }
 

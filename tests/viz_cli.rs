@@ -132,8 +132,36 @@ fn bad_viz_arguments_get_one_line() {
         (vec!["viz", "--task", "open_dor", "--method", "expert", "--setting", "T", "--spawn"], "open_dor"),
         (vec!["viz", "--task", "open_door", "--method", "dp4", "--setting", "T", "--spawn"], "dp4"),
         (vec!["viz", "--task", "open_door", "--method", "expert", "--setting", "T"], "--out"),
-        (vec!["viz", "--task", "open_door", "--method", "expert", "--setting", "T", "--out", missing.to_str().unwrap()], "does not exist"),
-        (vec!["viz", "--task", "open_door", "--method", "etseed", "--setting", "T", "--runs", dir.to_str().unwrap(), "--out", "x.rrd"], "checkpoint"),
+        (
+            vec![
+                "viz",
+                "--task",
+                "open_door",
+                "--method",
+                "expert",
+                "--setting",
+                "T",
+                "--out",
+                missing.to_str().unwrap(),
+            ],
+            "does not exist",
+        ),
+        (
+            vec![
+                "viz",
+                "--task",
+                "open_door",
+                "--method",
+                "etseed",
+                "--setting",
+                "T",
+                "--runs",
+                dir.to_str().unwrap(),
+                "--out",
+                "x.rrd",
+            ],
+            "checkpoint",
+        ),
     ] {
         let (ok, err) = bench(&args);
         assert!(!ok, "{args:?} succeeded");

@@ -124,8 +124,8 @@ pub fn read_meta(dir: &Path) -> Result<CheckpointMeta, CheckpointError> {
             what: format!("format_version is {}, this build reads {FORMAT_VERSION}", value["format_version"]),
         });
     }
-    let meta: CheckpointMeta =
-        serde_json::from_value(value).map_err(|e| CheckpointError::Invalid { path: path.clone(), what: e.to_string() })?;
+    let meta: CheckpointMeta = serde_json::from_value(value)
+        .map_err(|e| CheckpointError::Invalid { path: path.clone(), what: e.to_string() })?;
     match meta.run.model.outdated() {
         Some(what) => Err(CheckpointError::Invalid { path, what }),
         None => Ok(meta),

@@ -224,7 +224,13 @@ impl Etseed {
             Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
         let step = scene.rgb.narrow(2, 0, 1).full_like(k as f64 / self.config.diffusion.steps as f64);
         let scalars = Tensor::cat(
-            &[scene.rgb.shallow_clone(), pose_numbers, step, scene.grippers.shallow_clone(), scene.local.shallow_clone()],
+            &[
+                scene.rgb.shallow_clone(),
+                pose_numbers,
+                step,
+                scene.grippers.shallow_clone(),
+                scene.local.shallow_clone(),
+            ],
             -1,
         );
         vec![Some(scalars.reshape([b * n, -1, 1])), Some(scene.vectors.shallow_clone())]
@@ -306,7 +312,8 @@ impl Model for Etseed {
             let (r, g) = self.invariant_step(&scene.graph, &f, b as i64);
             (r, g, canonical)
         };
-        Se3Diffusion::loss(&relative, &Se3Diffusion::target(&clean, &hk)) + (gripper - grippers).square().mean(Kind::Float)
+        Se3Diffusion::loss(&relative, &Se3Diffusion::target(&clean, &hk))
+            + (gripper - grippers).square().mean(Kind::Float)
     }
 
     fn sample(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Tensor {
