@@ -55,7 +55,8 @@ impl GridMethod {
     /// Heaviest first (training cost per step on this CPU): the order cells start in.
     fn cost_rank(self) -> u8 {
         match self {
-            Self::Trained(Method::Etseed) => 0,
+            Self::Trained(Method::Etseed | Method::EtseedNoEqvdiff) => 0,
+            Self::Trained(Method::EtseedNoSe3) => 1,
             Self::Trained(Method::Equibot) => 1,
             Self::Trained(Method::Dp3Aug) => 2,
             Self::Trained(Method::Dp3) => 3,
@@ -147,7 +148,7 @@ impl Grid {
         match (self.preset, method) {
             (Preset::Paper, _) => full,
             (_, Method::Dp3 | Method::Dp3Aug) => 2000,
-            (_, Method::Equibot | Method::Etseed) => 1500,
+            (_, Method::Equibot | Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff) => 1500,
         }
     }
 

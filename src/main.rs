@@ -60,7 +60,7 @@ enum Command {
         /// Task name.
         #[arg(long)]
         task: String,
-        /// dp3, dp3_aug, equibot or etseed.
+        /// dp3, dp3_aug, equibot, etseed, or an ablation: etseed_no_se3, etseed_no_eqvdiff.
         #[arg(long)]
         method: Method,
         #[command(flatten)]
@@ -81,12 +81,12 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
     },
-    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug, equibot, etseed) and print success, progress and geodesic distance per setting.
+    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug, equibot, etseed, etseed_no_se3, etseed_no_eqvdiff) and print success, progress and geodesic distance per setting.
     Eval {
         /// Task names, comma-separated (rotate_triangle, open_bottle_cap, open_door, calligraphy, fold_garment, fling_garment).
         #[arg(long, value_delimiter = ',', required = true)]
         task: Vec<String>,
-        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug, equibot, etseed.
+        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug, equibot, etseed, etseed_no_se3, etseed_no_eqvdiff.
         #[arg(long)]
         method: String,
         /// T, NP or both.
@@ -110,7 +110,7 @@ enum Command {
         /// Task name.
         #[arg(long)]
         task: String,
-        /// expert, still, or a trained method: dp3, dp3_aug, equibot, etseed.
+        /// expert, still, or a trained method: dp3, dp3_aug, equibot, etseed, etseed_no_se3, etseed_no_eqvdiff.
         #[arg(long)]
         method: String,
         /// T or NP.
@@ -266,7 +266,7 @@ struct RunArgs {
     /// Tasks, comma-separated (default: the preset's).
     #[arg(long, value_delimiter = ',')]
     tasks: Vec<String>,
-    /// Methods, comma-separated: dp3, dp3_aug, equibot, etseed, expert (default: the preset's).
+    /// Methods, comma-separated: dp3, dp3_aug, equibot, etseed, the ablations etseed_no_se3 and etseed_no_eqvdiff, expert (default: the preset's).
     #[arg(long, value_delimiter = ',')]
     methods: Vec<GridMethod>,
     /// Demo counts, comma-separated (default: the preset's).

@@ -5,6 +5,7 @@
 use anyhow::Result;
 use policy::config::{Method, RunConfig, Size};
 use policy::data::{Demos, ObsBatch};
+use policy::etseed::EtseedBackbone;
 use policy::policy::Policy;
 use policy::train::Trainer;
 use serde_json::json;
@@ -177,7 +178,9 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     let train_steps_per_s = timed_steps as f64 / start.elapsed().as_secs_f64();
     let to = trainer.meta.run.horizons.obs() as i64;
     let edges_per_cloud = match &trainer.meta.run.model {
-        policy::config::ModelConfig::Etseed(m) => Some(m.points * m.knn),
+        policy::config::ModelConfig::Etseed(m) if m.backbone == EtseedBackbone::Se3Transformer => {
+            Some(m.points * m.knn)
+        }
         _ => None,
     };
     // Paper-sized configurations (timed over a couple of steps) time one plan, with
@@ -215,7 +218,7 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
 /// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
 /// the size of the PyTorch reference figures in the policy crate's issue, and
-/// `equibot` and `etseed` at both sizes.
+/// `equibot` and `etseed` at both sizes, and ET-SEED's ablations at `small`.
 fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
@@ -232,12 +235,19 @@ fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
         ("equibot paper", RunConfig::preset(Method::Equibot, Size::Paper), 2),
         ("etseed small", RunConfig::preset(Method::Etseed, Size::Small), 10),
         ("etseed paper (training at batch 4)", etseed_paper, 2),
+        ("etseed_no_se3 small", RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
+        ("etseed_no_eqvdiff small", RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),
     ]
 }
 
 /// Prints [`policy_perf`] of each of [`perf_configs`] of `methods` (all when empty).
 pub fn run_policy(device: tch::Device, methods: &[Method], as_json: bool) -> Result<()> {
     let wanted = |run: &RunConfig| methods.is_empty() || methods.contains(&run.method);
+    // First, as ET-SEED's paper configuration takes long on a CPU.
+    if wanted(&RunConfig::preset(Method::Etseed, Size::Small)) {
+        se3t_perf(device, as_json);
+        etseed_plan_reuse(device, as_json);
+    }
     for (label, run, timed) in perf_configs().into_iter().filter(|(_, run, _)| wanted(run)) {
         let denoising_steps = run.model.denoising_steps();
         let p = policy_perf(label, run, device, timed)?;
@@ -280,6 +290,97 @@ pub fn run_policy(device: tch::Device, methods: &[Method], as_json: bool) -> Res
         }
     }
     Ok(())
+}
+
+/// One `etseed` small plan (all K steps, random weights, `open_door`'s shapes) with the
+/// scene computed once, against the same plan as K independent forward passes
+/// (graph, harmonics, bases and radial weights rebuilt every step): ms for 1 and 20 episodes.
+fn etseed_plan_reuse(device: tch::Device, as_json: bool) {
+    use policy::config::ModelConfig;
+    use tch::{Kind, Tensor};
+    let run = RunConfig::preset(Method::Etseed, Size::Small);
+    let ModelConfig::Etseed(config) = &run.model else { unreachable!("ET-SEED's preset") };
+    let vs = tch::nn::VarStore::new(device);
+    let model = policy::etseed::Etseed::new(vs.root(), config, run.horizons, 10);
+    let time = |b: i64, reuse: bool| {
+        let obs = ObsBatch {
+            cloud: Tensor::randn([b, 1, 1024, 6], (Kind::Float, device)),
+            state: Tensor::randn([b, 1, 10], (Kind::Float, device)),
+        };
+        let start = policy::lie::identity(&[b, 4], (Kind::Float, device));
+        let plan = || {
+            tch::no_grad(|| {
+                if reuse {
+                    model.denoise(&obs, start.shallow_clone())
+                } else {
+                    model.denoise_without_reuse(&obs, start.shallow_clone())
+                }
+            })
+        };
+        let _ = plan();
+        let clock = Instant::now();
+        for _ in 0..3 {
+            let _ = plan();
+        }
+        clock.elapsed().as_secs_f64() * 1e3 / 3.0
+    };
+    let [one, one_indep, twenty, twenty_indep] = [time(1, true), time(1, false), time(20, true), time(20, false)];
+    if as_json {
+        println!(
+            "{}",
+            json!({"config": "etseed small plan reuse", "plan_ms": one, "independent_passes_ms": one_indep,
+                   "plan20_ms": twenty, "independent_passes20_ms": twenty_indep})
+        );
+    } else {
+        println!(
+            "etseed small: a plan reusing its scene takes {one:.1} ms, as {} independent passes {one_indep:.1} ms ({:.2}×); 20 at once {twenty:.1} ms vs {twenty_indep:.1} ms ({:.2}×)",
+            config.diffusion.steps,
+            one_indep / one,
+            twenty_indep / twenty
+        );
+    }
+}
+
+/// The SE(3)-Transformer alone at the size of the issue's PyTorch + e3nn reference
+/// (4 blocks, 8 channels per degree, kNN-16 graphs of 256-point clouds, batch 8):
+/// µs per edge of a training step (graph built, forward, backward of the summed
+/// type-0 output; no optimiser) for hidden degrees up to 1, 2 and 3.
+fn se3t_perf(device: tch::Device, as_json: bool) {
+    use policy::nets::se3t::{Graph, Se3Transformer};
+    use tch::{Kind, Tensor};
+    let (batch, points, knn, channels) = (8i64, 256i64, 16usize, 8usize);
+    for lmax in 1..=3usize {
+        let vs = tch::nn::VarStore::new(device);
+        let net = Se3Transformer::new(vs.root(), &vec![channels, 1], &vec![channels; lmax + 1], 4, &vec![channels], 32);
+        let xyz = Tensor::randn([batch, points, 3], (Kind::Float, device));
+        let nodes = batch * points;
+        let features = vec![
+            Some(Tensor::randn([nodes, channels as i64, 1], (Kind::Float, device))),
+            Some(Tensor::randn([nodes, 1, 3], (Kind::Float, device))),
+        ];
+        let step = || {
+            let graph = Graph::knn(&xyz, knn, lmax);
+            net.forward(&graph, &features)[0].as_ref().expect("type-0 output").sum(Kind::Float).backward();
+            for mut v in vs.trainable_variables() {
+                v.zero_grad();
+            }
+        };
+        step();
+        let repeats = 3;
+        let clock = Instant::now();
+        for _ in 0..repeats {
+            step();
+        }
+        let edges = (nodes * knn as i64) as f64;
+        let us = clock.elapsed().as_secs_f64() * 1e6 / repeats as f64 / edges;
+        if as_json {
+            println!("{}", json!({"config": format!("se3 transformer degrees 0-{lmax}"), "train_us_per_edge": us}));
+        } else {
+            println!(
+                "SE(3)-Transformer, degrees 0–{lmax} (4 blocks, {channels} channels, kNN {knn}, {points} points × {batch}): {us:.2} µs per edge per training step"
+            );
+        }
+    }
 }
 
 pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {

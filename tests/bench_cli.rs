@@ -210,7 +210,7 @@ fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
     let root = scratch("equivariant");
     let (data, runs) = (root.join("demos"), root.join("runs"));
     let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
-    for method in ["equibot", "etseed"] {
+    for method in ["equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff"] {
         let cell = ["--task", "open_door", "--method", method, "--demos", "2", "--seed", "1", "--runs", runs];
         let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
         assert!(ok, "{method}: {err}");
@@ -219,6 +219,17 @@ fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
             serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint/checkpoint.json")).unwrap())
                 .unwrap();
         assert_eq!(meta["run"]["method"], method);
+        // Each ablation is ET-SEED with one part swapped (the main method writes neither field).
+        let model = &meta["run"]["model"]["etseed"];
+        let swapped = match method {
+            "etseed_no_se3" => model["backbone"].get("point_net").is_some() && model.get("process").is_none(),
+            "etseed_no_eqvdiff" => {
+                let range = model["process"]["euclidean"]["translation_range"].as_f64().unwrap();
+                model.get("backbone").is_none() && range > 0.0 && range < 1.0
+            }
+            _ => model.get("backbone").is_none() && model.get("process").is_none(),
+        };
+        assert!(swapped, "{method}: {model}");
         let (ok, out, err) = bench(&[&["eval"][..], &cell, &["--episodes", "1", "--json"]].concat());
         assert!(ok, "{method}: {err}");
         let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();

@@ -3,7 +3,7 @@
 //! the whole is written next to each checkpoint, so a run can be read back exactly.
 
 use crate::diffusion::{DiffusionConfig, Prediction};
-use crate::etseed::EtseedConfig;
+use crate::etseed::{EtseedBackbone, EtseedConfig, EtseedProcess, EuclideanProcess, PointNetConfig};
 use crate::horizons::Horizons;
 use crate::nets::{EncoderConfig, UnetConfig, VecEncoderConfig, VecUnetConfig};
 use crate::se3_diffusion::Se3DiffusionConfig;
@@ -23,10 +23,17 @@ pub enum Method {
     Equibot,
     /// ET-SEED: SE(3) diffusion of the poses, invariant and equivariant SE(3)-Transformers.
     Etseed,
+    /// ET-SEED's ablation "w/o SE(3)": plain point networks in place of the SE(3)-Transformers.
+    EtseedNoSe3,
+    /// ET-SEED's ablation "w/o Eqv-Diff": the SE(3)-Transformers with Euclidean DDIM.
+    EtseedNoEqvdiff,
 }
 
 impl Method {
+    /// The paper's four methods (the default and paper grids, the tables' rows).
     pub const ALL: [Method; 4] = [Method::Dp3, Method::Dp3Aug, Method::Equibot, Method::Etseed];
+    /// ET-SEED's ablations (the paper's Table 3), run by naming them.
+    pub const ABLATIONS: [Method; 2] = [Method::EtseedNoSe3, Method::EtseedNoEqvdiff];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -34,7 +41,14 @@ impl Method {
             Method::Dp3Aug => "dp3_aug",
             Method::Equibot => "equibot",
             Method::Etseed => "etseed",
+            Method::EtseedNoSe3 => "etseed_no_se3",
+            Method::EtseedNoEqvdiff => "etseed_no_eqvdiff",
         }
+    }
+
+    /// Every method this crate trains: [`Self::ALL`], then [`Self::ABLATIONS`].
+    pub fn every() -> impl Iterator<Item = Method> {
+        Self::ALL.into_iter().chain(Self::ABLATIONS)
     }
 }
 
@@ -47,10 +61,12 @@ impl fmt::Display for Method {
 impl FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Method::ALL
-            .into_iter()
-            .find(|m| m.as_str() == s)
-            .ok_or_else(|| format!("unknown method '{s}' (known: {})", Method::ALL.map(|m| m.as_str()).join(", ")))
+        Method::every().find(|m| m.as_str() == s).ok_or_else(|| {
+            format!(
+                "unknown method '{s}' (known: {})",
+                Method::every().map(|m| m.as_str()).collect::<Vec<_>>().join(", ")
+            )
+        })
     }
 }
 
@@ -182,7 +198,10 @@ impl ModelConfig {
         match self {
             ModelConfig::Dp3(m) => m.diffusion.inference_steps,
             ModelConfig::Equibot(m) => m.diffusion.train_steps,
-            ModelConfig::Etseed(m) => m.diffusion.steps,
+            ModelConfig::Etseed(m) => match &m.process {
+                EtseedProcess::Se3 => m.diffusion.steps,
+                EtseedProcess::Euclidean(e) => e.diffusion.inference_steps,
+            },
         }
     }
 }
@@ -253,7 +272,7 @@ impl RunConfig {
         match method {
             Method::Dp3 | Method::Dp3Aug => Self::dp3(method, size),
             Method::Equibot => Self::equibot(size),
-            Method::Etseed => Self::etseed(size),
+            Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff => Self::etseed(method, size),
         }
     }
 
@@ -263,10 +282,15 @@ impl RunConfig {
     /// in 10% of the steps; AdamW at 1e-4, no EMA; predict 4 poses, execute 4), over
     /// kNN-16 graphs instead of the official 0.12 m radius. `small` shrinks the graph
     /// and the degrees to train in about half an hour on 2 cores.
-    fn etseed(size: Size) -> Self {
+    ///
+    /// The ablations change one part each and keep the rest, schedule included:
+    /// `etseed_no_se3` a DP3-style PointNet (DP3's widths at each size) with an MLP
+    /// head, `etseed_no_eqvdiff` DP3's Euclidean process (100 training steps, 10 DDIM
+    /// steps, clean-sample prediction, clipping).
+    fn etseed(method: Method, size: Size) -> Self {
         let horizons = Horizons::new(1, 4, 4).expect("valid");
         let diffusion = Se3DiffusionConfig { steps: 100, rotation_scale: 0.05, translation_scale: 0.03 };
-        let (model, train) = match size {
+        let (mut model, train) = match size {
             Size::Paper => (
                 EtseedConfig {
                     points: 1024,
@@ -279,6 +303,8 @@ impl RunConfig {
                     diffusion,
                     equivariant_probability: 0.1,
                     revision: crate::etseed::REVISION,
+                    backbone: EtseedBackbone::Se3Transformer,
+                    process: EtseedProcess::Se3,
                 },
                 Self::paper_training(32, 1e-4, false),
             ),
@@ -294,22 +320,49 @@ impl RunConfig {
                     diffusion,
                     equivariant_probability: 0.1,
                     revision: crate::etseed::REVISION,
+                    backbone: EtseedBackbone::Se3Transformer,
+                    process: EtseedProcess::Se3,
                 },
                 TrainConfig { batch: 16, ema: None, ..Self::small_training() },
             ),
         };
-        Self { method: Method::Etseed, size, horizons, model: ModelConfig::Etseed(model), train }
+        match method {
+            Method::EtseedNoSe3 => {
+                let (point_dims, hidden) = match size {
+                    Size::Small => (vec![32, 64, 128], vec![256, 256]),
+                    Size::Paper => (vec![64, 128, 256], vec![512, 512]),
+                };
+                model.backbone = EtseedBackbone::PointNet(PointNetConfig {
+                    point_dims,
+                    cloud_out: 64,
+                    state_dims: vec![64, 64],
+                    hidden,
+                });
+            }
+            Method::EtseedNoEqvdiff => {
+                let diffusion = Self::dp3_diffusion();
+                model.process = EtseedProcess::Euclidean(EuclideanProcess { diffusion, translation_range: 0.0 });
+            }
+            _ => {}
+        }
+        Self { method, size, horizons, model: ModelConfig::Etseed(model), train }
     }
 
-    fn dp3(method: Method, size: Size) -> Self {
-        let horizons = Horizons::new(2, 16, 8).expect("valid");
-        let diffusion = DiffusionConfig {
+    /// DP3's process: DDPM over 100 steps for training, 10 DDIM steps to sample,
+    /// clean-sample prediction clipped to the normalised range.
+    fn dp3_diffusion() -> DiffusionConfig {
+        DiffusionConfig {
             train_steps: 100,
             inference_steps: 10,
             prediction: Prediction::Sample,
             clip_sample: true,
             set_alpha_to_one: true,
-        };
+        }
+    }
+
+    fn dp3(method: Method, size: Size) -> Self {
+        let horizons = Horizons::new(2, 16, 8).expect("valid");
+        let diffusion = Self::dp3_diffusion();
         let (model, train) = match size {
             Size::Paper => (
                 Dp3Config {
@@ -423,7 +476,7 @@ mod tests {
 
     #[test]
     fn presets_round_trip_through_json_and_unknown_fields_are_errors() {
-        for m in Method::ALL {
+        for m in Method::every() {
             for s in Size::ALL {
                 let run = RunConfig::preset(m, s);
                 let text = serde_json::to_string(&run).unwrap();
@@ -436,6 +489,26 @@ mod tests {
         let err = serde_json::from_value::<RunConfig>(v).unwrap_err().to_string();
         assert!(err.contains("learning_rate"), "{err}");
         assert_eq!("dp3_aug".parse::<Method>(), Ok(Method::Dp3Aug));
-        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot, etseed"));
+        assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot, etseed, etseed_no_se3"));
+    }
+
+    #[test]
+    fn each_ablation_changes_one_part_of_etseed_and_the_main_method_writes_neither() {
+        let etseed = |m| match RunConfig::preset(m, Size::Small).model {
+            ModelConfig::Etseed(c) => c,
+            other => panic!("{m} is not an ET-SEED: {other:?}"),
+        };
+        let main = etseed(Method::Etseed);
+        let no_se3 = etseed(Method::EtseedNoSe3);
+        let no_eqvdiff = etseed(Method::EtseedNoEqvdiff);
+        assert!(matches!(no_se3.backbone, EtseedBackbone::PointNet(_)));
+        assert_eq!(EtseedConfig { backbone: EtseedBackbone::Se3Transformer, ..no_se3 }, main);
+        assert!(matches!(no_eqvdiff.process, EtseedProcess::Euclidean(_)));
+        assert_eq!(EtseedConfig { process: EtseedProcess::Se3, ..no_eqvdiff }, main);
+        // Checkpoints and grid results of the main method read as before the ablations.
+        let v = serde_json::to_value(&main).unwrap();
+        assert!(v.get("backbone").is_none() && v.get("process").is_none(), "{v}");
+        assert_eq!("etseed_no_eqvdiff".parse::<Method>(), Ok(Method::EtseedNoEqvdiff));
+        assert_eq!(RunConfig::preset(Method::EtseedNoSe3, Size::Small).method, Method::EtseedNoSe3);
     }
 }

@@ -180,17 +180,25 @@ impl Windows {
     /// The windows `which` of `demos`, gathered into a batch on the CPU.
     pub fn batch(&self, demos: &Demos, which: &[i64]) -> Batch {
         let rows = self.index.index_select(0, &Tensor::from_slice(which)); // [B, Tp]
-        let (b, tp, to) = (which.len() as i64, self.horizons.pred() as i64, self.horizons.obs() as i64);
+        let (b, to) = (which.len() as i64, self.horizons.obs() as i64);
         let obs_rows = rows.narrow(1, 0, to).reshape([-1]);
         let n = demos.points() as i64;
+        let (state, action) = self.states_and_actions_of(demos, &rows);
+        Batch { obs: ObsBatch { cloud: demos.cloud.index_select(0, &obs_rows).reshape([b, to, n, 6]), state }, action }
+    }
+
+    /// The observed states `[W, To, D]` and action chunks `[W, Tp, D]` of every
+    /// window, without the clouds (what a model fits on the actions reads).
+    pub fn states_and_actions(&self, demos: &Demos) -> (Tensor, Tensor) {
+        self.states_and_actions_of(demos, &self.index)
+    }
+
+    /// States and actions of the windows whose step rows are `rows [B, Tp]`.
+    fn states_and_actions_of(&self, demos: &Demos, rows: &Tensor) -> (Tensor, Tensor) {
+        let (b, tp, to) = (rows.size()[0], self.horizons.pred() as i64, self.horizons.obs() as i64);
         let d = demos.dim() as i64;
-        Batch {
-            obs: ObsBatch {
-                cloud: demos.cloud.index_select(0, &obs_rows).reshape([b, to, n, 6]),
-                state: demos.state.index_select(0, &obs_rows).reshape([b, to, d]),
-            },
-            action: demos.action.index_select(0, &rows.reshape([-1])).reshape([b, tp, d]),
-        }
+        let state = demos.state.index_select(0, &rows.narrow(1, 0, to).reshape([-1])).reshape([b, to, d]);
+        (state, demos.action.index_select(0, &rows.reshape([-1])).reshape([b, tp, d]))
     }
 }
 

@@ -36,17 +36,27 @@
 //!
 //! Training draws the equivariant net with probability `equivariant_probability`
 //! (the official 0.1) at k = 1, otherwise the invariant net at k uniform in 2 ..= K.
+//!
+//! **The paper's ablations** are configurations of this model (methods
+//! `etseed_no_se3` and `etseed_no_eqvdiff`): [`EtseedBackbone::PointNet`] puts a
+//! plain point network in place of both SE(3)-Transformer pairs, with the same
+//! inputs' meaning and outputs; [`EtseedProcess::Euclidean`] replaces the SE(3)
+//! chain by DP3's DDPM/DDIM on the canonical chunk's numbers.
 
 use crate::data::{Batch, ObsBatch};
+use crate::diffusion::{Diffusion, DiffusionConfig};
 use crate::equibot::ARM_DIM;
 use crate::horizons::Horizons;
 use crate::lie;
 use crate::model::Model;
 use crate::nets::se3t::{Features, Fibre, Graph, Se3Transformer, from_harmonic_order, to_harmonic_order};
+use crate::nets::{Dp3Encoder, EncoderConfig};
+use crate::random::{randn, uniform};
 use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tch::nn::Module;
 use tch::{Device, Kind, Tensor, nn};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,6 +75,7 @@ pub struct EtseedConfig {
     pub orientation_degree: usize,
     /// Width of the radial networks.
     pub radial_hidden: usize,
+    /// The SE(3) process (unused by [`EtseedProcess::Euclidean`]).
     pub diffusion: Se3DiffusionConfig,
     pub equivariant_probability: f64,
     /// What the model computes, raised when that changes, so that checkpoints and
@@ -73,6 +84,13 @@ pub struct EtseedConfig {
     /// 2 = the chain relative to the end effector (this module).
     #[serde(default = "first_revision")]
     pub revision: u32,
+    /// The denoising networks; not written when the paper's (so the main method's
+    /// files and grid configurations are those of builds without the ablations).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub backbone: EtseedBackbone,
+    /// The diffusion process; not written when the paper's.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub process: EtseedProcess,
 }
 
 /// The revision of this module's model (see [`EtseedConfig::revision`]).
@@ -82,18 +100,85 @@ fn first_revision() -> u32 {
     1
 }
 
-/// One of the two networks: a position and an orientation transformer.
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
+}
+
+/// The denoising networks (the ablation `etseed_no_se3` swaps them).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum EtseedBackbone {
+    /// The paper's: pairs of SE(3)-Transformers, invariant for steps K … 2 and
+    /// equivariant for the last.
+    #[default]
+    Se3Transformer,
+    /// "Ours w/o SE(3)": a plain point network in both places, reading the cloud and
+    /// the state in world coordinates and returning the same quantities, with no
+    /// symmetry. The paper used PointNet++; the stand-in here is DP3's PointNet
+    /// encoder (per-point MLP with LayerNorm, max-pool), whose authors found it
+    /// better than PointNet++ for policies, followed by an MLP.
+    PointNet(PointNetConfig),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointNetConfig {
+    /// Per-point MLP widths of the encoder.
+    pub point_dims: Vec<usize>,
+    /// The cloud feature's width.
+    pub cloud_out: usize,
+    /// MLP widths of the latest state.
+    pub state_dims: Vec<usize>,
+    /// Widths of the MLP from (cloud and state features, noisy pose numbers, step) to the outputs.
+    pub hidden: Vec<usize>,
+}
+
+/// The diffusion process (the ablation `etseed_no_eqvdiff` swaps it).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum EtseedProcess {
+    /// The paper's: the SE(3) chain of this module's doc, with the equivariant last step.
+    #[default]
+    Se3,
+    /// "Ours w/o Eqv-Diff": DP3's Euclidean DDPM (training) and DDIM (sampling) on
+    /// the numbers of the canonical chunk `C = E⁻¹H⁰` (translation over
+    /// `translation_range`, then the two rotation columns: 9 per pose, in [−1, 1] like
+    /// DP3's normalised rows), every step denoised by the invariant network, the
+    /// sample mapped to rotations by Gram–Schmidt and placed by E. The paper ran
+    /// DDIM on world poses; in E's frame the policy stays exactly equivariant, so
+    /// this ablation measures the process alone (SE(3) noising and the
+    /// cloud-placed last step against Euclidean noise on pose parameters).
+    Euclidean(EuclideanProcess),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EuclideanProcess {
+    pub diffusion: DiffusionConfig,
+    /// Resolved from the data ([`fit_translation_range`]): the largest |coordinate|
+    /// of a training chunk's translation relative to its end effector.
+    pub translation_range: f64,
+}
+
+/// One denoising network.
 #[derive(Debug)]
-struct Backbone {
-    position: Se3Transformer,
-    orientation: Se3Transformer,
+enum Net {
+    /// A position and an orientation SE(3)-Transformer.
+    Se3 { position: Se3Transformer, orientation: Se3Transformer },
+    /// The ablation's plain network: `[B, P·outputs]` from the cloud, the latest state,
+    /// the noisy pose numbers and the step.
+    PointNet { encoder: Dp3Encoder, mlp: Vec<nn::Linear> },
 }
 
 #[derive(Debug)]
 pub struct Etseed {
-    invariant: Backbone,
-    equivariant: Backbone,
+    /// Denoises steps K … 2 of the SE(3) chain, or every DDIM step.
+    invariant: Net,
+    /// The SE(3) chain's last step (`None` for the Euclidean process).
+    equivariant: Option<Net>,
     diffusion: Se3Diffusion,
+    /// The Euclidean process and its translation range.
+    euclidean: Option<(Diffusion, f64)>,
     config: EtseedConfig,
     horizons: Horizons,
     arms: usize,
@@ -102,11 +187,14 @@ pub struct Etseed {
 
 /// The parts of the network input fixed by the observation (see [`Etseed::scene`]).
 struct Scene {
+    /// `[B, N, 6]`: xyz and rgb of the latest cloud.
+    cloud: Tensor,
     /// `[B, N, 3]`
     xyz: Tensor,
-    graph: Graph,
-    /// `[B, N, 3]`
-    rgb: Tensor,
+    /// The kNN graph (SE(3) networks only).
+    graph: Option<Graph>,
+    /// The latest state rows `[B, D]` (what the point networks read).
+    state: Tensor,
     /// The observed grippers, `[B, N, To·arms]` (the same on every point).
     grippers: Tensor,
     /// The point in each arm's latest end-effector frame, `[B, N, 3·arms]`.
@@ -118,8 +206,52 @@ struct Scene {
     frame: Tensor,
 }
 
+impl Scene {
+    fn graph(&self) -> &Graph {
+        self.graph.as_ref().expect("the SE(3) networks' scene has a graph")
+    }
+}
+
 fn fibre(degree: usize, channels: usize) -> Fibre {
     vec![channels; degree + 1]
+}
+
+/// Numbers per pose that a step's noisy input carries: translation and two rotation columns.
+const POSE_NUMBERS: i64 = 9;
+
+/// Poses `[B, P, 4, 4]` → `[B, P, 9]`: translation, then the two rotation columns.
+fn pose_numbers(h: &Tensor) -> Tensor {
+    let (r, t) = lie::to_rt(h);
+    Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1)
+}
+
+/// `[B, P, 10]` (translation, six rotation numbers → Gram–Schmidt, gripper) →
+/// transforms `[B, P, 4, 4]` and grippers `[B, P]`.
+fn numbers_to_transform(n: &Tensor) -> (Tensor, Tensor) {
+    (lie::from_rt(&lie::rot6d_to_matrix(&n.narrow(2, 3, 6)), &n.narrow(2, 0, 3)), n.select(2, 9))
+}
+
+/// The latest end-effector pose of each arm, `[B, arms, 4, 4]`, from states `[B, To, D]`.
+fn latest_frames(state: &Tensor, arms: i64) -> Tensor {
+    let b = state.size()[0];
+    let frames = state.reshape([b, -1, ARM_DIM as i64]);
+    let f = frames.size()[1];
+    let latest = frames.narrow(1, f - arms, arms);
+    lie::from_rt(&lie::rot6d_to_matrix(&latest.narrow(2, 3, 6)), &latest.narrow(2, 0, 3))
+}
+
+/// The Euclidean ablation's `translation_range` for the training windows' latest
+/// states `[W, To, D]` and chunks `[W, Tp, D]`: the largest |coordinate| of a
+/// chunk pose's translation relative to its arm's latest end-effector pose
+/// (at least 1 mm, so that a still demonstration does not divide by zero).
+pub fn fit_translation_range(state: &Tensor, action: &Tensor) -> f64 {
+    let s = action.size();
+    let arms = s[2] / ARM_DIM as i64;
+    let e = latest_frames(state, arms).repeat([1, s[1], 1, 1]);
+    let r = action.reshape([s[0], -1, ARM_DIM as i64]);
+    let h0 = lie::from_rt(&lie::rot6d_to_matrix(&r.narrow(2, 3, 6)), &r.narrow(2, 0, 3));
+    let (_, t) = lie::to_rt(&lie::compose(&lie::inverse(&e), &h0));
+    t.abs().max().double_value(&[]).max(1e-3)
 }
 
 impl Etseed {
@@ -132,21 +264,45 @@ impl Etseed {
         let frames = horizons.obs() * arms;
         let input: Fibre = vec![3 + 9 * poses + 1 + frames + 3 * arms, 3 * frames];
         let c = config.channels;
-        let t = |q: nn::Path, degree: usize, out: Fibre| {
-            Se3Transformer::new(q, &input, &fibre(degree, c), config.layers, &out, config.radial_hidden)
+        let se3 = |q: nn::Path, out: [Fibre; 2]| {
+            let t = |q: nn::Path, degree: usize, out: &Fibre| {
+                Se3Transformer::new(q, &input, &fibre(degree, c), config.layers, out, config.radial_hidden)
+            };
+            Net::Se3 {
+                position: t(&q / "position", config.position_degree, &out[0]),
+                orientation: t(&q / "orientation", config.orientation_degree, &out[1]),
+            }
         };
-        let invariant = Backbone {
-            position: t(&p / "invariant" / "position", config.position_degree, vec![4 * poses]),
-            orientation: t(&p / "invariant" / "orientation", config.orientation_degree, vec![6 * poses]),
+        let point_net = |q: nn::Path, pn: &PointNetConfig| {
+            let encoder = EncoderConfig {
+                points: config.points,
+                point_dims: pn.point_dims.clone(),
+                cloud_out: pn.cloud_out,
+                state_dims: pn.state_dims.clone(),
+                use_color: true,
+            };
+            let mut width = (encoder.frame_dim() + 9 * poses + 1) as i64;
+            let mut mlp = Vec::new();
+            for (i, &h) in pn.hidden.iter().chain(std::iter::once(&(10 * poses))).enumerate() {
+                mlp.push(nn::linear(&q / "mlp" / i, width, h as i64, Default::default()));
+                width = h as i64;
+            }
+            Net::PointNet { encoder: Dp3Encoder::new(&q / "encoder", dim, &encoder), mlp }
         };
-        let equivariant = Backbone {
-            position: t(&p / "equivariant" / "position", config.position_degree, vec![5 * poses]),
-            orientation: t(&p / "equivariant" / "orientation", config.orientation_degree, vec![0, 2 * poses]),
+        let net = |q: nn::Path, se3_out: [Fibre; 2]| match &config.backbone {
+            EtseedBackbone::Se3Transformer => se3(q, se3_out),
+            EtseedBackbone::PointNet(pn) => point_net(q, pn),
+        };
+        let invariant = net(&p / "invariant", [vec![4 * poses], vec![6 * poses]]);
+        let (equivariant, euclidean) = match &config.process {
+            EtseedProcess::Se3 => (Some(net(&p / "equivariant", [vec![5 * poses], vec![0, 2 * poses]])), None),
+            EtseedProcess::Euclidean(e) => (None, Some((Diffusion::new(e.diffusion), e.translation_range))),
         };
         Self {
             invariant,
             equivariant,
             diffusion: Se3Diffusion::new(config.diffusion),
+            euclidean,
             config: config.clone(),
             horizons,
             arms,
@@ -158,12 +314,13 @@ impl Etseed {
         (self.horizons.pred() * self.arms) as i64
     }
 
-    /// Where every plan starts, H^K = I (the latest end-effector poses), `[B, P, 4, 4]`.
+    /// Where every plan of the SE(3) chain starts, H^K = I (the latest end-effector
+    /// poses), `[B, P, 4, 4]`.
     fn start(&self, obs: &ObsBatch) -> Tensor {
-        lie::identity(&[obs.batch_size() as i64, self.poses()], (Kind::Float, self.device))
+        lie::identity(&[obs.batch_size() as i64, self.poses()], (obs.cloud.kind(), self.device))
     }
 
-    /// What the networks read of an observation that does not change over the K
+    /// What the networks read of an observation that does not change over the
     /// denoising steps of a plan: the latest cloud, its graph, and the node inputs
     /// other than the noisy poses and the step.
     fn scene(&self, obs: &ObsBatch) -> Scene {
@@ -173,28 +330,28 @@ impl Etseed {
         let s = xyz.size();
         let (b, n) = (s[0], s[1]);
         let degree = self.config.position_degree.max(self.config.orientation_degree);
-        let graph = Graph::knn(&xyz, self.config.knn, degree);
-        let frames = obs.state.to_device(self.device).reshape([b, -1, ARM_DIM as i64]);
+        let graph = matches!(self.invariant, Net::Se3 { .. }).then(|| Graph::knn(&xyz, self.config.knn, degree));
+        let state = obs.state.to_device(self.device);
+        let frames = state.reshape([b, -1, ARM_DIM as i64]);
         let f = frames.size()[1];
         let grippers = frames.select(2, 9).unsqueeze(1).expand([b, n, f], false);
         // [B, N, 3F, 3]: per frame, the position relative to the point and the two columns.
         let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
         let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
         let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
-        // [B, arms, 4, 4]: the latest frame's pose of each arm.
         let arms = self.arms as i64;
-        let latest = frames.narrow(1, f - arms, arms);
-        let e = lie::from_rt(&lie::rot6d_to_matrix(&latest.narrow(2, 3, 6)), &latest.narrow(2, 0, 3));
+        let e = latest_frames(&state, arms);
         let (er, et) = lie::to_rt(&e);
         // Rᵀ(x − t) per arm: [B, N, arms, 3].
         let local = (xyz.unsqueeze(2) - et.unsqueeze(1)).unsqueeze(-2).matmul(&er.unsqueeze(1)).squeeze_dim(-2);
         Scene {
-            rgb: cloud.narrow(2, 3, 3),
+            state: state.select(1, state.size()[1] - 1),
             grippers,
             local: local.reshape([b, n, 3 * arms]),
             vectors: to_harmonic_order(&vectors).reshape([b * n, -1, 3]),
             frame: e.repeat([1, self.horizons.pred() as i64, 1, 1]),
             xyz,
+            cloud,
             graph,
         }
     }
@@ -210,22 +367,20 @@ impl Etseed {
     /// The inverse of [`Self::rows_to_poses`]: `[B, T, D]`.
     pub fn poses_to_rows(&self, poses: &Tensor, grippers: &Tensor) -> Tensor {
         let b = poses.size()[0];
-        let (r, t) = lie::to_rt(poses);
-        let rows = Tensor::cat(&[t, lie::matrix_to_rot6d(&r), grippers.unsqueeze(-1)], -1);
+        let rows = Tensor::cat(&[pose_numbers(poses), grippers.unsqueeze(-1)], -1);
         rows.reshape([b, self.horizons.pred() as i64, -1])
     }
 
-    /// Node features `[B·N, C, 2l+1]` of noisy canonical poses `hk [B, P, 4, 4]` at step `k`.
-    fn node_features(&self, scene: &Scene, hk: &Tensor, k: usize) -> Features {
+    /// Node features `[B·N, C, 2l+1]` of the noisy pose numbers `x [B, P, 9]` at the
+    /// step fractions `step [B]` (k/K).
+    fn node_features(&self, scene: &Scene, x: &Tensor, step: &Tensor) -> Features {
         let s = scene.xyz.size();
         let (b, n) = (s[0], s[1]);
-        let (r, t) = lie::to_rt(hk);
-        let pose_numbers =
-            Tensor::cat(&[t, lie::matrix_to_rot6d(&r)], -1).reshape([b, 1, -1]).expand([b, n, -1], false);
-        let step = scene.rgb.narrow(2, 0, 1).full_like(k as f64 / self.config.diffusion.steps as f64);
+        let pose_numbers = x.reshape([b, 1, -1]).expand([b, n, -1], false);
+        let step = step.to_kind(scene.xyz.kind()).reshape([b, 1, 1]).expand([b, n, 1], false);
         let scalars = Tensor::cat(
             &[
-                scene.rgb.shallow_clone(),
+                scene.cloud.narrow(2, 3, 3),
                 pose_numbers,
                 step,
                 scene.grippers.shallow_clone(),
@@ -242,89 +397,191 @@ impl Etseed {
         x.reshape([b, -1, s[1], s[2]]).mean_dim(1, false, None::<Kind>)
     }
 
-    /// The invariant net's relative transforms `[B, P, 4, 4]` and grippers `[B, P]`.
-    fn invariant_step(&self, graph: &Graph, f: &Features, b: i64) -> (Tensor, Tensor) {
-        let p = self.poses();
-        let pos = Self::pool(self.invariant.position.forward(graph, f)[0].as_ref().unwrap(), b).reshape([b, p, 4]);
-        let ori = Self::pool(self.invariant.orientation.forward(graph, f)[0].as_ref().unwrap(), b).reshape([b, p, 6]);
-        let rotation = lie::rot6d_to_matrix(&ori);
-        (lie::from_rt(&rotation, &pos.narrow(2, 0, 3)), pos.select(2, 3))
+    /// A point network's outputs `[B, P, m]` for noisy pose numbers `x [B, P, 9]` at `step [B]`.
+    fn point_net(encoder: &Dp3Encoder, mlp: &[nn::Linear], scene: &Scene, x: &Tensor, step: &Tensor) -> Tensor {
+        let b = x.size()[0];
+        let feature = encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1));
+        let step = step.to_kind(x.kind()).reshape([b, 1]);
+        let mut h = Tensor::cat(&[feature, x.reshape([b, -1]), step], 1);
+        for (i, layer) in mlp.iter().enumerate() {
+            h = layer.forward(&h);
+            if i + 1 < mlp.len() {
+                h = h.relu();
+            }
+        }
+        h.reshape([b, x.size()[1], -1])
     }
 
-    /// The equivariant net's relative transforms `[B, P, 4, 4]` and grippers `[B, P]`.
-    fn equivariant_step(&self, graph: &Graph, f: &Features, xyz: &Tensor) -> (Tensor, Tensor) {
-        let s = xyz.size();
-        let (b, n, p) = (s[0], s[1], self.poses());
-        let out = self.equivariant.position.forward(graph, f)[0].as_ref().unwrap().reshape([b, n, 5 * p]);
-        let heat = out.narrow(2, 0, p).softmax(1, None::<Kind>); // [B, N, P]
-        let centroid = heat.transpose(1, 2).bmm(xyz); // [B, P, 3]
-        let pooled = out.narrow(2, p, 4 * p).mean_dim(1, false, None::<Kind>).reshape([b, p, 4]);
-        let vectors = self.equivariant.orientation.forward(graph, f)[1].as_ref().unwrap().shallow_clone();
-        let v = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, p, 2, 3]);
-        let rotation = lie::gram_schmidt(&v.select(2, 0), &v.select(2, 1));
-        let offset = rotation.matmul(&pooled.narrow(2, 0, 3).unsqueeze(-1)).squeeze_dim(-1);
-        (lie::from_rt(&rotation, &(centroid + offset)), pooled.select(2, 3))
+    /// The invariant network's numbers `[B, P, 10]` (translation, six rotation
+    /// numbers, gripper) for noisy pose numbers `x [B, P, 9]` at `step [B]`.
+    fn invariant_numbers(&self, scene: &Scene, x: &Tensor, step: &Tensor) -> Tensor {
+        let b = x.size()[0];
+        match &self.invariant {
+            Net::Se3 { position, orientation } => {
+                let f = self.node_features(scene, x, step);
+                let p = self.poses();
+                let pooled = |t: &Se3Transformer| Self::pool(t.forward(scene.graph(), &f)[0].as_ref().unwrap(), b);
+                let pos = pooled(position).reshape([b, p, 4]);
+                let ori = pooled(orientation).reshape([b, p, 6]);
+                Tensor::cat(&[pos.narrow(2, 0, 3), ori, pos.narrow(2, 3, 1)], 2)
+            }
+            Net::PointNet { encoder, mlp } => Self::point_net(encoder, mlp, scene, x, step),
+        }
     }
 
-    /// The whole sampler from given initial canonical poses `h [B, P, 4, 4]` (the
-    /// identity in [`Model::sample`]): world poses `[B, P, 4, 4]` and grippers `[B, P]`.
+    /// The SE(3) chain's last step: transforms `[B, P, 4, 4]` and grippers `[B, P]`.
+    fn equivariant_step(&self, scene: &Scene, x: &Tensor, step: &Tensor) -> (Tensor, Tensor) {
+        match self.equivariant.as_ref().expect("the SE(3) process has a last-step network") {
+            Net::Se3 { position, orientation } => {
+                let f = self.node_features(scene, x, step);
+                let s = scene.xyz.size();
+                let (b, n, p) = (s[0], s[1], self.poses());
+                let out = position.forward(scene.graph(), &f)[0].as_ref().unwrap().reshape([b, n, 5 * p]);
+                let heat = out.narrow(2, 0, p).softmax(1, None::<Kind>); // [B, N, P]
+                let centroid = heat.transpose(1, 2).bmm(&scene.xyz); // [B, P, 3]
+                let pooled = out.narrow(2, p, 4 * p).mean_dim(1, false, None::<Kind>).reshape([b, p, 4]);
+                let vectors = orientation.forward(scene.graph(), &f)[1].as_ref().unwrap().shallow_clone();
+                let v = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, p, 2, 3]);
+                let rotation = lie::gram_schmidt(&v.select(2, 0), &v.select(2, 1));
+                let offset = rotation.matmul(&pooled.narrow(2, 0, 3).unsqueeze(-1)).squeeze_dim(-1);
+                (lie::from_rt(&rotation, &(centroid + offset)), pooled.select(2, 3))
+            }
+            Net::PointNet { encoder, mlp } => numbers_to_transform(&Self::point_net(encoder, mlp, scene, x, step)),
+        }
+    }
+
+    /// `k / K` for every batch element, `[B]`.
+    fn step_fraction(&self, scene: &Scene, k: usize, steps: usize) -> Tensor {
+        Tensor::full([scene.xyz.size()[0]], k as f64 / steps as f64, (scene.xyz.kind(), self.device))
+    }
+
+    /// The whole SE(3) sampler from given initial canonical poses `h [B, P, 4, 4]`
+    /// (the identity in [`Model::sample`]): world poses `[B, P, 4, 4]` and grippers `[B, P]`.
     pub fn denoise(&self, obs: &ObsBatch, h: Tensor) -> (Tensor, Tensor) {
-        self.denoise_along(obs, h, None)
+        self.denoise_along(obs, h, None, true)
+    }
+
+    /// [`Self::denoise`] as K independent forward passes would compute it: the scene
+    /// (graph, spherical harmonics, kernel bases, radial weights) rebuilt at every
+    /// step. The same result; `bench perf` times a plan against it.
+    pub fn denoise_without_reuse(&self, obs: &ObsBatch, h: Tensor) -> (Tensor, Tensor) {
+        self.denoise_along(obs, h, None, false)
     }
 
     /// [`Self::denoise`], pushing each intermediate H^K … H¹ placed in the world
-    /// (`E·H^k`, `[B, P, 4, 4]`) onto `path` when one is given.
-    fn denoise_along(&self, obs: &ObsBatch, h: Tensor, mut path: Option<&mut Vec<Tensor>>) -> (Tensor, Tensor) {
-        let scene = self.scene(obs);
-        let b = scene.xyz.size()[0];
+    /// (`E·H^k`, `[B, P, 4, 4]`) onto `path` when one is given; `reuse`: one scene
+    /// for all steps.
+    fn denoise_along(
+        &self,
+        obs: &ObsBatch,
+        h: Tensor,
+        mut path: Option<&mut Vec<Tensor>>,
+        reuse: bool,
+    ) -> (Tensor, Tensor) {
+        let shared = self.scene(obs);
+        let steps = self.config.diffusion.steps;
         let mut h = h.to_device(self.device);
-        for k in (1..=self.config.diffusion.steps).rev() {
+        for k in (1..=steps).rev() {
+            let fresh = (!reuse && k < steps).then(|| self.scene(obs));
+            let scene = fresh.as_ref().unwrap_or(&shared);
             if let Some(path) = path.as_deref_mut() {
                 path.push(lie::compose(&scene.frame, &h));
             }
-            let f = self.node_features(&scene, &h, k);
+            let (x, step) = (pose_numbers(&h), self.step_fraction(scene, k, steps));
             if k == 1 {
-                let (relative, gripper) = self.equivariant_step(&scene.graph, &f, &scene.xyz);
+                let (relative, gripper) = self.equivariant_step(scene, &x, &step);
                 return (Se3Diffusion::last_step(&relative, &h), gripper);
             }
-            let (relative, _) = self.invariant_step(&scene.graph, &f, b);
+            let (relative, _) = numbers_to_transform(&self.invariant_numbers(scene, &x, &step));
             h = self.diffusion.step(&relative, &h, k);
         }
         unreachable!("K ≥ 1 steps end in the equivariant one")
+    }
+
+    /// The canonical chunk `[B, P, 4, 4]` as the Euclidean process's numbers `[B, P, 9]`.
+    fn to_euclidean(canonical: &Tensor, range: f64) -> Tensor {
+        let x = pose_numbers(canonical);
+        Tensor::cat(&[x.narrow(2, 0, 3) / range, x.narrow(2, 3, 6)], 2)
+    }
+
+    /// The Euclidean sampler (DDIM from `x [B, P, 9]` of noise): world poses and grippers.
+    fn denoise_euclidean(&self, obs: &ObsBatch, mut x: Tensor) -> (Tensor, Tensor) {
+        let (ddim, range) = self.euclidean.as_ref().expect("the Euclidean process");
+        let scene = self.scene(obs);
+        let mut gripper = None;
+        for t in ddim.ddim_timesteps() {
+            let out = self.invariant_numbers(&scene, &x, &self.step_fraction(&scene, t, ddim.config.train_steps));
+            x = ddim.ddim_step(&out.narrow(2, 0, POSE_NUMBERS), t, &x);
+            gripper = Some(out.select(2, 9));
+        }
+        let rotation = lie::rot6d_to_matrix(&x.narrow(2, 3, 6));
+        let canonical = lie::from_rt(&rotation, &(x.narrow(2, 0, 3) * *range));
+        (lie::compose(&scene.frame, &canonical), gripper.expect("at least one DDIM step"))
+    }
+
+    fn se3_loss(&self, scene: &Scene, canonical: &Tensor, h0: &Tensor, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+        let b = h0.size()[0];
+        let steps = self.config.diffusion.steps;
+        let last = rng.gen_bool(self.config.equivariant_probability);
+        let k = if last { 1 } else { rng.gen_range(2..=steps) };
+        let eps = randn(rng, &[b, self.poses(), 6]).to_device(self.device);
+        let hk = self.diffusion.add_noise(canonical, &eps, &vec![k; b as usize]);
+        let (x, step) = (pose_numbers(&hk), self.step_fraction(scene, k, steps));
+        let (relative, gripper, clean) = if last {
+            let (r, g) = self.equivariant_step(scene, &x, &step);
+            (r, g, h0)
+        } else {
+            let (r, g) = numbers_to_transform(&self.invariant_numbers(scene, &x, &step));
+            (r, g, canonical)
+        };
+        (Se3Diffusion::loss(&relative, &Se3Diffusion::target(clean, &hk)), gripper)
+    }
+
+    fn euclidean_loss(&self, scene: &Scene, canonical: &Tensor, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+        let (ddim, range) = self.euclidean.as_ref().expect("the Euclidean process");
+        let x0 = Self::to_euclidean(canonical, *range);
+        let b = x0.size()[0];
+        let noise = randn(rng, &x0.size()).to_kind(x0.kind()).to_device(self.device);
+        let t = ddim.timesteps_from_uniform(&uniform(rng, b as usize)).to_device(self.device);
+        let noisy = ddim.add_noise(&x0, &noise, &t);
+        let step = t.to_kind(x0.kind()) / ddim.config.train_steps as f64;
+        let out = self.invariant_numbers(scene, &noisy, &step);
+        let pose = (out.narrow(2, 0, POSE_NUMBERS) - ddim.target(&x0, &noise)).square().mean(Kind::Float);
+        (pose, out.select(2, 9))
     }
 }
 
 impl Model for Etseed {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
-        let b = batch.obs.batch_size();
         let scene = self.scene(&batch.obs);
         let (h0, grippers) = self.rows_to_poses(&batch.action.to_device(self.device));
         let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
-        let last = rng.gen_bool(self.config.equivariant_probability);
-        let k = if last { 1 } else { rng.gen_range(2..=self.config.diffusion.steps) };
-        let eps = crate::random::randn(rng, &[b as i64, self.poses(), 6]).to_device(self.device);
-        let hk = self.diffusion.add_noise(&canonical, &eps, &vec![k; b]);
-        let f = self.node_features(&scene, &hk, k);
-        let (relative, gripper, clean) = if last {
-            let (r, g) = self.equivariant_step(&scene.graph, &f, &scene.xyz);
-            (r, g, h0)
-        } else {
-            let (r, g) = self.invariant_step(&scene.graph, &f, b as i64);
-            (r, g, canonical)
+        let (pose, gripper) = match self.euclidean {
+            None => self.se3_loss(&scene, &canonical, &h0, rng),
+            Some(_) => self.euclidean_loss(&scene, &canonical, rng),
         };
-        Se3Diffusion::loss(&relative, &Se3Diffusion::target(&clean, &hk))
-            + (gripper - grippers).square().mean(Kind::Float)
+        pose + (gripper - grippers).square().mean(Kind::Float)
     }
 
-    fn sample(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Tensor {
-        let (poses, grippers) = self.denoise(obs, self.start(obs));
+    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor {
+        let (poses, grippers) = match self.euclidean {
+            None => self.denoise(obs, self.start(obs)),
+            Some(_) => {
+                let noise = randn(rng, &[obs.batch_size() as i64, self.poses(), POSE_NUMBERS]);
+                self.denoise_euclidean(obs, noise.to_kind(obs.cloud.kind()).to_device(self.device))
+            }
+        };
         self.poses_to_rows(&poses, &grippers.clamp(0.0, 1.0))
     }
 
-    /// The intermediate poses are shown with the sample's grippers.
-    fn sample_path(&self, obs: &ObsBatch, _rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+    /// The intermediate poses are shown with the sample's grippers (the Euclidean
+    /// ablation's intermediate samples are not poses: the sample alone).
+    fn sample_path(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+        if self.euclidean.is_some() {
+            return vec![self.sample(obs, rng)];
+        }
         let mut path = Vec::new();
-        let (poses, grippers) = self.denoise_along(obs, self.start(obs), Some(&mut path));
+        let (poses, grippers) = self.denoise_along(obs, self.start(obs), Some(&mut path), true);
         let grippers = grippers.clamp(0.0, 1.0);
         path.push(poses);
         path.iter().map(|p| self.poses_to_rows(p, &grippers)).collect()
@@ -348,6 +605,8 @@ mod tests {
             diffusion: Se3DiffusionConfig { steps: 4, rotation_scale: 0.05, translation_scale: 0.03 },
             equivariant_probability: 0.1,
             revision: REVISION,
+            backbone: EtseedBackbone::default(),
+            process: EtseedProcess::default(),
         }
     }
 
@@ -398,6 +657,9 @@ mod tests {
             assert!(err < 1e-9, "poses: {err}");
             assert!((&g0 - g1).abs().max().double_value(&[]) < 1e-9, "grippers");
         }
+        // A plan that reuses its scene is the plan of K independent passes.
+        let (a2, _) = tch::no_grad(|| m.denoise_without_reuse(&obs, start.shallow_clone()));
+        assert!((a2 - &a0).abs().max().double_value(&[]) < 1e-12, "reuse changed the plan");
     }
 
     #[test]
@@ -425,6 +687,124 @@ mod tests {
                 assert!((l1 - l0).abs() < 1e-9, "p_eqv {equivariant_probability}: {l0} vs {l1}");
             }
         }
+    }
+
+    fn euclidean() -> EtseedConfig {
+        let diffusion = DiffusionConfig {
+            train_steps: 4,
+            inference_steps: 2,
+            prediction: crate::diffusion::Prediction::Sample,
+            clip_sample: true,
+            set_alpha_to_one: true,
+        };
+        EtseedConfig {
+            process: EtseedProcess::Euclidean(EuclideanProcess { diffusion, translation_range: 0.4 }),
+            ..config()
+        }
+    }
+
+    fn point_net() -> EtseedConfig {
+        let pn = PointNetConfig { point_dims: vec![8, 8], cloud_out: 8, state_dims: vec![8], hidden: vec![16] };
+        EtseedConfig { backbone: EtseedBackbone::PointNet(pn), ..config() }
+    }
+
+    /// Chunk rows `[B, 4, 10]` sampled from `obs` and from `obs` moved by each of 3 motions,
+    /// from the same noise, with the rows of g·(the first) for each.
+    fn samples_of_moved_scenes(m: &Etseed, obs: &ObsBatch) -> Vec<(Tensor, Tensor)> {
+        let sample = |o: &ObsBatch| {
+            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+            tch::no_grad(|| m.sample(o, &mut rng))
+        };
+        let a0 = sample(obs);
+        (0..3)
+            .map(|seed| {
+                let (r, t) = motion(seed);
+                let b = obs.batch_size() as i64;
+                let expected =
+                    crate::augment::transform_poses(&a0, &r.expand([b, 3, 3], false), &t.expand([b, 3], false));
+                (sample(&moved(obs, &r, &t)), expected)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_euclidean_ablation_samples_the_moved_chunk_for_a_moved_scene_and_trains_invariantly() {
+        // In E's frame the Euclidean process keeps the policy exactly equivariant,
+        // so the ablation isolates the process (f64).
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &euclidean(), Horizons::new(2, 4, 2).unwrap(), 10);
+        vs.double();
+        assert!(m.equivariant.is_none(), "the Euclidean process has no last-step network");
+        let obs = observation(2);
+        for (got, expected) in samples_of_moved_scenes(&m, &obs) {
+            let err = (got - expected).abs().max().double_value(&[]);
+            assert!(err < 1e-9, "rows: {err}");
+        }
+        let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
+        let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
+        let loss = |obs: ObsBatch, action: Tensor| {
+            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+            m.loss(&Batch { obs, action }, &mut rng).double_value(&[])
+        };
+        let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
+        assert!(l0.is_finite() && l0 > 0.0);
+        let (r, t) = motion(1);
+        let moved_action =
+            crate::augment::transform_poses(&action, &r.expand([2, 3, 3], false), &t.expand([2, 3], false));
+        let l1 = loss(moved(&obs, &r, &t), moved_action);
+        assert!((l1 - l0).abs() < 1e-9, "{l0} vs {l1}");
+    }
+
+    #[test]
+    fn the_point_net_ablation_trains_but_does_not_follow_a_moved_scene() {
+        let obs = observation(2);
+        let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
+        let rows = |m: &Etseed| m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
+        // Both networks (steps K … 2 and the last) take gradients.
+        for equivariant_probability in [0.0, 1.0] {
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let cfg = EtseedConfig { equivariant_probability, ..point_net() };
+            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10);
+            vs.double();
+            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+            let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows(&m) }, &mut rng);
+            assert!(loss.double_value(&[]).is_finite());
+            loss.backward();
+            let net = if equivariant_probability == 0.0 { "invariant" } else { "equivariant" };
+            let with_grad = vs.variables().into_iter().filter(|(name, v)| name.starts_with(net) && v.grad().defined());
+            assert!(with_grad.count() > 0, "the {net} point network takes gradients");
+        }
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &point_net(), Horizons::new(2, 4, 2).unwrap(), 10);
+        vs.double();
+        // Not a symmetry of this network: the same noise gives another chunk than g·A.
+        for (got, expected) in samples_of_moved_scenes(&m, &obs) {
+            assert_eq!(got.size(), [2, 4, 10]);
+            let err = (got - expected).abs().max().double_value(&[]);
+            assert!(err > 1e-3, "a plain point network followed the motion to {err}");
+        }
+    }
+
+    #[test]
+    fn the_translation_range_is_the_largest_chunk_offset_from_the_end_effector() {
+        // Two windows: E = (R, p); chunk poses E·(I, d) for known offsets d.
+        let e = lie::exp(&Tensor::from_slice(&[0.1, -0.2, 0.3, 0.5, 0.2, 0.9]).reshape([1, 1, 6]));
+        let offsets = Tensor::from_slice(&[0.01, 0.0, 0.0, 0.0, -0.07, 0.02, 0.03, 0.03, 0.0, 0.0, 0.0, 0.05])
+            .reshape([1, 4, 3])
+            .to_kind(Kind::Double);
+        let local = lie::from_rt(
+            &lie::identity(&[1, 4], (Kind::Double, Device::Cpu)).narrow(2, 0, 3).narrow(3, 0, 3),
+            &offsets,
+        );
+        let chunk = lie::compose(&e.expand([1, 4, 4, 4], false), &local);
+        let (r, t) = lie::to_rt(&e);
+        let state =
+            Tensor::cat(&[t, lie::matrix_to_rot6d(&r), Tensor::zeros([1, 1, 1], (Kind::Double, Device::Cpu))], -1);
+        let (cr, ct) = lie::to_rt(&chunk);
+        let grip = Tensor::zeros([1, 4, 1], (Kind::Double, Device::Cpu));
+        let action = Tensor::cat(&[ct, lie::matrix_to_rot6d(&cr), grip], -1);
+        let range = fit_translation_range(&state.repeat([2, 1, 1]), &action.repeat([2, 1, 1]));
+        assert!((range - 0.07).abs() < 1e-9, "{range}");
     }
 
     #[test]

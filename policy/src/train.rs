@@ -9,6 +9,7 @@ use crate::config::{Method, ModelConfig, RunConfig};
 use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
 use crate::diffusion::Prediction;
 use crate::equibot::{ARM_DIM, fit_target_norm};
+use crate::etseed::{EtseedBackbone, EtseedProcess, fit_translation_range};
 use crate::model::Network;
 use crate::nets::ConditionalUnet1d;
 use crate::optim::{AdamW, clip_grad_norm, ema_decay, ema_update, learning_rate};
@@ -76,7 +77,14 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
     let wanted_model = match run.method {
         Method::Dp3 | Method::Dp3Aug => matches!(run.model, ModelConfig::Dp3(_)),
         Method::Equibot => matches!(run.model, ModelConfig::Equibot(_)),
-        Method::Etseed => matches!(run.model, ModelConfig::Etseed(_)),
+        Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff => match &run.model {
+            ModelConfig::Etseed(m) => {
+                let point_net = matches!(m.backbone, EtseedBackbone::PointNet(_));
+                let euclidean = matches!(m.process, EtseedProcess::Euclidean(_));
+                (point_net, euclidean) == (run.method == Method::EtseedNoSe3, run.method == Method::EtseedNoEqvdiff)
+            }
+            _ => false,
+        },
     };
     if !wanted_model {
         return Err(TrainError::Config(format!("method {} cannot train this network configuration", run.method)));
@@ -118,6 +126,17 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
                 )));
             }
             m.points = m.points.min(points);
+            if let EtseedProcess::Euclidean(e) = &mut m.process {
+                let d = e.diffusion;
+                if d.inference_steps == 0 || !d.train_steps.is_multiple_of(d.inference_steps) {
+                    return Err(TrainError::Config(format!(
+                        "the Euclidean process's DDIM steps ({}) must divide its training steps ({})",
+                        d.inference_steps, d.train_steps
+                    )));
+                }
+                let (state, action) = Windows::new(&demos.episode_ends, run.horizons).states_and_actions(demos);
+                e.translation_range = fit_translation_range(&state, &action);
+            }
         }
     }
     if let Some(aug) = &mut run.train.augment {

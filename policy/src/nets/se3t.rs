@@ -42,8 +42,11 @@ pub struct Graph {
     /// `[E, 1]` edge lengths.
     pub length: Tensor,
     pub nodes: i64,
-    /// `(l, k)` → the stacked kernel bases `[E, 2k + 1, n_J·(2l + 1)]`, J ascending.
+    /// `(l, k)` → the kernel bases `[E, n_J·(2k + 1), 2l + 1]`, rows (J ascending, m_k).
     bases: HashMap<(usize, usize), Tensor>,
+    /// `(l, [k, …])` → those pairs' bases stacked along the rows, as a convolution
+    /// with inputs of degrees `[k, …]` contracts them (built on first use).
+    stacked: RefCell<HashMap<(usize, Vec<usize>), Tensor>>,
     /// Each convolution's radial weights on these edges, by the convolution's id:
     /// they depend on the edge lengths only, so the K denoising steps of a plan
     /// compute them once. A graph must therefore not outlive a change of weights
@@ -84,10 +87,31 @@ impl Graph {
                         Tensor::einsum("abm,em->eba", &[&q, &harmonics[j]], None::<i64>)
                     })
                     .collect();
-                bases.insert((l, k), Tensor::cat(&per_j, 2).contiguous());
+                bases.insert((l, k), Tensor::cat(&per_j, 1).contiguous());
             }
         }
-        Self { src, dst, length, nodes, bases, radial: RefCell::new(HashMap::new()) }
+        Self {
+            src,
+            dst,
+            length,
+            nodes,
+            bases,
+            stacked: RefCell::new(HashMap::new()),
+            radial: RefCell::new(HashMap::new()),
+        }
+    }
+
+    /// The bases of the pairs `(l, k)` for `k` in `ks`, stacked along the rows:
+    /// `[E, Σ_k n_J·(2k + 1), 2l + 1]`.
+    fn stacked_bases(&self, l: usize, ks: &[usize]) -> Tensor {
+        let key = (l, ks.to_vec());
+        if let Some(b) = self.stacked.borrow().get(&key) {
+            return b.shallow_clone();
+        }
+        let parts: Vec<&Tensor> = ks.iter().map(|&k| &self.bases[&(l, k)]).collect();
+        let b = if parts.len() == 1 { parts[0].shallow_clone() } else { Tensor::cat(&parts, 1) };
+        self.stacked.borrow_mut().insert(key, b.shallow_clone());
+        b
     }
 
     /// Edge values `x [E, …]` summed onto their destination nodes: `[nodes, …]`.
@@ -220,33 +244,49 @@ impl Conv {
     }
 
     /// Messages per output degree, `[E, C_l, 2l+1]`.
+    ///
+    /// Per output degree, one batched product over all its input degrees and paths:
+    /// the inputs mixed on the nodes are gathered onto the edges once, each pair's
+    /// `[E, C_l, 2k+1]` is scaled by its radial weights per path into
+    /// `[E, C_l, n_J·(2k+1)]`, and the concatenation over k meets the stacked bases
+    /// `[E, Σ n_J·(2k+1), 2l+1]` in one `bmm`, which sums over k, J and m_k at once.
+    /// Measured on one convolution (forward and backward, 32 768 edges, 8 channels)
+    /// against broadcast products per pair: the same at degrees 0–1, 13% faster at
+    /// 0–2 and 20% at 0–3; most of the time is the radial weighting and the gathers,
+    /// whose backward reduces over dimensions of 1 to 7 elements.
     pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
         let weights = graph.radial_weights(self.id, || self.radial.forward(&graph.length));
         let e = graph.edges();
-        let mut out: Features = (0..self.fibre_out.len()).map(|_| None).collect();
-        for (i, (l, k, mix)) in self.pairs.iter().enumerate() {
-            let Some(x) = f.get(*k).and_then(|x| x.as_ref()) else { continue };
-            let (l, k) = (*l, *k);
-            let c = self.fibre_out[l] as i64;
-            let paths = Graph::paths(l, k) as i64;
-            // [E, C_l, 2k+1] × basis [E, 2k+1, n_J (2l+1)] → [E, C_l, n_J, 2l+1], as a
-            // sum of 2k+1 broadcast products: a batched matmul of E tiny matrices costs
-            // more in per-matrix overhead than in arithmetic.
-            let gathered = mix.matmul(x).index_select(0, &graph.src);
-            let basis = &graph.bases[&(l, k)];
-            let mut kernel = gathered.narrow(2, 0, 1) * basis.narrow(1, 0, 1);
-            for b in 1..(2 * k + 1) as i64 {
-                kernel += gathered.narrow(2, b, 1) * basis.narrow(1, b, 1);
-            }
-            let kernel = kernel.reshape([e, c, paths, (2 * l + 1) as i64]);
-            let w = weights.narrow(1, self.offsets[i], c * paths).reshape([e, c, paths, 1]);
-            let message = (kernel * w).sum_dim_intlist(2, false, None::<Kind>);
-            out[l] = Some(match out[l].take() {
-                Some(acc) => acc + message,
-                None => message,
-            });
-        }
-        out
+        (0..self.fibre_out.len())
+            .map(|l| {
+                let pairs: Vec<(usize, usize, &Tensor, &Tensor)> = self
+                    .pairs
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, (pl, _, _))| *pl == l)
+                    .filter_map(|(i, (_, k, mix))| Some((i, *k, mix, f.get(*k)?.as_ref()?)))
+                    .collect();
+                if pairs.is_empty() {
+                    return None;
+                }
+                let c = self.fibre_out[l] as i64;
+                let mixed: Vec<Tensor> = pairs.iter().map(|(_, _, mix, x)| mix.matmul(x)).collect();
+                let gathered = Tensor::cat(&mixed, 2).index_select(0, &graph.src); // [E, C_l, Σ (2k+1)]
+                let mut column = 0;
+                let weighted: Vec<Tensor> = pairs
+                    .iter()
+                    .map(|&(i, k, _, _)| {
+                        let (m, paths) = ((2 * k + 1) as i64, Graph::paths(l, k) as i64);
+                        let x = gathered.narrow(2, column, m).unsqueeze(2);
+                        column += m;
+                        let w = weights.narrow(1, self.offsets[i], c * paths).reshape([e, c, paths, 1]);
+                        (w * x).reshape([e, c, paths * m])
+                    })
+                    .collect();
+                let ks: Vec<usize> = pairs.iter().map(|p| p.1).collect();
+                Some(Tensor::cat(&weighted, 2).bmm(&graph.stacked_bases(l, &ks)))
+            })
+            .collect()
     }
 }
 
