@@ -56,10 +56,9 @@ impl GridMethod {
     fn cost_rank(self) -> u8 {
         match self {
             Self::Trained(Method::Etseed | Method::EtseedNoEqvdiff) => 0,
-            Self::Trained(Method::EtseedNoSe3) => 1,
             Self::Trained(Method::Equibot) => 1,
             Self::Trained(Method::Dp3Aug) => 2,
-            Self::Trained(Method::Dp3) => 3,
+            Self::Trained(Method::Dp3 | Method::EtseedNoSe3) => 3,
             Self::Expert => 4,
         }
     }

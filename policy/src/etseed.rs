@@ -160,8 +160,9 @@ pub struct EuclideanProcess {
     pub translation_range: f64,
 }
 
-/// One denoising network.
+/// One denoising network (two per model: the variants' sizes do not matter).
 #[derive(Debug)]
+#[allow(clippy::large_enum_variant)]
 enum Net {
     /// A position and an orientation SE(3)-Transformer.
     Se3 { position: Se3Transformer, orientation: Se3Transformer },
