@@ -250,10 +250,10 @@ impl Conv {
     /// `[E, C_l, 2k+1]` is scaled by its radial weights per path into
     /// `[E, C_l, n_J·(2k+1)]`, and the concatenation over k meets the stacked bases
     /// `[E, Σ n_J·(2k+1), 2l+1]` in one `bmm`, which sums over k, J and m_k at once.
-    /// Measured on one convolution (forward and backward, 32 768 edges, 8 channels)
-    /// against broadcast products per pair: the same at degrees 0–1, 13% faster at
-    /// 0–2 and 20% at 0–3; most of the time is the radial weighting and the gathers,
-    /// whose backward reduces over dimensions of 1 to 7 elements.
+    /// Against broadcast products per pair and path (`bench perf`'s SE(3)-Transformer
+    /// at the e3nn reference size, training step): the same at degrees 0–1, 27% less
+    /// time at 0–2 and 28% at 0–3. Most of what is left is the radial weighting and
+    /// the gathers, whose backward reduces over dimensions of 1 to 7 elements.
     pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
         let weights = graph.radial_weights(self.id, || self.radial.forward(&graph.length));
         let e = graph.edges();
