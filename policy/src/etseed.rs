@@ -663,6 +663,27 @@ mod tests {
         assert!((a2 - &a0).abs().max().double_value(&[]) < 1e-12, "reuse changed the plan");
     }
 
+    /// The training loss of `m` on a random batch, checked unchanged (1e-9, f64) when
+    /// scene and demonstration move together by each of 3 motions; returns it.
+    fn assert_the_loss_is_invariant(m: &Etseed, label: &str) -> f64 {
+        let obs = observation(2);
+        let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
+        let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
+        let loss = |obs: ObsBatch, action: Tensor| {
+            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+            m.loss(&Batch { obs, action }, &mut rng).double_value(&[])
+        };
+        let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
+        for seed in 0..3 {
+            let (r, t) = motion(seed);
+            let moved_action =
+                crate::augment::transform_poses(&action, &r.expand([2, 3, 3], false), &t.expand([2, 3], false));
+            let l1 = loss(moved(&obs, &r, &t), moved_action);
+            assert!((l1 - l0).abs() < 1e-9, "{label}: {l0} vs {l1}");
+        }
+        l0
+    }
+
     #[test]
     fn the_training_loss_is_unchanged_when_scene_and_demonstration_move_together() {
         // Both targets are well-posed: the invariant steps' is a function of the
@@ -672,21 +693,7 @@ mod tests {
             let cfg = EtseedConfig { equivariant_probability, ..config() };
             let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10);
             vs.double();
-            let obs = observation(2);
-            let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
-            let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
-            let loss = |obs: ObsBatch, action: Tensor| {
-                let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
-                m.loss(&Batch { obs, action }, &mut rng).double_value(&[])
-            };
-            let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
-            for seed in 0..3 {
-                let (r, t) = motion(seed);
-                let moved_action =
-                    crate::augment::transform_poses(&action, &r.expand([2, 3, 3], false), &t.expand([2, 3], false));
-                let l1 = loss(moved(&obs, &r, &t), moved_action);
-                assert!((l1 - l0).abs() < 1e-9, "p_eqv {equivariant_probability}: {l0} vs {l1}");
-            }
+            assert_the_loss_is_invariant(&m, &format!("p_eqv {equivariant_probability}"));
         }
     }
 
@@ -741,19 +748,8 @@ mod tests {
             let err = (got - expected).abs().max().double_value(&[]);
             assert!(err < 1e-9, "rows: {err}");
         }
-        let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
-        let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
-        let loss = |obs: ObsBatch, action: Tensor| {
-            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
-            m.loss(&Batch { obs, action }, &mut rng).double_value(&[])
-        };
-        let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
+        let l0 = assert_the_loss_is_invariant(&m, "Euclidean");
         assert!(l0.is_finite() && l0 > 0.0);
-        let (r, t) = motion(1);
-        let moved_action =
-            crate::augment::transform_poses(&action, &r.expand([2, 3, 3], false), &t.expand([2, 3], false));
-        let l1 = loss(moved(&obs, &r, &t), moved_action);
-        assert!((l1 - l0).abs() < 1e-9, "{l0} vs {l1}");
     }
 
     #[test]
