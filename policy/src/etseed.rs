@@ -115,8 +115,9 @@ pub enum EtseedBackbone {
     /// "Ours w/o SE(3)": a plain point network in both places, reading the cloud and
     /// the state in world coordinates and returning the same quantities, with no
     /// symmetry. The paper used PointNet++; the stand-in here is DP3's PointNet
-    /// encoder (per-point MLP with LayerNorm, max-pool), whose authors found it
-    /// better than PointNet++ for policies, followed by an MLP.
+    /// encoder (per-point MLP with LayerNorm, max-pool; the crate has no
+    /// set-abstraction layers, and DP3's authors report this encoder ahead of
+    /// PointNet++ for policies), followed by an MLP.
     PointNet(PointNetConfig),
 }
 
@@ -166,7 +167,7 @@ pub struct EuclideanProcess {
 enum Net {
     /// A position and an orientation SE(3)-Transformer.
     Se3 { position: Se3Transformer, orientation: Se3Transformer },
-    /// The ablation's plain network: `[B, P·outputs]` from the cloud, the latest state,
+    /// The ablation's plain network: `[B, P, 10]` from the cloud, the latest state,
     /// the noisy pose numbers and the step.
     PointNet { encoder: Dp3Encoder, mlp: Vec<nn::Linear> },
 }
@@ -232,13 +233,15 @@ fn numbers_to_transform(n: &Tensor) -> (Tensor, Tensor) {
     (lie::from_rt(&lie::rot6d_to_matrix(&n.narrow(2, 3, 6)), &n.narrow(2, 0, 3)), n.select(2, 9))
 }
 
+/// Rows `[B, T, D]` → poses `[B, T·arms, 4, 4]` and grippers `[B, T·arms]`.
+fn rows_to_poses(rows: &Tensor) -> (Tensor, Tensor) {
+    let r = rows.reshape([rows.size()[0], -1, ARM_DIM as i64]);
+    numbers_to_transform(&r)
+}
+
 /// The latest end-effector pose of each arm, `[B, arms, 4, 4]`, from states `[B, To, D]`.
-fn latest_frames(state: &Tensor, arms: i64) -> Tensor {
-    let b = state.size()[0];
-    let frames = state.reshape([b, -1, ARM_DIM as i64]);
-    let f = frames.size()[1];
-    let latest = frames.narrow(1, f - arms, arms);
-    lie::from_rt(&lie::rot6d_to_matrix(&latest.narrow(2, 3, 6)), &latest.narrow(2, 0, 3))
+fn latest_frames(state: &Tensor) -> Tensor {
+    rows_to_poses(&state.select(1, state.size()[1] - 1).unsqueeze(1)).0
 }
 
 /// The Euclidean ablation's `translation_range` for the training windows' latest
@@ -247,10 +250,8 @@ fn latest_frames(state: &Tensor, arms: i64) -> Tensor {
 /// (at least 1 mm, so that a still demonstration does not divide by zero).
 pub fn fit_translation_range(state: &Tensor, action: &Tensor) -> f64 {
     let s = action.size();
-    let arms = s[2] / ARM_DIM as i64;
-    let e = latest_frames(state, arms).repeat([1, s[1], 1, 1]);
-    let r = action.reshape([s[0], -1, ARM_DIM as i64]);
-    let h0 = lie::from_rt(&lie::rot6d_to_matrix(&r.narrow(2, 3, 6)), &r.narrow(2, 0, 3));
+    let e = latest_frames(state).repeat([1, s[1], 1, 1]);
+    let (h0, _) = rows_to_poses(action);
     let (_, t) = lie::to_rt(&lie::compose(&lie::inverse(&e), &h0));
     t.abs().max().double_value(&[]).max(1e-3)
 }
@@ -341,7 +342,7 @@ impl Etseed {
         let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
         let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
         let arms = self.arms as i64;
-        let e = latest_frames(&state, arms);
+        let e = latest_frames(&state);
         let (er, et) = lie::to_rt(&e);
         // Rᵀ(x − t) per arm: [B, N, arms, 3].
         let local = (xyz.unsqueeze(2) - et.unsqueeze(1)).unsqueeze(-2).matmul(&er.unsqueeze(1)).squeeze_dim(-2);
@@ -359,10 +360,7 @@ impl Etseed {
 
     /// Rows `[B, T, D]` → poses `[B, T·arms, 4, 4]` and grippers `[B, T·arms]`.
     pub fn rows_to_poses(&self, rows: &Tensor) -> (Tensor, Tensor) {
-        let s = rows.size();
-        let r = rows.reshape([s[0], -1, ARM_DIM as i64]);
-        let rotation = lie::rot6d_to_matrix(&r.narrow(2, 3, 6));
-        (lie::from_rt(&rotation, &r.narrow(2, 0, 3)), r.select(2, 9))
+        rows_to_poses(rows)
     }
 
     /// The inverse of [`Self::rows_to_poses`]: `[B, T, D]`.
