@@ -56,6 +56,7 @@ use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::cell::OnceCell;
 use tch::nn::Module;
 use tch::{Device, Kind, Tensor, nn};
 
@@ -197,6 +198,9 @@ struct Scene {
     graph: Option<Graph>,
     /// The latest state rows `[B, D]` (what the point networks read).
     state: Tensor,
+    /// Each point network's encoding of cloud and state `[B, F]` (invariant, last
+    /// step), computed on first use: the same for every denoising step of a plan.
+    encoded: [OnceCell<Tensor>; 2],
     /// The observed grippers, `[B, N, To·arms]` (the same on every point).
     grippers: Tensor,
     /// The point in each arm's latest end-effector frame, `[B, N, 3·arms]`.
@@ -355,15 +359,11 @@ impl Etseed {
             xyz,
             cloud,
             graph,
+            encoded: Default::default(),
         }
     }
 
-    /// Rows `[B, T, D]` → poses `[B, T·arms, 4, 4]` and grippers `[B, T·arms]`.
-    pub fn rows_to_poses(&self, rows: &Tensor) -> (Tensor, Tensor) {
-        rows_to_poses(rows)
-    }
-
-    /// The inverse of [`Self::rows_to_poses`]: `[B, T, D]`.
+    /// The inverse of [`rows_to_poses`]: `[B, T, D]`.
     pub fn poses_to_rows(&self, poses: &Tensor, grippers: &Tensor) -> Tensor {
         let b = poses.size()[0];
         let rows = Tensor::cat(&[pose_numbers(poses), grippers.unsqueeze(-1)], -1);
@@ -396,12 +396,20 @@ impl Etseed {
         x.reshape([b, -1, s[1], s[2]]).mean_dim(1, false, None::<Kind>)
     }
 
-    /// A point network's outputs `[B, P, m]` for noisy pose numbers `x [B, P, 9]` at `step [B]`.
-    fn point_net(encoder: &Dp3Encoder, mlp: &[nn::Linear], scene: &Scene, x: &Tensor, step: &Tensor) -> Tensor {
+    /// A point network's outputs `[B, P, m]` for noisy pose numbers `x [B, P, 9]` at
+    /// `step [B]`; `which` indexes [`Scene::encoded`].
+    fn point_net(
+        (encoder, mlp): (&Dp3Encoder, &[nn::Linear]),
+        which: usize,
+        scene: &Scene,
+        x: &Tensor,
+        step: &Tensor,
+    ) -> Tensor {
         let b = x.size()[0];
-        let feature = encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1));
+        let feature =
+            scene.encoded[which].get_or_init(|| encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1)));
         let step = step.to_kind(x.kind()).reshape([b, 1]);
-        let mut h = Tensor::cat(&[feature, x.reshape([b, -1]), step], 1);
+        let mut h = Tensor::cat(&[feature, &x.reshape([b, -1]), &step], 1);
         for (i, layer) in mlp.iter().enumerate() {
             h = layer.forward(&h);
             if i + 1 < mlp.len() {
@@ -424,7 +432,7 @@ impl Etseed {
                 let ori = pooled(orientation).reshape([b, p, 6]);
                 Tensor::cat(&[pos.narrow(2, 0, 3), ori, pos.narrow(2, 3, 1)], 2)
             }
-            Net::PointNet { encoder, mlp } => Self::point_net(encoder, mlp, scene, x, step),
+            Net::PointNet { encoder, mlp } => Self::point_net((encoder, mlp), 0, scene, x, step),
         }
     }
 
@@ -445,7 +453,7 @@ impl Etseed {
                 let offset = rotation.matmul(&pooled.narrow(2, 0, 3).unsqueeze(-1)).squeeze_dim(-1);
                 (lie::from_rt(&rotation, &(centroid + offset)), pooled.select(2, 3))
             }
-            Net::PointNet { encoder, mlp } => numbers_to_transform(&Self::point_net(encoder, mlp, scene, x, step)),
+            Net::PointNet { encoder, mlp } => numbers_to_transform(&Self::point_net((encoder, mlp), 1, scene, x, step)),
         }
     }
 
@@ -553,7 +561,7 @@ impl Etseed {
 impl Model for Etseed {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
         let scene = self.scene(&batch.obs);
-        let (h0, grippers) = self.rows_to_poses(&batch.action.to_device(self.device));
+        let (h0, grippers) = rows_to_poses(&batch.action.to_device(self.device));
         let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
         let (pose, gripper) = match self.euclidean {
             None => self.se3_loss(&scene, &canonical, &h0, rng),
@@ -811,7 +819,7 @@ mod tests {
         let poses = lie::exp(&(Tensor::randn([3, 4, 6], (Kind::Float, Device::Cpu)) * 0.4));
         let grip = Tensor::rand([3, 4], (Kind::Float, Device::Cpu));
         let rows = m.poses_to_rows(&poses, &grip);
-        let (p2, g2) = m.rows_to_poses(&rows);
+        let (p2, g2) = rows_to_poses(&rows);
         assert!(
             (p2 - &poses).abs().max().double_value(&[]) < 1e-5 && (g2 - &grip).abs().max().double_value(&[]) < 1e-6
         );
