@@ -29,8 +29,8 @@ use crate::convert::{pose_from_glam, pose_to_glam, vec_from_glam, vec_to_glam};
 use crate::se3::{Pose, so3_exp, so3_log};
 use nalgebra::{Translation3, Vector3};
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, FixedJointBuilder, ImpulseJointHandle, PhysicsWorld, RigidBodyBuilder,
-    RigidBodyHandle,
+    ColliderBuilder, ColliderHandle, FixedJointBuilder, FrictionModel, ImpulseJointHandle, PhysicsWorld,
+    RigidBodyBuilder, RigidBodyHandle,
 };
 
 /// Control steps per second, for every task.
@@ -47,11 +47,16 @@ pub struct WorldConfig {
     pub world_radius: f64,
     /// A body faster than this is exploding (m/s).
     pub max_speed: f64,
+    /// Rapier's friction solver. Its default, `Simplified`, adds a "twist" constraint
+    /// per contact manifold that all but stops an object sliding flat on a table
+    /// from turning; `Coulomb` solves one friction cone per contact point, so an
+    /// off-centre push turns a pushed object as it would on a real table.
+    pub friction: FrictionModel,
 }
 
 impl Default for WorldConfig {
     fn default() -> Self {
-        Self { physics_hz: 200.0, world_radius: 3.0, max_speed: 20.0 }
+        Self { physics_hz: 200.0, world_radius: 3.0, max_speed: 20.0, friction: FrictionModel::Simplified }
     }
 }
 
@@ -155,6 +160,7 @@ impl World {
         // Recycling keeps a pair's contacts frozen until its relative pose drifts
         // past a threshold; a pusher lifted off an object would keep dragging it.
         params.contact_recycling = false;
+        params.friction_model = config.friction;
         Self {
             physics,
             frame,

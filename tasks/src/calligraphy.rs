@@ -130,6 +130,7 @@ impl Calligraphy {
             success_threshold: SUCCESS_CHAMFER,
             success_metric: "symmetric chamfer distance, ink to target (m)",
             cameras: default_rig(200.0, 200),
+            world: WorldConfig::default(),
         };
         Self {
             spec,
@@ -209,7 +210,7 @@ impl Task for Calligraphy {
     /// Local state: the brush 10–20 cm above the paper within 5 cm of its centre,
     /// pointing down within 10°.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
-        let mut world = World::new(frame, WorldConfig::default());
+        let mut world = World::new(frame, self.spec.world);
         let (_, paper) = world.add_fixed(
             &Pose::translation(0.0, 0.0, 0.5 * PAPER_TOP),
             ColliderBuilder::cuboid(PAPER_HALF as f32, PAPER_HALF as f32, (0.5 * PAPER_TOP) as f32),

@@ -53,6 +53,7 @@ impl FlingGarment {
             success_threshold: SUCCESS_COVERAGE,
             success_metric: "normalised coverage (top-down area / flat area)",
             cameras: default_rig(160.0, 200),
+            world: sim::world::WorldConfig::default(),
         };
         Self { spec, garment: t_shirt(), scene: None, flat_area: 1.0, crumpled: 0.0 }
     }
@@ -95,7 +96,7 @@ impl Task for FlingGarment {
         let start = Vector3::new(start.x as f64, start.y as f64, 0.004);
         // Arm 0 does the crumpling; both then go to their start poses.
         let arms = [pose(start, down), pose(Vector3::new(0.25, -0.3, 0.3), down)];
-        let mut s = GarmentScene::new(frame, cloth, &arms, LIMITS);
+        let mut s = GarmentScene::new(frame, self.spec.world, cloth, &arms, LIMITS);
         let lifted = pose(start + Vector3::new(scene.gen_range(-0.05..0.05), scene.gen_range(-0.05..0.05), 0.45), down);
         let hold1 = s.world.to_world(&arms[1]);
         let cmd = |target: &Pose, g: f64, s: &GarmentScene| {

@@ -69,6 +69,7 @@ impl FoldGarment {
             success_threshold: SUCCESS_IOU,
             success_metric: "top-down silhouette IoU with the ideal fold",
             cameras: default_rig(160.0, 200),
+            world: sim::world::WorldConfig::default(),
         };
         Self {
             spec,
@@ -136,7 +137,7 @@ impl Task for FoldGarment {
         });
         let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
         let arms = [pose(Vector3::new(-0.25, 0.0, 0.25), down), pose(Vector3::new(0.25, 0.0, 0.25), down)];
-        let mut s = GarmentScene::new(frame, cloth, &arms, LIMITS);
+        let mut s = GarmentScene::new(frame, self.spec.world, cloth, &arms, LIMITS);
         s.settle(0.5);
         let rest = &s.cloth.mesh.rest;
         let ideal_points: Vec<Vector2<f64>> = rest.iter().map(|p| place(&placement, folded(g, *p), 0.0).xy()).collect();

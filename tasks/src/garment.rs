@@ -194,8 +194,14 @@ pub const PICK_RADIUS: f64 = 0.02;
 
 impl GarmentScene {
     /// `arms` start at the given task-frame poses.
-    pub fn new(frame: Pose, cloth: Cloth, arms: &[Pose], limits: sim::world::SpeedLimits) -> Self {
-        let mut world = World::new(frame, sim::world::WorldConfig::default());
+    pub fn new(
+        frame: Pose,
+        config: sim::world::WorldConfig,
+        cloth: Cloth,
+        arms: &[Pose],
+        limits: sim::world::SpeedLimits,
+    ) -> Self {
+        let mut world = World::new(frame, config);
         let none = sim::world::GraspRegion { half_extents: Vector3::zeros(), max_axis_angle: 0.0 };
         for a in arms {
             world.add_arm(a, None, limits, none);

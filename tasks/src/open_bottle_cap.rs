@@ -103,6 +103,7 @@ impl OpenBottleCap {
             success_threshold: SUCCESS_LIFT,
             success_metric: "cap lift along the bottle axis (m)",
             cameras: default_rig(220.0, 160),
+            world: WorldConfig::default(),
         };
         Self {
             spec,
@@ -142,7 +143,7 @@ impl Task for OpenBottleCap {
     /// Local state: the gripper 30–40 cm above the table within 10 cm of the bottle's
     /// axis, pointing down within 10°.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
-        let mut world = World::new(frame, WorldConfig::default());
+        let mut world = World::new(frame, self.spec.world);
         let bottle = world.add_fixed(
             &(Pose::translation(0.0, 0.0, 0.5 * BOTTLE_HEIGHT) * upright()),
             ColliderBuilder::cylinder((0.5 * BOTTLE_HEIGHT) as f32, BOTTLE_RADIUS as f32),

@@ -57,6 +57,7 @@ impl OpenDoor {
             success_threshold: SUCCESS_ANGLE,
             success_metric: "hinge angle (rad)",
             cameras: default_rig(160.0, 160),
+            world: WorldConfig::default(),
         };
         Self {
             spec,
@@ -100,7 +101,7 @@ impl Task for OpenDoor {
     /// Local state: the door ajar by 0–5°, the gripper 30–40 cm in front of the
     /// door, pointing at it within 10°.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
-        let mut world = World::new(frame, WorldConfig::default());
+        let mut world = World::new(frame, self.spec.world);
         let (cabinet, _) = world.add_fixed(&Pose::translation(0.0, 0.2, 0.3), ColliderBuilder::cuboid(0.22, 0.2, 0.28));
         let ajar = scene.gen_range(0.0..5f64.to_radians());
         let door_pose = Self::door_at(ajar);

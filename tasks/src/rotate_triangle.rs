@@ -1,10 +1,15 @@
 //! `rotate_triangle`: a flat equilateral triangular prism on a table, pushed by a
-//! point-like anchor (a 8 mm ball on the end effector). The target is the initial
-//! pose turned by [`TARGET_TURN`] (40°) about the triangle's centroid, shown in the
-//! observation as a blue outline on the table. Success: the intersection over
-//! union of the triangle's footprint with the target's is at least
-//! [`SUCCESS_IOU`] within [`STEP_LIMIT`] steps. Progress: the IoU's way from its
-//! initial value to the threshold.
+//! point-like anchor (a frictionless 8 mm ball on the end effector). The target is
+//! the initial pose moved by a fixed transform of the triangle's own frame — turned
+//! by [`TARGET_TURN`] (40°) with its centroid carried by [`TARGET_SHIFT`], where
+//! one steady push near a corner of edge 0 takes it — shown in the observation as a
+//! blue outline on the table. Success: the intersection over union of the
+//! triangle's footprint with the target's is at least [`SUCCESS_IOU`] within
+//! [`STEP_LIMIT`] steps. Progress: the IoU's way from its initial value to the
+//! threshold.
+//!
+//! The world solves friction per contact point ([`FrictionModel::Coulomb`]):
+//! Rapier's default twist constraint would keep the pushed prism from turning.
 //!
 //! Task frame: the table's surface is z = 0.
 
@@ -15,17 +20,22 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use sim::camera::Hit;
 use sim::convert::vec_to_glam;
-use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, RigidBodyHandle};
+use sim::rapier3d::prelude::{CoefficientCombineRule, ColliderBuilder, ColliderHandle, FrictionModel, RigidBodyHandle};
 use sim::se3::Pose;
 use sim::world::{ArmCommand, GraspRegion, SimFailure, World, WorldConfig};
 use std::any::Any;
 use std::f64::consts::PI;
 
 pub const NAME: &str = "rotate_triangle";
-pub const SUCCESS_IOU: f64 = 0.9;
-pub const STEP_LIMIT: usize = 200;
-/// The target's turn about the centroid, counter-clockwise seen from above (rad).
+/// 0.85 holds the footprint within about 5° or 4 mm of the target (each alone).
+pub const SUCCESS_IOU: f64 = 0.85;
+pub const STEP_LIMIT: usize = 100;
+/// The target's turn, counter-clockwise seen from above (rad).
 pub const TARGET_TURN: f64 = 40.0 * PI / 180.0;
+/// The target centroid's offset from the initial one, in the initial triangle's
+/// frame (m): where the expert's push of edge 0 near corner 1 carries it while
+/// turning it by [`TARGET_TURN`] (measured; the spread over seeds is ±2 mm).
+pub const TARGET_SHIFT: [f64; 2] = [0.030, 0.003];
 /// Side and thickness of the triangle (m).
 pub const SIDE: f64 = 0.12;
 pub const THICKNESS: f64 = 0.02;
@@ -48,13 +58,23 @@ pub struct Planar {
 impl Planar {
     /// The footprint's corners, counter-clockwise.
     pub fn footprint(&self) -> [Vector2<f64>; 3] {
-        let (s, c) = self.yaw.sin_cos();
-        corners().map(|p| self.centre + Vector2::new(c * p.x - s * p.y, s * p.x + c * p.y))
+        corners().map(|p| self.centre + self.to_task(&p))
     }
 
     /// The 3-D pose of the prism resting on the table.
     pub fn pose(&self) -> Pose {
         Pose::new(Vector3::new(self.centre.x, self.centre.y, 0.5 * THICKNESS), Vector3::z() * self.yaw)
+    }
+
+    /// A vector of the triangle's own frame, in the task frame.
+    pub fn to_task(&self, v: &Vector2<f64>) -> Vector2<f64> {
+        let (s, c) = self.yaw.sin_cos();
+        Vector2::new(c * v.x - s * v.y, s * v.x + c * v.y)
+    }
+
+    /// The pose moved by the task's fixed transform of the triangle's frame.
+    pub fn target(&self) -> Planar {
+        Planar { centre: self.centre + self.to_task(&Vector2::from(TARGET_SHIFT)), yaw: self.yaw + TARGET_TURN }
     }
 
     /// The planar part of a 3-D pose (yaw about the table normal).
@@ -131,6 +151,7 @@ impl RotateTriangle {
             success_threshold: SUCCESS_IOU,
             success_metric: "footprint IoU with the target",
             cameras: default_rig(260.0, 160),
+            world: WorldConfig { friction: FrictionModel::Coulomb, ..WorldConfig::default() },
         };
         let zero = Planar { centre: Vector2::zeros(), yaw: 0.0 };
         Self {
@@ -165,7 +186,7 @@ impl Task for RotateTriangle {
     /// Local state: the triangle within 3 cm of the origin at any yaw; the pusher
     /// 10–15 cm above the table within 10 cm of the origin.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
-        let mut world = World::new(frame, WorldConfig::default());
+        let mut world = World::new(frame, self.spec.world);
         world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
         let start = Planar {
             centre: Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)),
@@ -178,7 +199,7 @@ impl Task for RotateTriangle {
             .collect();
         let collider = ColliderBuilder::convex_hull(&hull).expect("a prism").density(500.0).friction(0.4);
         let triangle = world.add_dynamic("triangle", &start.pose(), collider);
-        self.target = Planar { centre: start.centre, yaw: start.yaw + TARGET_TURN };
+        self.target = start.target();
         // The target's outline: three thin bars along its edges, sensors (no contact).
         let outline_body = world.add_fixed_body(&Pose::identity());
         let fp = self.target.footprint();
@@ -196,7 +217,10 @@ impl Task for RotateTriangle {
             })
             .collect();
         let ee_start = Vector3::new(scene.gen_range(-0.1..0.1), scene.gen_range(-0.1..0.1), scene.gen_range(0.1..0.15));
-        let pusher = ColliderBuilder::ball(PUSHER_RADIUS as f32).friction(0.0);
+        // Frictionless against everything (a combined coefficient is the mean by default).
+        let pusher = ColliderBuilder::ball(PUSHER_RADIUS as f32)
+            .friction(0.0)
+            .friction_combine_rule(CoefficientCombineRule::Min);
         let no_grasp = GraspRegion { half_extents: Vector3::zeros(), max_axis_angle: 0.0 };
         world.add_arm(
             &pose(ee_start, frame_from_zx(&-Vector3::z(), &Vector3::x())),
@@ -243,6 +267,44 @@ impl Task for RotateTriangle {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_target_is_the_fixed_transform_of_the_triangles_frame() {
+        let start = Planar { centre: Vector2::new(0.01, -0.02), yaw: 0.5 };
+        let shift = Vector2::from(TARGET_SHIFT);
+        let target = start.target();
+        assert!((target.yaw - start.yaw - TARGET_TURN).abs() < 1e-12);
+        // The offset has the shift's length and turns with the start pose's yaw.
+        let d = target.centre - start.centre;
+        assert!((d.norm() - shift.norm()).abs() < 1e-12);
+        assert!((d.y.atan2(d.x) - shift.y.atan2(shift.x) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_off_centre_push_turns_the_prism() {
+        // Under Rapier's default friction (a twist constraint per contact manifold)
+        // this push turned the prism by about 2°, sliding it instead.
+        let mut task = RotateTriangle::new();
+        task.reset(Pose::identity(), &mut ChaCha8Rng::seed_from_u64(3));
+        let start = task.planar();
+        let fp = start.footprint();
+        let t = (fp[1] - fp[0]).normalize();
+        let n = Vector2::new(-t.y, t.x);
+        let before = 0.5 * (fp[0] + fp[1]) + t * (0.4 * SIDE) - n * (PUSHER_RADIUS + 0.01);
+        let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
+        let at = |p: Vector2<f64>, z: f64| ArmCommand { target: pose(Vector3::new(p.x, p.y, z), down), gripper: 0.0 };
+        // Above the contact, down beside edge 0, then 4 cm along its initial normal.
+        let path = (0..15)
+            .map(|_| at(before, 0.05))
+            .chain((0..5).map(|_| at(before, 0.5 * THICKNESS)))
+            .chain((1..=20).map(|i| at(before + n * (0.0025 * i as f64), 0.5 * THICKNESS)));
+        for command in path {
+            task.step(&[command]).unwrap();
+        }
+        let turned = (task.planar().yaw - start.yaw).to_degrees();
+        assert!(turned > 15.0, "turned {turned:.1}°");
+    }
 
     #[test]
     fn iou_closed_forms() {

@@ -8,7 +8,7 @@ use sim::camera::{Camera, Hit, capture, farthest_point_sampling, tetrahedral_rig
 use sim::rapier3d::prelude::ColliderHandle;
 use sim::se3::Pose;
 use sim::seeds::{Purpose, stream};
-use sim::world::{ArmCommand, SimFailure, World};
+use sim::world::{ArmCommand, SimFailure, World, WorldConfig};
 use std::any::Any;
 
 /// Static facts about a task.
@@ -27,6 +27,8 @@ pub struct TaskSpec {
     pub success_metric: &'static str,
     /// The cameras, fixed in the world.
     pub cameras: Vec<Camera>,
+    /// The physics settings the task's world is built with.
+    pub world: WorldConfig,
 }
 
 /// Four cameras on a tetrahedron 1 m around the workspace centre (the world

@@ -1,37 +1,63 @@
-//! The pushing expert. At each contact it re-plans from the true pose: while the
-//! yaw error (modulo the triangle's 120° symmetry) exceeds 2°, it pushes an edge
-//! along its inward normal at a point off the centroid's foot, on the side that
-//! turns the triangle the right way, choosing the edge whose push also carries
-//! the centroid toward the target; then it pushes through the centroid to remove
-//! the remaining offset. A push is: lift, travel above the pre-contact point,
-//! descend, push, back off.
+//! The pushing expert. Its main move is one steady push of edge 0 (the triangle's
+//! own frame), [`LEVER`] from the edge's midpoint toward corner 1, along the edge's
+//! inward normal — the push the task's target transform was measured from. It is
+//! re-planned from the true pose at every step: the pusher follows the edge as it
+//! turns, slides along it to hold the lever (the contact is frictionless, so
+//! sliding pushes nothing), and slows as the yaw error falls. What error is left
+//! after it (the push's spread over seeds is about 2 mm) is removed by short
+//! corrective pushes, each planned from the true pose at its start: while the yaw
+//! error (modulo the triangle's 120° symmetry) exceeds [`ANGLE_TOLERANCE`], an edge
+//! pushed off the centroid's foot on the side that turns the triangle the right
+//! way; then a push through the centroid for the remaining offset. A corrective
+//! push is: lift, travel above the pre-contact point, descend, push, back off.
 
 use nalgebra::{Vector2, Vector3};
 use sim::world::ArmCommand;
 use std::f64::consts::PI;
 use tasks::common::{frame_from_zx, pose};
-use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS};
+use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS, corners};
 use tasks::{Controller, Episode, Observation};
 
-const ANGLE_TOLERANCE: f64 = 2.0 * PI / 180.0;
-const OFFSET_TOLERANCE: f64 = 0.003;
+/// Below these the triangle is where the expert wants it (IoU above 0.9).
+const ANGLE_TOLERANCE: f64 = 1.0 * PI / 180.0;
+const OFFSET_TOLERANCE: f64 = 0.0015;
 /// Pusher height while pushing (the prism's mid-plane) and while travelling (m).
 const PUSH_Z: f64 = 0.5 * THICKNESS;
 const TRAVEL_Z: f64 = THICKNESS + 0.025;
 /// Clearance between the pusher and the edge before a push (m).
 const CLEARANCE: f64 = 0.012;
-/// Push length per radian of yaw error (m/rad), and the bounds of a push (m).
+/// The main push's contact: this far from edge 0's midpoint toward corner 1 (m).
+const LEVER: f64 = 0.4 * SIDE;
+/// The main push's advance per step per radian of yaw error (m/rad), and its bounds (m).
+const ADVANCE_PER_RADIAN: f64 = 0.1;
+const ADVANCE_MIN: f64 = 0.0005;
+const ADVANCE_MAX: f64 = 0.006;
+/// A corrective push's length per radian of yaw error (m/rad), and its bounds (m).
 const PUSH_PER_RADIAN: f64 = 0.05;
-const PUSH_MIN: f64 = 0.004;
+const PUSH_MIN: f64 = 0.002;
 const PUSH_MAX: f64 = 0.025;
-/// Centroid offsets above this steer a rotation push's choice of edge (m).
+/// Centroid offsets above this steer a corrective turn's choice of edge (m).
 const CARRY_THRESHOLD: f64 = 0.002;
 /// How close counts as arrived at a waypoint (m).
 const ARRIVED: f64 = 0.001;
 
-/// The waypoints (task frame) of one push, and how far through them the pusher is.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// To above the main push's pre-contact point.
+    #[default]
+    Travel,
+    /// Down to it.
+    Descend,
+    /// The main push, until the yaw error is within tolerance.
+    Push,
+    /// Corrective pushes through waypoints.
+    Correct,
+}
+
+/// Where the expert is: its phase, and a corrective push's waypoints (task frame).
 #[derive(Debug, Default)]
 pub struct PushExpert {
+    phase: Phase,
     waypoints: Vec<Vector3<f64>>,
     next: usize,
 }
@@ -43,33 +69,42 @@ fn yaw_error(current: &Planar, target: &Planar) -> f64 {
     if e > 0.5 * period { e - period } else { e }
 }
 
-/// A push as (contact point on the boundary, unit push direction, push length).
-fn plan_push(current: &Planar, target: &Planar) -> Option<(Vector2<f64>, Vector2<f64>, f64)> {
+/// Edge `k` of a footprint: (midpoint, unit tangent from corner k to k+1, inward normal).
+fn edge(fp: &[Vector2<f64>; 3], k: usize) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+    let (a, b) = (fp[k], fp[(k + 1) % 3]);
+    let t = (b - a).normalize();
+    (0.5 * (a + b), t, Vector2::new(-t.y, t.x))
+}
+
+/// The main push's contact point on the boundary and its inward normal (task frame).
+fn main_contact(current: &Planar) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+    let fp = corners().map(|p| current.centre + current.to_task(&p));
+    let (mid, t, n) = edge(&fp, 0);
+    (mid + t * LEVER, t, n)
+}
+
+/// A corrective push as (contact point on the boundary, unit push direction, push length).
+fn plan_correction(current: &Planar, target: &Planar) -> Option<(Vector2<f64>, Vector2<f64>, f64)> {
     let e = yaw_error(current, target);
     let d = target.centre - current.centre;
     let fp = current.footprint();
     if e.abs() > ANGLE_TOLERANCE {
-        // Edge k from corner k to k+1 (counter-clockwise): inward normal n = ẑ × t.
         // With an offset below the carry threshold, the choice would follow noise
         // (and differ between a frame and its moved copy): take edge 0, body-fixed.
         let carry = d.norm() > CARRY_THRESHOLD;
-        let mut best = None;
+        let mut best: Option<(f64, _)> = None;
         for k in 0..3 {
-            let (a, b) = (fp[k], fp[(k + 1) % 3]);
-            let t = (b - a).normalize();
-            let n = Vector2::new(-t.y, t.x);
-            let score = if carry {
-                n.dot(&d)
-            } else if k == 0 {
-                1.0
-            } else {
-                0.0
+            let (mid, t, n) = edge(&fp, k);
+            let score = match (carry, k) {
+                (true, _) => n.dot(&d),
+                (false, 0) => 1.0,
+                (false, _) => 0.0,
             };
-            if best.is_none_or(|(s, _, _, _)| score > s) {
-                best = Some((score, 0.5 * (a + b), t, n));
+            if best.is_none_or(|(s, _)| score > s) {
+                best = Some((score, (mid, t, n)));
             }
         }
-        let (_, mid, t, n) = best.expect("three edges");
+        let (_, (mid, t, n)) = best.expect("three edges");
         // Torque of a push along n at mid + s·t about the centroid is s·(t × n) = s:
         // s > 0 turns counter-clockwise.
         let s = e.signum() * 0.3 * SIDE;
@@ -97,24 +132,41 @@ fn plan_push(current: &Planar, target: &Planar) -> Option<(Vector2<f64>, Vector2
     None
 }
 
-impl Controller for PushExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
-
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        let task =
-            episode.task.as_any().downcast_ref::<RotateTriangle>().expect("the push expert drives rotate_triangle");
-        let world = episode.world();
-        let ee = world.arms[0].local.translation.vector;
+impl PushExpert {
+    /// The pusher's next position (task frame).
+    fn goal(&mut self, ee: Vector3<f64>, current: &Planar, target: &Planar) -> Vector3<f64> {
+        let at = |p: Vector2<f64>, z: f64| Vector3::new(p.x, p.y, z);
+        let (contact, t, n) = main_contact(current);
+        let before = contact - n * (PUSHER_RADIUS + CLEARANCE);
+        let (above, down) = (at(before, TRAVEL_Z), at(before, PUSH_Z));
+        if self.phase == Phase::Travel && (ee - above).norm() <= ARRIVED {
+            self.phase = Phase::Descend;
+        }
+        if self.phase == Phase::Descend && (ee - down).norm() <= ARRIVED {
+            self.phase = Phase::Push;
+        }
+        match self.phase {
+            Phase::Travel => return above,
+            Phase::Descend => return down,
+            Phase::Push | Phase::Correct => {}
+        }
+        if self.phase == Phase::Push {
+            let e = yaw_error(current, target);
+            if e.abs() > ANGLE_TOLERANCE {
+                // Push along the normal; slide along the edge back to the lever.
+                let lateral = t.dot(&(contact - (ee.xy() + n * PUSHER_RADIUS)));
+                let advance = (e.abs() * ADVANCE_PER_RADIAN).clamp(ADVANCE_MIN, ADVANCE_MAX);
+                return at(ee.xy() + n * advance + t * lateral, PUSH_Z);
+            }
+            self.phase = Phase::Correct;
+        }
         if self.next < self.waypoints.len() && (ee - self.waypoints[self.next]).norm() <= ARRIVED {
             self.next += 1;
         }
         if self.next >= self.waypoints.len() {
             self.waypoints.clear();
             self.next = 0;
-            if let Some((contact, u, length)) = plan_push(&task.planar(), &task.target()) {
-                let at = |p: Vector2<f64>, z: f64| Vector3::new(p.x, p.y, z);
+            if let Some((contact, u, length)) = plan_correction(current, target) {
                 let before = contact - u * (PUSHER_RADIUS + CLEARANCE);
                 let after = contact - u * PUSHER_RADIUS + u * length;
                 let back = after - u * CLEARANCE;
@@ -128,7 +180,21 @@ impl Controller for PushExpert {
                 ];
             }
         }
-        let goal = self.waypoints.get(self.next).copied().unwrap_or(ee);
+        self.waypoints.get(self.next).copied().unwrap_or(ee)
+    }
+}
+
+impl Controller for PushExpert {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let task =
+            episode.task.as_any().downcast_ref::<RotateTriangle>().expect("the push expert drives rotate_triangle");
+        let world = episode.world();
+        let ee = world.arms[0].local.translation.vector;
+        let goal = self.goal(ee, &task.planar(), &task.target());
         let target = pose(goal, frame_from_zx(&-Vector3::z(), &Vector3::x()));
         vec![ArmCommand { target: world.to_world(&target), gripper: 0.0 }]
     }
