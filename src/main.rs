@@ -192,6 +192,9 @@ enum Command {
         /// Time only these methods' networks (all by default).
         #[arg(long, value_delimiter = ',')]
         method: Vec<Method>,
+        /// Time only these sizes, small or paper (both by default; ET-SEED's paper network takes over 20 min on a 2-core CPU).
+        #[arg(long, value_delimiter = ',')]
+        size: Vec<Size>,
         /// Where the policy runs: cpu, or cuda.
         #[arg(long, default_value = "cpu")]
         device: DeviceChoice,
@@ -369,8 +372,8 @@ fn main() -> ExitCode {
         Command::Check { results, baseline, z } => check_command(&results.dir(), &baseline, z),
         Command::Appendix { epochs, samples, seed, out } => appendix_command(epochs, samples, seed, &out),
         Command::Env { device } => env(device, cli.threads),
-        Command::Perf { task, episodes, json, only, method, device } => {
-            perf_command(task, episodes, json, only, &method, device)
+        Command::Perf { task, episodes, json, only, method, size, device } => {
+            perf_command(task, episodes, json, only, &method, &size, device)
         }
         Command::Demos { task, setting, count, seed, out, viz } => {
             demos_command(task, setting, count, seed, &out, viz.as_deref())
@@ -772,10 +775,11 @@ fn perf_command(
     json: bool,
     only: PerfPart,
     methods: &[Method],
+    sizes: &[Size],
     device: DeviceChoice,
 ) -> Result<()> {
     if only != PerfPart::Sim {
-        perf::run_policy(device.resolve()?, methods, json)?;
+        perf::run_policy(device.resolve()?, methods, sizes, json)?;
     }
     if only == PerfPart::Policy {
         return Ok(());

@@ -219,7 +219,7 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
 /// the size of the PyTorch reference figures in the policy crate's issue, and
 /// `equibot` and `etseed` at both sizes, and ET-SEED's ablations at `small`.
-fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
+fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
     simple.train.batch = 32;
@@ -228,27 +228,30 @@ fn perf_configs() -> Vec<(&'static str, RunConfig, usize)> {
     let mut etseed_paper = RunConfig::preset(Method::Etseed, Size::Paper);
     etseed_paper.train.batch = 4;
     vec![
-        ("dp3 small", RunConfig::preset(Method::Dp3, Size::Small), 20),
-        ("dp3 simple (UNet 128/256/384, batch 32)", simple, 5),
-        ("dp3 paper", RunConfig::preset(Method::Dp3, Size::Paper), 2),
-        ("equibot small", RunConfig::preset(Method::Equibot, Size::Small), 10),
-        ("equibot paper", RunConfig::preset(Method::Equibot, Size::Paper), 2),
-        ("etseed small", RunConfig::preset(Method::Etseed, Size::Small), 10),
-        ("etseed paper (training at batch 4)", etseed_paper, 2),
-        ("etseed_no_se3 small", RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
-        ("etseed_no_eqvdiff small", RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),
+        ("dp3 small", Size::Small, RunConfig::preset(Method::Dp3, Size::Small), 20),
+        ("dp3 simple (UNet 128/256/384, batch 32)", Size::Paper, simple, 5),
+        ("dp3 paper", Size::Paper, RunConfig::preset(Method::Dp3, Size::Paper), 2),
+        ("equibot small", Size::Small, RunConfig::preset(Method::Equibot, Size::Small), 10),
+        ("equibot paper", Size::Paper, RunConfig::preset(Method::Equibot, Size::Paper), 2),
+        ("etseed small", Size::Small, RunConfig::preset(Method::Etseed, Size::Small), 10),
+        ("etseed paper (training at batch 4)", Size::Paper, etseed_paper, 2),
+        ("etseed_no_se3 small", Size::Small, RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
+        ("etseed_no_eqvdiff small", Size::Small, RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),
     ]
 }
 
-/// Prints [`policy_perf`] of each of [`perf_configs`] of `methods` (all when empty).
-pub fn run_policy(device: tch::Device, methods: &[Method], as_json: bool) -> Result<()> {
-    let wanted = |run: &RunConfig| methods.is_empty() || methods.contains(&run.method);
+/// Prints [`policy_perf`] of each of [`perf_configs`] of `methods` at `sizes` (all
+/// of either when empty).
+pub fn run_policy(device: tch::Device, methods: &[Method], sizes: &[Size], as_json: bool) -> Result<()> {
+    let wanted = |method: Method, size: Size| {
+        (methods.is_empty() || methods.contains(&method)) && (sizes.is_empty() || sizes.contains(&size))
+    };
     // First, as ET-SEED's paper configuration takes long on a CPU.
-    if wanted(&RunConfig::preset(Method::Etseed, Size::Small)) {
+    if wanted(Method::Etseed, Size::Small) {
         se3t_perf(device, as_json);
         etseed_plan_reuse(device, as_json);
     }
-    for (label, run, timed) in perf_configs().into_iter().filter(|(_, run, _)| wanted(run)) {
+    for (label, _, run, timed) in perf_configs().into_iter().filter(|(_, size, run, _)| wanted(run.method, *size)) {
         let denoising_steps = run.model.denoising_steps();
         let p = policy_perf(label, run, device, timed)?;
         // µs per edge: of a training step over its batch's graphs, and of one

@@ -103,6 +103,20 @@ fn bad_arguments_get_one_clear_line() {
 }
 
 #[test]
+fn perf_times_only_the_chosen_methods_and_sizes() {
+    let (ok, stdout, err) =
+        bench(&["perf", "--only", "policy", "--method", "etseed_no_se3,dp3", "--size", "small", "--json"]);
+    assert!(ok, "{err}");
+    let configs: Vec<String> = stdout
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("one JSON object per line")["config"].to_string())
+        .collect();
+    assert_eq!(configs, [r#""dp3 small""#, r#""etseed_no_se3 small""#], "{stdout}");
+    let (ok, _, err) = bench(&["perf", "--only", "policy", "--size", "huge"]);
+    assert!(!ok && err.contains("huge"), "{err}");
+}
+
+#[test]
 fn demos_writes_a_dataset_and_prints_its_path() {
     let out = std::env::temp_dir().join(format!("equibench-cli-demos-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
