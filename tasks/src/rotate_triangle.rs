@@ -284,7 +284,7 @@ mod tests {
     #[test]
     fn an_off_centre_push_turns_the_prism() {
         // Under Rapier's default friction (a twist constraint per contact manifold)
-        // this push turned the prism by about 2°, sliding it instead.
+        // this push turned the prism by 1° (23° here), sliding it instead.
         let mut task = RotateTriangle::new();
         task.reset(Pose::identity(), &mut ChaCha8Rng::seed_from_u64(3));
         let start = task.planar();
