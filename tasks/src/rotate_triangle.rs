@@ -72,6 +72,15 @@ impl Planar {
         Vector2::new(c * v.x - s * v.y, s * v.x + c * v.y)
     }
 
+    /// Edge `k` of the footprint, from corner k to k+1: (midpoint, unit tangent,
+    /// inward normal ẑ × tangent).
+    pub fn edge(&self, k: usize) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+        let fp = self.footprint();
+        let (a, b) = (fp[k], fp[(k + 1) % 3]);
+        let t = (b - a).normalize();
+        (0.5 * (a + b), t, Vector2::new(-t.y, t.x))
+    }
+
     /// The pose moved by the task's fixed transform of the triangle's frame.
     pub fn target(&self) -> Planar {
         Planar { centre: self.centre + self.to_task(&Vector2::from(TARGET_SHIFT)), yaw: self.yaw + TARGET_TURN }
@@ -288,10 +297,8 @@ mod tests {
         let mut task = RotateTriangle::new();
         task.reset(Pose::identity(), &mut ChaCha8Rng::seed_from_u64(3));
         let start = task.planar();
-        let fp = start.footprint();
-        let t = (fp[1] - fp[0]).normalize();
-        let n = Vector2::new(-t.y, t.x);
-        let before = 0.5 * (fp[0] + fp[1]) + t * (0.4 * SIDE) - n * (PUSHER_RADIUS + 0.01);
+        let (mid, t, n) = start.edge(0);
+        let before = mid + t * (0.4 * SIDE) - n * (PUSHER_RADIUS + 0.01);
         let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
         let at = |p: Vector2<f64>, z: f64| ArmCommand { target: pose(Vector3::new(p.x, p.y, z), down), gripper: 0.0 };
         // Above the contact, down beside edge 0, then 4 cm along its initial normal.

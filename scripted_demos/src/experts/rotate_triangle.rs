@@ -15,7 +15,7 @@ use nalgebra::{Vector2, Vector3};
 use sim::world::ArmCommand;
 use std::f64::consts::PI;
 use tasks::common::{frame_from_zx, pose};
-use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS, corners};
+use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS};
 use tasks::{Controller, Episode, Observation};
 
 /// Below these the triangle is where the expert wants it (IoU above 0.9).
@@ -69,17 +69,9 @@ fn yaw_error(current: &Planar, target: &Planar) -> f64 {
     if e > 0.5 * period { e - period } else { e }
 }
 
-/// Edge `k` of a footprint: (midpoint, unit tangent from corner k to k+1, inward normal).
-fn edge(fp: &[Vector2<f64>; 3], k: usize) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
-    let (a, b) = (fp[k], fp[(k + 1) % 3]);
-    let t = (b - a).normalize();
-    (0.5 * (a + b), t, Vector2::new(-t.y, t.x))
-}
-
-/// The main push's contact point on the boundary and its inward normal (task frame).
+/// The main push's contact point on the boundary, edge 0's tangent and inward normal (task frame).
 fn main_contact(current: &Planar) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
-    let fp = corners().map(|p| current.centre + current.to_task(&p));
-    let (mid, t, n) = edge(&fp, 0);
+    let (mid, t, n) = current.edge(0);
     (mid + t * LEVER, t, n)
 }
 
@@ -94,7 +86,7 @@ fn plan_correction(current: &Planar, target: &Planar) -> Option<(Vector2<f64>, V
         let carry = d.norm() > CARRY_THRESHOLD;
         let mut best: Option<(f64, _)> = None;
         for k in 0..3 {
-            let (mid, t, n) = edge(&fp, k);
+            let (mid, t, n) = current.edge(k);
             let score = match (carry, k) {
                 (true, _) => n.dot(&d),
                 (false, 0) => 1.0,
