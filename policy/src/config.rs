@@ -178,7 +178,7 @@ impl ModelConfig {
     pub fn outdated(&self) -> Option<String> {
         match self {
             ModelConfig::Etseed(m) if m.revision != crate::etseed::REVISION => Some(format!(
-                "an ET-SEED of revision {} (its chain ran on world poses); this build's model is revision {}: train it again",
+                "an ET-SEED of revision {} (an earlier model: see policy::etseed's EtseedConfig::revision); this build's model is revision {}: train it again",
                 m.revision,
                 crate::etseed::REVISION
             )),
@@ -280,12 +280,15 @@ impl RunConfig {
     /// attention blocks, position nets to degree 2 and orientation nets to degree 3,
     /// radial width 32, K = 100, γ = 0.05 rad / 0.03 m, the equivariant net trained
     /// in 10% of the steps; AdamW at 1e-4, no EMA; predict 4 poses, execute 4), over
-    /// kNN-16 graphs instead of the official 0.12 m radius. `small` shrinks the graph
-    /// and the degrees to train in about half an hour on 2 cores.
+    /// kNN-16 graphs instead of the official 0.12 m radius; the invariant net's head
+    /// (revision 3, `policy::etseed`) on 64 pooled channels per transformer, MLP
+    /// 512/512, 8 noise draws per window. `small` shrinks the graph and the degrees
+    /// to train in about half an hour on 2 cores, and trains the last step's net in a
+    /// quarter of the steps: at 6000 steps the official 10% gives it 600 updates.
     ///
     /// The ablations change one part each and keep the rest, schedule included:
-    /// `etseed_no_se3` a DP3-style PointNet (DP3's widths at each size) with an MLP
-    /// head, `etseed_no_eqvdiff` DP3's Euclidean process (100 training steps, 10 DDIM
+    /// `etseed_no_se3` a DP3-style PointNet encoder (DP3's widths at each size) before
+    /// the same heads, `etseed_no_eqvdiff` DP3's Euclidean process (100 training steps, 10 DDIM
     /// steps, clean-sample prediction, clipping).
     fn etseed(method: Method, size: Size) -> Self {
         let horizons = Horizons::new(1, 4, 4).expect("valid");
@@ -300,6 +303,9 @@ impl RunConfig {
                     position_degree: 2,
                     orientation_degree: 3,
                     radial_hidden: 32,
+                    scene_channels: 64,
+                    head: vec![512, 512],
+                    noise_draws: 8,
                     diffusion,
                     equivariant_probability: 0.1,
                     revision: crate::etseed::REVISION,
@@ -317,8 +323,11 @@ impl RunConfig {
                     position_degree: 1,
                     orientation_degree: 1,
                     radial_hidden: 16,
+                    scene_channels: 32,
+                    head: vec![256, 256],
+                    noise_draws: 8,
                     diffusion,
-                    equivariant_probability: 0.1,
+                    equivariant_probability: 0.25,
                     revision: crate::etseed::REVISION,
                     backbone: EtseedBackbone::Se3Transformer,
                     process: EtseedProcess::Se3,
@@ -328,16 +337,12 @@ impl RunConfig {
         };
         match method {
             Method::EtseedNoSe3 => {
-                let (point_dims, hidden) = match size {
-                    Size::Small => (vec![32, 64, 128], vec![256, 256]),
-                    Size::Paper => (vec![64, 128, 256], vec![512, 512]),
+                let point_dims = match size {
+                    Size::Small => vec![32, 64, 128],
+                    Size::Paper => vec![64, 128, 256],
                 };
-                model.backbone = EtseedBackbone::PointNet(PointNetConfig {
-                    point_dims,
-                    cloud_out: 64,
-                    state_dims: vec![64, 64],
-                    hidden,
-                });
+                model.backbone =
+                    EtseedBackbone::PointNet(PointNetConfig { point_dims, cloud_out: 64, state_dims: vec![64, 64] });
             }
             Method::EtseedNoEqvdiff => {
                 let diffusion = Self::dp3_diffusion();

@@ -16,31 +16,45 @@
 //! predict: trained that way it did not learn `open_door`, 2% T). Proposition 2 holds
 //! exactly either way.
 //!
-//! Node inputs, for every point: type-0 — its rgb, the 9 numbers of every noisy
-//! canonical pose (translation and the two rotation columns, as scalars), k/K, the
-//! observed grippers, and the point in each arm's latest end-effector frame
-//! (`E⁻¹ x`, invariant); type-1 — per arm and observation frame, the end-effector
-//! position relative to the point and the two rotation columns. The official code
-//! reads neither of the last two (nor the state at all); every other method here reads
-//! the state, and in these forms it keeps the nets exactly invariant and equivariant.
+//! Node inputs, for every point: type-0 — its rgb, the observed grippers, and the
+//! point in each arm's latest end-effector frame (`E⁻¹ x`, invariant); type-1 — per
+//! arm and observation frame, the end-effector position relative to the point and
+//! the two rotation columns. The equivariant net's points also carry the 9 numbers of
+//! every noisy canonical pose (translation and the two rotation columns, as scalars)
+//! and k/K. The official code reads neither of the state's forms (nor the state at
+//! all); every other method here reads the state, and in these forms it keeps the
+//! nets exactly invariant and equivariant.
 //!
-//! - Invariant net: type-0 outputs mean-pooled over the points: a translation and six
-//!   numbers (→ Gram–Schmidt) per pose, the relative transform `Ĥ^{k→0}`.
+//! - Invariant net (revision 3): the position and orientation SE(3)-Transformers
+//!   encode the scene alone into type-0 features per point, pooled over the points by
+//!   mean and max into an invariant scene feature; an MLP head maps (scene feature,
+//!   noisy pose numbers, k/K) to a translation and six numbers (→ Gram–Schmidt) per
+//!   pose, the relative transform `Ĥ^{k→0}`. The official code feeds the noisy pose
+//!   to the transformer as node scalars instead; here that squeezed the 36 numbers
+//!   of a chunk through 8 hidden channels under LayerNorm, and revision 2's loss
+//!   stalled (0.066 on `rotate_triangle`, 10% success). The scene does not change
+//!   during a plan, so the transformers run once per plan and each of the K − 1
+//!   invariant steps is one pass of the head; training draws `noise_draws`
+//!   (k, noise) pairs per window from one encoding.
 //! - Equivariant net: per pose, a heat map over the points (softmax → weighted
-//!   centroid c), a type-0 offset o and two type-1 vectors (→ Gram–Schmidt → R):
-//!   `Ĥ^{1→0} = (R, c + R·o)`. Both transform with the cloud, so `H⁰ = Ĥ^{1→0} H¹`
-//!   does (Proposition 2).
+//!   centroid c), type-0 offsets o_i per point pooled by the same heat map, and two
+//!   type-1 vectors (→ Gram–Schmidt → R): `Ĥ^{1→0} = (R, c + R·Σ heat_i o_i)`, each
+//!   point voting for `x_i + R o_i`. Both transform with the cloud, so `H⁰ = Ĥ^{1→0} H¹`
+//!   does (Proposition 2). Its outputs add a linear map of the node inputs (a skip
+//!   per degree), so that E itself — the target up to k = 1's small noise — is one
+//!   linear map away: `o_i = −E⁻¹x_i` and E's columns.
 //! - The gripper, which the paper does not diffuse, is one type-0 output per pose of
-//!   each position net, regressed (mean squared error) to the clean action's; the
-//!   sampler uses the equivariant net's.
+//!   each net, regressed (mean squared error) to the clean action's; the sampler uses
+//!   the equivariant net's.
 //!
 //! Training draws the equivariant net with probability `equivariant_probability`
-//! (the official 0.1) at k = 1, otherwise the invariant net at k uniform in 2 ..= K.
+//! (the official 0.1) at k = 1, otherwise the invariant net at `noise_draws` values of
+//! k uniform in 2 ..= K.
 //!
 //! **The paper's ablations** are configurations of this model (methods
 //! `etseed_no_se3` and `etseed_no_eqvdiff`): [`EtseedBackbone::PointNet`] puts a
-//! plain point network in place of both SE(3)-Transformer pairs, with the same
-//! inputs' meaning and outputs; [`EtseedProcess::Euclidean`] replaces the SE(3)
+//! plain point encoder in place of both SE(3)-Transformer pairs, each followed by
+//! an MLP head like the invariant net's, with the same inputs' meaning and outputs; [`EtseedProcess::Euclidean`] replaces the SE(3)
 //! chain by DP3's DDPM/DDIM on the canonical chunk's numbers.
 
 use crate::data::{Batch, ObsBatch};
@@ -49,7 +63,9 @@ use crate::equibot::ARM_DIM;
 use crate::horizons::Horizons;
 use crate::lie;
 use crate::model::Model;
-use crate::nets::se3t::{Features, Fibre, Graph, Se3Transformer, from_harmonic_order, to_harmonic_order};
+use crate::nets::se3t::{
+    Features, Fibre, Graph, Se3Transformer, SelfInteraction, from_harmonic_order, to_harmonic_order,
+};
 use crate::nets::{Dp3Encoder, EncoderConfig};
 use crate::random::{randn, uniform};
 use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
@@ -76,13 +92,25 @@ pub struct EtseedConfig {
     pub orientation_degree: usize,
     /// Width of the radial networks.
     pub radial_hidden: usize,
+    /// Type-0 channels per point of each invariant SE(3)-Transformer's output, pooled
+    /// by mean and max into the scene feature (absent before revision 3).
+    #[serde(default)]
+    pub scene_channels: usize,
+    /// Hidden widths of the MLP heads (absent before revision 3).
+    #[serde(default)]
+    pub head: Vec<usize>,
+    /// (k, noise) draws per training window for the invariant steps, all from one
+    /// encoding of its scene (absent before revision 3).
+    #[serde(default = "one")]
+    pub noise_draws: usize,
     /// The SE(3) process (unused by [`EtseedProcess::Euclidean`]).
     pub diffusion: Se3DiffusionConfig,
     pub equivariant_probability: f64,
     /// What the model computes, raised when that changes, so that checkpoints and
     /// grid results of an older ET-SEED are refused or recomputed rather than taken
     /// for this one: 1 = the chain on world poses (files without the field),
-    /// 2 = the chain relative to the end effector (this module).
+    /// 2 = the chain relative to the end effector, 3 = the invariant net's head on a
+    /// pooled scene encoding and the equivariant net's skip and voted offsets (this module).
     #[serde(default = "first_revision")]
     pub revision: u32,
     /// The denoising networks; not written when the paper's (so the main method's
@@ -95,9 +123,13 @@ pub struct EtseedConfig {
 }
 
 /// The revision of this module's model (see [`EtseedConfig::revision`]).
-pub const REVISION: u32 = 2;
+pub const REVISION: u32 = 3;
 
 fn first_revision() -> u32 {
+    1
+}
+
+fn one() -> usize {
     1
 }
 
@@ -131,8 +163,6 @@ pub struct PointNetConfig {
     pub cloud_out: usize,
     /// MLP widths of the latest state.
     pub state_dims: Vec<usize>,
-    /// Widths of the MLP from (cloud and state features, noisy pose numbers, step) to the outputs.
-    pub hidden: Vec<usize>,
 }
 
 /// The diffusion process (the ablation `etseed_no_eqvdiff` swaps it).
@@ -162,23 +192,74 @@ pub struct EuclideanProcess {
     pub translation_range: f64,
 }
 
-/// One denoising network (two per model: the variants' sizes do not matter).
+/// What the invariant network's head reads of the scene: an invariant feature `[B, F]`.
+#[derive(Debug)]
+enum SceneEncoder {
+    /// A position and an orientation SE(3)-Transformer, each to `scene_channels`
+    /// type-0 channels per point, pooled by mean and max: `F = 4·scene_channels`.
+    Se3 { position: Se3Transformer, orientation: Se3Transformer },
+    /// The ablation's DP3 encoder of the cloud and the latest state.
+    PointNet(Dp3Encoder),
+}
+
+/// The invariant network: steps K … 2 of the SE(3) chain, or every DDIM step.
+#[derive(Debug)]
+struct InvariantNet {
+    encoder: SceneEncoder,
+    /// (scene feature, noisy pose numbers `9P`, k/K) → `10P` numbers.
+    head: Vec<nn::Linear>,
+}
+
+/// The SE(3) chain's last step.
 #[derive(Debug)]
 #[allow(clippy::large_enum_variant)]
-enum Net {
-    /// A position and an orientation SE(3)-Transformer.
-    Se3 { position: Se3Transformer, orientation: Se3Transformer },
-    /// The ablation's plain network: `[B, P, 10]` from the cloud, the latest state,
-    /// the noisy pose numbers and the step.
-    PointNet { encoder: Dp3Encoder, mlp: Vec<nn::Linear> },
+enum EquivariantNet {
+    /// A position and an orientation SE(3)-Transformer reading the noisy poses on
+    /// the points, each with a linear skip from the node inputs to its outputs.
+    Se3 { position: Se3Transformer, orientation: Se3Transformer, skips: [SelfInteraction; 2] },
+    /// The ablation's plain network: an encoder and a head as the invariant net's,
+    /// returning world-frame numbers with no symmetry.
+    PointNet { encoder: Dp3Encoder, head: Vec<nn::Linear> },
+}
+
+/// Linear layers `input → widths… → out` (ReLU between, see [`run_mlp`]).
+fn mlp(p: nn::Path, input: usize, widths: &[usize], out: usize) -> Vec<nn::Linear> {
+    let mut width = input as i64;
+    let mut layers = Vec::new();
+    for (i, &h) in widths.iter().chain(std::iter::once(&out)).enumerate() {
+        layers.push(nn::linear(&p / i, width, h as i64, Default::default()));
+        width = h as i64;
+    }
+    layers
+}
+
+fn run_mlp(layers: &[nn::Linear], x: Tensor) -> Tensor {
+    let mut h = x;
+    for (i, layer) in layers.iter().enumerate() {
+        h = layer.forward(&h);
+        if i + 1 < layers.len() {
+            h = h.relu();
+        }
+    }
+    h
+}
+
+/// A head's outputs `[B', P, m]` from a scene feature `[B, F]` (repeated for the
+/// `B'/B` draws of each window, which are consecutive), noisy pose numbers
+/// `x [B', P, 9]` and step fractions `step [B']`.
+fn run_head(layers: &[nn::Linear], feature: &Tensor, x: &Tensor, step: &Tensor) -> Tensor {
+    let s = x.size();
+    let draws = s[0] / feature.size()[0];
+    let feature = if draws == 1 { feature.shallow_clone() } else { feature.repeat_interleave_self_int(draws, 0, None) };
+    let step = step.to_kind(x.kind()).reshape([s[0], 1]);
+    run_mlp(layers, Tensor::cat(&[feature, x.reshape([s[0], -1]), step], 1)).reshape([s[0], s[1], -1])
 }
 
 #[derive(Debug)]
 pub struct Etseed {
-    /// Denoises steps K … 2 of the SE(3) chain, or every DDIM step.
-    invariant: Net,
-    /// The SE(3) chain's last step (`None` for the Euclidean process).
-    equivariant: Option<Net>,
+    invariant: InvariantNet,
+    /// `None` for the Euclidean process.
+    equivariant: Option<EquivariantNet>,
     diffusion: Se3Diffusion,
     /// The Euclidean process and its translation range.
     euclidean: Option<(Diffusion, f64)>,
@@ -198,8 +279,8 @@ struct Scene {
     graph: Option<Graph>,
     /// The latest state rows `[B, D]` (what the point networks read).
     state: Tensor,
-    /// Each point network's encoding of cloud and state `[B, F]` (invariant, last
-    /// step), computed on first use: the same for every denoising step of a plan.
+    /// The scene features `[B, F]` of the invariant net and of the point-network
+    /// last step, computed on first use: the same for every denoising step of a plan.
     encoded: [OnceCell<Tensor>; 2],
     /// The observed grippers, `[B, N, To·arms]` (the same on every point).
     grippers: Tensor,
@@ -268,18 +349,13 @@ impl Etseed {
         let arms = dim / ARM_DIM;
         let poses = horizons.pred() * arms;
         let frames = horizons.obs() * arms;
-        let input: Fibre = vec![3 + 9 * poses + 1 + frames + 3 * arms, 3 * frames];
-        let c = config.channels;
-        let se3 = |q: nn::Path, out: [Fibre; 2]| {
-            let t = |q: nn::Path, degree: usize, out: &Fibre| {
-                Se3Transformer::new(q, &input, &fibre(degree, c), config.layers, out, config.radial_hidden)
-            };
-            Net::Se3 {
-                position: t(&q / "position", config.position_degree, &out[0]),
-                orientation: t(&q / "orientation", config.orientation_degree, &out[1]),
-            }
+        let (c, w) = (config.channels, config.scene_channels);
+        let scene_input: Fibre = vec![3 + frames + 3 * arms, 3 * frames];
+        let noisy_input: Fibre = vec![scene_input[0] + 9 * poses + 1, scene_input[1]];
+        let transformer = |q: nn::Path, input: &Fibre, degree: usize, out: &Fibre| {
+            Se3Transformer::new(q, input, &fibre(degree, c), config.layers, out, config.radial_hidden)
         };
-        let point_net = |q: nn::Path, pn: &PointNetConfig| {
+        let point_encoder = |q: nn::Path, pn: &PointNetConfig| {
             let encoder = EncoderConfig {
                 points: config.points,
                 point_dims: pn.point_dims.clone(),
@@ -287,22 +363,46 @@ impl Etseed {
                 state_dims: pn.state_dims.clone(),
                 use_color: true,
             };
-            let mut width = (encoder.frame_dim() + 9 * poses + 1) as i64;
-            let mut mlp = Vec::new();
-            for (i, &h) in pn.hidden.iter().chain(std::iter::once(&(10 * poses))).enumerate() {
-                mlp.push(nn::linear(&q / "mlp" / i, width, h as i64, Default::default()));
-                width = h as i64;
+            let width = encoder.frame_dim();
+            (Dp3Encoder::new(q, dim, &encoder), width)
+        };
+        let head = |q: nn::Path, feature: usize| mlp(q, feature + 9 * poses + 1, &config.head, 10 * poses);
+        let q = &p / "invariant";
+        let invariant = match &config.backbone {
+            EtseedBackbone::Se3Transformer => InvariantNet {
+                encoder: SceneEncoder::Se3 {
+                    position: transformer(&q / "position", &scene_input, config.position_degree, &vec![w]),
+                    orientation: transformer(&q / "orientation", &scene_input, config.orientation_degree, &vec![w]),
+                },
+                head: head(&q / "head", 4 * w),
+            },
+            EtseedBackbone::PointNet(pn) => {
+                let (encoder, width) = point_encoder(&q / "encoder", pn);
+                InvariantNet { encoder: SceneEncoder::PointNet(encoder), head: head(&q / "mlp", width) }
             }
-            Net::PointNet { encoder: Dp3Encoder::new(&q / "encoder", dim, &encoder), mlp }
         };
-        let net = |q: nn::Path, se3_out: [Fibre; 2]| match &config.backbone {
-            EtseedBackbone::Se3Transformer => se3(q, se3_out),
-            EtseedBackbone::PointNet(pn) => point_net(q, pn),
+        let q = &p / "equivariant";
+        let equivariant = match (&config.process, &config.backbone) {
+            (EtseedProcess::Euclidean(_), _) => None,
+            (EtseedProcess::Se3, EtseedBackbone::Se3Transformer) => {
+                let out: [Fibre; 2] = [vec![5 * poses], vec![0, 2 * poses]];
+                Some(EquivariantNet::Se3 {
+                    position: transformer(&q / "position", &noisy_input, config.position_degree, &out[0]),
+                    orientation: transformer(&q / "orientation", &noisy_input, config.orientation_degree, &out[1]),
+                    skips: [
+                        SelfInteraction::new(&q / "position_skip", &noisy_input, &out[0]),
+                        SelfInteraction::new(&q / "orientation_skip", &noisy_input, &out[1]),
+                    ],
+                })
+            }
+            (EtseedProcess::Se3, EtseedBackbone::PointNet(pn)) => {
+                let (encoder, width) = point_encoder(&q / "encoder", pn);
+                Some(EquivariantNet::PointNet { encoder, head: head(&q / "mlp", width) })
+            }
         };
-        let invariant = net(&p / "invariant", [vec![4 * poses], vec![6 * poses]]);
-        let (equivariant, euclidean) = match &config.process {
-            EtseedProcess::Se3 => (Some(net(&p / "equivariant", [vec![5 * poses], vec![0, 2 * poses]])), None),
-            EtseedProcess::Euclidean(e) => (None, Some((Diffusion::new(e.diffusion), e.translation_range))),
+        let euclidean = match &config.process {
+            EtseedProcess::Se3 => None,
+            EtseedProcess::Euclidean(e) => Some((Diffusion::new(e.diffusion), e.translation_range)),
         };
         Self {
             invariant,
@@ -336,7 +436,7 @@ impl Etseed {
         let s = xyz.size();
         let (b, n) = (s[0], s[1]);
         let degree = self.config.position_degree.max(self.config.orientation_degree);
-        let graph = matches!(self.invariant, Net::Se3 { .. }).then(|| Graph::knn(&xyz, self.config.knn, degree));
+        let graph = matches!(self.invariant.encoder, SceneEncoder::Se3 { .. }).then(|| Graph::knn(&xyz, self.config.knn, degree));
         let state = obs.state.to_device(self.device);
         let frames = state.reshape([b, -1, ARM_DIM as i64]);
         let f = frames.size()[1];
@@ -370,24 +470,17 @@ impl Etseed {
         rows.reshape([b, self.horizons.pred() as i64, -1])
     }
 
-    /// Node features `[B·N, C, 2l+1]` of the noisy pose numbers `x [B, P, 9]` at the
-    /// step fractions `step [B]` (k/K).
-    fn node_features(&self, scene: &Scene, x: &Tensor, step: &Tensor) -> Features {
+    /// Node features `[B·N, C, 2l+1]` of the scene, with the noisy pose numbers
+    /// `x [B, P, 9]` at step fractions `step [B]` (k/K) when given.
+    fn node_features(&self, scene: &Scene, noisy: Option<(&Tensor, &Tensor)>) -> Features {
         let s = scene.xyz.size();
         let (b, n) = (s[0], s[1]);
-        let pose_numbers = x.reshape([b, 1, -1]).expand([b, n, -1], false);
-        let step = step.to_kind(scene.xyz.kind()).reshape([b, 1, 1]).expand([b, n, 1], false);
-        let scalars = Tensor::cat(
-            &[
-                scene.cloud.narrow(2, 3, 3),
-                pose_numbers,
-                step,
-                scene.grippers.shallow_clone(),
-                scene.local.shallow_clone(),
-            ],
-            -1,
-        );
-        vec![Some(scalars.reshape([b * n, -1, 1])), Some(scene.vectors.shallow_clone())]
+        let mut scalars = vec![scene.cloud.narrow(2, 3, 3), scene.grippers.shallow_clone(), scene.local.shallow_clone()];
+        if let Some((x, step)) = noisy {
+            scalars.push(x.reshape([b, 1, -1]).expand([b, n, -1], false));
+            scalars.push(step.to_kind(scene.xyz.kind()).reshape([b, 1, 1]).expand([b, n, 1], false));
+        }
+        vec![Some(Tensor::cat(&scalars, -1).reshape([b * n, -1, 1])), Some(scene.vectors.shallow_clone())]
     }
 
     /// Mean over each cloud's points of node features `[B·N, C, m]` → `[B, C, m]`.
@@ -396,70 +489,69 @@ impl Etseed {
         x.reshape([b, -1, s[1], s[2]]).mean_dim(1, false, None::<Kind>)
     }
 
-    /// A point network's outputs `[B, P, m]` for noisy pose numbers `x [B, P, 9]` at
-    /// `step [B]`; `which` indexes [`Scene::encoded`].
-    fn point_net(
-        (encoder, mlp): (&Dp3Encoder, &[nn::Linear]),
-        which: usize,
-        scene: &Scene,
-        x: &Tensor,
-        step: &Tensor,
-    ) -> Tensor {
-        let b = x.size()[0];
-        let feature =
-            scene.encoded[which].get_or_init(|| encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1)));
-        let step = step.to_kind(x.kind()).reshape([b, 1]);
-        let mut h = Tensor::cat(&[feature, &x.reshape([b, -1]), &step], 1);
-        for (i, layer) in mlp.iter().enumerate() {
-            h = layer.forward(&h);
-            if i + 1 < mlp.len() {
-                h = h.relu();
+    /// The invariant net's scene feature `[B, F]`, computed once per scene.
+    fn scene_feature<'s>(&self, scene: &'s Scene) -> &'s Tensor {
+        scene.encoded[0].get_or_init(|| match &self.invariant.encoder {
+            SceneEncoder::Se3 { position, orientation } => {
+                let f = self.node_features(scene, None);
+                let b = scene.xyz.size()[0];
+                let w = self.config.scene_channels as i64;
+                let pooled = |t: &Se3Transformer| {
+                    let out = t.forward(scene.graph(), &f)[0].as_ref().unwrap().reshape([b, -1, w]);
+                    Tensor::cat(&[out.mean_dim(1, false, None::<Kind>), out.max_dim(1, false).0], 1)
+                };
+                Tensor::cat(&[pooled(position), pooled(orientation)], 1)
             }
-        }
-        h.reshape([b, x.size()[1], -1])
+            SceneEncoder::PointNet(encoder) => encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1)),
+        })
     }
 
-    /// The invariant network's numbers `[B, P, 10]` (translation, six rotation
-    /// numbers, gripper) for noisy pose numbers `x [B, P, 9]` at `step [B]`.
+    /// The invariant network's numbers `[B', P, 10]` (translation, six rotation
+    /// numbers, gripper) for noisy pose numbers `x [B', P, 9]` at `step [B']`, B' a
+    /// multiple of the scene's batch (consecutive draws per window).
     fn invariant_numbers(&self, scene: &Scene, x: &Tensor, step: &Tensor) -> Tensor {
-        let b = x.size()[0];
-        match &self.invariant {
-            Net::Se3 { position, orientation } => {
-                let f = self.node_features(scene, x, step);
-                let p = self.poses();
-                let pooled = |t: &Se3Transformer| Self::pool(t.forward(scene.graph(), &f)[0].as_ref().unwrap(), b);
-                let pos = pooled(position).reshape([b, p, 4]);
-                let ori = pooled(orientation).reshape([b, p, 6]);
-                Tensor::cat(&[pos.narrow(2, 0, 3), ori, pos.narrow(2, 3, 1)], 2)
-            }
-            Net::PointNet { encoder, mlp } => Self::point_net((encoder, mlp), 0, scene, x, step),
-        }
+        run_head(&self.invariant.head, self.scene_feature(scene), x, step)
     }
 
     /// The SE(3) chain's last step: transforms `[B, P, 4, 4]` and grippers `[B, P]`.
     fn equivariant_step(&self, scene: &Scene, x: &Tensor, step: &Tensor) -> (Tensor, Tensor) {
         match self.equivariant.as_ref().expect("the SE(3) process has a last-step network") {
-            Net::Se3 { position, orientation } => {
-                let f = self.node_features(scene, x, step);
+            EquivariantNet::Se3 { position, orientation, skips } => {
+                let f = self.node_features(scene, Some((x, step)));
                 let s = scene.xyz.size();
                 let (b, n, p) = (s[0], s[1], self.poses());
-                let out = position.forward(scene.graph(), &f)[0].as_ref().unwrap().reshape([b, n, 5 * p]);
+                let with_skip = |t: &Se3Transformer, skip: &SelfInteraction, l: usize| {
+                    t.forward(scene.graph(), &f)[l].as_ref().unwrap() + skip.forward(&f)[l].as_ref().unwrap()
+                };
+                let out = with_skip(position, &skips[0], 0).reshape([b, n, 5 * p]);
                 let heat = out.narrow(2, 0, p).softmax(1, None::<Kind>); // [B, N, P]
                 let centroid = heat.transpose(1, 2).bmm(&scene.xyz); // [B, P, 3]
-                let pooled = out.narrow(2, p, 4 * p).mean_dim(1, false, None::<Kind>).reshape([b, p, 4]);
-                let vectors = orientation.forward(scene.graph(), &f)[1].as_ref().unwrap().shallow_clone();
+                let offsets = out.narrow(2, p, 3 * p).reshape([b, n, p, 3]);
+                let offset = (offsets * heat.unsqueeze(-1)).sum_dim_intlist(1, false, None::<Kind>); // [B, P, 3]
+                let gripper = out.narrow(2, 4 * p, p).mean_dim(1, false, None::<Kind>);
+                let vectors = with_skip(orientation, &skips[1], 1);
                 let v = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, p, 2, 3]);
                 let rotation = lie::gram_schmidt(&v.select(2, 0), &v.select(2, 1));
-                let offset = rotation.matmul(&pooled.narrow(2, 0, 3).unsqueeze(-1)).squeeze_dim(-1);
-                (lie::from_rt(&rotation, &(centroid + offset)), pooled.select(2, 3))
+                let offset = rotation.matmul(&offset.unsqueeze(-1)).squeeze_dim(-1);
+                (lie::from_rt(&rotation, &(centroid + offset)), gripper)
             }
-            Net::PointNet { encoder, mlp } => numbers_to_transform(&Self::point_net((encoder, mlp), 1, scene, x, step)),
+            EquivariantNet::PointNet { encoder, head } => {
+                let feature = scene.encoded[1]
+                    .get_or_init(|| encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1)));
+                numbers_to_transform(&run_head(head, feature, x, step))
+            }
         }
     }
 
-    /// `k / K` for every batch element, `[B]`.
+    /// `k / K` for each of `ks`, `[len]`, in the scene's kind.
+    fn step_fractions(&self, scene: &Scene, ks: &[usize], steps: usize) -> Tensor {
+        let f: Vec<f64> = ks.iter().map(|&k| k as f64 / steps as f64).collect();
+        Tensor::from_slice(&f).to_kind(scene.xyz.kind()).to_device(self.device)
+    }
+
+    /// `k / K` for every window of the scene, `[B]`.
     fn step_fraction(&self, scene: &Scene, k: usize, steps: usize) -> Tensor {
-        Tensor::full([scene.xyz.size()[0]], k as f64 / steps as f64, (scene.xyz.kind(), self.device))
+        self.step_fractions(scene, &vec![k; scene.xyz.size()[0] as usize], steps)
     }
 
     /// The whole SE(3) sampler from given initial canonical poses `h [B, P, 4, 4]`
@@ -526,35 +618,43 @@ impl Etseed {
         (lie::compose(&scene.frame, &canonical), gripper.expect("at least one DDIM step"))
     }
 
-    fn se3_loss(&self, scene: &Scene, canonical: &Tensor, h0: &Tensor, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+    /// The chain's loss and the gripper term (`grippers [B, P]`): one draw at the
+    /// equivariant last step, or `noise_draws` invariant steps per window.
+    fn se3_loss(&self, scene: &Scene, canonical: &Tensor, h0: &Tensor, grippers: &Tensor, rng: &mut ChaCha8Rng) -> Tensor {
         let b = h0.size()[0];
         let steps = self.config.diffusion.steps;
-        let last = rng.gen_bool(self.config.equivariant_probability);
-        let k = if last { 1 } else { rng.gen_range(2..=steps) };
-        let eps = randn(rng, &[b, self.poses(), 6]).to_device(self.device);
-        let hk = self.diffusion.add_noise(canonical, &eps, &vec![k; b as usize]);
-        let (x, step) = (pose_numbers(&hk), self.step_fraction(scene, k, steps));
-        let (relative, gripper, clean) = if last {
-            let (r, g) = self.equivariant_step(scene, &x, &step);
-            (r, g, h0)
-        } else {
-            let (r, g) = numbers_to_transform(&self.invariant_numbers(scene, &x, &step));
-            (r, g, canonical)
-        };
-        (Se3Diffusion::loss(&relative, &Se3Diffusion::target(clean, &hk)), gripper)
+        if rng.gen_bool(self.config.equivariant_probability) {
+            let eps = randn(rng, &[b, self.poses(), 6]).to_device(self.device);
+            let h1 = self.diffusion.add_noise(canonical, &eps, &vec![1; b as usize]);
+            let (relative, gripper) = self.equivariant_step(scene, &pose_numbers(&h1), &self.step_fraction(scene, 1, steps));
+            let pose = Se3Diffusion::loss(&relative, &Se3Diffusion::target(h0, &h1));
+            return pose + (gripper - grippers).square().mean(Kind::Float);
+        }
+        let draws = self.config.noise_draws.max(1) as i64;
+        let ks: Vec<usize> = (0..b * draws).map(|_| rng.gen_range(2..=steps)).collect();
+        let eps = randn(rng, &[b * draws, self.poses(), 6]).to_device(self.device);
+        let clean = canonical.repeat_interleave_self_int(draws, 0, None);
+        let hk = self.diffusion.add_noise(&clean, &eps, &ks);
+        let numbers = self.invariant_numbers(scene, &pose_numbers(&hk), &self.step_fractions(scene, &ks, steps));
+        let (relative, gripper) = numbers_to_transform(&numbers);
+        let pose = Se3Diffusion::loss(&relative, &Se3Diffusion::target(&clean, &hk));
+        pose + (gripper - grippers.repeat_interleave_self_int(draws, 0, None)).square().mean(Kind::Float)
     }
 
-    fn euclidean_loss(&self, scene: &Scene, canonical: &Tensor, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+    /// DP3's DDPM loss on the canonical chunk's numbers, `noise_draws` per window,
+    /// and the gripper term.
+    fn euclidean_loss(&self, scene: &Scene, canonical: &Tensor, grippers: &Tensor, rng: &mut ChaCha8Rng) -> Tensor {
         let (ddim, range) = self.euclidean.as_ref().expect("the Euclidean process");
-        let x0 = Self::to_euclidean(canonical, *range);
-        let b = x0.size()[0];
+        let draws = self.config.noise_draws.max(1) as i64;
+        let x0 = Self::to_euclidean(canonical, *range).repeat_interleave_self_int(draws, 0, None);
+        let n = x0.size()[0];
         let noise = randn(rng, &x0.size()).to_kind(x0.kind()).to_device(self.device);
-        let t = ddim.timesteps_from_uniform(&uniform(rng, b as usize)).to_device(self.device);
+        let t = ddim.timesteps_from_uniform(&uniform(rng, n as usize)).to_device(self.device);
         let noisy = ddim.add_noise(&x0, &noise, &t);
         let step = t.to_kind(x0.kind()) / ddim.config.train_steps as f64;
         let out = self.invariant_numbers(scene, &noisy, &step);
         let pose = (out.narrow(2, 0, POSE_NUMBERS) - ddim.target(&x0, &noise)).square().mean(Kind::Float);
-        (pose, out.select(2, 9))
+        pose + (out.select(2, 9) - grippers.repeat_interleave_self_int(draws, 0, None)).square().mean(Kind::Float)
     }
 }
 
@@ -563,11 +663,10 @@ impl Model for Etseed {
         let scene = self.scene(&batch.obs);
         let (h0, grippers) = rows_to_poses(&batch.action.to_device(self.device));
         let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
-        let (pose, gripper) = match self.euclidean {
-            None => self.se3_loss(&scene, &canonical, &h0, rng),
-            Some(_) => self.euclidean_loss(&scene, &canonical, rng),
-        };
-        pose + (gripper - grippers).square().mean(Kind::Float)
+        match self.euclidean {
+            None => self.se3_loss(&scene, &canonical, &h0, &grippers, rng),
+            Some(_) => self.euclidean_loss(&scene, &canonical, &grippers, rng),
+        }
     }
 
     fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor {
@@ -609,6 +708,9 @@ mod tests {
             position_degree: 1,
             orientation_degree: 2,
             radial_hidden: 8,
+            scene_channels: 4,
+            head: vec![16],
+            noise_draws: 2,
             diffusion: Se3DiffusionConfig { steps: 4, rotation_scale: 0.05, translation_scale: 0.03 },
             equivariant_probability: 0.1,
             revision: REVISION,
@@ -718,7 +820,7 @@ mod tests {
     }
 
     fn point_net() -> EtseedConfig {
-        let pn = PointNetConfig { point_dims: vec![8, 8], cloud_out: 8, state_dims: vec![8], hidden: vec![16] };
+        let pn = PointNetConfig { point_dims: vec![8, 8], cloud_out: 8, state_dims: vec![8] };
         EtseedConfig { backbone: EtseedBackbone::PointNet(pn), ..config() }
     }
 
