@@ -346,6 +346,7 @@ impl Etseed {
     pub fn new(p: nn::Path, config: &EtseedConfig, horizons: Horizons, dim: usize) -> Self {
         assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "ET-SEED rows hold {ARM_DIM} numbers per arm, not {dim}");
         assert_eq!(config.revision, REVISION, "an ET-SEED of revision {} is not this model", config.revision);
+        assert!(config.noise_draws >= 1, "ET-SEED needs at least one noise draw per window");
         let arms = dim / ARM_DIM;
         let poses = horizons.pred() * arms;
         let frames = horizons.obs() * arms;
@@ -630,7 +631,7 @@ impl Etseed {
             let pose = Se3Diffusion::loss(&relative, &Se3Diffusion::target(h0, &h1));
             return pose + (gripper - grippers).square().mean(Kind::Float);
         }
-        let draws = self.config.noise_draws.max(1) as i64;
+        let draws = self.config.noise_draws as i64;
         let ks: Vec<usize> = (0..b * draws).map(|_| rng.gen_range(2..=steps)).collect();
         let eps = randn(rng, &[b * draws, self.poses(), 6]).to_device(self.device);
         let clean = canonical.repeat_interleave_self_int(draws, 0, None);
@@ -645,7 +646,7 @@ impl Etseed {
     /// and the gripper term.
     fn euclidean_loss(&self, scene: &Scene, canonical: &Tensor, grippers: &Tensor, rng: &mut ChaCha8Rng) -> Tensor {
         let (ddim, range) = self.euclidean.as_ref().expect("the Euclidean process");
-        let draws = self.config.noise_draws.max(1) as i64;
+        let draws = self.config.noise_draws as i64;
         let x0 = Self::to_euclidean(canonical, *range).repeat_interleave_self_int(draws, 0, None);
         let n = x0.size()[0];
         let noise = randn(rng, &x0.size()).to_kind(x0.kind()).to_device(self.device);
