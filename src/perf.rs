@@ -254,15 +254,12 @@ pub fn run_policy(device: tch::Device, methods: &[Method], sizes: &[Size], as_js
     for (label, _, run, timed) in perf_configs().into_iter().filter(|(_, size, run, _)| wanted(run.method, *size)) {
         let denoising_steps = run.model.denoising_steps();
         let p = policy_perf(label, run, device, timed)?;
-        // µs per edge: of a training step over its batch's graphs, and of one
-        // denoising step of a plan (all K steps' time over K graphs' edges).
+        // µs per edge of one cloud's graph: of a training step (over its batch's
+        // graphs) and of a whole plan, all K steps (ET-SEED's transformers run once
+        // per plan, so a per-step figure would only divide by K).
         let per_edge = p.edges_per_cloud.map(|e| {
             let e = e as f64;
-            (
-                1e6 / p.train_steps_per_s / (e * p.batch as f64),
-                1e3 * p.plan_ms / (e * denoising_steps as f64),
-                1e3 * p.plan20_ms / (20.0 * e * denoising_steps as f64),
-            )
+            (1e6 / p.train_steps_per_s / (e * p.batch as f64), 1e3 * p.plan_ms / e, 1e3 * p.plan20_ms / (20.0 * e))
         });
         if as_json {
             println!(
@@ -276,7 +273,7 @@ pub fn run_policy(device: tch::Device, methods: &[Method], sizes: &[Size], as_js
         } else {
             if let Some((train, plan, plan20)) = per_edge {
                 println!(
-                    "{}: {train:.2} µs per edge per training step; {plan:.2} µs per edge per denoising step (1 episode), {plan20:.2} (20 at once)",
+                    "{}: {train:.2} µs per edge per training step; {plan:.1} µs per edge per plan (1 episode), {plan20:.1} (each of 20 at once)",
                     p.label
                 );
             }
