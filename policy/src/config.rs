@@ -480,6 +480,22 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_revision_2_etseed_configuration_reads_and_is_reported_outdated() {
+        // Revision 2 wrote neither the head nor the noise draws: its files must still
+        // parse, so that a checkpoint of it is refused by its revision, not by a field.
+        let mut v = serde_json::to_value(RunConfig::preset(Method::Etseed, Size::Small)).unwrap();
+        let model = v["model"]["etseed"].as_object_mut().unwrap();
+        for field in ["scene_channels", "head", "noise_draws"] {
+            assert!(model.remove(field).is_some(), "{field}");
+        }
+        model.insert("revision".into(), 2.into());
+        let old: RunConfig = serde_json::from_value(v).unwrap();
+        let why = old.model.outdated().expect("revision 2 is not this model");
+        assert!(why.contains("revision 2") && why.contains("train it again"), "{why}");
+        assert_eq!(RunConfig::preset(Method::Etseed, Size::Small).model.outdated(), None);
+    }
+
+    #[test]
     fn presets_round_trip_through_json_and_unknown_fields_are_errors() {
         for m in Method::every() {
             for s in Size::ALL {

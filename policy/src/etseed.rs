@@ -437,7 +437,8 @@ impl Etseed {
         let s = xyz.size();
         let (b, n) = (s[0], s[1]);
         let degree = self.config.position_degree.max(self.config.orientation_degree);
-        let graph = matches!(self.invariant.encoder, SceneEncoder::Se3 { .. }).then(|| Graph::knn(&xyz, self.config.knn, degree));
+        let graph = matches!(self.invariant.encoder, SceneEncoder::Se3 { .. })
+            .then(|| Graph::knn(&xyz, self.config.knn, degree));
         let state = obs.state.to_device(self.device);
         let frames = state.reshape([b, -1, ARM_DIM as i64]);
         let f = frames.size()[1];
@@ -476,7 +477,8 @@ impl Etseed {
     fn node_features(&self, scene: &Scene, noisy: Option<(&Tensor, &Tensor)>) -> Features {
         let s = scene.xyz.size();
         let (b, n) = (s[0], s[1]);
-        let mut scalars = vec![scene.cloud.narrow(2, 3, 3), scene.grippers.shallow_clone(), scene.local.shallow_clone()];
+        let mut scalars =
+            vec![scene.cloud.narrow(2, 3, 3), scene.grippers.shallow_clone(), scene.local.shallow_clone()];
         if let Some((x, step)) = noisy {
             scalars.push(x.reshape([b, 1, -1]).expand([b, n, -1], false));
             scalars.push(step.to_kind(scene.xyz.kind()).reshape([b, 1, 1]).expand([b, n, 1], false));
@@ -621,13 +623,21 @@ impl Etseed {
 
     /// The chain's loss and the gripper term (`grippers [B, P]`): one draw at the
     /// equivariant last step, or `noise_draws` invariant steps per window.
-    fn se3_loss(&self, scene: &Scene, canonical: &Tensor, h0: &Tensor, grippers: &Tensor, rng: &mut ChaCha8Rng) -> Tensor {
+    fn se3_loss(
+        &self,
+        scene: &Scene,
+        canonical: &Tensor,
+        h0: &Tensor,
+        grippers: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Tensor {
         let b = h0.size()[0];
         let steps = self.config.diffusion.steps;
         if rng.gen_bool(self.config.equivariant_probability) {
             let eps = randn(rng, &[b, self.poses(), 6]).to_device(self.device);
             let h1 = self.diffusion.add_noise(canonical, &eps, &vec![1; b as usize]);
-            let (relative, gripper) = self.equivariant_step(scene, &pose_numbers(&h1), &self.step_fraction(scene, 1, steps));
+            let (relative, gripper) =
+                self.equivariant_step(scene, &pose_numbers(&h1), &self.step_fraction(scene, 1, steps));
             let pose = Se3Diffusion::loss(&relative, &Se3Diffusion::target(h0, &h1));
             return pose + (gripper - grippers).square().mean(Kind::Float);
         }
