@@ -194,6 +194,7 @@ pub struct EuclideanProcess {
 
 /// What the invariant network's head reads of the scene: an invariant feature `[B, F]`.
 #[derive(Debug)]
+#[allow(clippy::large_enum_variant)]
 enum SceneEncoder {
     /// A position and an orientation SE(3)-Transformer, each to `scene_channels`
     /// type-0 channels per point, pooled by mean and max: `F = 4·scene_channels`.
