@@ -101,7 +101,7 @@ pub struct EtseedConfig {
     pub head: Vec<usize>,
     /// (k, noise) draws per training window for the invariant steps, all from one
     /// encoding of its scene (absent before revision 3).
-    #[serde(default = "one")]
+    #[serde(default)]
     pub noise_draws: usize,
     /// The SE(3) process (unused by [`EtseedProcess::Euclidean`]).
     pub diffusion: Se3DiffusionConfig,
@@ -126,10 +126,6 @@ pub struct EtseedConfig {
 pub const REVISION: u32 = 3;
 
 fn first_revision() -> u32 {
-    1
-}
-
-fn one() -> usize {
     1
 }
 
@@ -250,8 +246,7 @@ fn run_mlp(layers: &[nn::Linear], x: Tensor) -> Tensor {
 /// `x [B', P, 9]` and step fractions `step [B']`.
 fn run_head(layers: &[nn::Linear], feature: &Tensor, x: &Tensor, step: &Tensor) -> Tensor {
     let s = x.size();
-    let draws = s[0] / feature.size()[0];
-    let feature = if draws == 1 { feature.shallow_clone() } else { feature.repeat_interleave_self_int(draws, 0, None) };
+    let feature = feature.repeat_interleave_self_int(s[0] / feature.size()[0], 0, None);
     let step = step.to_kind(x.kind()).reshape([s[0], 1]);
     run_mlp(layers, Tensor::cat(&[feature, x.reshape([s[0], -1]), step], 1)).reshape([s[0], s[1], -1])
 }
@@ -506,8 +501,13 @@ impl Etseed {
                 };
                 Tensor::cat(&[pooled(position), pooled(orientation)], 1)
             }
-            SceneEncoder::PointNet(encoder) => encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1)),
+            SceneEncoder::PointNet(encoder) => Self::encode_points(encoder, scene),
         })
+    }
+
+    /// A point encoder's feature `[B, F]` of the latest cloud and state.
+    fn encode_points(encoder: &Dp3Encoder, scene: &Scene) -> Tensor {
+        encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1))
     }
 
     /// The invariant network's numbers `[B', P, 10]` (translation, six rotation
@@ -540,8 +540,7 @@ impl Etseed {
                 (lie::from_rt(&rotation, &(centroid + offset)), gripper)
             }
             EquivariantNet::PointNet { encoder, head } => {
-                let feature = scene.encoded[1]
-                    .get_or_init(|| encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1)));
+                let feature = scene.encoded[1].get_or_init(|| Self::encode_points(encoder, scene));
                 numbers_to_transform(&run_head(head, feature, x, step))
             }
         }
@@ -555,7 +554,7 @@ impl Etseed {
 
     /// `k / K` for every window of the scene, `[B]`.
     fn step_fraction(&self, scene: &Scene, k: usize, steps: usize) -> Tensor {
-        self.step_fractions(scene, &vec![k; scene.xyz.size()[0] as usize], steps)
+        Tensor::full([scene.xyz.size()[0]], k as f64 / steps as f64, (scene.xyz.kind(), self.device))
     }
 
     /// The whole SE(3) sampler from given initial canonical poses `h [B, P, 4, 4]`
