@@ -66,14 +66,13 @@ use crate::model::Model;
 use crate::nets::se3t::{
     Features, Fibre, Graph, Se3Transformer, SelfInteraction, from_harmonic_order, to_harmonic_order,
 };
-use crate::nets::{Dp3Encoder, EncoderConfig};
+use crate::nets::{Dp3Encoder, EncoderConfig, Mlp};
 use crate::random::{randn, uniform};
 use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::cell::OnceCell;
-use tch::nn::Module;
 use tch::{Device, Kind, Tensor, nn};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -204,7 +203,7 @@ enum SceneEncoder {
 struct InvariantNet {
     encoder: SceneEncoder,
     /// (scene feature, noisy pose numbers `9P`, k/K) → `10P` numbers.
-    head: Vec<nn::Linear>,
+    head: Mlp,
 }
 
 /// The SE(3) chain's last step.
@@ -216,39 +215,17 @@ enum EquivariantNet {
     Se3 { position: Se3Transformer, orientation: Se3Transformer, skips: [SelfInteraction; 2] },
     /// The ablation's plain network: an encoder and a head as the invariant net's,
     /// returning world-frame numbers with no symmetry.
-    PointNet { encoder: Dp3Encoder, head: Vec<nn::Linear> },
-}
-
-/// Linear layers `input → widths… → out` (ReLU between, see [`run_mlp`]).
-fn mlp(p: nn::Path, input: usize, widths: &[usize], out: usize) -> Vec<nn::Linear> {
-    let mut width = input as i64;
-    let mut layers = Vec::new();
-    for (i, &h) in widths.iter().chain(std::iter::once(&out)).enumerate() {
-        layers.push(nn::linear(&p / i, width, h as i64, Default::default()));
-        width = h as i64;
-    }
-    layers
-}
-
-fn run_mlp(layers: &[nn::Linear], x: Tensor) -> Tensor {
-    let mut h = x;
-    for (i, layer) in layers.iter().enumerate() {
-        h = layer.forward(&h);
-        if i + 1 < layers.len() {
-            h = h.relu();
-        }
-    }
-    h
+    PointNet { encoder: Dp3Encoder, head: Mlp },
 }
 
 /// A head's outputs `[B', P, m]` from a scene feature `[B, F]` (repeated for the
 /// `B'/B` draws of each window, which are consecutive), noisy pose numbers
 /// `x [B', P, 9]` and step fractions `step [B']`.
-fn run_head(layers: &[nn::Linear], feature: &Tensor, x: &Tensor, step: &Tensor) -> Tensor {
+fn run_head(head: &Mlp, feature: &Tensor, x: &Tensor, step: &Tensor) -> Tensor {
     let s = x.size();
     let feature = feature.repeat_interleave_self_int(s[0] / feature.size()[0], 0, None);
     let step = step.to_kind(x.kind()).reshape([s[0], 1]);
-    run_mlp(layers, Tensor::cat(&[feature, x.reshape([s[0], -1]), step], 1)).reshape([s[0], s[1], -1])
+    head.forward(&Tensor::cat(&[feature, x.reshape([s[0], -1]), step], 1)).reshape([s[0], s[1], -1])
 }
 
 #[derive(Debug)]
@@ -363,7 +340,8 @@ impl Etseed {
             let width = encoder.frame_dim();
             (Dp3Encoder::new(q, dim, &encoder), width)
         };
-        let head = |q: nn::Path, feature: usize| mlp(q, feature + 9 * poses + 1, &config.head, 10 * poses);
+        let widths: Vec<usize> = config.head.iter().copied().chain([10 * poses]).collect();
+        let head = |q: nn::Path, feature: usize| Mlp::new(q, feature + 9 * poses + 1, &widths);
         let q = &p / "invariant";
         let invariant = match &config.backbone {
             EtseedBackbone::Se3Transformer => InvariantNet {

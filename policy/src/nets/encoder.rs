@@ -2,6 +2,7 @@
 //! projected (the point cloud feature), next to an MLP of the robot state; the
 //! features of the `To` observed frames are concatenated into one condition.
 
+use super::Mlp;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -33,7 +34,7 @@ pub struct Dp3Encoder {
     config: EncoderConfig,
     point_mlp: Vec<(nn::Linear, nn::LayerNorm)>,
     projection: (nn::Linear, nn::LayerNorm),
-    state_mlp: Vec<nn::Linear>,
+    state_mlp: Mlp,
 }
 
 impl Dp3Encoder {
@@ -52,17 +53,7 @@ impl Dp3Encoder {
             nn::linear(&p / "projection", c_in, config.cloud_out as i64, Default::default()),
             nn::layer_norm(&p / "projection_norm", vec![config.cloud_out as i64], Default::default()),
         );
-        let mut s_in = state_dim as i64;
-        let state_mlp = config
-            .state_dims
-            .iter()
-            .enumerate()
-            .map(|(i, &c)| {
-                let l = nn::linear(&p / "state" / i, s_in, c as i64, Default::default());
-                s_in = c as i64;
-                l
-            })
-            .collect();
+        let state_mlp = Mlp::new(&p / "state", state_dim, &config.state_dims);
         Self { config: config.clone(), point_mlp, projection, state_mlp }
     }
 
@@ -80,13 +71,7 @@ impl Dp3Encoder {
         // indices, three times cheaper than `amax`'s tie-sharing mask at 1024 points.
         let pooled = h.max_dim(2, false).0; // [B, To, C]
         let cloud_feat = self.projection.1.forward(&self.projection.0.forward(&pooled));
-        let mut s = state.shallow_clone();
-        for (i, l) in self.state_mlp.iter().enumerate() {
-            s = l.forward(&s);
-            if i + 1 < self.state_mlp.len() {
-                s = s.relu();
-            }
-        }
+        let s = self.state_mlp.forward(state);
         Tensor::cat(&[cloud_feat, s], 2).reshape([b, -1])
     }
 }

@@ -11,7 +11,43 @@ pub mod vn;
 
 pub use encoder::{Dp3Encoder, EncoderConfig};
 
+use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
+
+/// Linear layers `input → widths…` with ReLU between them (none after the last),
+/// named `0`, `1`, … under its path.
+#[derive(Debug)]
+pub struct Mlp {
+    layers: Vec<nn::Linear>,
+}
+
+impl Mlp {
+    pub fn new(p: nn::Path, input: usize, widths: &[usize]) -> Self {
+        let mut width = input as i64;
+        let layers = widths
+            .iter()
+            .enumerate()
+            .map(|(i, &h)| {
+                let layer = nn::linear(&p / i, width, h as i64, Default::default());
+                width = h as i64;
+                layer
+            })
+            .collect();
+        Self { layers }
+    }
+
+    /// `[…, input]` → `[…, widths.last()]` (the input itself when there are no layers).
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let mut h = x.shallow_clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(&h);
+            if i + 1 < self.layers.len() {
+                h = h.relu();
+            }
+        }
+        h
+    }
+}
 
 /// The `k` nearest points of each point of the clouds `xyz [B, N, 3]`, nearest first
 /// (the point itself first), as indices flat over the batch (`b·N + j`) `[B, N, k]`.
