@@ -68,6 +68,11 @@ impl EvalRow {
             .collect()
     }
 
+    /// Per rollout that had any: its index and how many grips slipped in it.
+    pub fn slips(&self) -> Vec<(usize, usize)> {
+        self.rollouts.iter().enumerate().filter(|(_, r)| !r.slips.is_empty()).map(|(i, r)| (i, r.slips.len())).collect()
+    }
+
     /// The row's summary, as `bench eval --json` prints it.
     pub fn to_json(&self) -> serde_json::Value {
         let mut v = json!({
@@ -81,6 +86,7 @@ impl EvalRow {
             "geodesic_mean": self.geodesic_mean(),
             "steps_mean": mean(self.rollouts.iter().map(|r| r.steps as f64)),
             "sim_failures": self.sim_failures().iter().map(|(i, e)| json!({"episode": i, "error": e})).collect::<Vec<_>>(),
+            "slips": self.slips().iter().map(|(i, n)| json!({"episode": i, "slips": n})).collect::<Vec<_>>(),
         });
         if let Some((demos, train_seed)) = self.trained {
             v["demos"] = demos.into();
@@ -106,6 +112,7 @@ impl EvalRow {
                 steps: r.steps,
                 progress: r.progress,
                 geodesic: *g,
+                slips: r.slips.len(),
             })
             .collect()
     }

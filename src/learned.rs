@@ -354,6 +354,7 @@ pub fn rollouts_observed(
             steps: e.steps,
             progress: e.task.progress(),
             ee_trajectory,
+            slips: e.slips,
         })
         .collect())
 }

@@ -530,8 +530,8 @@ fn eval_command(
 fn print_header(json: bool) {
     if !json {
         println!(
-            "{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>9} {:>8}",
-            "task", "method", "set", "episodes", "success", "progress", "geodesic", "simfail"
+            "{:<18} {:<8} {:<3} {:>8} {:>8} {:>9} {:>9} {:>8} {:>6}",
+            "task", "method", "set", "episodes", "success", "progress", "geodesic", "simfail", "slips"
         );
     }
 }
@@ -542,7 +542,7 @@ fn print_row(row: &eval::EvalRow, json: bool) {
         return;
     }
     println!(
-        "{:<18} {:<8} {:<3} {:>8} {:>7.1}% {:>9.3} {:>9.4} {:>8}",
+        "{:<18} {:<8} {:<3} {:>8} {:>7.1}% {:>9.3} {:>9.4} {:>8} {:>6}",
         row.task,
         row.method,
         row.setting,
@@ -550,7 +550,8 @@ fn print_row(row: &eval::EvalRow, json: bool) {
         100.0 * row.success_rate(),
         row.progress_mean(),
         row.geodesic_mean(),
-        row.sim_failures().len()
+        row.sim_failures().len(),
+        row.slips().iter().map(|(_, n)| n).sum::<usize>()
     );
     for (i, e) in row.sim_failures() {
         eprintln!("  simulator failure in episode {i}: {e}");

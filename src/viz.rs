@@ -9,7 +9,8 @@
 //! - `cloth`: the cloth's triangle mesh (world), every step;
 //! - `cloud`: the observed point cloud with its colours, at the steps that captured one;
 //! - `arm_<a>/pose`: the end-effector pose (a transform with axes);
-//!   `arm_<a>/gripper`: 1 closed, 0 open;
+//!   `arm_<a>/gripper`: 1 closed, 0 open; `arm_<a>/slip`: a text line at each step
+//!   in which its grip slipped (let go on its own);
 //! - `arm_<a>/executed`: the end-effector path so far;
 //!   `arm_<a>/expert`: the expert's path from the same seed (static, rollouts only);
 //! - `arm_<a>/chunk`: each predicted chunk's positions, at the step it was planned;
@@ -167,6 +168,9 @@ impl Recorder {
             }
             self.log(format!("{arm_root}/pose"), &transform(&arm.pose));
             self.log(format!("{arm_root}/gripper"), &Scalars::single(if arm.closed { 1.0 } else { 0.0 }));
+            if episode.slips.iter().any(|s| s.arm == a && s.step == episode.steps && s.step > 0) {
+                self.log(format!("{arm_root}/slip"), &TextLog::new(format!("grip slipped at step {}", episode.steps)));
+            }
             self.executed[i][a].push(position(&arm.pose));
             let strip = LineStrips3D::new([self.executed[i][a].clone()]).with_colors([0x33_66_FF_FF]);
             self.log(format!("{arm_root}/executed"), &strip);

@@ -5,8 +5,10 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Bumped when the layout changes; older files are recomputed, never misread.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bumped when the layout changes, or when the simulator changes what an episode
+/// does; older files are recomputed, never misread. 2: rollouts count their slips,
+/// and grips slip, arms stop at fixed geometry, cloth overstretch is no failure.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// The settings every cell evaluates, in table order.
 pub const SETTINGS: [&str; 2] = ["T", "NP"];
@@ -45,6 +47,17 @@ pub struct RolloutRecord {
     pub progress: f64,
     /// Geodesic distance to the expert's trajectory of the same episode (none when a trajectory is empty).
     pub geodesic: Option<f64>,
+    /// Grips that let go without a command (a cloth grip that would have overstretched it).
+    /// Defaults to 0 only so that a version-1 file parses and is refused by its version.
+    #[serde(default)]
+    pub slips: usize,
+}
+
+impl RolloutRecord {
+    /// Whether the simulator's watchdog ended the episode.
+    pub fn is_sim_failure(&self) -> bool {
+        self.outcome.starts_with("sim_failure")
+    }
 }
 
 /// The rollouts of one setting.
@@ -83,6 +96,11 @@ impl SettingResult {
     /// Successes as a percentage of the rollouts.
     pub fn success_percent(&self) -> f64 {
         100.0 * self.rollouts.iter().filter(|r| r.success).count() as f64 / self.rollouts.len() as f64
+    }
+
+    /// Rollouts the simulator's watchdog ended.
+    pub fn sim_failures(&self) -> usize {
+        self.rollouts.iter().filter(|r| r.is_sim_failure()).count()
     }
 }
 
@@ -196,6 +214,7 @@ pub(crate) mod tests {
                         steps: 10,
                         progress: 0.5,
                         geodesic: Some(0.1 * (seed + 1) as f64),
+                        slips: 0,
                     })
                     .collect(),
             })

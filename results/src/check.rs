@@ -82,6 +82,7 @@ mod tests {
             geodesic_std: 0.0,
             seeds: 1,
             rollouts,
+            sim_failures: 0,
         }
     }
 

@@ -10,7 +10,7 @@ use std::path::Path;
 
 /// The CSV's header, in column order.
 pub const CSV_HEADER: &str =
-    "task,method,setting,demos,success_mean,success_std,geodesic_mean,geodesic_std,seeds,rollouts";
+    "task,method,setting,demos,success_mean,success_std,geodesic_mean,geodesic_std,seeds,rollouts,sim_failures";
 
 /// One table cell.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +27,8 @@ pub struct SummaryRow {
     pub seeds: usize,
     /// Rollouts per seed.
     pub rollouts: usize,
+    /// Rollouts over all seeds that the simulator's watchdog ended.
+    pub sim_failures: usize,
 }
 
 impl SummaryRow {
@@ -48,8 +50,8 @@ impl SummaryRow {
 /// Aggregates cells into table cells, sorted by task, method, setting and demos.
 /// Seeds of one table cell must share their rollout count (a grid run guarantees it).
 pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
-    // (task, method, setting, demos) → per seed (success %, geodesic mean, rollouts).
-    let mut groups: BTreeMap<(String, String, usize, usize), Vec<(f64, f64, usize)>> = BTreeMap::new();
+    // (task, method, setting, demos) → per seed (success %, geodesic mean, rollouts, simulator failures).
+    let mut groups: BTreeMap<(String, String, usize, usize), Vec<(f64, f64, usize, usize)>> = BTreeMap::new();
     for c in cells {
         for (si, s) in SETTINGS.iter().enumerate() {
             let Some(r) = c.setting(s) else { continue };
@@ -60,6 +62,7 @@ pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
                 success,
                 mean(&geodesic),
                 n,
+                r.sim_failures(),
             ));
         }
     }
@@ -78,6 +81,7 @@ pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
                 geodesic_std: sample_std(&seeds.iter().map(|s| s.1).collect::<Vec<_>>()),
                 seeds: seeds.len(),
                 rollouts,
+                sim_failures: seeds.iter().map(|s| s.3).sum(),
             };
             if seeds.iter().any(|s| s.2 != rollouts) {
                 return Err(format!(
@@ -96,7 +100,7 @@ pub fn to_csv(rows: &[SummaryRow]) -> String {
     let mut s = format!("{CSV_HEADER}\n");
     for r in rows {
         s += &format!(
-            "{},{},{},{},{:.4},{:.4},{:.6},{:.6},{},{}\n",
+            "{},{},{},{},{:.4},{:.4},{:.6},{:.6},{},{},{}\n",
             r.task,
             r.method,
             r.setting,
@@ -106,7 +110,8 @@ pub fn to_csv(rows: &[SummaryRow]) -> String {
             r.geodesic_mean,
             r.geodesic_std,
             r.seeds,
-            r.rollouts
+            r.rollouts,
+            r.sim_failures
         );
     }
     s
@@ -158,6 +163,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<SummaryRow>, String> {
                 geodesic_std: num(7)?,
                 seeds: int(8)?,
                 rollouts: int(9)?,
+                sim_failures: int(10)?,
             };
             if !(0.0..=100.0).contains(&row.success_mean) {
                 return Err(format!("{}: {} is not a percentage", at(4), row.success_mean));
@@ -210,12 +216,12 @@ mod tests {
         let back = read_csv(&path).unwrap();
         assert_eq!(to_csv(&back), text);
         assert_eq!((back[1].setting.as_str(), back[1].success_mean, back[1].rollouts), ("NP", 50.0, 8));
-        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,T,25,lots,0,0.1,0,1,20\n")).unwrap();
+        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,T,25,lots,0,0.1,0,1,20,0\n")).unwrap();
         let e = read_csv(&path).unwrap_err();
         assert!(e.contains("line 2, field success_mean: 'lots' is not a number"), "{e}");
         std::fs::write(&path, "task,method\n").unwrap();
         assert!(read_csv(&path).unwrap_err().contains("expected the header"));
-        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,X,25,1,0,0.1,0,1,20\n")).unwrap();
+        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,X,25,1,0,0.1,0,1,20,0\n")).unwrap();
         assert!(read_csv(&path).unwrap_err().contains("field setting: 'X' is not T or NP"));
     }
 }

@@ -79,7 +79,11 @@ impl Layout {
     }
 }
 
-/// What one table cell shows: ours, and the paper's beside it when asked.
+/// What marks a table cell some of whose episodes the simulator's watchdog ended.
+const FAILURE_MARK: &str = "†";
+
+/// What one table cell shows: ours (marked when the simulator failed in some of its
+/// episodes), and the paper's beside it when asked.
 fn cell_text(
     rows: &[SummaryRow],
     paper: Option<&PaperTable>,
@@ -102,6 +106,9 @@ fn cell_text(
         Some(r) => num(r.geodesic_mean, r.geodesic_std, r.seeds),
         None => "–".into(),
     };
+    if ours.is_some_and(|r| r.sim_failures > 0) {
+        s += FAILURE_MARK;
+    }
     if let Some(p) = paper.and_then(|p| p.get(metric, task, method, setting, demos)) {
         let PaperValue { mean, std } = p;
         s += &match std {
@@ -118,6 +125,16 @@ fn caption(metric: Metric, paper: bool) -> String {
         Metric::Geodesic => "Table 2: SE(3) geodesic distance to the expert's trajectory (↓), mean ± std over seeds",
     };
     if paper { format!("{what}; the paper's figure in parentheses") } else { what.into() }
+}
+
+/// The note under a table that names every marked cell: `None` when no cell is marked.
+fn failure_note(rows: &[SummaryRow]) -> Option<String> {
+    let marked: Vec<String> = rows
+        .iter()
+        .filter(|r| r.sim_failures > 0)
+        .map(|r| format!("{} ({} of {} episodes)", r.label(), r.sim_failures, r.total_rollouts()))
+        .collect();
+    (!marked.is_empty()).then(|| format!("{FAILURE_MARK} simulator failures: {}", marked.join("; ")))
 }
 
 /// Both tables (or, for CSV, the summary rows, with the paper's figures as three
@@ -162,6 +179,9 @@ fn markdown(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> 
             out += &format!("| {} | {} |\n", method_title(m), cells.join(" | "));
         }
     }
+    if let Some(note) = failure_note(rows) {
+        out += &format!("\n{note}\n");
+    }
     out
 }
 
@@ -193,10 +213,13 @@ fn tex(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> Strin
         for m in &layout.methods {
             let cells: Vec<String> =
                 cols.iter().map(|(t, s, d)| cell_text(rows, paper, metric, (t, m, s, *d), "\\textpm")).collect();
-            out +=
-                &format!("{} & {} \\\\\n", method_title(m).replace('&', "\\&"), cells.join(" & ").replace('–', "--"));
+            let cells = cells.join(" & ").replace('–', "--").replace(FAILURE_MARK, "\\textsuperscript{\\dag}");
+            out += &format!("{} & {} \\\\\n", method_title(m).replace('&', "\\&"), cells);
         }
         out += "\\bottomrule\n\\end{tabular}\n";
+    }
+    if let Some(note) = failure_note(rows) {
+        out += &format!("% {}\n", note.replace(FAILURE_MARK, "\\dag"));
     }
     out
 }
@@ -262,7 +285,25 @@ mod tests {
         assert!(md.contains("| DP3 | 0.100 (0.384) |"), "{md}");
         let csv = render(&rows(), Format::Csv, Some(&PaperTable::load()));
         assert!(csv.lines().next().unwrap().ends_with(",paper_success_mean,paper_success_std,paper_geodesic_mean"));
-        assert!(csv.contains("open_door,etseed,NP,25,60.0000,0.0000,0.150000,0.070711,2,20,66,2.74,"), "{csv}");
+        assert!(csv.contains("open_door,etseed,NP,25,60.0000,0.0000,0.150000,0.070711,2,20,0,66,2.74,"), "{csv}");
+    }
+
+    #[test]
+    fn cells_with_simulator_failures_are_marked_and_named_under_the_table() {
+        let mut failing = cell("open_door", "dp3", 25, 1, [12, 2], 20);
+        let np = failing.settings.iter_mut().find(|s| s.setting == "NP").unwrap();
+        for r in &mut np.rollouts[18..] {
+            r.outcome = "sim_failure: body 'door' left the world".into();
+        }
+        let rows = summarise(&[cell("open_door", "dp3", 25, 0, [12, 2], 20), failing]).unwrap();
+        let md = render(&rows, Format::Markdown, None);
+        assert!(md.contains("| DP3 | 60.0 ± 0.0 | 10.0 ± 0.0† |"), "{md}");
+        assert_eq!(md.matches("† simulator failures: open_door dp3 NP n25 (2 of 40 episodes)").count(), 2, "{md}");
+        let tex = render(&rows, Format::Tex, None);
+        assert!(tex.contains("10.0\\textpm0.0\\textsuperscript{\\dag}") && !tex.contains('†'), "{tex}");
+        let clean =
+            render(&summarise(&[cell("open_door", "dp3", 25, 0, [12, 2], 20)]).unwrap(), Format::Markdown, None);
+        assert!(!clean.contains('†'), "{clean}");
     }
 
     #[test]

@@ -77,13 +77,15 @@ fn fnv1a(text: &str) -> u64 {
 }
 
 /// The hash of everything a dataset's content depends on besides its seeds: the
-/// format, the task's specification (cameras and its world's physics settings
-/// included), the sensor noise, the default physics settings, the T/NP samplers and
-/// the crate's version (which stands for the experts' and tasks' code).
+/// format, the simulator's physics revision, the task's specification (cameras and
+/// its world's physics settings included), the sensor noise, the default physics
+/// settings, the T/NP samplers and the crate's version (which stands for the
+/// experts' and tasks' code).
 pub fn config_hash(task: &str) -> Result<u64, DatasetError> {
     let t = make(task)?;
     let canonical = format!(
-        "format={FORMAT_VERSION};version={};spec={:?};noise={};world={:?};t=({},{});np={}",
+        "format={FORMAT_VERSION};physics={};version={};spec={:?};noise={};world={:?};t=({},{});np={}",
+        sim::PHYSICS_REVISION,
         env!("CARGO_PKG_VERSION"),
         t.spec(),
         tasks::task::DEPTH_NOISE,

@@ -1,6 +1,7 @@
-//! The cloth tasks: random picker motions rarely trip the watchdog and every trip
-//! is reported; the NP observation of a garment is the T observation moved by `g`
-//! when the initial deformation is the same (up to camera sampling).
+//! The cloth tasks: random picker motions never trip the watchdog; grips carried
+//! apart slip instead of tearing the cloth; the NP observation of a garment is the T
+//! observation moved by `g` when the initial deformation is the same (up to camera
+//! sampling).
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -44,7 +45,7 @@ impl Controller for RandomPickers {
 const RANDOM_STEPS: usize = 10;
 
 #[test]
-fn five_hundred_random_picker_episodes_rarely_trip_the_watchdog() {
+fn five_hundred_random_picker_episodes_never_trip_the_watchdog() {
     let reports: Vec<String> = (0..500u64)
         .into_par_iter()
         .filter_map(|i| {
@@ -64,10 +65,102 @@ fn five_hundred_random_picker_episodes_rarely_trip_the_watchdog() {
             }
         })
         .collect();
-    for r in &reports {
-        println!("watchdog: {r}");
+    assert!(reports.is_empty(), "the watchdog tripped in {} of 500 episodes:\n{}", reports.len(), reports.join("\n"));
+}
+
+/// Both grippers close on random particles, then pull them apart (by 0.2–1 m more,
+/// along a random horizontal direction, lifting up to 30 cm) at full speed.
+struct GraspAndPull {
+    rng: ChaCha8Rng,
+    /// Per arm: the particle it goes for, and where it pulls to (task frame).
+    plan: Option<Vec<(usize, Vector3<f64>)>>,
+    grasped_at: Option<usize>,
+}
+
+/// Control steps the arms get to reach their particles before they close anyway.
+const REACH_STEPS: usize = 12;
+/// Control steps of pulling.
+const PULL_STEPS: usize = 20;
+
+impl Controller for GraspAndPull {
+    fn needs_observation(&self) -> bool {
+        false
     }
-    assert!(reports.len() < 5, "the watchdog tripped in {} of 500 episodes:\n{}", reports.len(), reports.join("\n"));
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let world = episode.world();
+        let cloth = episode.task.cloth().expect("a garment");
+        let at = |i: usize| cloth.x[i].map(|c| c as f64);
+        let rng = &mut self.rng;
+        let plan = self.plan.get_or_insert_with(|| {
+            let (a, b) = (rng.gen_range(0..cloth.len()), rng.gen_range(0..cloth.len()));
+            let dir = Vector3::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), 0.0).normalize();
+            let (apart, lift) = (rng.gen_range(0.2..1.0), rng.gen_range(0.0..0.3));
+            let up = Vector3::z() * lift;
+            vec![(a, at(a) + dir * (0.5 * apart) + up), (b, at(b) - dir * (0.5 * apart) + up)]
+        });
+        let arrived = world
+            .arms
+            .iter()
+            .zip(plan.iter())
+            .all(|(arm, (i, _))| (arm.local.translation.vector - (at(*i) + Vector3::z() * 0.004)).norm() < 0.005);
+        if self.grasped_at.is_none() && (arrived || episode.steps >= REACH_STEPS) {
+            self.grasped_at = Some(episode.steps);
+        }
+        world
+            .arms
+            .iter()
+            .zip(plan.iter())
+            .map(|(arm, (i, pull))| {
+                let (target, gripper) = match self.grasped_at {
+                    None => (at(*i) + Vector3::z() * 0.004, 0.0),
+                    Some(s) if s == episode.steps => (arm.local.translation.vector, 1.0),
+                    Some(_) => (*pull, 1.0),
+                };
+                let local = Pose::from_parts(target.into(), arm.local.rotation);
+                ArmCommand { target: world.to_world(&local), gripper }
+            })
+            .collect()
+    }
+}
+
+/// 200 episodes per garment of grips carried apart: the grips slip instead of
+/// stretching the cloth (no failure, no seam held taut past the slip ratio), and
+/// they do slip.
+#[test]
+fn grips_pulled_apart_slip_and_never_break_the_cloth() {
+    let results: Vec<(String, Option<String>, usize, f64)> = (0..400u64)
+        .into_par_iter()
+        .map(|i| {
+            let task = if i % 2 == 0 { "fold_garment" } else { "fling_garment" };
+            let setting = if i % 4 < 2 { Setting::T } else { Setting::NP };
+            let seed = 60_000 + i;
+            let mut ep = Episode::new(make(task).unwrap(), setting, seed);
+            let mut c = GraspAndPull { rng: stream(seed, Purpose::Expert), plan: None, grasped_at: None };
+            let (mut taut, mut worst) = (None, 0.0f64);
+            while ep.outcome().is_none() && c.grasped_at.is_none_or(|s| ep.steps < s + PULL_STEPS) {
+                let cmd = c.act(&ep, None);
+                ep.step(&cmd);
+                let cloth = ep.task.cloth().unwrap();
+                worst = worst.max(cloth.max_stretch().0);
+                let (grip, seam) = (cloth.grip_stretch().unwrap_or(0.0), cloth.seam_stretch().unwrap_or(0.0));
+                if grip > 1.0 && seam > cloth.params.slip_stretch + 0.05 && taut.is_none() {
+                    taut = Some(format!("step {}: grips at {grip:.3} of their reach, seam at {seam:.3}", ep.steps));
+                }
+            }
+            let failure = match ep.outcome() {
+                Some(Outcome::SimFailure(f)) => Some(format!("step {}: {f}", ep.steps)),
+                _ => taut,
+            };
+            (format!("{task} {setting} seed {seed}"), failure, ep.slips.len(), worst)
+        })
+        .collect();
+    let failed: Vec<String> = results.iter().filter_map(|(e, f, ..)| f.as_ref().map(|f| format!("{e}: {f}"))).collect();
+    let slipped = results.iter().filter(|r| r.2 > 0).count();
+    let worst = results.iter().map(|r| r.3).fold(0.0, f64::max);
+    println!("{slipped} of 400 episodes slipped; the most stretched spring reached {worst:.2}× its rest length");
+    assert!(failed.is_empty(), "{} of 400 episodes broke:\n{}", failed.len(), failed.join("\n"));
+    assert!(slipped >= 200, "only {slipped} of 400 pulls slipped");
 }
 
 /// Mean distance from each point of `a` to the nearest point of `b`.

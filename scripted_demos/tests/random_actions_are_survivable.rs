@@ -1,7 +1,8 @@
-//! 200 episodes of random actions per rigid task (T and NP alternating): no panic,
-//! no NaN, no body leaving the world. The watchdog would report any of those as a
-//! failure of the simulator; the test lists every report it gets. (The garments
-//! have their own 500-episode check in `cloth_soundness.rs`.)
+//! 200 episodes of random actions per rigid task (T and NP alternating), and 200
+//! more that drive the end effector into the table at full speed: no panic, no NaN,
+//! no body leaving the world. The watchdog would report any of those as a failure
+//! of the simulator; the tests list every report they get. (The garments have their
+//! own checks in `cloth_soundness.rs`.)
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
@@ -37,16 +38,44 @@ impl Controller for RandomActions {
     }
 }
 
-#[test]
-fn two_hundred_random_episodes_per_task_stay_sound() {
+/// Targets 10 cm below the table (the task frame's z = 0), within 5 cm of the
+/// current position across it and 0.3 rad of the current orientation, random grippers:
+/// every command drives the arm down at full speed.
+struct IntoTheTable(ChaCha8Rng);
+
+impl Controller for IntoTheTable {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let world = episode.world();
+        world
+            .arms
+            .iter()
+            .map(|arm| {
+                let r = &mut self.0;
+                let p = arm.local.translation.vector;
+                let t = Vector3::new(p.x + r.gen_range(-0.05..0.05), p.y + r.gen_range(-0.05..0.05), -0.1);
+                let turn = UnitQuaternion::from_scaled_axis(Vector3::from_fn(|_, _| r.gen_range(-0.3..0.3)));
+                let local = Pose::from_parts(t.map(|x| x.clamp(-0.4, 0.4)).into(), turn * arm.local.rotation);
+                ArmCommand { target: world.to_world(&local), gripper: if r.gen_bool(0.3) { 1.0 } else { 0.0 } }
+            })
+            .collect()
+    }
+}
+
+/// 200 episodes per rigid task of `controller(seed)`, seeds from `first`: every
+/// report of the watchdog, and a check that no body escaped unreported.
+fn sim_failures(first: u64, controller: impl Fn(u64) -> Box<dyn Controller>) -> Vec<String> {
     let mut reports = Vec::new();
     for task in TASKS.iter().filter(|t| !t.ends_with("_garment")) {
         for i in 0..200u64 {
             let setting = if i % 2 == 0 { Setting::T } else { Setting::NP };
-            let seed = 9_000 + i;
+            let seed = first + i;
             let mut ep = Episode::new(make(task).unwrap(), setting, seed);
-            let mut c = RandomActions(stream(seed, Purpose::Expert));
-            let r = rollout(&mut ep, &mut c, false, |_, _, _| {});
+            let mut c = controller(seed);
+            let r = rollout(&mut ep, &mut *c, false, |_, _, _| {});
             if let Outcome::SimFailure(f) = &r.outcome {
                 reports.push(format!("{task} {setting} seed {seed}: {f}"));
             }
@@ -62,5 +91,17 @@ fn two_hundred_random_episodes_per_task_stay_sound() {
             }
         }
     }
+    reports
+}
+
+#[test]
+fn two_hundred_random_episodes_per_task_stay_sound() {
+    let reports = sim_failures(9_000, |seed| Box::new(RandomActions(stream(seed, Purpose::Expert))));
+    assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));
+}
+
+#[test]
+fn two_hundred_episodes_per_task_driven_into_the_table_stay_sound() {
+    let reports = sim_failures(19_000, |seed| Box::new(IntoTheTable(stream(seed, Purpose::Expert))));
     assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));
 }

@@ -26,8 +26,21 @@
 //!   radius (kept at its offset in the effector's frame), and release it; long-range
 //!   tethers from every free particle to the nearest held one keep a hanging
 //!   garment from stretching near the grip.
-//! - A watchdog reports a non-finite state, a spring stretched past
-//!   `max_stretch` or a particle faster than `max_speed`; nothing is dropped.
+//! - Grips slip. Two kinematic grips carried apart would stretch the cloth between
+//!   them without bound; a real pinch, held by friction, lets go first. The tethers
+//!   pull every free particle toward its own grip, so the stretch of a pull gathers
+//!   in the seam between the two grips' regions: the springs whose ends are
+//!   tethered to grips of different pickers. When two grips hold the cloth taut
+//!   (farther apart than its rest length between them, through the cloth) and a
+//!   seam spring passes `slip_stretch` (1.5× its rest length), the grip of the two
+//!   that moved away faster in the substep lets go ([`Cloth::substep`] returns it;
+//!   both on a tie). A slack cloth never slips: one pass of spring projections
+//!   stretches springs, seam or not, 1.4–1.7× for a moment when grips lift a pile
+//!   fast (measured on the fling task's reset and expert, whose grips stay at 0.95
+//!   of their reach), which no gripper would feel as a pull; the experts' grips
+//!   never hold the cloth taut (at most 1.02 of their reach, on the fold).
+//! - A watchdog reports what is numerical: a non-finite state or a particle faster
+//!   than `max_speed`; nothing is dropped.
 
 use crate::se3::Pose;
 use nalgebra::{Point3, Vector2, Vector3};
@@ -57,8 +70,9 @@ pub struct ClothParams {
     pub substeps: usize,
     pub self_collision: bool,
     pub self_collision_every: usize,
-    /// Watchdog limits: spring length over rest length, and particle speed (m/s).
-    pub max_stretch: f64,
+    /// A grip slips when a seam spring between it and another grip passes this length over rest length.
+    pub slip_stretch: f64,
+    /// Watchdog limit: particle speed (m/s).
     pub max_speed: f64,
 }
 
@@ -78,7 +92,7 @@ impl Default for ClothParams {
             substeps: 80,
             self_collision: false, // see the module comment
             self_collision_every: 4,
-            max_stretch: 2.0,
+            slip_stretch: 1.5,
             max_speed: 30.0,
         }
     }
@@ -186,8 +200,6 @@ pub struct Picker {
 pub enum ClothFailure {
     #[error("cloth particle {particle} is not finite")]
     NonFinite { particle: usize },
-    #[error("cloth spring {i}-{j} stretched to {ratio:.2}× its rest length (limit {limit})")]
-    Overstretched { i: usize, j: usize, ratio: f64, limit: f64 },
     #[error("cloth particle {particle} moves at {speed:.1} m/s (limit {limit})")]
     TooFast { particle: usize, speed: f64, limit: f64 },
 }
@@ -215,6 +227,10 @@ pub struct Cloth {
     /// Long-range attachments: per free particle, the held particle nearest in the
     /// rest state and that rest distance; rebuilt on every grab and release.
     tethers: Vec<(u32, u32, f32)>,
+    /// The seam: the springs whose ends are tethered to grips of different pickers,
+    /// with those pickers, their held particles and the rest length of the cloth
+    /// between the two `(spring, picker a, i, picker b, j, reach)`; rebuilt with the tethers.
+    seam: Vec<(u32, usize, u32, usize, u32, f32)>,
     substep_count: usize,
 }
 
@@ -273,6 +289,7 @@ impl Cloth {
             pickers: Vec::new(),
             obstacles: Vec::new(),
             tethers: Vec::new(),
+            seam: Vec::new(),
             mesh,
             substep_count: 0,
         }
@@ -316,18 +333,46 @@ impl Cloth {
     /// tethers a hanging shirt stretches like rubber near the grip. Distances go
     /// through the cloth, not across it, so a neckline's gap is not bridged.
     fn rebuild_tethers(&mut self) {
+        self.tethers.clear();
+        self.seam.clear();
+        let pinned: Vec<usize> = (0..self.x.len()).filter(|&i| self.pinned[i]).collect();
+        if pinned.is_empty() {
+            return;
+        }
+        let paths = self.rest_paths(&pinned);
+        for (i, &(d, source)) in paths.iter().enumerate() {
+            if !self.pinned[i] && d.is_finite() {
+                self.tethers.push((i as u32, source, d * 1.02));
+            }
+        }
+        let picker_of = |held: u32| self.pickers.iter().position(|p| p.held.iter().any(|(i, _)| *i as u32 == held));
+        let mut reach = std::collections::HashMap::new();
+        for (k, sp) in self.springs.iter().enumerate() {
+            let (a, b) = (paths[sp.i as usize].1, paths[sp.j as usize].1);
+            if a == u32::MAX || b == u32::MAX || a == b {
+                continue;
+            }
+            if let (Some(pa), Some(pb)) = (picker_of(a), picker_of(b))
+                && pa != pb
+            {
+                let r = *reach.entry((a, b)).or_insert_with(|| self.rest_paths(&[a as usize])[b as usize].0);
+                self.seam.push((k as u32, pa, a, pb, b, r));
+            }
+        }
+    }
+
+    /// Per particle, the shortest rest length through the cloth (structural and
+    /// shear springs) to the nearest of `sources`, and which source that is
+    /// (infinite and `u32::MAX` where none is reachable).
+    fn rest_paths(&self, sources: &[usize]) -> Vec<(f32, u32)> {
         use std::cmp::Reverse;
         use std::collections::BinaryHeap;
-        self.tethers.clear();
         let n = self.x.len();
         let mut best: Vec<(f32, u32)> = vec![(f32::INFINITY, u32::MAX); n];
         let mut heap = BinaryHeap::new();
-        for i in (0..n).filter(|&i| self.pinned[i]) {
+        for &i in sources {
             best[i] = (0.0, i as u32);
             heap.push(Reverse((0u64, i as u32)));
-        }
-        if heap.is_empty() {
-            return;
         }
         let mut adjacency: Vec<Vec<(u32, f32)>> = vec![Vec::new(); n];
         for sp in self.springs.iter().filter(|sp| sp.compliance as f64 != self.params.bend_compliance) {
@@ -348,11 +393,7 @@ impl Cloth {
                 }
             }
         }
-        for (i, &(d, source)) in best.iter().enumerate() {
-            if !self.pinned[i] && d.is_finite() {
-                self.tethers.push((i as u32, source, d * 1.02));
-            }
-        }
+        best
     }
 
     /// Releases what picker `k` holds.
@@ -367,7 +408,8 @@ impl Cloth {
 
     /// One substep of length `dt` with the effectors at `effectors` (task frame, one
     /// per picker; extra pickers without an effector keep their particles still).
-    pub fn substep(&mut self, dt: f64, effectors: &[Pose]) {
+    /// Returns the pickers whose grip slipped (see the module doc); they hold nothing now.
+    pub fn substep(&mut self, dt: f64, effectors: &[Pose]) -> Vec<usize> {
         let dt32 = dt as f32;
         let g = Vector3::new(0.0f32, 0.0, -crate::world::GRAVITY as f32);
         let decay = (1.0 - self.params.damping * dt).max(0.0) as f32;
@@ -424,6 +466,71 @@ impl Cloth {
         if self.params.self_collision && self.substep_count % self.params.self_collision_every.max(1) == 0 {
             self.self_collide();
         }
+        let slipped = self.slipping(&prev);
+        for &k in &slipped {
+            self.release(k);
+        }
+        slipped
+    }
+
+    /// The pickers that must let go after a substep that started from `prev`: for
+    /// each seam spring past `slip_stretch` between two grips that hold the cloth
+    /// taut, the grip that moved away from the other faster (both on a tie).
+    /// Sorted, each once.
+    fn slipping(&self, prev: &[Vector3<f32>]) -> Vec<usize> {
+        let limit = self.params.slip_stretch as f32;
+        let mut out = Vec::new();
+        for &(k, a, i, b, j, reach) in &self.seam {
+            let sp = &self.springs[k as usize];
+            let (i, j) = (i as usize, j as usize);
+            let apart = self.x[i] - self.x[j];
+            if (self.x[sp.i as usize] - self.x[sp.j as usize]).norm() <= limit * sp.rest || apart.norm() <= reach {
+                continue;
+            }
+            let u = apart.normalize();
+            let (away_a, away_b) = ((self.x[i] - prev[i]).dot(&u), -(self.x[j] - prev[j]).dot(&u));
+            if away_a >= away_b {
+                out.push(a);
+            }
+            if away_b >= away_a {
+                out.push(b);
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// The largest distance between the grips of two pickers over the rest length of
+    /// the cloth between them (above 1: taut; `None` unless two pickers hold the cloth).
+    pub fn grip_stretch(&self) -> Option<f64> {
+        self.seam
+            .iter()
+            .map(|&(.., i, _, j, reach)| ((self.x[i as usize] - self.x[j as usize]).norm() / reach) as f64)
+            .reduce(f64::max)
+    }
+
+    /// The largest length over rest length of a seam spring (see the module doc;
+    /// `None` unless two pickers hold the cloth).
+    pub fn seam_stretch(&self) -> Option<f64> {
+        self.seam
+            .iter()
+            .map(|&(k, ..)| {
+                let sp = &self.springs[k as usize];
+                ((self.x[sp.i as usize] - self.x[sp.j as usize]).norm() / sp.rest) as f64
+            })
+            .reduce(f64::max)
+    }
+
+    /// The largest length over rest length of any spring, and the spring's particles.
+    pub fn max_stretch(&self) -> (f64, usize, usize) {
+        self.springs
+            .iter()
+            .map(|s| {
+                let ratio = ((self.x[s.i as usize] - self.x[s.j as usize]).norm() / s.rest) as f64;
+                (ratio, s.i as usize, s.j as usize)
+            })
+            .fold((0.0, 0, 0), |best, x| if x.0 > best.0 { x } else { best })
     }
 
     fn weight(&self, i: usize) -> f32 {
@@ -550,8 +657,7 @@ impl Cloth {
         }
     }
 
-    /// The watchdog: fails on a non-finite particle, an overstretched spring or a
-    /// particle too fast.
+    /// The watchdog: fails on a non-finite particle or a particle too fast.
     pub fn check(&self) -> Result<(), ClothFailure> {
         for (i, (p, v)) in self.x.iter().zip(&self.v).enumerate() {
             if !(p.iter().chain(v.iter()).all(|c| c.is_finite())) {
@@ -560,17 +666,6 @@ impl Cloth {
             let speed = v.norm() as f64;
             if speed > self.params.max_speed {
                 return Err(ClothFailure::TooFast { particle: i, speed, limit: self.params.max_speed });
-            }
-        }
-        for s in &self.springs {
-            let ratio = ((self.x[s.i as usize] - self.x[s.j as usize]).norm() / s.rest) as f64;
-            if ratio > self.params.max_stretch {
-                return Err(ClothFailure::Overstretched {
-                    i: s.i as usize,
-                    j: s.j as usize,
-                    ratio,
-                    limit: self.params.max_stretch,
-                });
             }
         }
         Ok(())
@@ -653,6 +748,29 @@ mod tests {
         }
         let top = c.x.iter().map(|x| x.z).fold(0.0f32, f32::max);
         assert!(top < 0.05, "released, it falls to the table (highest particle at {top} m)");
+    }
+
+    #[test]
+    fn grips_carried_apart_slip_before_the_cloth_stretches() {
+        let p = ClothParams::default();
+        let mut c = Cloth::new(square(0.2, 0.01), p, |q| Vector3::new(q.x, q.y, p.thickness));
+        let (a, b) = (Pose::translation(-0.09, -0.09, 0.005), Pose::translation(0.09, 0.09, 0.005));
+        assert_eq!((c.grab(0, &a, 0.015), c.grab(1, &b, 0.015)), (1, 1));
+        // Arm 0 holds still, arm 1 pulls away along the diagonal and up at 0.5 m/s for 1 s.
+        let dt = 0.1 / p.substeps as f64;
+        let away = Vector3::new(1.0, 1.0, 1.0).normalize() * (0.5 * dt);
+        let (mut e1, mut slips, mut worst) = (b, Vec::new(), 0.0f64);
+        for n in 0..(10 * p.substeps) {
+            e1 = Pose::translation(away.x, away.y, away.z) * e1;
+            for k in c.substep(dt, &[a, e1]) {
+                slips.push((n, k));
+            }
+            worst = worst.max(c.max_stretch().0);
+        }
+        c.check().unwrap();
+        assert_eq!(slips.iter().map(|s| s.1).collect::<Vec<_>>(), [1], "the pulling grip slips, once: {slips:?}");
+        assert!(c.pickers[1].held.is_empty() && c.pickers[0].held.len() == 1, "the still grip keeps its hold");
+        assert!(worst < 1.6, "the cloth stretched to {worst}× a spring's rest length");
     }
 
     #[test]

@@ -15,3 +15,9 @@ pub mod seeds;
 pub mod world;
 
 pub use rapier3d;
+
+/// Bumped when a change of the simulator changes what an episode does, so that
+/// datasets recorded before it are recorded anew (their folder name holds it).
+/// 2: cloth grips slip, arms with a collider stop at fixed geometry, the garment
+/// tasks have a table for their arms to stop at.
+pub const PHYSICS_REVISION: u32 = 2;

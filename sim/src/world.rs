@@ -21,6 +21,19 @@
 //!   gripper frame), with its grasp axis within an angle of the gripper's z axis,
 //!   is attached by a fixed joint at the current relative pose; opening removes the
 //!   joint. Closing anywhere else grasps nothing.
+//! - An end effector with a collider (a pusher, a fingertip) stops at fixed
+//!   geometry: before each substep its collider is swept along the substep's motion,
+//!   and where it would enter a fixed body, or press a dynamic body against one
+//!   inside that contact's friction cone (the body could not slide away, so a
+//!   kinematic arm would squeeze it through), the arm stops 0.1 mm short and holds
+//!   for the rest of the control period. A real arm's force limit does the same;
+//!   Rapier's kinematic bodies have none, and a body squeezed between one and the
+//!   table is flung out at tens of m/s. An arm without a collider touches nothing
+//!   (grippers act through the attachment grasp; the calligraphy brush through its
+//!   ink law) and is not stopped.
+//! - A grip that lets go on its own (a cloth grip that would overstretch the cloth,
+//!   see `cloth`) is a [`Slip`]: the gripper reads open from then on, and closing
+//!   it again grasps anew.
 //! - Dynamic and kinematic bodies are created unable to sleep, so a body the robot
 //!   touches never stays frozen; contact recycling is off, so contacts are always
 //!   those of the current poses.
@@ -28,8 +41,9 @@
 use crate::convert::{pose_from_glam, pose_to_glam, vec_from_glam, vec_to_glam};
 use crate::se3::{Pose, so3_exp, so3_log};
 use nalgebra::{Translation3, Vector3};
+use rapier3d::parry::query::ShapeCastOptions;
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, FixedJointBuilder, FrictionModel, ImpulseJointHandle, PhysicsWorld,
+    ColliderBuilder, ColliderHandle, FixedJointBuilder, FrictionModel, ImpulseJointHandle, PhysicsWorld, QueryFilter,
     RigidBodyBuilder, RigidBodyHandle,
 };
 
@@ -37,6 +51,9 @@ use rapier3d::prelude::{
 pub const CONTROL_HZ: f64 = 10.0;
 /// Gravity's magnitude, along the task frame's −z.
 pub const GRAVITY: f64 = 9.81;
+/// How far short of fixed geometry (or of a body it would wedge) a stopped arm's collider halts (m):
+/// enough that a later motion along the surface does not start in contact.
+pub const STOP_MARGIN: f64 = 1e-4;
 
 /// Physical settings shared by the tasks.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,6 +109,8 @@ pub struct Graspable {
 #[derive(Debug, Clone)]
 pub struct EndEffector {
     pub body: RigidBodyHandle,
+    /// Its collider, if it has one: what touches the scene and stops at fixed geometry.
+    pub collider: Option<ColliderHandle>,
     /// The current pose in the world, in f64 (`frame · local`).
     pub pose: Pose,
     /// The current pose in the task frame, the one that moves (Rapier holds an f32 copy).
@@ -112,6 +131,14 @@ pub struct ArmCommand {
     pub target: Pose,
     /// In [0, 1]; closed above 0.5.
     pub gripper: f64,
+}
+
+/// A grip that let go without a command (see `cloth`: a grip that would overstretch the cloth).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Slip {
+    pub arm: usize,
+    /// Simulated time of the release (s).
+    pub time: f64,
 }
 
 /// Why the watchdog stopped an episode.
@@ -136,6 +163,8 @@ pub struct World {
     pub config: WorldConfig,
     pub arms: Vec<EndEffector>,
     pub graspables: Vec<Graspable>,
+    /// Grips that let go on their own, in order.
+    pub slips: Vec<Slip>,
     /// Dynamic bodies and their names, for the watchdog's reports.
     dynamic: Vec<(RigidBodyHandle, String)>,
     substeps: usize,
@@ -167,6 +196,7 @@ impl World {
             config,
             arms: Vec::new(),
             graspables: Vec::new(),
+            slips: Vec::new(),
             dynamic: Vec::new(),
             substeps: ratio.round() as usize,
             substep: 0,
@@ -221,13 +251,17 @@ impl World {
         region: GraspRegion,
     ) -> usize {
         let builder = RigidBodyBuilder::kinematic_position_based().pose(pose_to_glam(local)).can_sleep(false);
-        let body = match collider {
-            Some(c) => self.physics.insert(builder, c).0,
-            None => self.physics.insert_body(builder),
+        let (body, collider) = match collider {
+            Some(c) => {
+                let (body, collider) = self.physics.insert(builder, c);
+                (body, Some(collider))
+            }
+            None => (self.physics.insert_body(builder), None),
         };
         let (pose, local) = (self.to_world(local), *local);
         self.arms.push(EndEffector {
             body,
+            collider,
             pose,
             local,
             limits,
@@ -293,15 +327,27 @@ impl World {
                 arm.closed = true;
                 self.try_grasp(i);
             } else if !close && arm.closed {
-                let arm = &mut self.arms[i];
-                arm.closed = false;
-                if let Some((joint, _)) = arm.held.take() {
-                    self.physics.remove_impulse_joint(joint);
-                }
+                self.open(i);
             }
         }
         self.substep = 0;
         Ok(())
+    }
+
+    /// Opens arm `i`'s gripper, releasing what it holds.
+    fn open(&mut self, i: usize) {
+        let arm = &mut self.arms[i];
+        arm.closed = false;
+        if let Some((joint, _)) = arm.held.take() {
+            self.physics.remove_impulse_joint(joint);
+        }
+    }
+
+    /// Arm `i`'s grip lets go without a command: its gripper reads open from now on
+    /// (a later closing command grasps anew), and the slip is recorded.
+    pub fn slip(&mut self, i: usize) {
+        self.open(i);
+        self.slips.push(Slip { arm: i, time: self.time });
     }
 
     /// The graspable (index) that arm `i` would hold if it closed now.
@@ -337,20 +383,91 @@ impl World {
         self.arms[i].held = Some((handle, gi));
     }
 
-    /// One physics step: arms advance along their period's path, then Rapier steps.
+    /// One physics step: arms advance along their period's path (an arm whose
+    /// collider is blocked stops short and holds for the rest of the period), then
+    /// Rapier steps.
     pub fn substep(&mut self) {
         self.substep = (self.substep + 1).min(self.substeps);
         let f = self.substep as f64 / self.substeps as f64;
-        for arm in &mut self.arms {
+        for i in 0..self.arms.len() {
+            let arm = &self.arms[i];
             let (a, b) = (arm.period_start, arm.period_end);
             let w = so3_log(&(a.rotation.inverse() * b.rotation));
             let t = a.translation.vector + (b.translation.vector - a.translation.vector) * f;
-            arm.local = Pose::from_parts(Translation3::from(t), a.rotation * so3_exp(&(w * f)));
+            let mut next = Pose::from_parts(Translation3::from(t), a.rotation * so3_exp(&(w * f)));
+            if let Some(s) = self.blocked(i, &next) {
+                let now = self.arms[i].local;
+                let t = now.translation.vector + (next.translation.vector - now.translation.vector) * s;
+                next = Pose::from_parts(Translation3::from(t), now.rotation.slerp(&next.rotation, s));
+                let arm = &mut self.arms[i];
+                (arm.period_start, arm.period_end) = (next, next);
+            }
+            let arm = &mut self.arms[i];
+            arm.local = next;
             arm.pose = self.frame * arm.local;
             self.physics.bodies[arm.body].set_next_kinematic_position(pose_to_glam(&arm.local));
         }
         self.physics.step();
         self.time += 1.0 / self.config.physics_hz;
+    }
+
+    /// The fraction of the way from its current pose to `next` that arm `i` may go
+    /// this substep, when its collider would enter fixed geometry or wedge a dynamic
+    /// body against it on the way; `None` when nothing stops it. The sweep is
+    /// linear at the current orientation (exact for a ball; a substep turns an arm
+    /// by at most 0.02 rad).
+    fn blocked(&self, i: usize, next: &Pose) -> Option<f64> {
+        let arm = &self.arms[i];
+        let collider = &self.physics.colliders[arm.collider?];
+        let motion = next.translation.vector - arm.local.translation.vector;
+        let length = motion.norm();
+        if length == 0.0 {
+            return None;
+        }
+        let options = ShapeCastOptions {
+            max_time_of_impact: 1.0,
+            target_distance: 0.0,
+            stop_at_penetration: false,
+            compute_impact_geometry_on_penetration: true,
+        };
+        let cast = |filter: QueryFilter| {
+            self.physics.cast_shape(collider.position(), vec_to_glam(&motion), collider.shape(), options, filter)
+        };
+        let fixed = cast(QueryFilter::only_fixed().exclude_sensors()).map(|(_, hit)| hit.time_of_impact);
+        // The hit collider's outward normal points back at the arm: the push is against it.
+        let wedged = cast(QueryFilter::only_dynamic().exclude_sensors())
+            .filter(|(c, hit)| self.wedged(*c, &-vec_from_glam(hit.normal1)))
+            .map(|(_, hit)| hit.time_of_impact);
+        let toi = match (fixed, wedged) {
+            (Some(a), Some(b)) => a.min(b),
+            (a, b) => a.or(b)?,
+        } as f64;
+        Some((toi - STOP_MARGIN / length).max(0.0))
+    }
+
+    /// Whether pushing the body of collider `c` along `push` (task frame) drives it
+    /// into fixed geometry it touches, within that contact's friction cone: the body
+    /// can then neither move nor slide away.
+    fn wedged(&self, c: ColliderHandle, push: &Vector3<f64>) -> bool {
+        let (colliders, bodies) = (&self.physics.colliders, &self.physics.bodies);
+        let Some(body) = colliders[c].parent() else { return false };
+        let push = push.normalize();
+        bodies[body].colliders().iter().any(|&own| {
+            self.physics.contact_pairs_with(own).any(|pair| {
+                let other = if pair.collider1 == own { pair.collider2 } else { pair.collider1 };
+                let fixed = colliders[other].parent().is_none_or(|b| bodies[b].is_fixed());
+                fixed
+                    && !colliders[other].is_sensor()
+                    && pair.manifolds().iter().filter(|m| !m.data.solver_contacts.is_empty()).any(|m| {
+                        // The manifold's normal points from collider1 to collider2; the support
+                        // pushes the body away from the fixed one.
+                        let n = vec_from_glam(m.data.normal);
+                        let support = if pair.collider1 == own { -n } else { n };
+                        let mu = m.data.friction as f64;
+                        -push.dot(&support) >= 1.0 / (1.0 + mu * mu).sqrt()
+                    })
+            })
+        })
     }
 
     /// A whole control step: [`begin_control`](Self::begin_control), all substeps
@@ -461,6 +578,73 @@ mod tests {
         assert!(gap < 0.005, "the held cube follows the gripper (gap {gap})");
         world.step_control(&[ArmCommand { target: lift, gripper: 0.0 }], |_| {}).unwrap();
         assert!(world.arms[0].held.is_none());
+    }
+
+    /// A table (top at z = 0), a 2 cm prism of 12 cm sides lying on it at the origin, and a
+    /// frictionless ball pusher of radius 8 mm at `pusher` (the `rotate_triangle` scene).
+    fn table_prism_pusher(pusher: Vector3<f64>) -> (World, RigidBodyHandle) {
+        let mut world = World::new(Pose::identity(), WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
+        let r = 0.12 / 3f64.sqrt();
+        let hull: Vec<_> = [90.0f64, 210.0, 330.0]
+            .iter()
+            .flat_map(|deg| {
+                [-0.01, 0.01]
+                    .map(|z| vec_to_glam(&Vector3::new(r * deg.to_radians().cos(), r * deg.to_radians().sin(), z)))
+            })
+            .collect();
+        let prism = ColliderBuilder::convex_hull(&hull).unwrap().density(500.0).friction(0.4);
+        let (body, _) = world.add_dynamic("prism", &Pose::translation(0.0, 0.0, 0.01), prism);
+        world.add_arm(
+            &Pose::translation(pusher.x, pusher.y, pusher.z),
+            Some(ColliderBuilder::ball(0.008).friction(0.0)),
+            SpeedLimits { linear: 0.25, angular: 1.5 },
+            region(),
+        );
+        (world, body)
+    }
+
+    fn drive(world: &mut World, (x, y, z): (f64, f64, f64), steps: usize) -> Result<(), SimFailure> {
+        for _ in 0..steps {
+            world.step_control(&[ArmCommand { target: Pose::translation(x, y, z), gripper: 0.0 }], |_| {})?;
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn an_arm_driven_into_the_table_stops_at_its_surface_and_slides_along_it() {
+        let (mut world, _) = table_prism_pusher(Vector3::new(0.2, 0.0, 0.05));
+        drive(&mut world, (0.2, 0.0, -0.1), 10).unwrap(); // 1 s at 0.25 m/s: 10 cm down, 5 cm of table
+        let z = world.arms[0].pose.translation.z;
+        assert!((z - (0.008 + STOP_MARGIN)).abs() < 2e-5, "the ball's centre stops one radius up, at {z} m");
+        // Along the table (a motion that does not enter it) the arm moves freely again.
+        drive(&mut world, (0.25, 0.0, z), 3).unwrap();
+        let p = world.arms[0].pose.translation.vector;
+        assert!((p - Vector3::new(0.25, 0.0, z)).norm() < 1e-9, "slid to {p:?}");
+        drive(&mut world, (0.25, 0.0, 0.1), 5).unwrap();
+        assert!((world.arms[0].pose.translation.z - 0.1).abs() < 1e-9, "and lifts off");
+    }
+
+    /// Regression: a kinematic pusher driven down onto a prism lying on the table squeezed it
+    /// through the table and flung it out of the world (`equibot` on `rotate_triangle`).
+    #[test]
+    fn a_pusher_driven_into_the_table_through_a_prism_stops_on_the_prism() {
+        let (mut world, prism) = table_prism_pusher(Vector3::new(0.005, 0.0, 0.06));
+        let before = world.body_pose(prism);
+        drive(&mut world, (0.005, 0.0, -0.05), 20).expect("the prism is not squeezed out");
+        let after = world.body_pose(prism);
+        let moved = (after.translation.vector - before.translation.vector).norm();
+        let speed = world.physics.bodies[prism].linvel().length();
+        assert!(moved < 1e-3 && speed < 1e-2, "the prism moved {moved} m and moves at {speed} m/s");
+        let gap = world.arms[0].pose.translation.z - 0.008 - 0.02;
+        assert!(gap.abs() < 1e-3, "the ball rests on the prism's top ({gap} m off)");
+        // A push from the side is not a squeeze: the prism slides.
+        drive(&mut world, (0.005, 0.0, 0.035), 2).unwrap();
+        drive(&mut world, (-0.1, 0.0, 0.035), 5).unwrap();
+        drive(&mut world, (-0.1, 0.0, 0.01), 2).unwrap();
+        drive(&mut world, (0.0, 0.0, 0.01), 6).unwrap();
+        let pushed = world.body_pose(prism).translation.x - after.translation.x;
+        assert!(pushed > 0.02, "pushed {pushed} m");
     }
 
     /// Regression: with Rapier's default tolerances (contact recycling within 5 cm), a pusher lifted 2.5 cm off a

@@ -191,6 +191,11 @@ pub struct GarmentScene {
 
 /// Particles within this distance of a closing gripper's origin are picked (m).
 pub const PICK_RADIUS: f64 = 0.02;
+/// The radius of the ball an arm's gripper stops at the table with (m): the cloth's
+/// thickness, so a gripper reaches down to a cloth lying flat (the experts grasp 4 mm up).
+pub const FINGERTIP: f64 = 0.002;
+/// Half the depth of the table's slab under z = 0 (m).
+const TABLE_DEPTH: f64 = 0.05;
 
 impl GarmentScene {
     /// `arms` start at the given task-frame poses.
@@ -202,9 +207,15 @@ impl GarmentScene {
         limits: sim::world::SpeedLimits,
     ) -> Self {
         let mut world = World::new(frame, config);
+        // The table, for the arms to stop at (the cloth meets its plane z = 0 itself;
+        // the cameras see only the cloth).
+        world.add_fixed(
+            &Pose::translation(0.0, 0.0, -TABLE_DEPTH),
+            ColliderBuilder::cuboid(1.0, 1.0, TABLE_DEPTH as f32),
+        );
         let none = sim::world::GraspRegion { half_extents: Vector3::zeros(), max_axis_angle: 0.0 };
         for a in arms {
-            world.add_arm(a, None, limits, none);
+            world.add_arm(a, Some(ColliderBuilder::ball(FINGERTIP as f32)), limits, none);
         }
         let view = ClothView::new(&mut world, &cloth);
         Self { world, cloth, view, closed: vec![false; arms.len()], setup_failure: None }
@@ -259,7 +270,8 @@ impl GarmentScene {
 
     /// One control step: arms move, grippers that close pick the particles within
     /// [`PICK_RADIUS`] (or nothing), grippers that open release; the cloth runs its
-    /// substeps between the world's; both watchdogs run at the end.
+    /// substeps between the world's, and a grip that would overstretch it slips
+    /// (`sim::cloth`); both watchdogs run at the end.
     fn advance(&mut self, commands: &[sim::world::ArmCommand]) -> Result<(), sim::world::SimFailure> {
         self.world.begin_control(commands)?;
         for (k, arm) in self.world.arms.iter().enumerate() {
@@ -276,7 +288,10 @@ impl GarmentScene {
             self.world.substep();
             let effectors = self.effectors();
             for _ in 0..per_world {
-                self.cloth.substep(dt, &effectors);
+                for k in self.cloth.substep(dt, &effectors) {
+                    self.world.slip(k);
+                    self.closed[k] = false;
+                }
             }
         }
         self.world.watchdog()?;

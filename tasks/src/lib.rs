@@ -20,5 +20,5 @@ pub mod task;
 pub use frame::Setting;
 pub use registry::{TASKS, UnknownTask, make};
 pub use task::{
-    Controller, Episode, Observation, Outcome, Rollout, Still, Task, TaskSpec, demo_seed, eval_seed, rollout,
+    Controller, Episode, Observation, Outcome, Rollout, SlipEvent, Still, Task, TaskSpec, demo_seed, eval_seed, rollout,
 };

@@ -87,6 +87,14 @@ pub enum Outcome {
     SimFailure(SimFailure),
 }
 
+/// A grip that let go without a command during an episode (see `sim::world::Slip`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SlipEvent {
+    /// The control step during which it let go (1 for the first step).
+    pub step: usize,
+    pub arm: usize,
+}
+
 /// One episode of one task: its frame, its seeded streams, its step count.
 pub struct Episode {
     pub task: Box<dyn Task>,
@@ -98,6 +106,8 @@ pub struct Episode {
     pub depth_noise: f64,
     sensor: ChaCha8Rng,
     pub failure: Option<SimFailure>,
+    /// The grips that slipped, in order.
+    pub slips: Vec<SlipEvent>,
 }
 
 /// Standard deviation of the cameras' depth noise (m).
@@ -129,6 +139,7 @@ impl Episode {
             depth_noise: DEPTH_NOISE,
             sensor: stream(seed, Purpose::Sensor),
             failure: None,
+            slips: Vec::new(),
         }
     }
 
@@ -168,15 +179,19 @@ impl Episode {
         }
     }
 
-    /// One control step; a simulator failure ends the episode.
+    /// One control step; a simulator failure ends the episode. Grips that slip
+    /// during it are recorded.
     pub fn step(&mut self, commands: &[ArmCommand]) {
         if self.outcome().is_some() {
             return;
         }
         self.steps += 1;
+        let before = self.world().slips.len();
         if let Err(e) = self.task.step(commands) {
             self.failure = Some(e);
         }
+        let step = self.steps;
+        self.slips.extend(self.task.world().slips[before..].iter().map(|s| SlipEvent { step, arm: s.arm }));
     }
 
     /// `None` while the episode runs.
@@ -231,6 +246,8 @@ pub struct Rollout {
     pub progress: f64,
     /// End-effector poses per step, the initial ones first: `[steps + 1][arms]`.
     pub ee_trajectory: Vec<Vec<Pose>>,
+    /// The grips that slipped, in order.
+    pub slips: Vec<SlipEvent>,
 }
 
 /// Runs `controller` until the episode ends; `on_step` sees each observation (taken
@@ -256,6 +273,7 @@ pub fn rollout(
         steps: episode.steps,
         progress: episode.task.progress(),
         ee_trajectory,
+        slips: episode.slips.clone(),
     }
 }
 
