@@ -13,7 +13,8 @@ use rayon::prelude::*;
 use scripted_demos::dataset::{self, DemoConfig};
 use scripted_demos::zarr::Data;
 use serde_json::json;
-use sim::se3::{Pose, from_rot6d};
+use sim::arm_row;
+use sim::se3::Pose;
 use sim::world::ArmCommand;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -203,15 +204,6 @@ pub fn load_policy(cell: &Cell, dir: &Path, device: tch::Device) -> Result<Diffu
     Ok(p)
 }
 
-/// The 10 numbers of one arm's action back to a command: Gram–Schmidt on the two
-/// columns, the gripper clamped to [0, 1]. Degenerate columns keep `current`'s rotation.
-pub fn arm_command(row: &[f32], current: &Pose) -> ArmCommand {
-    let f = |i: usize| row[i] as f64;
-    let translation = nalgebra::Translation3::new(f(0), f(1), f(2));
-    let rotation = from_rot6d([f(3), f(4), f(5), f(6), f(7), f(8)]).unwrap_or(current.rotation);
-    ArmCommand { target: Pose::from_parts(translation, rotation), gripper: f(9).clamp(0.0, 1.0) }
-}
-
 /// One frame of an episode's observation history.
 struct Frame {
     cloud: Vec<f32>,
@@ -333,7 +325,7 @@ pub fn rollouts_observed(
             if let Some(a) = a {
                 let arms = &e.world().arms;
                 let commands: Vec<ArmCommand> =
-                    a.chunks(10).zip(arms).map(|(row, arm)| arm_command(row, &arm.pose)).collect();
+                    arm_row::arms(&a).zip(arms).map(|(row, arm)| arm_row::decode(row, &arm.pose)).collect();
                 e.step(&commands);
             }
         });

@@ -338,7 +338,8 @@ impl RolloutObserver for Recorder {
 
 /// Arm `a`'s pose in each action row, read as the rollouts read it.
 fn poses(rows: &[Vec<f32>], a: usize) -> Vec<Pose> {
-    rows.iter().map(|r| learned::arm_command(&r[10 * a..10 * (a + 1)], &Pose::identity()).target).collect()
+    let w = sim::arm_row::WIDTH;
+    rows.iter().map(|r| sim::arm_row::decode(&r[w * a..w * (a + 1)], &Pose::identity()).target).collect()
 }
 
 fn position(p: &Pose) -> [f32; 3] {

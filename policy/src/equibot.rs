@@ -31,8 +31,7 @@ use crate::random::{randn, uniform};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor, nn};
 
-/// Numbers per arm in a state or action row: position, two rotation columns, gripper.
-pub const ARM_DIM: usize = 10;
+use sim::arm_row::{self, WIDTH as ARM_DIM};
 
 #[derive(Debug)]
 pub struct Equibot {
@@ -107,11 +106,12 @@ impl Equibot {
         let s = rows.size();
         let (b, t, a) = (s[0], s[1], self.arms as i64);
         let r = rows.reshape([b, t, a, ARM_DIM as i64]);
-        let position = (r.narrow(3, 0, 3) - frame.centre.reshape([b, 1, 1, 3])) / frame.scale.reshape([b, 1, 1, 1]);
-        let vectors = Tensor::stack(&[position, r.narrow(3, 3, 3), r.narrow(3, 6, 3)], 3)
+        let (p, c) = (arm_row::POSITION.start as i64, arm_row::ROTATION.start as i64);
+        let position = (r.narrow(3, p, 3) - frame.centre.reshape([b, 1, 1, 3])) / frame.scale.reshape([b, 1, 1, 1]);
+        let vectors = Tensor::stack(&[position, r.narrow(3, c, 3), r.narrow(3, c + 3, 3)], 3)
             .reshape([b, t, 3 * a, 3])
             .permute([0, 2, 3, 1]);
-        let scalars = (r.select(3, 9) * 2.0 - 1.0).permute([0, 2, 1]);
+        let scalars = (r.select(3, arm_row::GRIPPER as i64) * 2.0 - 1.0).permute([0, 2, 1]);
         Chunk { vectors, scalars }
     }
 
@@ -207,7 +207,8 @@ impl Model for Equibot {
 pub fn fit_target_norm(cloud: &Tensor, action: &Tensor) -> f64 {
     let (centre, radius) = centroid_and_radius(&cloud.narrow(2, 0, 3).to_kind(Kind::Double));
     let t = action.size()[0];
-    let positions = action.to_kind(Kind::Double).reshape([t, -1, ARM_DIM as i64]).narrow(2, 0, 3);
+    let positions =
+        action.to_kind(Kind::Double).reshape([t, -1, ARM_DIM as i64]).narrow(2, arm_row::POSITION.start as i64, 3);
     let distance = vector_norm(&(positions - centre.unsqueeze(1)), -1).squeeze_dim(-1);
     let ratio = distance / radius.unsqueeze(1);
     1.0 / ratio.max().double_value(&[]).max(1e-6)
@@ -269,7 +270,7 @@ mod tests {
     fn act_rows(g: &(f64, Tensor, Tensor), x: &Tensor) -> Tensor {
         let (s, r, t) = g;
         let size = x.size();
-        let a = x.reshape([-1, 10]);
+        let a = x.reshape([-1, ARM_DIM as i64]);
         let p = a.narrow(1, 0, 3).matmul(&r.tr()) * *s + t;
         let c1 = a.narrow(1, 3, 3).matmul(&r.tr());
         let c2 = a.narrow(1, 6, 3).matmul(&r.tr());
@@ -357,7 +358,7 @@ mod tests {
         let xyz = cloud.narrow(2, 0, 3).to_kind(Kind::Double);
         let c = xyz.mean_dim(1, false, None::<Kind>);
         let radius = (&xyz - c.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false).mean_dim(-1, false, None::<Kind>);
-        let p = action.to_kind(Kind::Double).reshape([5, 2, 10]).narrow(2, 0, 3);
+        let p = action.to_kind(Kind::Double).reshape([5, 2, ARM_DIM as i64]).narrow(2, 0, 3);
         let canonical = (p - c.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false) / (radius / n).unsqueeze(1);
         assert!((canonical.max().double_value(&[]) - 1.0).abs() < 1e-9);
     }

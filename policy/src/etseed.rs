@@ -59,7 +59,6 @@
 
 use crate::data::{Batch, ObsBatch};
 use crate::diffusion::{Diffusion, DiffusionConfig};
-use crate::equibot::ARM_DIM;
 use crate::horizons::Horizons;
 use crate::lie;
 use crate::model::Model;
@@ -72,6 +71,7 @@ use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sim::arm_row::WIDTH as ARM_DIM;
 use std::cell::OnceCell;
 use tch::{Device, Kind, Tensor, nn};
 

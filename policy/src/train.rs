@@ -8,7 +8,7 @@ use crate::checkpoint::{self, CheckpointError, CheckpointMeta, CheckpointTensors
 use crate::config::{Method, ModelConfig, RunConfig};
 use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
 use crate::diffusion::Prediction;
-use crate::equibot::{ARM_DIM, fit_target_norm};
+use crate::equibot::fit_target_norm;
 use crate::etseed::{EtseedBackbone, EtseedProcess, fit_translation_range};
 use crate::model::Network;
 use crate::nets::ConditionalUnet1d;
@@ -16,6 +16,7 @@ use crate::optim::{AdamW, clip_grad_norm, ema_decay, ema_update, learning_rate};
 use crate::policy::DiffusionPolicy;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use sim::arm_row::WIDTH as ARM_DIM;
 use sim::seeds::{Purpose, mix, stream};
 use std::path::Path;
 use tch::{Device, Tensor};

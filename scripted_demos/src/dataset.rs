@@ -19,7 +19,8 @@ use crate::expert_for;
 use crate::zarr::{self, Array, Data, ZarrError};
 use rayon::prelude::*;
 use serde_json::{Value, json};
-use sim::se3::{Pose, to_quaternion, to_rot6d};
+use sim::arm_row;
+use sim::se3::to_quaternion;
 use sim::world::ArmCommand;
 use std::path::{Path, PathBuf};
 use tasks::{Episode, Observation, Outcome, Setting, demo_seed, make, rollout};
@@ -54,21 +55,14 @@ pub struct DemoConfig {
     pub seed: u64,
 }
 
-/// One arm's pose and gripper as 10 numbers: position, 6-D rotation, gripper.
-pub fn pose_features(pose: &Pose, gripper: f64) -> [f32; 10] {
-    let t = pose.translation.vector;
-    let r = to_rot6d(&pose.rotation);
-    [t.x, t.y, t.z, r[0], r[1], r[2], r[3], r[4], r[5], gripper].map(|x| x as f32)
-}
-
-/// The state vector of an observation: [`pose_features`] per arm.
+/// The state vector of an observation: one arm row (`sim::arm_row`) per arm.
 pub fn state_vector(obs: &Observation) -> Vec<f32> {
-    obs.ee_poses.iter().zip(&obs.grippers).flat_map(|(p, g)| pose_features(p, *g)).collect()
+    obs.ee_poses.iter().zip(&obs.grippers).flat_map(|(p, g)| arm_row::encode(p, *g)).collect()
 }
 
-/// The action vector of a step's commands: [`pose_features`] of each target.
+/// The action vector of a step's commands: the arm row of each target.
 pub fn action_vector(commands: &[ArmCommand]) -> Vec<f32> {
-    commands.iter().flat_map(|c| pose_features(&c.target, c.gripper)).collect()
+    commands.iter().flat_map(|c| arm_row::encode(&c.target, c.gripper)).collect()
 }
 
 /// FNV-1a, 64 bits: stable across runs, machines and Rust versions.
@@ -248,7 +242,7 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
 
 fn write(dir: &Path, episodes: &[RecordedEpisode], spec: &tasks::TaskSpec, attrs: &Value) -> Result<(), DatasetError> {
     let steps: usize = episodes.iter().map(|e| e.steps).sum();
-    let width = 10 * spec.arms;
+    let width = arm_row::WIDTH * spec.arms;
     let cat_f32 =
         |f: fn(&RecordedEpisode) -> &Vec<f32>| episodes.iter().flat_map(|e| f(e).iter().copied()).collect::<Vec<f32>>();
     zarr::write_group(dir, Some(attrs))?;
@@ -324,8 +318,8 @@ pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
     let steps = point_cloud.shape[0];
     let expect = [
         ("data/point_cloud", &point_cloud.shape, vec![steps, spec.cloud_points, 6]),
-        ("data/state", &state.shape, vec![steps, 10 * spec.arms]),
-        ("data/action", &action.shape, vec![steps, 10 * spec.arms]),
+        ("data/state", &state.shape, vec![steps, arm_row::WIDTH * spec.arms]),
+        ("data/action", &action.shape, vec![steps, arm_row::WIDTH * spec.arms]),
         ("data/expert_ee_pose", &expert_ee_pose.shape, vec![steps, 7 * spec.arms]),
     ];
     for (name, got, want) in expect {

@@ -7,6 +7,7 @@
 //! This crate must not depend on libtorch, on `tasks` or on `policy`: the
 //! simulator, tasks and experts build and test without a learning stack.
 
+pub mod arm_row;
 pub mod camera;
 pub mod cloth;
 pub mod convert;
