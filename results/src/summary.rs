@@ -47,11 +47,13 @@ impl SummaryRow {
     }
 }
 
+/// One seed's figures of a table cell: success %, geodesic mean, rollouts, simulator failures.
+type SeedFigures = (f64, f64, usize, usize);
+
 /// Aggregates cells into table cells, sorted by task, method, setting and demos.
 /// Seeds of one table cell must share their rollout count (a grid run guarantees it).
 pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
-    // (task, method, setting, demos) → per seed (success %, geodesic mean, rollouts, simulator failures).
-    let mut groups: BTreeMap<(String, String, usize, usize), Vec<(f64, f64, usize, usize)>> = BTreeMap::new();
+    let mut groups: BTreeMap<(String, String, usize, usize), Vec<SeedFigures>> = BTreeMap::new();
     for c in cells {
         for (si, s) in SETTINGS.iter().enumerate() {
             let Some(r) = c.setting(s) else { continue };
