@@ -107,7 +107,7 @@ impl EvalRow {
                 outcome: match &r.outcome {
                     Outcome::Success => "success".to_owned(),
                     Outcome::Timeout => "timeout".to_owned(),
-                    Outcome::SimFailure(f) => format!("sim_failure: {f}"),
+                    Outcome::SimFailure(f) => format!("{}: {f}", results::cell::SIM_FAILURE),
                 },
                 steps: r.steps,
                 progress: r.progress,

@@ -168,7 +168,7 @@ impl Recorder {
             }
             self.log(format!("{arm_root}/pose"), &transform(&arm.pose));
             self.log(format!("{arm_root}/gripper"), &Scalars::single(if arm.closed { 1.0 } else { 0.0 }));
-            if episode.slips.iter().any(|s| s.arm == a && s.step == episode.steps && s.step > 0) {
+            if episode.slips.iter().any(|s| s.arm == a && s.step == episode.steps) {
                 self.log(format!("{arm_root}/slip"), &TextLog::new(format!("grip slipped at step {}", episode.steps)));
             }
             self.executed[i][a].push(position(&arm.pose));

@@ -10,6 +10,9 @@ use std::path::{Path, PathBuf};
 /// and grips slip, arms stop at fixed geometry, cloth overstretch is no failure.
 pub const FORMAT_VERSION: u32 = 2;
 
+/// How a rollout's outcome begins when the simulator's watchdog ended it.
+pub const SIM_FAILURE: &str = "sim_failure";
+
 /// The settings every cell evaluates, in table order.
 pub const SETTINGS: [&str; 2] = ["T", "NP"];
 
@@ -41,7 +44,7 @@ impl std::fmt::Display for CellKey {
 pub struct RolloutRecord {
     pub episode_seed: u64,
     pub success: bool,
-    /// `success`, `timeout`, or `sim_failure: <why>`.
+    /// `success`, `timeout`, or [`SIM_FAILURE`]`: <why>`.
     pub outcome: String,
     pub steps: usize,
     pub progress: f64,
@@ -56,7 +59,7 @@ pub struct RolloutRecord {
 impl RolloutRecord {
     /// Whether the simulator's watchdog ended the episode.
     pub fn is_sim_failure(&self) -> bool {
-        self.outcome.starts_with("sim_failure")
+        self.outcome.starts_with(SIM_FAILURE)
     }
 }
 

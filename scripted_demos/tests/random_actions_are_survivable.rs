@@ -13,8 +13,13 @@ use sim::world::ArmCommand;
 use tasks::{Controller, Episode, Observation, Outcome, Setting, TASKS, make, rollout};
 
 /// Random targets within 5 cm and 0.3 rad of the current pose, random grippers,
-/// kept inside a 40 cm box around the task frame's origin.
-struct RandomActions(ChaCha8Rng);
+/// kept inside a 40 cm box around the task frame's origin. `into_table`: the
+/// targets lie 10 cm below the table (the task frame's z = 0) instead, so every
+/// command drives the arm down at full speed.
+struct RandomActions {
+    rng: ChaCha8Rng,
+    into_table: bool,
+}
 
 impl Controller for RandomActions {
     fn needs_observation(&self) -> bool {
@@ -27,38 +32,13 @@ impl Controller for RandomActions {
             .arms
             .iter()
             .map(|arm| {
-                let r = &mut self.0;
-                let step = Vector3::from_fn(|_, _| r.gen_range(-0.05..0.05));
-                let t = (arm.local.translation.vector + step).map(|x| x.clamp(-0.4, 0.4));
+                let r = &mut self.rng;
+                let p = arm.local.translation.vector;
+                let (x, y) = (p.x + r.gen_range(-0.05..0.05), p.y + r.gen_range(-0.05..0.05));
+                let z = if self.into_table { -0.1 } else { p.z + r.gen_range(-0.05..0.05) };
+                let t = Vector3::new(x, y, z).map(|x| x.clamp(-0.4, 0.4));
                 let turn = UnitQuaternion::from_scaled_axis(Vector3::from_fn(|_, _| r.gen_range(-0.3..0.3)));
                 let local = Pose::from_parts(t.into(), turn * arm.local.rotation);
-                ArmCommand { target: world.to_world(&local), gripper: if r.gen_bool(0.3) { 1.0 } else { 0.0 } }
-            })
-            .collect()
-    }
-}
-
-/// Targets 10 cm below the table (the task frame's z = 0), within 5 cm of the
-/// current position across it and 0.3 rad of the current orientation, random grippers:
-/// every command drives the arm down at full speed.
-struct IntoTheTable(ChaCha8Rng);
-
-impl Controller for IntoTheTable {
-    fn needs_observation(&self) -> bool {
-        false
-    }
-
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        let world = episode.world();
-        world
-            .arms
-            .iter()
-            .map(|arm| {
-                let r = &mut self.0;
-                let p = arm.local.translation.vector;
-                let t = Vector3::new(p.x + r.gen_range(-0.05..0.05), p.y + r.gen_range(-0.05..0.05), -0.1);
-                let turn = UnitQuaternion::from_scaled_axis(Vector3::from_fn(|_, _| r.gen_range(-0.3..0.3)));
-                let local = Pose::from_parts(t.map(|x| x.clamp(-0.4, 0.4)).into(), turn * arm.local.rotation);
                 ArmCommand { target: world.to_world(&local), gripper: if r.gen_bool(0.3) { 1.0 } else { 0.0 } }
             })
             .collect()
@@ -96,12 +76,14 @@ fn sim_failures(first: u64, controller: impl Fn(u64) -> Box<dyn Controller>) -> 
 
 #[test]
 fn two_hundred_random_episodes_per_task_stay_sound() {
-    let reports = sim_failures(9_000, |seed| Box::new(RandomActions(stream(seed, Purpose::Expert))));
+    let reports =
+        sim_failures(9_000, |seed| Box::new(RandomActions { rng: stream(seed, Purpose::Expert), into_table: false }));
     assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));
 }
 
 #[test]
 fn two_hundred_episodes_per_task_driven_into_the_table_stay_sound() {
-    let reports = sim_failures(19_000, |seed| Box::new(IntoTheTable(stream(seed, Purpose::Expert))));
+    let reports =
+        sim_failures(19_000, |seed| Box::new(RandomActions { rng: stream(seed, Purpose::Expert), into_table: true }));
     assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));
 }

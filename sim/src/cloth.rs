@@ -222,6 +222,9 @@ pub struct Cloth {
     springs: Vec<Spring>,
     /// Rest-neighbours, excluded from self-collision.
     neighbours: Vec<Vec<u32>>,
+    /// Per particle, its structural and shear neighbours with their rest lengths:
+    /// the graph that distances through the cloth are measured on.
+    rest_graph: Vec<Vec<(u32, f32)>>,
     pub pickers: Vec<Picker>,
     pub obstacles: Vec<Obstacle>,
     /// Long-range attachments: per free particle, the held particle nearest in the
@@ -277,6 +280,11 @@ impl Cloth {
             neighbours[s.i as usize].push(s.j);
             neighbours[s.j as usize].push(s.i);
         }
+        let mut rest_graph: Vec<Vec<(u32, f32)>> = vec![Vec::new(); n];
+        for sp in springs.iter().filter(|sp| sp.compliance as f64 != params.bend_compliance) {
+            rest_graph[sp.i as usize].push((sp.j, sp.rest));
+            rest_graph[sp.j as usize].push((sp.i, sp.rest));
+        }
         let x = mesh.rest.iter().map(|p| place(*p).map(|c| c as f32)).collect();
         Self {
             params,
@@ -286,6 +294,7 @@ impl Cloth {
             pinned: vec![false; n],
             springs,
             neighbours,
+            rest_graph,
             pickers: Vec::new(),
             obstacles: Vec::new(),
             tethers: Vec::new(),
@@ -374,18 +383,13 @@ impl Cloth {
             best[i] = (0.0, i as u32);
             heap.push(Reverse((0u64, i as u32)));
         }
-        let mut adjacency: Vec<Vec<(u32, f32)>> = vec![Vec::new(); n];
-        for sp in self.springs.iter().filter(|sp| sp.compliance as f64 != self.params.bend_compliance) {
-            adjacency[sp.i as usize].push((sp.j, sp.rest));
-            adjacency[sp.j as usize].push((sp.i, sp.rest));
-        }
         // Keys are distances in micrometres, so that the heap orders integers.
         while let Some(Reverse((key, i))) = heap.pop() {
             let (d, source) = best[i as usize];
             if key > (d * 1e6) as u64 {
                 continue;
             }
-            for &(j, len) in &adjacency[i as usize] {
+            for &(j, len) in &self.rest_graph[i as usize] {
                 let nd = d + len;
                 if nd < best[j as usize].0 {
                     best[j as usize] = (nd, source);
@@ -484,7 +488,7 @@ impl Cloth {
             let sp = &self.springs[k as usize];
             let (i, j) = (i as usize, j as usize);
             let apart = self.x[i] - self.x[j];
-            if (self.x[sp.i as usize] - self.x[sp.j as usize]).norm() <= limit * sp.rest || apart.norm() <= reach {
+            if self.stretch(sp) <= limit || apart.norm() <= reach {
                 continue;
             }
             let u = apart.normalize();
@@ -513,23 +517,19 @@ impl Cloth {
     /// The largest length over rest length of a seam spring (see the module doc;
     /// `None` unless two pickers hold the cloth).
     pub fn seam_stretch(&self) -> Option<f64> {
-        self.seam
-            .iter()
-            .map(|&(k, ..)| {
-                let sp = &self.springs[k as usize];
-                ((self.x[sp.i as usize] - self.x[sp.j as usize]).norm() / sp.rest) as f64
-            })
-            .reduce(f64::max)
+        self.seam.iter().map(|&(k, ..)| self.stretch(&self.springs[k as usize]) as f64).reduce(f64::max)
+    }
+
+    /// A spring's length over its rest length.
+    fn stretch(&self, s: &Spring) -> f32 {
+        (self.x[s.i as usize] - self.x[s.j as usize]).norm() / s.rest
     }
 
     /// The largest length over rest length of any spring, and the spring's particles.
     pub fn max_stretch(&self) -> (f64, usize, usize) {
         self.springs
             .iter()
-            .map(|s| {
-                let ratio = ((self.x[s.i as usize] - self.x[s.j as usize]).norm() / s.rest) as f64;
-                (ratio, s.i as usize, s.j as usize)
-            })
+            .map(|s| (self.stretch(s) as f64, s.i as usize, s.j as usize))
             .fold((0.0, 0, 0), |best, x| if x.0 > best.0 { x } else { best })
     }
 

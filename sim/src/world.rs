@@ -32,8 +32,8 @@
 //!   (grippers act through the attachment grasp; the calligraphy brush through its
 //!   ink law) and is not stopped.
 //! - A grip that lets go on its own (a cloth grip that would overstretch the cloth,
-//!   see `cloth`) is a [`Slip`]: the gripper reads open from then on, and closing
-//!   it again grasps anew.
+//!   see `cloth`) is a slip ([`World::slip`]): the gripper reads open from then on,
+//!   and closing it again grasps anew.
 //! - Dynamic and kinematic bodies are created unable to sleep, so a body the robot
 //!   touches never stays frozen; contact recycling is off, so contacts are always
 //!   those of the current poses.
@@ -133,14 +133,6 @@ pub struct ArmCommand {
     pub gripper: f64,
 }
 
-/// A grip that let go without a command (see `cloth`: a grip that would overstretch the cloth).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Slip {
-    pub arm: usize,
-    /// Simulated time of the release (s).
-    pub time: f64,
-}
-
 /// Why the watchdog stopped an episode.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimFailure {
@@ -163,8 +155,8 @@ pub struct World {
     pub config: WorldConfig,
     pub arms: Vec<EndEffector>,
     pub graspables: Vec<Graspable>,
-    /// Grips that let go on their own, in order.
-    pub slips: Vec<Slip>,
+    /// The arms whose grip let go on its own (see [`World::slip`]), in order.
+    pub slips: Vec<usize>,
     /// Dynamic bodies and their names, for the watchdog's reports.
     dynamic: Vec<(RigidBodyHandle, String)>,
     substeps: usize,
@@ -347,7 +339,7 @@ impl World {
     /// (a later closing command grasps anew), and the slip is recorded.
     pub fn slip(&mut self, i: usize) {
         self.open(i);
-        self.slips.push(Slip { arm: i, time: self.time });
+        self.slips.push(i);
     }
 
     /// The graspable (index) that arm `i` would hold if it closed now.
@@ -580,20 +572,24 @@ mod tests {
         assert!(world.arms[0].held.is_none());
     }
 
-    /// A table (top at z = 0), a 2 cm prism of 12 cm sides lying on it at the origin, and a
-    /// frictionless ball pusher of radius 8 mm at `pusher` (the `rotate_triangle` scene).
-    fn table_prism_pusher(pusher: Vector3<f64>) -> (World, RigidBodyHandle) {
-        let mut world = World::new(Pose::identity(), WorldConfig::default());
-        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
+    /// The corners of a 2 cm thick prism of 12 cm sides centred at its body's origin.
+    fn prism_hull() -> Vec<rapier3d::math::Vector> {
         let r = 0.12 / 3f64.sqrt();
-        let hull: Vec<_> = [90.0f64, 210.0, 330.0]
+        [90.0f64, 210.0, 330.0]
             .iter()
             .flat_map(|deg| {
                 [-0.01, 0.01]
                     .map(|z| vec_to_glam(&Vector3::new(r * deg.to_radians().cos(), r * deg.to_radians().sin(), z)))
             })
-            .collect();
-        let prism = ColliderBuilder::convex_hull(&hull).unwrap().density(500.0).friction(0.4);
+            .collect()
+    }
+
+    /// A table (top at z = 0), a 2 cm prism of 12 cm sides lying on it at the origin, and a
+    /// frictionless ball pusher of radius 8 mm at `pusher` (the `rotate_triangle` scene).
+    fn table_prism_pusher(pusher: Vector3<f64>) -> (World, RigidBodyHandle) {
+        let mut world = World::new(Pose::identity(), WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
+        let prism = ColliderBuilder::convex_hull(&prism_hull()).unwrap().density(500.0).friction(0.4);
         let (body, _) = world.add_dynamic("prism", &Pose::translation(0.0, 0.0, 0.01), prism);
         world.add_arm(
             &Pose::translation(pusher.x, pusher.y, pusher.z),
@@ -653,15 +649,7 @@ mod tests {
     fn a_pusher_lifted_off_a_body_no_longer_drags_it() {
         let mut world = World::new(Pose::identity(), WorldConfig::default());
         world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01).friction(0.4));
-        let r = 0.12 / 3f64.sqrt();
-        let hull: Vec<_> = [90.0f64, 210.0, 330.0]
-            .iter()
-            .flat_map(|deg| {
-                [-0.01, 0.01]
-                    .map(|z| vec_to_glam(&Vector3::new(r * deg.to_radians().cos(), r * deg.to_radians().sin(), z)))
-            })
-            .collect();
-        let prism = ColliderBuilder::convex_hull(&hull).unwrap().density(500.0);
+        let prism = ColliderBuilder::convex_hull(&prism_hull()).unwrap().density(500.0);
         let (body, _) = world.add_dynamic("prism", &Pose::translation(0.0, 0.0, 0.01), prism);
         world.add_arm(
             &Pose::translation(-0.1, 0.0, 0.01),
@@ -669,15 +657,10 @@ mod tests {
             SpeedLimits { linear: 0.25, angular: 1.5 },
             region(),
         );
-        let go = |world: &mut World, (x, y, z): (f64, f64, f64), steps: usize| {
-            for _ in 0..steps {
-                world.step_control(&[ArmCommand { target: Pose::translation(x, y, z), gripper: 0.0 }], |_| {}).unwrap();
-            }
-        };
-        go(&mut world, (-0.03, 0.0, 0.01), 4); // push the prism about 2 cm
-        go(&mut world, (-0.03, 0.0, 0.045), 2); // lift clear of its top
+        drive(&mut world, (-0.03, 0.0, 0.01), 4).unwrap(); // push the prism about 2 cm
+        drive(&mut world, (-0.03, 0.0, 0.045), 2).unwrap(); // lift clear of its top
         let before = world.body_pose(body).translation.vector;
-        go(&mut world, (0.1, 0.05, 0.045), 8); // travel over it
+        drive(&mut world, (0.1, 0.05, 0.045), 8).unwrap(); // travel over it
         let moved = (world.body_pose(body).translation.vector - before).norm();
         assert!(moved < 1e-4, "the prism moved {moved} m under a pusher 1.7 cm above it");
     }

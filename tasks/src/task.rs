@@ -87,7 +87,7 @@ pub enum Outcome {
     SimFailure(SimFailure),
 }
 
-/// A grip that let go without a command during an episode (see `sim::world::Slip`).
+/// A grip that let go without a command during an episode (see `sim::world::World::slip`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SlipEvent {
     /// The control step during which it let go (1 for the first step).
@@ -191,7 +191,7 @@ impl Episode {
             self.failure = Some(e);
         }
         let step = self.steps;
-        self.slips.extend(self.task.world().slips[before..].iter().map(|s| SlipEvent { step, arm: s.arm }));
+        self.slips.extend(self.task.world().slips[before..].iter().map(|&arm| SlipEvent { step, arm }));
     }
 
     /// `None` while the episode runs.
