@@ -4,31 +4,21 @@
 //! policies. Every row carries the geodesic distance of each rollout to the
 //! expert's trajectory from the same initial state.
 
-use crate::learned::{Cell, policy_rollouts};
-use anyhow::{Result, bail};
+use crate::cell::{Cell, Driver, Scripted};
+use crate::rollouts::policy_rollouts;
+use policy::config::Method;
 use policy::policy::Policy;
 use rayon::prelude::*;
 use results::cell::RolloutRecord;
 use serde_json::json;
 use sim::se3::{Pose, trajectory_distance};
-use tasks::{Controller, Episode, Outcome, Rollout, Setting, Still, eval_seed, make, rollout};
-
-/// The methods `bench eval` runs without a checkpoint.
-pub const METHODS: &[&str] = &["expert", "still"];
-
-pub fn controller(method: &str, task: &str) -> Result<Box<dyn Controller>> {
-    match method {
-        "expert" => Ok(scripted_demos::expert_for(task)?),
-        "still" => Ok(Box::new(Still::default())),
-        other => bail!("unknown method '{other}' (known: {})", METHODS.join(", ")),
-    }
-}
+use tasks::{Episode, Outcome, Rollout, Setting, TaskName, eval_seed, rollout};
 
 /// One (task, method, setting) row.
 #[derive(Debug, Clone)]
 pub struct EvalRow {
-    pub task: String,
-    pub method: String,
+    pub task: TaskName,
+    pub method: Driver,
     pub setting: Setting,
     /// Base seed of the evaluation episodes.
     pub seed: u64,
@@ -76,8 +66,8 @@ impl EvalRow {
     /// The row's summary, as `bench eval --json` prints it.
     pub fn to_json(&self) -> serde_json::Value {
         let mut v = json!({
-            "task": self.task,
-            "method": self.method,
+            "task": self.task.as_str(),
+            "method": self.method.as_str(),
             "setting": self.setting.as_str(),
             "episodes": self.rollouts.len(),
             "seed": self.seed,
@@ -119,13 +109,12 @@ impl EvalRow {
 }
 
 /// The expert's trajectory of each evaluation episode (no observations needed).
-pub fn expert_trajectories(task: &str, setting: Setting, seeds: &[u64]) -> Result<Vec<Vec<Vec<Pose>>>> {
+pub fn expert_trajectories(task: TaskName, setting: Setting, seeds: &[u64]) -> Vec<Vec<Vec<Pose>>> {
     seeds
         .par_iter()
         .map(|&s| {
-            let mut ep = Episode::new(make(task)?, setting, s);
-            let mut expert = scripted_demos::expert_for(task)?;
-            Ok(rollout(&mut ep, &mut *expert, false, |_, _, _| {}).ee_trajectory)
+            let mut ep = Episode::new(task.make(), setting, s);
+            rollout(&mut ep, &mut *scripted_demos::expert_for(task), false, |_, _, _| {}).ee_trajectory
         })
         .collect()
 }
@@ -133,15 +122,15 @@ pub fn expert_trajectories(task: &str, setting: Setting, seeds: &[u64]) -> Resul
 /// The row of `rollouts` (episode `i` seeded `eval_seed(seed, i)`), with each one's
 /// distance to `reference`, the expert's trajectory of the same episode.
 fn row(
-    task: &str,
-    method: &str,
+    task: TaskName,
+    method: Driver,
     setting: Setting,
     seed: u64,
     rollouts: Vec<Rollout>,
     reference: &[Vec<Vec<Pose>>],
 ) -> EvalRow {
     let geodesic = rollouts.iter().zip(reference).map(|(r, e)| trajectory_distance(&r.ee_trajectory, e)).collect();
-    EvalRow { task: task.to_owned(), method: method.to_owned(), setting, seed, rollouts, geodesic, trained: None }
+    EvalRow { task, method, setting, seed, rollouts, geodesic, trained: None }
 }
 
 /// The seeds of evaluation episodes 0 … episodes − 1 of a cell seeded `seed`.
@@ -149,34 +138,31 @@ pub fn episode_seeds(seed: u64, episodes: usize) -> Vec<u64> {
     (0..episodes).map(|i| eval_seed(seed, i)).collect()
 }
 
-/// Runs `episodes` rollouts of `method` on `task` in `setting`, episodes in
+/// Runs `episodes` rollouts of `scripted` on `task` in `setting`, episodes in
 /// parallel; each is seeded on its own, so the result does not depend on threads.
-pub fn evaluate(task: &str, method: &str, setting: Setting, episodes: usize, seed: u64) -> Result<EvalRow> {
-    make(task)?;
-    controller(method, task)?;
+pub fn evaluate(task: TaskName, scripted: Scripted, setting: Setting, episodes: usize, seed: u64) -> EvalRow {
     let rollouts: Vec<Rollout> = (0..episodes)
         .into_par_iter()
         .map(|i| {
-            let mut ep = Episode::new(make(task).expect("checked"), setting, eval_seed(seed, i));
-            let mut c = controller(method, task).expect("checked");
-            rollout(&mut ep, &mut *c, false, |_, _, _| {})
+            let mut ep = Episode::new(task.make(), setting, eval_seed(seed, i));
+            rollout(&mut ep, &mut *scripted.controller(task), false, |_, _, _| {})
         })
         .collect();
     // The expert is deterministic given the seed: its own rollouts are the reference.
-    let reference = match method {
-        "expert" => rollouts.iter().map(|r| r.ee_trajectory.clone()).collect(),
-        _ => expert_trajectories(task, setting, &episode_seeds(seed, episodes))?,
+    let reference = match scripted {
+        Scripted::Expert => rollouts.iter().map(|r| r.ee_trajectory.clone()).collect(),
+        Scripted::Still => expert_trajectories(task, setting, &episode_seeds(seed, episodes)),
     };
-    Ok(row(task, method, setting, seed, rollouts, &reference))
+    row(task, Driver::Scripted(scripted), setting, seed, rollouts, &reference)
 }
 
 /// Runs `episodes` rollouts of a trained policy of `cell` in `setting`, batched;
 /// the episode seeds derive from the cell's seed (disjoint from every demo seed).
-pub fn evaluate_policy(policy: &mut dyn Policy, cell: &Cell, setting: Setting, episodes: usize) -> Result<EvalRow> {
+pub fn evaluate_policy(policy: &mut dyn Policy, cell: &Cell<Method>, setting: Setting, episodes: usize) -> EvalRow {
     let seeds = episode_seeds(cell.seed, episodes);
-    let rollouts = policy_rollouts(policy, &cell.task, setting, &seeds)?;
-    let reference = expert_trajectories(&cell.task, setting, &seeds)?;
-    let mut r = row(&cell.task, cell.method.as_str(), setting, cell.seed, rollouts, &reference);
+    let rollouts = policy_rollouts(policy, cell.task, setting, &seeds);
+    let reference = expert_trajectories(cell.task, setting, &seeds);
+    let mut r = row(cell.task, Driver::Trained(cell.driver), setting, cell.seed, rollouts, &reference);
     r.trained = Some((cell.demos, cell.seed));
-    Ok(r)
+    r
 }

@@ -4,19 +4,20 @@
 //! in parallel workers; a rerun skips the cells whose files answer the same question,
 //! so a killed grid resumes; `--shard i/n` takes every n-th cell for a job array.
 
+use crate::cell::{Cell, Driver};
 use crate::eval;
-use crate::learned::{self, Cell, TrainOptions};
+use crate::training::{self, TrainOptions};
 use anyhow::{Context, Result, bail, ensure};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use policy::config::{Method, RunConfig, Size};
-use results::cell::{CellKey, CellResult, SettingResult};
+use results::cell::{CellResult, SettingResult};
 use scripted_demos::dataset::{self, DemoConfig};
 use serde_json::json;
 use std::collections::{BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
-use tasks::Setting;
+use tasks::{Setting, TaskName};
 
 /// Where a preset's results go unless `--out` says otherwise: `results/out/<preset>`.
 pub fn default_out(preset: Preset) -> PathBuf {
@@ -44,40 +45,14 @@ impl Preset {
     }
 }
 
-/// A row of the grid: the scripted expert (the upper bound, trains on nothing) or a trained method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum GridMethod {
-    Trained(Method),
-    Expert,
-}
-
-impl GridMethod {
-    /// Heaviest first (training cost per step on this CPU): the order cells start in.
-    fn cost_rank(self) -> u8 {
-        match self {
-            Self::Trained(Method::Etseed | Method::EtseedNoEqvdiff) => 0,
-            Self::Trained(Method::Equibot) => 1,
-            Self::Trained(Method::Dp3Aug) => 2,
-            Self::Trained(Method::Dp3 | Method::EtseedNoSe3) => 3,
-            Self::Expert => 4,
-        }
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Trained(m) => m.as_str(),
-            Self::Expert => "expert",
-        }
-    }
-}
-
-impl std::str::FromStr for GridMethod {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s == "expert" {
-            return Ok(Self::Expert);
-        }
-        s.parse().map(Self::Trained).map_err(|e: String| format!("{e}, or expert"))
+/// Heaviest first (training cost per step on this CPU): the order cells start in.
+fn cost_rank(driver: Driver) -> u8 {
+    match driver {
+        Driver::Trained(Method::Etseed | Method::EtseedNoEqvdiff) => 0,
+        Driver::Trained(Method::Equibot) => 1,
+        Driver::Trained(Method::Dp3Aug) => 2,
+        Driver::Trained(Method::Dp3 | Method::EtseedNoSe3) => 3,
+        Driver::Scripted(_) => 4,
     }
 }
 
@@ -109,8 +84,8 @@ impl std::str::FromStr for Shard {
 #[derive(Debug, Clone)]
 pub struct Grid {
     pub preset: Preset,
-    pub tasks: Vec<String>,
-    pub methods: Vec<GridMethod>,
+    pub tasks: Vec<TaskName>,
+    pub methods: Vec<Driver>,
     pub demos: Vec<usize>,
     pub seeds: usize,
     pub rollouts: usize,
@@ -121,14 +96,15 @@ pub struct Grid {
 
 impl Grid {
     pub fn preset(preset: Preset) -> Self {
-        let all_tasks = || tasks::TASKS.iter().map(|t| t.to_string()).collect();
-        let trained = |ms: &[Method]| ms.iter().map(|&m| GridMethod::Trained(m)).collect::<Vec<_>>();
+        let all_tasks = || TaskName::all().collect();
+        let trained = |ms: &[Method]| ms.iter().map(|&m| Driver::Trained(m)).collect::<Vec<_>>();
+        let door = tasks::open_door::NAME.parse().expect("a task");
         let (tasks, mut methods, demos, seeds, rollouts) = match preset {
-            Preset::Ci => (vec!["open_door".to_string()], trained(&[Method::Dp3, Method::Equibot]), vec![25], 1, 20),
+            Preset::Ci => (vec![door], trained(&[Method::Dp3, Method::Equibot]), vec![25], 1, 20),
             Preset::Default => (all_tasks(), trained(&Method::ALL), vec![25], 1, 20),
             Preset::Paper => (all_tasks(), trained(&Method::ALL), vec![25, 50], 5, 20),
         };
-        methods.push(GridMethod::Expert);
+        methods.push(Driver::EXPERT);
         Self { preset, tasks, methods, demos, seeds, rollouts, steps: None, shard: Shard::ALL }
     }
 
@@ -151,13 +127,10 @@ impl Grid {
         }
     }
 
-    /// Checks the names and counts; every error names the flag.
+    /// Checks the lists and counts (names were checked when parsed); every error names the flag.
     pub fn validate(&self) -> Result<()> {
         ensure!(!self.tasks.is_empty(), "--tasks: no task given");
         ensure!(!self.methods.is_empty(), "--methods: no method given");
-        for t in &self.tasks {
-            tasks::make(t).map_err(|e| anyhow::anyhow!("--tasks: {e}"))?;
-        }
         ensure!(self.demos.iter().all(|&d| d > 0), "--demos: every count must be at least 1");
         ensure!(!self.demos.is_empty(), "--demos: no count given");
         ensure!(self.seeds > 0, "--seeds must be at least 1");
@@ -166,18 +139,18 @@ impl Grid {
     }
 
     /// Every cell of the grid in a fixed order (task, method, demos, seed), each once
-    /// however often the command line names it; the expert has one cell per task and
-    /// seed (demos 0).
-    pub fn cells(&self) -> Vec<CellKey> {
-        let mut cells: Vec<CellKey> = Vec::new();
-        for task in &self.tasks {
-            for &m in &self.methods {
-                let demos = if m == GridMethod::Expert { vec![0] } else { self.demos.clone() };
+    /// however often the command line names it; a scripted driver has one cell per
+    /// task and seed (demos 0).
+    pub fn cells(&self) -> Vec<Cell> {
+        let mut cells: Vec<Cell> = Vec::new();
+        for &task in &self.tasks {
+            for &driver in &self.methods {
+                let demos = if matches!(driver, Driver::Scripted(_)) { vec![0] } else { self.demos.clone() };
                 for d in demos {
                     for seed in 0..self.seeds as u64 {
-                        let key = CellKey { task: task.clone(), method: m.as_str().into(), demos: d, seed };
-                        if !cells.contains(&key) {
-                            cells.push(key);
+                        let cell = Cell { task, driver, size: self.size(), demos: d, seed };
+                        if !cells.contains(&cell) {
+                            cells.push(cell);
                         }
                     }
                 }
@@ -188,15 +161,15 @@ impl Grid {
 
     /// This shard's cells: the i-th, (i+n)-th, … of `cells()`, so shards are disjoint,
     /// cover the grid, and do not depend on what has already run.
-    pub fn shard_cells(&self) -> Vec<CellKey> {
+    pub fn shard_cells(&self) -> Vec<Cell> {
         let Shard { index, count } = self.shard;
         self.cells().into_iter().enumerate().filter(|(i, _)| i % count == index - 1).map(|(_, c)| c).collect()
     }
 
     /// What a cell's result depends on besides its key; a file with another config is recomputed.
-    pub fn cell_config(&self, key: &CellKey) -> serde_json::Value {
+    pub fn cell_config(&self, cell: &Cell) -> serde_json::Value {
         let mut v = json!({"preset": self.preset.as_str(), "rollouts": self.rollouts});
-        if let Ok(GridMethod::Trained(m)) = key.method.parse::<GridMethod>() {
+        if let Driver::Trained(m) = cell.driver {
             let mut run = RunConfig::preset(m, self.size());
             run.train.steps = self.steps(m);
             v["size"] = self.size().as_str().into();
@@ -222,10 +195,6 @@ pub struct RunSummary {
     pub skipped: usize,
 }
 
-fn grid_method(key: &CellKey) -> GridMethod {
-    key.method.parse().expect("the grid names its methods")
-}
-
 /// Runs this shard of `grid` into `opts.out`: datasets first (one at a time, so no two
 /// workers build the same one), then the cells in parallel, heaviest methods first.
 pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
@@ -235,21 +204,21 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
     let cells = grid.shard_cells();
     let mut todo = Vec::new();
     let mut summary = RunSummary::default();
-    for key in &cells {
-        let path = key.path(&opts.out);
+    for cell in &cells {
+        let path = cell.key().path(&opts.out);
         if !path.exists() {
-            todo.push(key.clone());
+            todo.push(cell.clone());
             continue;
         }
         match CellResult::read(&path, &opts.out) {
-            Ok(c) if c.answers(key, &grid.cell_config(key), grid.rollouts) => summary.skipped += 1,
+            Ok(c) if c.answers(&cell.key(), &grid.cell_config(cell), grid.rollouts) => summary.skipped += 1,
             Ok(_) => {
                 eprintln!("{}: from another configuration; recomputing", path.display());
-                todo.push(key.clone());
+                todo.push(cell.clone());
             }
             Err(e) => {
                 eprintln!("{e}; recomputing");
-                todo.push(key.clone());
+                todo.push(cell.clone());
             }
         }
     }
@@ -264,10 +233,10 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         opts.workers,
         opts.out.display()
     );
-    let datasets: BTreeSet<(String, usize)> =
-        todo.iter().filter(|k| k.demos > 0).map(|k| (k.task.clone(), k.demos)).collect();
+    let datasets: BTreeSet<(TaskName, usize)> =
+        todo.iter().filter(|c| c.demos > 0).map(|c| (c.task, c.demos)).collect();
     for (task, count) in datasets {
-        let cfg = DemoConfig { task: task.clone(), setting: Setting::T, count, seed: 0 };
+        let cfg = DemoConfig { task, setting: Setting::T, count, seed: 0 };
         let start = Instant::now();
         let (dir, reused) = dataset::build(&cfg, &opts.data_dir)?;
         if !reused {
@@ -275,7 +244,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         }
     }
     // The longest cells first, so that the last ones to finish are short.
-    todo.sort_by_key(|k| (grid_method(k).cost_rank(), k.clone()));
+    todo.sort_by_key(|c| (cost_rank(c.driver), c.key()));
     summary.computed = todo.len();
     let multi = MultiProgress::new();
     let total = multi.add(ProgressBar::new(todo.len() as u64));
@@ -293,17 +262,17 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                 loop {
                     // Taken in its own statement: a `while let` would hold the lock for the whole cell.
                     let next = queue.lock().expect("queue").pop_front();
-                    let Some(key) = next else { break };
+                    let Some(cell) = next else { break };
                     let start = Instant::now();
-                    match run_cell(grid, opts, &key, &bar) {
-                        Ok(cell) => {
-                            let t = |s: &str| cell.setting(s).map_or(f64::NAN, |r| r.success_percent());
+                    match run_cell(grid, opts, &cell, &bar) {
+                        Ok(result) => {
+                            let t = |s: &str| result.setting(s).map_or(f64::NAN, |r| r.success_percent());
                             // A line per cell, for logs where the bars are hidden (CI, a cluster).
                             // Read before `suspend`, which holds the bar's state.
                             let (done, of) = (total.position() + 1, total.length().unwrap_or(0));
                             total.suspend(|| {
                                 eprintln!(
-                                    "[{done}/{of}] done {key}: T {:.0}%, NP {:.0}% ({:.0} s)",
+                                    "[{done}/{of}] done {cell}: T {:.0}%, NP {:.0}% ({:.0} s)",
                                     t("T"),
                                     t("NP"),
                                     start.elapsed().as_secs_f64()
@@ -311,8 +280,8 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                             });
                         }
                         Err(e) => {
-                            total.suspend(|| eprintln!("failed {key}: {e:#}"));
-                            failures.lock().expect("failures").push(format!("{key}: {e:#}"));
+                            total.suspend(|| eprintln!("failed {cell}: {e:#}"));
+                            failures.lock().expect("failures").push(format!("{cell}: {e:#}"));
                         }
                     }
                     total.inc(1);
@@ -330,27 +299,27 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
 }
 
 /// Trains (unless it is the expert), evaluates T and NP and writes the cell's file.
-fn run_cell(grid: &Grid, opts: &RunOptions, key: &CellKey, bar: &ProgressBar) -> Result<CellResult> {
+fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> Result<CellResult> {
     let start = Instant::now();
     let mut timings = serde_json::Map::new();
     let stage = |msg: String| {
         bar.set_style(ProgressStyle::with_template("{prefix} {msg} ({elapsed})").expect("valid template"));
-        bar.set_prefix(key.to_string());
+        bar.set_prefix(cell.to_string());
         bar.set_message(msg);
         bar.reset_elapsed();
     };
     let mut settings = Vec::new();
-    match grid_method(key) {
-        GridMethod::Expert => {
+    match cell.driver {
+        Driver::Scripted(scripted) => {
             for s in Setting::ALL {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();
-                let row = eval::evaluate(&key.task, "expert", s, grid.rollouts, key.seed)?;
+                let row = eval::evaluate(cell.task, scripted, s, grid.rollouts, cell.seed);
                 settings.push(setting_result(&row, t));
             }
         }
-        GridMethod::Trained(method) => {
-            let cell = Cell { task: key.task.clone(), method, size: grid.size(), demos: key.demos, seed: key.seed };
+        Driver::Trained(method) => {
+            let cell = cell.with_driver(method);
             let train_opts = TrainOptions {
                 steps: Some(grid.steps(method)),
                 device: opts.device,
@@ -360,13 +329,13 @@ fn run_cell(grid: &Grid, opts: &RunOptions, key: &CellKey, bar: &ProgressBar) ->
                 run_dir: cell.run_dir(&opts.out.join("runs")),
             };
             let t = Instant::now();
-            let dir = learned::train(&cell, &train_opts, bar)?;
+            let dir = training::train(&cell, &train_opts, bar)?;
             timings.insert("train".into(), t.elapsed().as_secs_f64().into());
-            let mut policy = learned::load_policy(&cell, &dir, opts.device)?;
+            let mut policy = training::load_policy(&cell, &dir, opts.device)?;
             for s in Setting::ALL {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();
-                let row = eval::evaluate_policy(&mut policy, &cell, s, grid.rollouts)?;
+                let row = eval::evaluate_policy(&mut policy, &cell, s, grid.rollouts);
                 settings.push(setting_result(&row, t));
             }
         }
@@ -374,8 +343,8 @@ fn run_cell(grid: &Grid, opts: &RunOptions, key: &CellKey, bar: &ProgressBar) ->
     timings.insert("total".into(), start.elapsed().as_secs_f64().into());
     let result = CellResult {
         format_version: results::cell::FORMAT_VERSION,
-        key: key.clone(),
-        config: grid.cell_config(key),
+        key: cell.key(),
+        config: grid.cell_config(cell),
         git_revision: env!("EQUIBENCH_GIT_REVISION").into(),
         timings,
         settings,
@@ -449,17 +418,18 @@ mod tests {
             g.shard = Shard { index: i, count: 7 };
             seen.extend(g.shard_cells());
         }
-        seen.sort();
+        seen.sort_by_key(Cell::key);
         let mut sorted = all.clone();
-        sorted.sort();
+        sorted.sort_by_key(Cell::key);
         assert_eq!(seen, sorted);
     }
 
     #[test]
     fn a_cell_named_twice_runs_once() {
         let mut g = Grid::preset(Preset::Ci);
-        g.tasks = vec!["open_door".into(), "open_door".into()];
-        g.methods = vec![GridMethod::Expert, GridMethod::Trained(Method::Dp3), GridMethod::Expert];
+        let door: TaskName = "open_door".parse().unwrap();
+        g.tasks = vec![door, door];
+        g.methods = vec![Driver::EXPERT, Driver::Trained(Method::Dp3), Driver::EXPERT];
         g.demos = vec![25, 25];
         assert_eq!(g.cells().len(), 2);
     }
@@ -476,12 +446,13 @@ mod tests {
     #[test]
     fn a_cells_config_holds_its_schedule() {
         let mut g = Grid::preset(Preset::Ci);
-        let key = CellKey { task: "open_door".into(), method: "dp3".into(), demos: 25, seed: 0 };
+        let task = "open_door".parse().unwrap();
+        let key = Cell { task, driver: Driver::Trained(Method::Dp3), size: Size::Small, demos: 25, seed: 0 };
         let a = g.cell_config(&key);
         assert_eq!(a["run"]["train"]["steps"], 2000);
         g.steps = Some(0);
         assert_ne!(g.cell_config(&key), a, "another schedule is another result");
-        let expert = CellKey { method: "expert".into(), demos: 0, ..key };
+        let expert = Cell { driver: Driver::EXPERT, demos: 0, ..key };
         assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "rollouts": 20}));
     }
 }

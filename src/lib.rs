@@ -2,9 +2,12 @@
 //! the only crate that sees both `tasks` and `policy`, so the rollout of a trained
 //! policy, the evaluation rows and the throughput figures live here.
 
+pub mod cell;
+pub mod demos;
 pub mod eval;
 pub mod grid;
-pub mod learned;
 pub mod perf;
+pub mod rollouts;
+pub mod training;
 #[cfg(feature = "viz")]
 pub mod viz;

@@ -3,16 +3,18 @@
 
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
-use equibench::grid::{self, Grid, GridMethod, Preset, RunOptions, Shard};
-use equibench::learned::{Cell, DEFAULT_RUNS_DIR, TrainOptions};
-use equibench::{eval, learned, perf};
+use equibench::cell::{Cell, Driver};
+use equibench::grid::{self, Grid, Preset, RunOptions, Shard};
+use equibench::training::{self, DEFAULT_RUNS_DIR, TrainOptions};
+use equibench::{eval, perf};
 use policy::config::{Method, Size};
 use policy::device::{self, DeviceChoice};
 use results::table::Format;
+use std::ffi::OsStr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
-use tasks::Setting;
+use tasks::{Setting, TaskName};
 
 const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), " (git ", env!("EQUIBENCH_GIT_REVISION"), ")");
 
@@ -20,7 +22,7 @@ const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), " (git ", env!("EQUIBEN
 #[command(name = "bench", version = VERSION, about = "equibench: the ET-SEED simulation study in Rust")]
 struct Cli {
     /// libtorch intra-op threads (1 is steady on small CPUs; see ARCHITECTURE.md).
-    #[arg(long, global = true, default_value_t = 1)]
+    #[arg(long, global = true, default_value_t = 1, value_parser = AtLeastOne)]
     threads: usize,
     #[command(subcommand)]
     command: Option<Command>,
@@ -29,176 +31,256 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Report the build, the linked libtorch and the devices, and run a check on the chosen device.
-    Env {
-        /// Where to run the check: cpu, or cuda (needs `scripts/setup --cuda` and a GPU).
-        #[arg(long, default_value = "cpu")]
-        device: DeviceChoice,
-    },
+    Env(EnvArgs),
     /// Record expert demonstrations into a zarr dataset (DP3 layout) and print its path.
-    Demos {
-        /// Task name.
-        #[arg(long)]
-        task: String,
-        /// T or NP.
-        #[arg(long)]
-        setting: Setting,
-        /// Number of demonstrations.
-        #[arg(long)]
-        count: usize,
-        /// Base seed of the demo episodes.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Folder that holds the datasets.
-        #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
-        out: std::path::PathBuf,
-        /// Also record the demonstrations into this rerun file (.rrd).
-        #[arg(long)]
-        viz: Option<PathBuf>,
-    },
+    Demos(DemosArgs),
     /// Train one cell's policy (task, method, size, demos, seed) on its T demos; resumes from its last checkpoint.
-    Train {
-        /// Task name.
-        #[arg(long)]
-        task: String,
-        /// dp3, dp3_aug, equibot, etseed, or an ablation: etseed_no_se3, etseed_no_eqvdiff.
-        #[arg(long)]
-        method: Method,
-        #[command(flatten)]
-        cell: CellArgs,
-        /// Optimisation steps (default: the size preset's).
-        #[arg(long)]
-        steps: Option<usize>,
-        /// Train on this dataset instead of the cell's (it must hold the cell's task and demo count).
-        #[arg(long)]
-        dataset: Option<PathBuf>,
-        /// Folder that holds the datasets (built there when missing).
-        #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
-        data: PathBuf,
-        /// Base seed of the demo episodes.
-        #[arg(long, default_value_t = 0)]
-        demo_seed: u64,
-        /// cpu, or cuda.
-        #[arg(long, default_value = "cpu")]
-        device: DeviceChoice,
-    },
-    /// Roll out a controller (expert, still) or a trained policy (dp3, dp3_aug, equibot, etseed, etseed_no_se3, etseed_no_eqvdiff) and print success, progress and geodesic distance per setting.
-    Eval {
-        /// Task names, comma-separated (rotate_triangle, open_bottle_cap, open_door, calligraphy, fold_garment, fling_garment).
-        #[arg(long, value_delimiter = ',', required = true)]
-        task: Vec<String>,
-        /// expert (the scripted upper bound), still (holds its pose), or a trained method: dp3, dp3_aug, equibot, etseed, etseed_no_se3, etseed_no_eqvdiff.
-        #[arg(long)]
-        method: String,
-        /// T, NP or both.
-        #[arg(long, default_value = "both")]
-        setting: SettingChoice,
-        /// Episodes per setting.
-        #[arg(long, default_value_t = 100)]
-        episodes: usize,
-        /// One JSON object per line per (task, method, setting).
-        #[arg(long)]
-        json: bool,
-        #[command(flatten)]
-        cell: CellArgs,
-        /// cpu, or cuda (trained methods).
-        #[arg(long, default_value = "cpu")]
-        device: DeviceChoice,
-    },
+    Train(TrainArgs),
+    /// Roll out a scripted controller (expert, still) or a trained policy and print success, progress and geodesic distance per setting.
+    Eval(EvalArgs),
     /// Record rollouts (scene, cloud, end effectors, executed and expert paths, predicted chunks, ET-SEED's denoising poses, progress) for the rerun viewer.
-    #[command(group(clap::ArgGroup::new("target").required(true).args(["out", "spawn"])))]
-    Viz {
-        /// Task name.
-        #[arg(long)]
-        task: String,
-        /// expert, still, or a trained method: dp3, dp3_aug, equibot, etseed, etseed_no_se3, etseed_no_eqvdiff.
-        #[arg(long)]
-        method: String,
-        /// T or NP.
-        #[arg(long)]
-        setting: Setting,
-        /// The trained method's run folder (or its checkpoint folder) instead of the cell's.
-        #[arg(long)]
-        checkpoint: Option<PathBuf>,
-        /// Episodes to record (those of `bench eval` with the same --seed, in order).
-        #[arg(long, default_value_t = 1)]
-        episodes: usize,
-        /// Write the recording to this .rrd file.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Stream the recording to a rerun viewer started for it.
-        #[arg(long)]
-        spawn: bool,
-        #[command(flatten)]
-        cell: CellArgs,
-        /// cpu, or cuda (trained methods).
-        #[arg(long, default_value = "cpu")]
-        device: DeviceChoice,
-    },
+    Viz(VizArgs),
     /// Run a preset's grid (cells in parallel, resumable, shardable), write each cell's result and print both tables.
     Run(RunArgs),
     /// Print Table 1 (success) and Table 2 (geodesic distance) from saved results.
-    Table {
-        #[command(flatten)]
-        results: ResultsArgs,
-        /// md, csv or tex.
-        #[arg(long, default_value = "md")]
-        format: Format,
-        /// Put the paper's figures beside ours.
-        #[arg(long)]
-        paper: bool,
-        /// Also write the success figure as <out>/success.png and <out>/success.svg.
-        #[arg(long)]
-        plot: bool,
-    },
+    Table(TableArgs),
     /// Exit non-zero, naming the cells, when saved success rates fall below a baseline CSV by more than a binomial tolerance.
-    Check {
-        #[command(flatten)]
-        results: ResultsArgs,
-        /// A summary CSV (`bench table --format csv`), e.g. results/baselines/ci.csv.
-        #[arg(long)]
-        baseline: PathBuf,
-        /// Width of the tolerance in standard deviations of the Wilson interval (1.96: 95%).
-        #[arg(long, default_value_t = results::check::DEFAULT_Z)]
-        z: f64,
-    },
+    Check(CheckArgs),
     /// The paper's appendix experiment: P1Net, P2Net and P3Net trained on the same clouds, and the Inv.+Eqv. and Pure Eqv. processes; loss curves as CSV and figures.
-    Appendix {
-        /// Training epochs of every net.
-        #[arg(long, default_value_t = 20)]
-        epochs: usize,
-        /// Training clouds (random rotations of one shape).
-        #[arg(long, default_value_t = 64)]
-        samples: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Where the CSV files and figures go.
-        #[arg(long, default_value = "results/out/appendix")]
-        out: PathBuf,
-    },
-    /// Throughput of the simulator: per task, and for a fixed reference scene.
-    Perf {
-        /// Tasks to time (all by default).
-        #[arg(long, value_delimiter = ',')]
-        task: Vec<String>,
-        /// Expert episodes timed per task.
-        #[arg(long, default_value_t = 5)]
-        episodes: usize,
-        /// One JSON object per line.
-        #[arg(long)]
-        json: bool,
-        /// What to time: sim (tasks, cloth, reference scene), policy (training and planning of each method at both sizes), or all.
-        #[arg(long, default_value = "all")]
-        only: PerfPart,
-        /// Time only these methods' networks (all by default).
-        #[arg(long, value_delimiter = ',')]
-        method: Vec<Method>,
-        /// Time only these sizes, small or paper (both by default; ET-SEED's paper network takes over 20 min on a 2-core CPU).
-        #[arg(long, value_delimiter = ',')]
-        size: Vec<Size>,
-        /// Where the policy runs: cpu, or cuda.
-        #[arg(long, default_value = "cpu")]
-        device: DeviceChoice,
-    },
+    Appendix(AppendixArgs),
+    /// Throughput of the simulator (per task, and a fixed reference scene) and of each method's training and planning.
+    Perf(PerfArgs),
+}
+
+/// A count of at least 1; anything else is refused with "--<flag> must be at least 1".
+#[derive(Clone)]
+struct AtLeastOne;
+
+impl clap::builder::TypedValueParser for AtLeastOne {
+    type Value = usize;
+    fn parse_ref(&self, cmd: &clap::Command, arg: Option<&clap::Arg>, value: &OsStr) -> Result<usize, clap::Error> {
+        let text = value.to_string_lossy();
+        match text.parse::<usize>() {
+            Ok(n) if n >= 1 => Ok(n),
+            _ => Err(invalid(cmd, arg, format!("must be at least 1, not '{text}'"))),
+        }
+    }
+}
+
+/// A base seed below [`tasks::SEED_LIMIT`], where demo and evaluation seeds stay disjoint.
+#[derive(Clone)]
+struct BaseSeed;
+
+impl clap::builder::TypedValueParser for BaseSeed {
+    type Value = u64;
+    fn parse_ref(&self, cmd: &clap::Command, arg: Option<&clap::Arg>, value: &OsStr) -> Result<u64, clap::Error> {
+        let text = value.to_string_lossy();
+        match text.parse::<u64>() {
+            Ok(n) if n < tasks::SEED_LIMIT => Ok(n),
+            Ok(_) => Err(invalid(
+                cmd,
+                arg,
+                format!(
+                    "must be below 2^31 = {}, not {text} (episode seeds shift it by 32 bits, and from 2^31 on demo and evaluation seeds would meet)",
+                    tasks::SEED_LIMIT
+                ),
+            )),
+            Err(_) => Err(invalid(cmd, arg, format!("must be a whole number, not '{text}'"))),
+        }
+    }
+}
+
+/// The one-line error of a refused value, naming its flag.
+fn invalid(cmd: &clap::Command, arg: Option<&clap::Arg>, why: String) -> clap::Error {
+    let flag = arg.and_then(|a| a.get_long()).map_or_else(|| "a value".to_owned(), |l| format!("--{l}"));
+    clap::Error::raw(clap::error::ErrorKind::ValueValidation, format!("{flag} {why}\n")).with_cmd(cmd)
+}
+
+/// The help of a `--method` that takes only trained methods.
+fn trained_methods_help() -> String {
+    let names: Vec<&str> = Method::every().map(Method::as_str).collect();
+    format!("Trained method: {}", names.join(", "))
+}
+
+/// The help of a `--method` that takes any driver.
+fn drivers_help() -> String {
+    let names: Vec<&str> = Method::every().map(Method::as_str).collect();
+    format!("expert (the scripted upper bound), still (holds its pose), or a trained method: {}", names.join(", "))
+}
+
+/// The help of a `--task`.
+fn tasks_help(what: &str) -> String {
+    format!("{what} ({})", tasks::TASKS.join(", "))
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct EnvArgs {
+    /// Where to run the check: cpu, or cuda (needs `scripts/setup --cuda` and a GPU).
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct DemosArgs {
+    #[arg(long, help = tasks_help("Task name"))]
+    task: TaskName,
+    /// T or NP.
+    #[arg(long)]
+    setting: Setting,
+    /// Number of demonstrations.
+    #[arg(long, value_parser = AtLeastOne)]
+    count: usize,
+    /// Base seed of the demo episodes (below 2^31).
+    #[arg(long, default_value_t = 0, value_parser = BaseSeed)]
+    seed: u64,
+    /// Folder that holds the datasets.
+    #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
+    out: PathBuf,
+    /// Also record the demonstrations into this rerun file (.rrd).
+    #[arg(long)]
+    viz: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct TrainArgs {
+    #[arg(long, help = tasks_help("Task name"))]
+    task: TaskName,
+    #[arg(long, help = trained_methods_help())]
+    method: Method,
+    #[command(flatten)]
+    cell: CellArgs,
+    /// Optimisation steps (default: the size preset's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Train on this dataset instead of the cell's (it must hold the cell's task and demo count).
+    #[arg(long)]
+    dataset: Option<PathBuf>,
+    /// Folder that holds the datasets (built there when missing).
+    #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
+    data: PathBuf,
+    /// Base seed of the demo episodes (below 2^31).
+    #[arg(long, default_value_t = 0, value_parser = BaseSeed)]
+    demo_seed: u64,
+    /// cpu, or cuda.
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct EvalArgs {
+    #[arg(long, value_delimiter = ',', required = true, help = tasks_help("Task names, comma-separated"))]
+    task: Vec<TaskName>,
+    #[arg(long, help = drivers_help())]
+    method: Driver,
+    /// T, NP or both.
+    #[arg(long, default_value = "both")]
+    setting: SettingChoice,
+    /// Episodes per setting.
+    #[arg(long, default_value_t = 100, value_parser = AtLeastOne)]
+    episodes: usize,
+    /// One JSON object per line per (task, method, setting).
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    cell: CellArgs,
+    /// cpu, or cuda (trained methods).
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+#[command(group(clap::ArgGroup::new("target").required(true).args(["out", "spawn"])))]
+struct VizArgs {
+    #[arg(long, help = tasks_help("Task name"))]
+    task: TaskName,
+    #[arg(long, help = drivers_help())]
+    method: Driver,
+    /// T or NP.
+    #[arg(long)]
+    setting: Setting,
+    /// The trained method's run folder (or its checkpoint folder) instead of the cell's.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Episodes to record (those of `bench eval` with the same --seed, in order).
+    #[arg(long, default_value_t = 1, value_parser = AtLeastOne)]
+    episodes: usize,
+    /// Write the recording to this .rrd file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Stream the recording to a rerun viewer started for it.
+    #[arg(long)]
+    spawn: bool,
+    #[command(flatten)]
+    cell: CellArgs,
+    /// cpu, or cuda (trained methods).
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct TableArgs {
+    #[command(flatten)]
+    results: ResultsArgs,
+    /// md, csv or tex.
+    #[arg(long, default_value = "md")]
+    format: Format,
+    /// Put the paper's figures beside ours.
+    #[arg(long)]
+    paper: bool,
+    /// Also write the success figure as <out>/success.png and <out>/success.svg.
+    #[arg(long)]
+    plot: bool,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct CheckArgs {
+    #[command(flatten)]
+    results: ResultsArgs,
+    /// A summary CSV (`bench table --format csv`), e.g. results/baselines/ci.csv.
+    #[arg(long)]
+    baseline: PathBuf,
+    /// Width of the tolerance in standard deviations of the Wilson interval (1.96: 95%).
+    #[arg(long, default_value_t = results::check::DEFAULT_Z)]
+    z: f64,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct AppendixArgs {
+    /// Training epochs of every net.
+    #[arg(long, default_value_t = 20, value_parser = AtLeastOne)]
+    epochs: usize,
+    /// Training clouds (random rotations of one shape).
+    #[arg(long, default_value_t = 64, value_parser = AtLeastOne)]
+    samples: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Where the CSV files and figures go.
+    #[arg(long, default_value = "results/out/appendix")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct PerfArgs {
+    #[arg(long, value_delimiter = ',', help = tasks_help("Tasks to time (all by default)"))]
+    task: Vec<TaskName>,
+    /// Expert episodes timed per task.
+    #[arg(long, default_value_t = 5, value_parser = AtLeastOne)]
+    episodes: usize,
+    /// One JSON object per line.
+    #[arg(long)]
+    json: bool,
+    /// What to time: sim (tasks, cloth, reference scene), policy (training and planning of each method at both sizes), or all.
+    #[arg(long, default_value = "all")]
+    only: PerfPart,
+    /// Time only these methods' networks (all by default).
+    #[arg(long, value_delimiter = ',')]
+    method: Vec<Method>,
+    /// Time only these sizes, small or paper (both by default; ET-SEED's paper network takes over 20 min on a 2-core CPU).
+    #[arg(long, value_delimiter = ',')]
+    size: Vec<Size>,
+    /// Where the policy runs: cpu, or cuda.
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
 }
 
 /// `bench perf --only`.
@@ -217,10 +299,10 @@ struct CellArgs {
     #[arg(long, default_value = "small")]
     size: Size,
     /// Number of T demonstrations trained on.
-    #[arg(long, default_value_t = 25)]
+    #[arg(long, default_value_t = 25, value_parser = AtLeastOne)]
     demos: usize,
-    /// Seed of the cell: training, and the evaluation episodes (which are disjoint from every demo seed).
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the cell: training, and the evaluation episodes (which are disjoint from every demo seed; below 2^31).
+    #[arg(long, default_value_t = 0, value_parser = BaseSeed)]
     seed: u64,
     /// Folder of the run folders.
     #[arg(long, default_value = DEFAULT_RUNS_DIR)]
@@ -231,11 +313,11 @@ struct CellArgs {
 }
 
 impl CellArgs {
-    fn cell(&self, task: &str, method: Method) -> Cell {
-        Cell { task: task.to_owned(), method, size: self.size, demos: self.demos, seed: self.seed }
+    fn cell<D>(&self, task: TaskName, driver: D) -> Cell<D> {
+        Cell { task, driver, size: self.size, demos: self.demos, seed: self.seed }
     }
 
-    fn run_dir(&self, cell: &Cell) -> PathBuf {
+    fn run_dir(&self, cell: &Cell<Method>) -> PathBuf {
         self.run.clone().unwrap_or_else(|| cell.run_dir(&self.runs))
     }
 }
@@ -266,20 +348,18 @@ struct RunArgs {
     /// The results folder: cell files, training runs, tables, figure (default: results/out/<preset>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Tasks, comma-separated (default: the preset's).
-    #[arg(long, value_delimiter = ',')]
-    tasks: Vec<String>,
-    /// Methods, comma-separated: dp3, dp3_aug, equibot, etseed, the ablations etseed_no_se3 and etseed_no_eqvdiff, expert (default: the preset's).
-    #[arg(long, value_delimiter = ',')]
-    methods: Vec<GridMethod>,
+    #[arg(long, value_delimiter = ',', help = tasks_help("Tasks, comma-separated (default: the preset's)"))]
+    tasks: Vec<TaskName>,
+    #[arg(long, value_delimiter = ',', help = format!("Methods, comma-separated (default: the preset's): {}", Driver::names()))]
+    methods: Vec<Driver>,
     /// Demo counts, comma-separated (default: the preset's).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = AtLeastOne)]
     demos: Vec<usize>,
     /// Number of seeds: 0..N (default: the preset's).
-    #[arg(long)]
+    #[arg(long, value_parser = AtLeastOne)]
     seeds: Option<usize>,
     /// Rollouts per setting and seed (default: the preset's).
-    #[arg(long)]
+    #[arg(long, value_parser = AtLeastOne)]
     rollouts: Option<usize>,
     /// Training steps of every trained method (default: the preset's schedule).
     #[arg(long)]
@@ -368,35 +448,18 @@ fn main() -> ExitCode {
     };
     let result = match command {
         Command::Run(args) => run_command(&args, cli.threads),
-        Command::Table { results, format, paper, plot } => table_command(&results.dir(), format, paper, plot),
-        Command::Check { results, baseline, z } => check_command(&results.dir(), &baseline, z),
-        Command::Appendix { epochs, samples, seed, out } => appendix_command(epochs, samples, seed, &out),
-        Command::Env { device } => env(device, cli.threads),
-        Command::Perf { task, episodes, json, only, method, size, device } => {
-            perf_command(task, episodes, json, only, &method, &size, device)
-        }
-        Command::Demos { task, setting, count, seed, out, viz } => {
-            demos_command(task, setting, count, seed, &out, viz.as_deref())
-        }
+        Command::Table(args) => table_command(&args),
+        Command::Check(args) => check_command(&args),
+        Command::Appendix(args) => appendix_command(&args),
+        Command::Env(args) => env(args.device, cli.threads),
+        Command::Perf(args) => perf_command(&args),
+        Command::Demos(args) => demos_command(&args),
         #[cfg(feature = "viz")]
-        Command::Viz { task, method, setting, checkpoint, episodes, out, spawn: _, cell, device } => {
-            viz_command(&task, &method, setting, checkpoint, episodes, out, &cell, device)
-        }
+        Command::Viz(args) => viz_command(&args),
         #[cfg(not(feature = "viz"))]
-        Command::Viz { .. } => Err(anyhow::anyhow!(NO_VIZ)),
-        Command::Train { task, method, cell, steps, dataset, data, demo_seed, device } => {
-            train_command(&task, method, &cell, steps, dataset, data, demo_seed, device)
-        }
-        Command::Eval { task, method, setting, episodes, json, cell, device } => {
-            if eval::METHODS.contains(&method.as_str()) {
-                eval_command(&task, &method, setting, episodes, cell.seed, json)
-            } else {
-                method
-                    .parse::<Method>()
-                    .map_err(|e| anyhow::anyhow!("--method: {e}, or one of {}", eval::METHODS.join(", ")))
-                    .and_then(|m| eval_trained(&task, m, &cell, setting, episodes, json, device))
-            }
-        }
+        Command::Viz(_) => Err(anyhow::anyhow!(NO_VIZ)),
+        Command::Train(args) => train_command(&args),
+        Command::Eval(args) => eval_command(&args),
     };
     report(result)
 }
@@ -465,23 +528,25 @@ fn run_command(args: &RunArgs, threads: usize) -> Result<()> {
     Ok(())
 }
 
-fn table_command(out: &std::path::Path, format: Format, paper: bool, plot: bool) -> Result<()> {
-    let rows = grid::summary(out)?;
-    let paper_table = paper.then(results::paper::PaperTable::load);
-    print!("{}", results::table::render(&rows, format, paper_table.as_ref()));
-    if plot {
-        let written = grid::write_plot(out, &rows)?;
+fn table_command(args: &TableArgs) -> Result<()> {
+    let out = args.results.dir();
+    let rows = grid::summary(&out)?;
+    let paper_table = args.paper.then(results::paper::PaperTable::load);
+    print!("{}", results::table::render(&rows, args.format, paper_table.as_ref()));
+    if args.plot {
+        let written = grid::write_plot(&out, &rows)?;
         eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     Ok(())
 }
 
-fn check_command(out: &std::path::Path, baseline: &std::path::Path, z: f64) -> Result<()> {
+fn check_command(args: &CheckArgs) -> Result<()> {
+    let (out, baseline, z) = (args.results.dir(), &args.baseline, args.z);
     if !(z.is_finite() && z > 0.0) {
         bail!("--z must be a positive number, not {z}");
     }
     let base = results::summary::read_csv(baseline).map_err(anyhow::Error::msg)?;
-    let rows = grid::summary(out)?;
+    let rows = grid::summary(&out)?;
     let report = results::check::check(&base, &rows, z);
     for r in &report.regressions {
         println!(
@@ -503,25 +568,16 @@ fn check_command(out: &std::path::Path, baseline: &std::path::Path, z: f64) -> R
     Ok(())
 }
 
-fn eval_command(
-    tasks: &[String],
-    method: &str,
-    setting: SettingChoice,
-    episodes: usize,
-    seed: u64,
-    json: bool,
-) -> Result<()> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    for task in tasks {
-        tasks::make(task)?;
-        eval::controller(method, task)?;
-    }
-    print_header(json);
-    for task in tasks {
-        for s in setting.settings() {
-            print_row(&eval::evaluate(task, method, s, episodes, seed)?, json);
+/// `bench eval`: a scripted controller's rows, or a trained method's (and its cell files).
+fn eval_command(args: &EvalArgs) -> Result<()> {
+    let scripted = match args.method {
+        Driver::Trained(method) => return eval_trained(args, method),
+        Driver::Scripted(scripted) => scripted,
+    };
+    print_header(args.json);
+    for &task in &args.task {
+        for s in args.setting.settings() {
+            print_row(&eval::evaluate(task, scripted, s, args.episodes, args.cell.seed), args.json);
         }
     }
     Ok(())
@@ -558,26 +614,18 @@ fn print_row(row: &eval::EvalRow, json: bool) {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn train_command(
-    task: &str,
-    method: Method,
-    args: &CellArgs,
-    steps: Option<usize>,
-    dataset: Option<PathBuf>,
-    data_dir: PathBuf,
-    demo_seed: u64,
-    device: DeviceChoice,
-) -> Result<()> {
-    tasks::make(task)?;
-    if args.demos == 0 {
-        bail!("--demos must be at least 1");
-    }
-    let cell = args.cell(task, method);
-    let opts =
-        TrainOptions { steps, device: device.resolve()?, dataset, data_dir, demo_seed, run_dir: args.run_dir(&cell) };
+fn train_command(args: &TrainArgs) -> Result<()> {
+    let cell = args.cell.cell(args.task, args.method);
+    let opts = TrainOptions {
+        steps: args.steps,
+        device: args.device.resolve()?,
+        dataset: args.dataset.clone(),
+        data_dir: args.data.clone(),
+        demo_seed: args.demo_seed,
+        run_dir: args.cell.run_dir(&cell),
+    };
     let bar = indicatif::ProgressBar::new(0);
-    let dir = learned::train(&cell, &opts, &bar)?;
+    let dir = training::train(&cell, &opts, &bar)?;
     bar.finish_and_clear();
     println!("{}", dir.display());
     Ok(())
@@ -585,38 +633,26 @@ fn train_command(
 
 /// `bench eval` of a trained method: rows per setting, and the cell's result
 /// file `<run>/eval.json` (written whole, then renamed into place).
-fn eval_trained(
-    tasks: &[String],
-    method: Method,
-    args: &CellArgs,
-    setting: SettingChoice,
-    episodes: usize,
-    json: bool,
-    device: DeviceChoice,
-) -> Result<()> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let device = device.resolve()?;
+fn eval_trained(args: &EvalArgs, method: Method) -> Result<()> {
+    let device = args.device.resolve()?;
     let mut loaded = Vec::new();
-    for task in tasks {
-        tasks::make(task)?;
-        let cell = args.cell(task, method);
-        let dir = args.run_dir(&cell);
-        let policy = learned::load_policy(&cell, &dir, device)?;
+    for &task in &args.task {
+        let cell = args.cell.cell(task, method);
+        let dir = args.cell.run_dir(&cell);
+        let policy = training::load_policy(&cell, &dir, device)?;
         loaded.push((cell, dir, policy));
     }
-    print_header(json);
+    print_header(args.json);
     for (cell, dir, mut policy) in loaded {
         let mut rows = Vec::new();
-        for s in setting.settings() {
+        for s in args.setting.settings() {
             let start = Instant::now();
-            let row = eval::evaluate_policy(&mut policy, &cell, s, episodes)?;
-            print_row(&row, json);
+            let row = eval::evaluate_policy(&mut policy, &cell, s, args.episodes);
+            print_row(&row, args.json);
             rows.push((row, start.elapsed().as_secs_f64()));
         }
         let result = serde_json::json!({
-            "cell": {"task": cell.task, "method": cell.method.as_str(), "size": cell.size.as_str(), "demos": cell.demos, "seed": cell.seed},
+            "cell": {"task": cell.task.as_str(), "method": cell.driver.as_str(), "size": cell.size.as_str(), "demos": cell.demos, "seed": cell.seed},
             "git_revision": env!("EQUIBENCH_GIT_REVISION"),
             "checkpoint_step": policy.meta.step,
             "run": policy.meta.run,
@@ -636,12 +672,10 @@ fn eval_trained(
 }
 
 /// `bench appendix`: both experiments, their CSV files and figures, and the last epoch's losses.
-fn appendix_command(epochs: usize, samples: usize, seed: u64, out: &std::path::Path) -> Result<()> {
+fn appendix_command(args: &AppendixArgs) -> Result<()> {
     use policy::appendix::{AppendixConfig, multi_step, single_step};
-    if epochs == 0 || samples == 0 {
-        bail!("--epochs and --samples must be at least 1");
-    }
-    let cfg = AppendixConfig { epochs, samples, seed, ..Default::default() };
+    let (epochs, out) = (args.epochs, &args.out);
+    let cfg = AppendixConfig { epochs, samples: args.samples, seed: args.seed, ..Default::default() };
     std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
     let start = Instant::now();
     let experiments = [
@@ -672,33 +706,32 @@ fn appendix_command(epochs: usize, samples: usize, seed: u64, out: &std::path::P
     Ok(())
 }
 
-fn demos_command(
-    task: String,
-    setting: Setting,
-    count: usize,
-    seed: u64,
-    out: &std::path::Path,
-    viz: Option<&std::path::Path>,
-) -> Result<()> {
+fn demos_command(args: &DemosArgs) -> Result<()> {
     use scripted_demos::dataset::{DemoConfig, build};
-    let cfg = DemoConfig { task, setting, count, seed };
+    let cfg = DemoConfig { task: args.task, setting: args.setting, count: args.count, seed: args.seed };
     let start = Instant::now();
-    let (path, reused) = build(&cfg, out)?;
+    let (path, reused) = build(&cfg, &args.out)?;
     if reused {
         eprintln!("up to date (same key): {}", path.display());
     } else {
-        eprintln!("recorded {count} {} demos ({setting}) in {:.1} s", cfg.task, start.elapsed().as_secs_f64());
+        eprintln!(
+            "recorded {} {} demos ({}) in {:.1} s",
+            cfg.count,
+            cfg.task,
+            cfg.setting,
+            start.elapsed().as_secs_f64()
+        );
     }
     println!("{}", path.display());
-    if let Some(file) = viz {
-        record_demos(&cfg.task, setting, &path, file)?;
+    if let Some(file) = &args.viz {
+        record_demos(cfg.task, cfg.setting, &path, file)?;
     }
     Ok(())
 }
 
 /// `bench demos --viz`: the dataset's episodes, by their recorded seeds.
 #[cfg(feature = "viz")]
-fn record_demos(task: &str, setting: Setting, dataset: &std::path::Path, file: &std::path::Path) -> Result<()> {
+fn record_demos(task: TaskName, setting: Setting, dataset: &std::path::Path, file: &std::path::Path) -> Result<()> {
     use anyhow::Context;
     let attrs = scripted_demos::zarr::read_attrs(dataset)?;
     let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone())
@@ -710,7 +743,7 @@ fn record_demos(task: &str, setting: Setting, dataset: &std::path::Path, file: &
 }
 
 #[cfg(not(feature = "viz"))]
-fn record_demos(_: &str, _: Setting, _: &std::path::Path, _: &std::path::Path) -> Result<()> {
+fn record_demos(_: TaskName, _: Setting, _: &std::path::Path, _: &std::path::Path) -> Result<()> {
     bail!(NO_VIZ)
 }
 
@@ -718,41 +751,26 @@ fn record_demos(_: &str, _: Setting, _: &std::path::Path, _: &std::path::Path) -
 const NO_VIZ: &str = "this bench was built without the `viz` feature (rerun); rebuild with default features";
 
 /// `bench viz`: rollouts of a controller or a trained cell into a recording.
-#[allow(clippy::too_many_arguments)]
 #[cfg(feature = "viz")]
-fn viz_command(
-    task: &str,
-    method: &str,
-    setting: Setting,
-    checkpoint: Option<PathBuf>,
-    episodes: usize,
-    out: Option<PathBuf>,
-    cell_args: &CellArgs,
-    device: DeviceChoice,
-) -> Result<()> {
-    use equibench::viz::{self, Driver, Target};
-    tasks::make(task)?;
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let target = out.map_or(Target::Spawn, Target::File);
-    let seeds = eval::episode_seeds(cell_args.seed, episodes);
+fn viz_command(args: &VizArgs) -> Result<()> {
+    use equibench::viz::{self, Actor, Target};
+    let (task, setting, episodes) = (args.task, args.setting, args.episodes);
+    let target = args.out.clone().map_or(Target::Spawn, Target::File);
+    let seeds = eval::episode_seeds(args.cell.seed, episodes);
     let start = Instant::now();
-    let rollouts = if eval::METHODS.contains(&method) {
-        viz::record_rollouts(task, Driver::Controller(method), setting, &seeds, &target)?
-    } else {
-        let m = method
-            .parse::<Method>()
-            .map_err(|e| anyhow::anyhow!("--method: {e}, or one of {}", eval::METHODS.join(", ")))?;
-        let cell = cell_args.cell(task, m);
-        // A checkpoint folder's parent is its run folder.
-        let dir = match checkpoint {
-            Some(c) if c.join("checkpoint.json").is_file() => c.parent().map(PathBuf::from).unwrap_or(c),
-            Some(c) => c,
-            None => cell_args.run_dir(&cell),
-        };
-        let mut policy = learned::load_policy(&cell, &dir, device.resolve()?)?;
-        viz::record_rollouts(task, Driver::Policy(&mut policy), setting, &seeds, &target)?
+    let rollouts = match args.method {
+        Driver::Scripted(scripted) => viz::record_rollouts(task, Actor::Scripted(scripted), setting, &seeds, &target)?,
+        Driver::Trained(method) => {
+            let cell = args.cell.cell(task, method);
+            // A checkpoint folder's parent is its run folder.
+            let dir = match &args.checkpoint {
+                Some(c) if c.join("checkpoint.json").is_file() => c.parent().map_or_else(|| c.clone(), PathBuf::from),
+                Some(c) => c.clone(),
+                None => args.cell.run_dir(&cell),
+            };
+            let mut policy = training::load_policy(&cell, &dir, args.device.resolve()?)?;
+            viz::record_rollouts(task, Actor::Policy(&mut policy), setting, &seeds, &target)?
+        }
     };
     for (i, (r, seed)) in rollouts.iter().zip(&seeds).enumerate() {
         eprintln!("episode_{i} (seed {seed}): {:?} after {} steps, progress {:.2}", r.outcome, r.steps, r.progress);
@@ -770,29 +788,13 @@ fn viz_command(
     Ok(())
 }
 
-fn perf_command(
-    mut tasks: Vec<String>,
-    episodes: usize,
-    json: bool,
-    only: PerfPart,
-    methods: &[Method],
-    sizes: &[Size],
-    device: DeviceChoice,
-) -> Result<()> {
-    if only != PerfPart::Sim {
-        perf::run_policy(device.resolve()?, methods, sizes, json)?;
+fn perf_command(args: &PerfArgs) -> Result<()> {
+    if args.only != PerfPart::Sim {
+        perf::run_policy(args.device.resolve()?, &args.method, &args.size, args.json)?;
     }
-    if only == PerfPart::Policy {
+    if args.only == PerfPart::Policy {
         return Ok(());
     }
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    if tasks.is_empty() {
-        tasks = tasks::TASKS.iter().map(|t| t.to_string()).collect();
-    }
-    for t in &tasks {
-        tasks::make(t)?;
-    }
-    perf::run(&tasks, episodes, json)
+    let tasks: Vec<TaskName> = if args.task.is_empty() { TaskName::all().collect() } else { args.task.clone() };
+    perf::run(&tasks, args.episodes, args.json)
 }

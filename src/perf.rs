@@ -11,11 +11,11 @@ use policy::train::Trainer;
 use serde_json::json;
 use sim::rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, Vector};
 use std::time::Instant;
-use tasks::{Episode, Setting, eval_seed, make, rollout};
+use tasks::{Episode, Setting, TaskName, eval_seed, rollout};
 
 /// One task's figures.
 pub struct TaskPerf {
-    pub task: String,
+    pub task: TaskName,
     pub physics_steps_per_s: f64,
     pub control_steps_per_s: f64,
     /// Mean capture + farthest point sampling to 1024 points (ms).
@@ -27,13 +27,13 @@ pub struct TaskPerf {
 }
 
 /// Times `episodes` expert episodes of `task`, without and with observations.
-pub fn task_perf(task: &str, episodes: usize) -> Result<TaskPerf> {
+pub fn task_perf(task: TaskName, episodes: usize) -> TaskPerf {
     let (mut control_steps, mut seconds) = (0usize, 0.0f64);
     let mut substeps = 0;
     for i in 0..episodes {
-        let mut ep = Episode::new(make(task)?, Setting::T, eval_seed(0, i));
+        let mut ep = Episode::new(task.make(), Setting::T, eval_seed(0, i));
         substeps = ep.world().substeps();
-        let mut expert = scripted_demos::expert_for(task)?;
+        let mut expert = scripted_demos::expert_for(task);
         let start = Instant::now();
         let r = rollout(&mut ep, &mut *expert, false, |_, _, _| {});
         seconds += start.elapsed().as_secs_f64();
@@ -41,28 +41,28 @@ pub fn task_perf(task: &str, episodes: usize) -> Result<TaskPerf> {
     }
     let mut demo_s = 0.0;
     for i in 0..episodes {
-        let mut ep = Episode::new(make(task)?, Setting::T, eval_seed(0, i));
-        let mut expert = scripted_demos::expert_for(task)?;
+        let mut ep = Episode::new(task.make(), Setting::T, eval_seed(0, i));
+        let mut expert = scripted_demos::expert_for(task);
         let start = Instant::now();
         rollout(&mut ep, &mut *expert, true, |_, _, _| {});
         demo_s += start.elapsed().as_secs_f64();
     }
-    let mut ep = Episode::new(make(task)?, Setting::T, eval_seed(0, 0));
+    let mut ep = Episode::new(task.make(), Setting::T, eval_seed(0, 0));
     let captures = 20;
     let start = Instant::now();
     for _ in 0..captures {
         ep.observe_points(1024);
     }
     let capture_ms = start.elapsed().as_secs_f64() * 1e3 / captures as f64;
-    Ok(TaskPerf {
-        task: task.to_owned(),
+    TaskPerf {
+        task,
         physics_steps_per_s: (control_steps * substeps) as f64 / seconds,
         control_steps_per_s: control_steps as f64 / seconds,
         capture_ms,
         cameras: ep.spec().cameras.len(),
         expert_episode_s: seconds / episodes as f64,
         demo_episode_s: demo_s / episodes as f64,
-    })
+    }
 }
 
 /// The comparison scene: ground, a 5 × 10 grid of resting 5 cm boxes of 0.1 kg,
@@ -301,7 +301,7 @@ fn etseed_plan_reuse(device: tch::Device, as_json: bool) {
     let run = RunConfig::preset(Method::Etseed, Size::Small);
     let ModelConfig::Etseed(config) = &run.model else { unreachable!("ET-SEED's preset") };
     let vs = tch::nn::VarStore::new(device);
-    let model = policy::etseed::Etseed::new(vs.root(), config, run.horizons, 10);
+    let model = policy::etseed::Etseed::new(vs.root(), config, run.horizons, 10, None);
     let time = |b: i64, reuse: bool| {
         let obs = ObsBatch {
             cloud: Tensor::randn([b, 1, 1024, 6], (Kind::Float, device)),
@@ -383,20 +383,20 @@ fn se3t_perf(device: tch::Device, as_json: bool) {
     }
 }
 
-pub fn run(tasks: &[String], episodes: usize, as_json: bool) -> Result<()> {
+pub fn run(tasks: &[TaskName], episodes: usize, as_json: bool) -> Result<()> {
     if !as_json {
         println!(
             "{:<18} {:>12} {:>12} {:>16} {:>12} {:>12}",
             "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep"
         );
     }
-    for task in tasks {
-        let p = task_perf(task, episodes)?;
+    for &task in tasks {
+        let p = task_perf(task, episodes);
         if as_json {
             println!(
                 "{}",
                 json!({
-                    "task": p.task, "physics_steps_per_s": p.physics_steps_per_s, "control_steps_per_s": p.control_steps_per_s,
+                    "task": p.task.as_str(), "physics_steps_per_s": p.physics_steps_per_s, "control_steps_per_s": p.control_steps_per_s,
                     "capture_ms_1024": p.capture_ms, "cameras": p.cameras, "expert_episode_s": p.expert_episode_s, "demo_episode_s": p.demo_episode_s,
                 })
             );

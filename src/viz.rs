@@ -19,8 +19,9 @@
 //! - `progress` (the task's score in [0, 1]) and `success` (0 or 1), every step;
 //!   `outcome`: one text line when the episode ends.
 
+use crate::cell::Scripted;
 use crate::eval;
-use crate::learned::{self, RolloutObserver};
+use crate::rollouts::{self, RolloutObserver};
 use anyhow::{Context, Result, anyhow};
 use policy::policy::Policy;
 use re_sdk::{RecordingStream, RecordingStreamBuilder};
@@ -33,7 +34,7 @@ use sim::rapier3d::parry::shape::Shape;
 use sim::se3::Pose;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
-use tasks::{Episode, Observation, Outcome, Rollout, Setting, make, rollout};
+use tasks::{Episode, Observation, Outcome, Rollout, Setting, TaskName, rollout};
 
 /// The rerun version recordings are written with (the viewer must match).
 pub const RERUN_VERSION: &str = "0.36.3";
@@ -256,34 +257,34 @@ impl Drop for Recorder {
 }
 
 /// Who acts in a recorded rollout.
-pub enum Driver<'a> {
-    /// `expert` or `still` (see [`eval::controller`]).
-    Controller(&'a str),
+pub enum Actor<'a> {
+    /// The expert or `still`, one episode after another.
+    Scripted(Scripted),
     /// A trained policy, rolled out batched as in `bench eval`.
     Policy(&'a mut dyn Policy),
 }
 
-/// Records one rollout of `driver` per seed of `task` in `setting` (episode i is
+/// Records one rollout of `actor` per seed of `task` in `setting` (episode i is
 /// `episode_<i>`), with the expert's path of each; returns the rollouts. Trained
 /// policies see exactly what `bench eval` gives them, so the outcomes are its.
 pub fn record_rollouts(
-    task: &str,
-    driver: Driver,
+    task: TaskName,
+    actor: Actor,
     setting: Setting,
     seeds: &[u64],
     target: &Target,
 ) -> Result<Vec<Rollout>> {
-    let driver_is_expert = matches!(driver, Driver::Controller("expert"));
+    let actor_is_expert = matches!(actor, Actor::Scripted(Scripted::Expert));
     let mut rec = Recorder::new(target)?;
-    let rollouts = match driver {
-        Driver::Controller(method) => record_controller(&mut rec, task, method, setting, seeds)?,
-        Driver::Policy(policy) => learned::rollouts_observed(policy, task, setting, seeds, Some(&mut rec))?,
+    let rollouts = match actor {
+        Actor::Scripted(scripted) => record_scripted(&mut rec, task, scripted, setting, seeds),
+        Actor::Policy(policy) => rollouts::rollouts_observed(policy, task, setting, seeds, Some(&mut rec)),
     };
     // The expert is deterministic given the seed: its own rollouts are the reference.
-    let experts = if driver_is_expert {
+    let experts = if actor_is_expert {
         rollouts.iter().map(|r| r.ee_trajectory.clone()).collect()
     } else {
-        eval::expert_trajectories(task, setting, seeds)?
+        eval::expert_trajectories(task, setting, seeds)
     };
     for (i, path) in experts.iter().enumerate() {
         rec.expert(i, path);
@@ -294,30 +295,29 @@ pub fn record_rollouts(
 
 /// Records the expert's episodes of `seeds` (a dataset's `episode_seeds`): the
 /// same episodes, step for step, as the demonstrations recorded from them.
-pub fn record_demos(task: &str, setting: Setting, seeds: &[u64], target: &Target) -> Result<Vec<Rollout>> {
+pub fn record_demos(task: TaskName, setting: Setting, seeds: &[u64], target: &Target) -> Result<Vec<Rollout>> {
     let mut rec = Recorder::new(target)?;
-    let rollouts = record_controller(&mut rec, task, "expert", setting, seeds)?;
+    let rollouts = record_scripted(&mut rec, task, Scripted::Expert, setting, seeds);
     rec.finish()?;
     Ok(rollouts)
 }
 
 /// Episodes one after another, observing every step (as the demos do).
-fn record_controller(
+fn record_scripted(
     rec: &mut Recorder,
-    task: &str,
-    method: &str,
+    task: TaskName,
+    scripted: Scripted,
     setting: Setting,
     seeds: &[u64],
-) -> Result<Vec<Rollout>> {
+) -> Vec<Rollout> {
     seeds
         .iter()
         .enumerate()
         .map(|(i, &seed)| {
-            let mut episode = Episode::new(make(task)?, setting, seed);
-            let mut controller = eval::controller(method, task)?;
-            let r = rollout(&mut episode, &mut *controller, true, |e, obs, _| rec.step(i, e, obs));
+            let mut episode = Episode::new(task.make(), setting, seed);
+            let r = rollout(&mut episode, &mut *scripted.controller(task), true, |e, obs, _| rec.step(i, e, obs));
             rec.end(i, &episode);
-            Ok(r)
+            r
         })
         .collect()
 }

@@ -89,6 +89,11 @@ fn bad_arguments_get_one_clear_line() {
         (vec!["eval", "--task", "open_door", "--method", "still", "--episodes", "0"], "--episodes must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "0"], "--count must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "sideways", "--count", "1"], "unknown setting 'sideways'"),
+        (vec!["eval", "--task", "open_door", "--method", "still", "--seed", "2147483648"], "--seed must be below 2^31"),
+        (
+            vec!["train", "--task", "open_door", "--method", "dp3", "--demo-seed", "4294967296"],
+            "--demo-seed must be below 2^31",
+        ),
         (
             vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
             "/proc/equibench",
@@ -238,8 +243,12 @@ fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
         let swapped = match method {
             "etseed_no_se3" => model["backbone"].get("point_net").is_some() && model.get("process").is_none(),
             "etseed_no_eqvdiff" => {
-                let range = model["process"]["euclidean"]["translation_range"].as_f64().unwrap();
-                model.get("backbone").is_none() && range > 0.0 && range < 1.0
+                // Its fitted translation range sits beside the normaliser, not in the configuration.
+                let range = meta["fitted"]["translation_range"].as_f64().unwrap();
+                model.get("backbone").is_none()
+                    && model["process"].get("euclidean").is_some()
+                    && range > 0.0
+                    && range < 1.0
             }
             _ => model.get("backbone").is_none() && model.get("process").is_none(),
         };

@@ -160,7 +160,9 @@ fn bad_grid_arguments_get_one_clear_line() {
     let missing = scratch("missing");
     let missing = missing.to_str().unwrap();
     for (args, expect) in [
-        (vec!["run", "--tasks", "nope"], "--tasks: unknown task 'nope'"),
+        (vec!["run", "--tasks", "nope"], "for '--tasks <TASKS>': unknown task 'nope'"),
+        (vec!["run", "--seeds", "0"], "--seeds must be at least 1"),
+        (vec!["run", "--demos", "25,0"], "--demos must be at least 1"),
         (vec!["run", "--methods", "dp9"], "unknown method 'dp9'"),
         (vec!["run", "--shard", "3/2"], "'3/2' is not i/n with 1 ≤ i ≤ n"),
         (vec!["run", "--rollouts", "0", "--out", missing], "--rollouts must be at least 1"),

@@ -1,21 +1,23 @@
 //! The policy pipeline end to end on a real task: trained on one demonstration of
 //! `open_door`, `dp3` replays it from the demo's initial state.
 
-use equibench::learned::{load_demos, policy_rollouts};
+use equibench::demos::load_demos;
+use equibench::rollouts::policy_rollouts;
 use policy::config::{Method, RunConfig, Size};
 use policy::train::Trainer;
 use scripted_demos::dataset::{DemoConfig, build};
 use sim::se3::trajectory_distance;
-use tasks::{Episode, Outcome, Setting, demo_seed, make, rollout};
+use tasks::{Episode, Outcome, Setting, TaskName, demo_seed, rollout};
 
 #[test]
 fn dp3_trained_on_one_demo_replays_it() {
     tch::set_num_threads(1);
     let root = std::env::temp_dir().join(format!("equibench-overfit-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    let cfg = DemoConfig { task: "open_door".into(), setting: Setting::T, count: 1, seed: 0 };
+    let door: TaskName = "open_door".parse().unwrap();
+    let cfg = DemoConfig { task: door, setting: Setting::T, count: 1, seed: 0 };
     let (dir, _) = build(&cfg, &root).unwrap();
-    let demos = load_demos(&dir, "open_door").unwrap();
+    let demos = load_demos(&dir, door).unwrap();
     let mut run = RunConfig::preset(Method::Dp3, Size::Small);
     (run.train.steps, run.train.lr, run.train.warmup, run.train.ema) = (OVERFIT_STEPS, 1e-3, 50, None);
     let mut trainer = Trainer::new(run, demos, 0, tch::Device::Cpu, serde_json::json!({})).unwrap();
@@ -25,9 +27,9 @@ fn dp3_trained_on_one_demo_replays_it() {
     eprintln!("losses: {:?}", trainer.meta.losses.iter().step_by(5).collect::<Vec<_>>());
     let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
     let seed = demo_seed(0, 0);
-    let replay = policy_rollouts(&mut policy, "open_door", Setting::T, &[seed]).unwrap().remove(0);
-    let mut ep = Episode::new(make("open_door").unwrap(), Setting::T, seed);
-    let demo = rollout(&mut ep, &mut *scripted_demos::expert_for("open_door").unwrap(), false, |_, _, _| {});
+    let replay = policy_rollouts(&mut policy, door, Setting::T, &[seed]).remove(0);
+    let mut ep = Episode::new(door.make(), Setting::T, seed);
+    let demo = rollout(&mut ep, &mut *scripted_demos::expert_for(door), false, |_, _, _| {});
     let distance = trajectory_distance(&replay.ee_trajectory, &demo.ee_trajectory).unwrap();
     eprintln!(
         "replay: {:?} in {} steps, geodesic distance to the demo {distance:.4} per step",

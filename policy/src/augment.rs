@@ -3,8 +3,8 @@
 //! rotation columns (3 + 3) and the gripper (1): a transform `(R, t)` maps the
 //! position to `R·p + t`, each column to `R·c`, and leaves the gripper alone.
 
-use crate::config::AugmentConfig;
 use crate::random::normal;
+use crate::schedule::AugmentConfig;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
@@ -33,8 +33,8 @@ pub fn transform_poses(poses: &Tensor, r: &Tensor, t: &Tensor) -> Tensor {
 
 /// `B` random transforms of DP3+Aug: `R = Rz(γ)·Ry(β)·Rx(α)` with each angle uniform in
 /// [0, max_angle], `t ~ N(0, (offset_fraction · workspace_size)²)` per axis. `([B,3,3], [B,3])` f32.
-pub fn random_transforms(cfg: &AugmentConfig, b: usize, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
-    let std = cfg.offset_fraction * cfg.workspace_size;
+pub fn random_transforms(cfg: &AugmentConfig, workspace_size: f64, b: usize, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+    let std = cfg.offset_fraction * workspace_size;
     let mut rs = Vec::with_capacity(9 * b);
     let mut ts = Vec::with_capacity(3 * b);
     for _ in 0..b {
@@ -66,8 +66,8 @@ mod tests {
     #[test]
     fn a_transform_moves_poses_as_the_lie_group_does() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let cfg = AugmentConfig { max_angle: 1.5, offset_fraction: 0.1, workspace_size: 1.0 };
-        let (r, t) = random_transforms(&cfg, 2, &mut rng);
+        let cfg = AugmentConfig { max_angle: 1.5, offset_fraction: 0.1 };
+        let (r, t) = random_transforms(&cfg, 1.0, 2, &mut rng);
         // Rotations: orthonormal with determinant 1.
         let eye = Tensor::eye(3, (Kind::Float, tch::Device::Cpu)).expand([2, 3, 3], false);
         assert!((r.bmm(&r.transpose(1, 2)) - &eye).abs().max().double_value(&[]) < 1e-5);

@@ -13,15 +13,16 @@
 //! run killed at any point leaves a complete checkpoint behind.
 
 use crate::config::RunConfig;
-use crate::data::Normalizer;
+use crate::data::{Fitted, Normalizer};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use tch::Tensor;
 
-/// Bumped whenever the checkpoint's layout or meaning changes.
-pub const FORMAT_VERSION: u64 = 2;
+/// Bumped whenever the checkpoint's layout or meaning changes. 3: the values fitted on
+/// the data sit beside the normaliser (`fitted`), no longer inside the configuration.
+pub const FORMAT_VERSION: u64 = 3;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -40,6 +41,8 @@ pub struct CheckpointMeta {
     pub format_version: u64,
     pub run: RunConfig,
     pub normalizer: Normalizer,
+    /// What the run fitted on its data besides the normaliser.
+    pub fitted: Fitted,
     /// D, the width of a state or action row.
     pub dim: usize,
     pub seed: u64,

@@ -261,6 +261,25 @@ impl FieldNorm {
     }
 }
 
+/// What a run fits on its training data besides the normaliser, each method its own
+/// (in its `resolve`); stored beside the normaliser in the checkpoint, so the
+/// requested configuration is kept as it was asked for.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fitted {
+    /// EquiBot: the mean point distance of a canonical cloud (`equibot::fit_target_norm`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_norm: Option<f64>,
+    /// ET-SEED's Euclidean process: the largest |coordinate| of a training chunk's
+    /// translation relative to its end effector (`etseed::fit_translation_range`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translation_range: Option<f64>,
+    /// DP3+Aug: the training clouds' largest bounding-box extent (m), which scales
+    /// the augmentation's offsets (`augment::workspace_size`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub workspace_size: Option<f64>,
+}
+
 /// The normaliser of every field a policy reads or writes; saved inside each checkpoint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -2,15 +2,85 @@
 //! of `Tp` actions with Euclidean DDPM (training) and DDIM (sampling). The
 //! min-max normaliser is part of the model: it reads and returns world units.
 
-use crate::config::Dp3Config;
-use crate::data::{Batch, Normalizer, ObsBatch};
-use crate::diffusion::Diffusion;
+use crate::data::{Batch, Demos, Fitted, Normalizer, ObsBatch};
+use crate::diffusion::{Diffusion, DiffusionConfig, Prediction};
 use crate::horizons::Horizons;
 use crate::model::Model;
-use crate::nets::{ConditionalUnet1d, Dp3Encoder};
+use crate::nets::{ConditionalUnet1d, Dp3Encoder, EncoderConfig, UnetConfig};
 use crate::random::{randn, uniform};
+use crate::schedule::{AugmentConfig, Preset, Size, TrainConfig};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor, nn};
+
+/// The DP3 network and its diffusion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dp3Config {
+    pub encoder: EncoderConfig,
+    pub unet: UnetConfig,
+    pub diffusion: DiffusionConfig,
+}
+
+/// DP3's process: DDPM over 100 steps for training, 10 DDIM steps to sample,
+/// clean-sample prediction clipped to the normalised range.
+pub fn diffusion() -> DiffusionConfig {
+    DiffusionConfig {
+        train_steps: 100,
+        inference_steps: 10,
+        prediction: Prediction::Sample,
+        clip_sample: true,
+        set_alpha_to_one: true,
+    }
+}
+
+/// DP3's official sizes at `paper` (1024 points, encoder 64/128/256, UNet
+/// 512/1024/2048, batch 128, EMA). `small` departs from them to train in minutes on
+/// 2 cores: 128 points, encoder 32/64/128, a 32/64/128 UNet, batch 32, 6000 steps at
+/// a higher learning rate with gradient clipping. Both read the clouds' rgb (DP3's
+/// `use_pc_color`, off in its defaults): the tasks mark goals by colour (the
+/// triangle's target outline) and ET-SEED's network reads rgb, so every method sees
+/// the same input. Horizons: observe 2, predict 16, execute 8.
+pub fn preset(size: Size) -> Preset<Dp3Config> {
+    let horizons = Horizons::new(2, 16, 8).expect("valid");
+    let (points, point_dims, down_dims, step_embed, train) = match size {
+        Size::Paper => (1024, vec![64, 128, 256], vec![512, 1024, 2048], 128, TrainConfig::paper(128, 1e-4, true)),
+        Size::Small => (128, vec![32, 64, 128], vec![32, 64, 128], 32, TrainConfig::small()),
+    };
+    let model = Dp3Config {
+        encoder: EncoderConfig { points, point_dims, cloud_out: 64, state_dims: vec![64, 64], use_color: true },
+        unet: UnetConfig { down_dims, kernel: 5, groups: 8, step_embed },
+        diffusion: diffusion(),
+    };
+    Preset { horizons, model, train }
+}
+
+/// DP3+Aug: DP3's preset trained with the paper's augmentation (each axis turned
+/// by up to 90°, offsets of 10% of the workspace).
+pub fn augmented_preset(size: Size) -> Preset<Dp3Config> {
+    let mut p = preset(size);
+    p.train.augment = Some(AugmentConfig { max_angle: std::f64::consts::FRAC_PI_2, offset_fraction: 0.1 });
+    p
+}
+
+/// Checks `config` against the data and the horizons, and reads at most the points the data has.
+pub fn resolve(config: &mut Dp3Config, demos: &Demos, horizons: Horizons) -> Result<Fitted, String> {
+    let (levels, multiple) = (config.unet.down_dims.len(), ConditionalUnet1d::horizon_multiple(&config.unet));
+    if !horizons.pred().is_multiple_of(multiple) {
+        return Err(format!(
+            "the prediction horizon {} must divide by {multiple} for a UNet of {levels} levels",
+            horizons.pred()
+        ));
+    }
+    if config.unet.down_dims.iter().any(|d| d % config.unet.groups != 0) {
+        return Err(format!(
+            "UNet widths {:?} must divide by its {} groups",
+            config.unet.down_dims, config.unet.groups
+        ));
+    }
+    config.encoder.points = config.encoder.points.min(demos.points());
+    Ok(Fitted::default())
+}
 
 #[derive(Debug)]
 pub struct Dp3 {

@@ -20,18 +20,84 @@
 //! rgb gates the encoder's first layer (the tasks mark goals by colour, and the
 //! other methods read it), and the state holds what every method's state holds.
 
-use crate::config::EquibotConfig;
-use crate::data::{Batch, ObsBatch};
-use crate::diffusion::Diffusion;
+use crate::data::{Batch, Demos, Fitted, ObsBatch};
+use crate::diffusion::{Diffusion, DiffusionConfig, Prediction};
 use crate::horizons::Horizons;
 use crate::model::Model;
 use crate::nets::vn::vector_norm;
-use crate::nets::{VecConditionalUnet1d, VecPointNet};
+use crate::nets::{VecConditionalUnet1d, VecEncoderConfig, VecPointNet, VecUnetConfig};
 use crate::random::{randn, uniform};
+use crate::schedule::{Preset, Size, TrainConfig};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn};
 
 use sim::arm_row::{self, WIDTH as ARM_DIM};
+
+/// The EquiBot network and its diffusion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EquibotConfig {
+    pub encoder: VecEncoderConfig,
+    pub unet: VecUnetConfig,
+    /// DDPM over every training step (`inference_steps = train_steps`), epsilon prediction.
+    pub diffusion: DiffusionConfig,
+    /// The clean sample's vectors are clipped to this norm while sampling (canonical
+    /// units: the training actions' positions reach norm 1, directions are unit).
+    pub clip_norm: f64,
+}
+
+/// EquiBot's official settings at `paper` (1024 points, kNN 8, 32 hidden and
+/// latent vector channels over 4 layers, a 256/512/1024 UNet of kernel 3, DDPM
+/// with 100 steps and epsilon prediction, AdamW at 3e-5, batch 32, EMA). `small`
+/// reads 128 points with 16 vector channels (the encoder's edge layer costs
+/// ~3× a DP3 small step at 32) and a 32/64/128 UNet, trained as DP3's `small`.
+/// The clouds' rgb is read as at DP3 (`dp3::preset`): as invariant scalars that
+/// gate the first layer's vectors, so equivariance is kept.
+pub fn preset(size: Size) -> Preset<EquibotConfig> {
+    let horizons = Horizons::new(2, 16, 8).expect("valid");
+    let diffusion = DiffusionConfig {
+        train_steps: 100,
+        inference_steps: 100,
+        prediction: Prediction::Epsilon,
+        clip_sample: false,
+        set_alpha_to_one: true,
+    };
+    let (points, width, down_dims, train) = match size {
+        Size::Paper => (1024, 32, vec![256, 512, 1024], TrainConfig::paper(32, 3e-5, true)),
+        Size::Small => (128, 16, vec![32, 64, 128], TrainConfig::small()),
+    };
+    let model = EquibotConfig {
+        encoder: VecEncoderConfig { points, knn: 8, hidden: width, layers: 4, latent: width, use_color: true },
+        unet: VecUnetConfig { down_dims, kernel: 3 },
+        diffusion,
+        clip_norm: 1.5,
+    };
+    Preset { horizons, model, train }
+}
+
+/// Checks `config` against the data and the horizons, reads at most the points the
+/// data has, and fits `target_norm` ([`fit_target_norm`]) on the points it reads.
+pub fn resolve(config: &mut EquibotConfig, demos: &Demos, horizons: Horizons) -> Result<Fitted, String> {
+    let (levels, multiple) = (config.unet.down_dims.len(), config.unet.horizon_multiple());
+    if !horizons.pred().is_multiple_of(multiple) {
+        return Err(format!(
+            "the prediction horizon {} must divide by {multiple} for a UNet of {levels} levels",
+            horizons.pred()
+        ));
+    }
+    if !demos.dim().is_multiple_of(ARM_DIM) {
+        return Err(format!("equibot reads rows of {ARM_DIM} numbers per arm; the data has {}", demos.dim()));
+    }
+    if config.diffusion.inference_steps != config.diffusion.train_steps
+        || config.diffusion.prediction != Prediction::Epsilon
+    {
+        return Err("EquiBot samples by DDPM over every training step with epsilon prediction".into());
+    }
+    config.encoder.points = config.encoder.points.min(demos.points());
+    let cloud = demos.cloud.narrow(1, 0, config.encoder.points as i64);
+    Ok(Fitted { target_norm: Some(fit_target_norm(&cloud, &demos.action)), ..Fitted::default() })
+}
 
 #[derive(Debug)]
 pub struct Equibot {
@@ -39,6 +105,8 @@ pub struct Equibot {
     unet: VecConditionalUnet1d,
     diffusion: Diffusion,
     config: EquibotConfig,
+    /// The mean point distance a canonical cloud gets (fitted, see [`fit_target_norm`]).
+    target_norm: f64,
     horizons: Horizons,
     arms: usize,
     device: Device,
@@ -68,8 +136,8 @@ pub struct Chunk {
 }
 
 impl Equibot {
-    /// `dim` = D = 10·arms, the width of a state or action row.
-    pub fn new(p: nn::Path, config: &EquibotConfig, horizons: Horizons, dim: usize) -> Self {
+    /// `dim` = D = 10·arms, the width of a state or action row; `target_norm` fitted on the data.
+    pub fn new(p: nn::Path, config: &EquibotConfig, horizons: Horizons, dim: usize, target_norm: f64) -> Self {
         assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "EquiBot rows hold {ARM_DIM} numbers per arm, not {dim}");
         let arms = dim / ARM_DIM;
         let to = horizons.obs();
@@ -89,6 +157,7 @@ impl Equibot {
             ),
             diffusion: Diffusion::new(config.diffusion),
             config: config.clone(),
+            target_norm,
             horizons,
             arms,
             device: p.device(),
@@ -98,7 +167,7 @@ impl Equibot {
     /// Centroids `[B, T, 3]` and scales `[B, T]` of clouds `xyz [B, T, N, 3]`.
     fn centroid_and_scale(&self, xyz: &Tensor) -> (Tensor, Tensor) {
         let (centre, radius) = centroid_and_radius(xyz);
-        (centre, radius / self.config.target_norm)
+        (centre, radius / self.target_norm)
     }
 
     /// Rows `[B, T, D]` in world units → their canonical chunk in `frame`.
@@ -225,19 +294,15 @@ fn centroid_and_radius(xyz: &Tensor) -> (Tensor, Tensor) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{Method, ModelConfig, RunConfig, Size};
     use crate::nets::vn::tests::{rotate, rotation};
 
     fn model(vs: &nn::VarStore) -> Equibot {
-        let ModelConfig::Equibot(mut cfg) = RunConfig::preset(Method::Equibot, Size::Small).model else {
-            unreachable!()
-        };
+        let mut cfg = preset(Size::Small).model;
         cfg.encoder.points = 48;
         cfg.encoder.hidden = 8;
         cfg.encoder.latent = 6;
         cfg.unet.down_dims = vec![8, 16];
-        cfg.target_norm = 0.7;
-        Equibot::new(vs.root(), &cfg, Horizons::new(2, 8, 4).unwrap(), 20)
+        Equibot::new(vs.root(), &cfg, Horizons::new(2, 8, 4).unwrap(), 20, 0.7)
     }
 
     /// A random SIM(3) element: scale in [0.5, 2], rotation, translation.

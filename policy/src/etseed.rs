@@ -13,8 +13,7 @@
 //! is then a function of what its net reads, and the sampler, started at the identity
 //! like the paper's, visits the states training noised (the paper noises the world
 //! pose toward the world origin, whose intermediate states an invariant net cannot
-//! predict: trained that way it did not learn `open_door`, 2% T). Proposition 2 holds
-//! exactly either way.
+//! predict; `CHANGELOG.md`, ET-SEED revision 2). Proposition 2 holds exactly either way.
 //!
 //! Node inputs, for every point: type-0 — its rgb, the observed grippers, and the
 //! point in each arm's latest end-effector frame (`E⁻¹ x`, invariant); type-1 — per
@@ -25,14 +24,14 @@
 //! all); every other method here reads the state, and in these forms it keeps the
 //! nets exactly invariant and equivariant.
 //!
-//! - Invariant net (revision 3): the position and orientation SE(3)-Transformers
+//! - Invariant net: the position and orientation SE(3)-Transformers
 //!   encode the scene alone into type-0 features per point, pooled over the points by
 //!   mean and max into an invariant scene feature; an MLP head maps (scene feature,
 //!   noisy pose numbers, k/K) to a translation and six numbers (→ Gram–Schmidt) per
 //!   pose, the relative transform `Ĥ^{k→0}`. The official code feeds the noisy pose
-//!   to the transformer as node scalars instead; here that squeezed the 36 numbers
-//!   of a chunk through 8 hidden channels under LayerNorm, and revision 2's loss
-//!   stalled (0.066 on `rotate_triangle`, 10% success). The scene does not change
+//!   to the transformer as node scalars instead, which at `small` squeezes the 36
+//!   numbers of a chunk through 8 hidden channels under LayerNorm while the target
+//!   needs the noisy pose exactly (`CHANGELOG.md`, revision 3). The scene does not change
 //!   during a plan, so the transformers run once per plan and each of the K − 1
 //!   invariant steps is one pass of the head; training draws `noise_draws`
 //!   (k, noise) pairs per window from one encoding.
@@ -57,7 +56,7 @@
 //! an MLP head like the invariant net's, with the same inputs' meaning and outputs; [`EtseedProcess::Euclidean`] replaces the SE(3)
 //! chain by DP3's DDPM/DDIM on the canonical chunk's numbers.
 
-use crate::data::{Batch, ObsBatch};
+use crate::data::{Batch, Demos, Fitted, ObsBatch, Windows};
 use crate::diffusion::{Diffusion, DiffusionConfig};
 use crate::horizons::Horizons;
 use crate::lie;
@@ -67,6 +66,7 @@ use crate::nets::se3t::{
 };
 use crate::nets::{Dp3Encoder, EncoderConfig, Mlp};
 use crate::random::{randn, uniform};
+use crate::schedule::{Preset, Size, TrainConfig};
 use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -169,7 +169,7 @@ pub enum EtseedProcess {
     Se3,
     /// "Ours w/o Eqv-Diff": DP3's Euclidean DDPM (training) and DDIM (sampling) on
     /// the numbers of the canonical chunk `C = E⁻¹H⁰` (translation over
-    /// `translation_range`, then the two rotation columns: 9 per pose, in [−1, 1] like
+    /// the fitted translation range ([`fit_translation_range`]), then the two rotation columns: 9 per pose, in [−1, 1] like
     /// DP3's normalised rows), every step denoised by the invariant network, the
     /// sample mapped to rotations by Gram–Schmidt and placed by E. The paper ran
     /// DDIM on world poses; in E's frame the policy stays exactly equivariant, so
@@ -182,9 +182,6 @@ pub enum EtseedProcess {
 #[serde(deny_unknown_fields)]
 pub struct EuclideanProcess {
     pub diffusion: DiffusionConfig,
-    /// Resolved from the data ([`fit_translation_range`]): the largest |coordinate|
-    /// of a training chunk's translation relative to its end effector.
-    pub translation_range: f64,
 }
 
 /// What the invariant network's head reads of the scene: an invariant feature `[B, F]`.
@@ -314,9 +311,119 @@ pub fn fit_translation_range(state: &Tensor, action: &Tensor) -> f64 {
     t.abs().max().double_value(&[]).max(1e-3)
 }
 
+/// ET-SEED's official settings at `paper` (1024 points, 8 channels per degree, 4
+/// attention blocks, position nets to degree 2 and orientation nets to degree 3,
+/// radial width 32, K = 100, γ = 0.05 rad / 0.03 m, the equivariant net trained
+/// in 10% of the steps; AdamW at 1e-4, no EMA; predict 4 poses, execute 4), over
+/// kNN-16 graphs instead of the official 0.12 m radius; the invariant net's head
+/// on 64 pooled channels per transformer, MLP 512/512, 8 noise draws per window.
+/// `small` shrinks the graph and the degrees to train in about half an hour on 2
+/// cores, and trains the last step's net in a quarter of the steps: at 6000 steps
+/// the official 10% gives it 600 updates.
+pub fn preset(size: Size) -> Preset<EtseedConfig> {
+    let horizons = Horizons::new(1, 4, 4).expect("valid");
+    let diffusion = Se3DiffusionConfig { steps: 100, rotation_scale: 0.05, translation_scale: 0.03 };
+    let (model, train) = match size {
+        Size::Paper => (
+            EtseedConfig {
+                points: 1024,
+                knn: 16,
+                channels: 8,
+                layers: 4,
+                position_degree: 2,
+                orientation_degree: 3,
+                radial_hidden: 32,
+                scene_channels: 64,
+                head: vec![512, 512],
+                noise_draws: 8,
+                diffusion,
+                equivariant_probability: 0.1,
+                revision: REVISION,
+                backbone: EtseedBackbone::Se3Transformer,
+                process: EtseedProcess::Se3,
+            },
+            TrainConfig::paper(32, 1e-4, false),
+        ),
+        Size::Small => (
+            EtseedConfig {
+                points: 64,
+                knn: 8,
+                channels: 8,
+                layers: 2,
+                position_degree: 1,
+                orientation_degree: 1,
+                radial_hidden: 16,
+                scene_channels: 32,
+                head: vec![256, 256],
+                noise_draws: 8,
+                diffusion,
+                equivariant_probability: 0.25,
+                revision: REVISION,
+                backbone: EtseedBackbone::Se3Transformer,
+                process: EtseedProcess::Se3,
+            },
+            TrainConfig { batch: 16, ema: None, ..TrainConfig::small() },
+        ),
+    };
+    Preset { horizons, model, train }
+}
+
+/// The ablation "w/o SE(3)": [`preset`] with a DP3-style PointNet encoder (DP3's
+/// widths at each size) in place of both SE(3)-Transformer pairs; the rest, schedule
+/// included, is kept.
+pub fn no_se3_preset(size: Size) -> Preset<EtseedConfig> {
+    let mut p = preset(size);
+    let point_dims = match size {
+        Size::Small => vec![32, 64, 128],
+        Size::Paper => vec![64, 128, 256],
+    };
+    p.model.backbone = EtseedBackbone::PointNet(PointNetConfig { point_dims, cloud_out: 64, state_dims: vec![64, 64] });
+    p
+}
+
+/// The ablation "w/o Eqv-Diff": [`preset`] with DP3's Euclidean process (100
+/// training steps, 10 DDIM steps, clean-sample prediction, clipping).
+pub fn no_eqvdiff_preset(size: Size) -> Preset<EtseedConfig> {
+    let mut p = preset(size);
+    p.model.process = EtseedProcess::Euclidean(EuclideanProcess { diffusion: crate::dp3::diffusion() });
+    p
+}
+
+/// Checks `config` against the data, reads at most the points the data has, and for
+/// the Euclidean process fits its translation range on the training windows.
+pub fn resolve(config: &mut EtseedConfig, demos: &Demos, horizons: Horizons) -> Result<Fitted, String> {
+    if !demos.dim().is_multiple_of(ARM_DIM) {
+        return Err(format!("ET-SEED reads rows of {ARM_DIM} numbers per arm; the data has {}", demos.dim()));
+    }
+    if config.diffusion.steps < 2 || !(0.0..=1.0).contains(&config.equivariant_probability) || config.knn == 0 {
+        return Err(format!(
+            "ET-SEED needs K ≥ 2 (got {}), knn ≥ 1 (got {}) and an equivariant probability in [0, 1] (got {})",
+            config.diffusion.steps, config.knn, config.equivariant_probability
+        ));
+    }
+    config.points = config.points.min(demos.points());
+    let EtseedProcess::Euclidean(e) = &config.process else { return Ok(Fitted::default()) };
+    let d = e.diffusion;
+    if d.inference_steps == 0 || !d.train_steps.is_multiple_of(d.inference_steps) {
+        return Err(format!(
+            "the Euclidean process's DDIM steps ({}) must divide its training steps ({})",
+            d.inference_steps, d.train_steps
+        ));
+    }
+    let (state, action) = Windows::new(&demos.episode_ends, horizons).states_and_actions(demos);
+    Ok(Fitted { translation_range: Some(fit_translation_range(&state, &action)), ..Fitted::default() })
+}
+
 impl Etseed {
-    /// `dim` = D = 10·arms.
-    pub fn new(p: nn::Path, config: &EtseedConfig, horizons: Horizons, dim: usize) -> Self {
+    /// `dim` = D = 10·arms; `translation_range` ([`fit_translation_range`]) is read by
+    /// the Euclidean process only, which needs it.
+    pub fn new(
+        p: nn::Path,
+        config: &EtseedConfig,
+        horizons: Horizons,
+        dim: usize,
+        translation_range: Option<f64>,
+    ) -> Self {
         assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "ET-SEED rows hold {ARM_DIM} numbers per arm, not {dim}");
         assert_eq!(config.revision, REVISION, "an ET-SEED of revision {} is not this model", config.revision);
         assert!(config.noise_draws >= 1, "ET-SEED needs at least one noise draw per window");
@@ -377,7 +484,10 @@ impl Etseed {
         };
         let euclidean = match &config.process {
             EtseedProcess::Se3 => None,
-            EtseedProcess::Euclidean(e) => Some((Diffusion::new(e.diffusion), e.translation_range)),
+            EtseedProcess::Euclidean(e) => Some((
+                Diffusion::new(e.diffusion),
+                translation_range.expect("the Euclidean process reads its fitted translation range"),
+            )),
         };
         Self {
             invariant,
@@ -742,7 +852,7 @@ mod tests {
         // Proposition 2, in f64: from the same initial poses, a cloud and state moved
         // by g give g·A⁰, and every intermediate A^k is unchanged.
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10);
+        let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10, None);
         vs.double();
         let obs = observation(2);
         let start = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.3));
@@ -788,7 +898,7 @@ mod tests {
         for equivariant_probability in [0.0, 1.0] {
             let mut vs = nn::VarStore::new(Device::Cpu);
             let cfg = EtseedConfig { equivariant_probability, ..config() };
-            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10);
+            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
             vs.double();
             assert_the_loss_is_invariant(&m, &format!("p_eqv {equivariant_probability}"));
         }
@@ -802,10 +912,7 @@ mod tests {
             clip_sample: true,
             set_alpha_to_one: true,
         };
-        EtseedConfig {
-            process: EtseedProcess::Euclidean(EuclideanProcess { diffusion, translation_range: 0.4 }),
-            ..config()
-        }
+        EtseedConfig { process: EtseedProcess::Euclidean(EuclideanProcess { diffusion }), ..config() }
     }
 
     fn point_net() -> EtseedConfig {
@@ -837,7 +944,7 @@ mod tests {
         // In E's frame the Euclidean process keeps the policy exactly equivariant,
         // so the ablation isolates the process (f64).
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let m = Etseed::new(vs.root(), &euclidean(), Horizons::new(2, 4, 2).unwrap(), 10);
+        let m = Etseed::new(vs.root(), &euclidean(), Horizons::new(2, 4, 2).unwrap(), 10, Some(0.4));
         vs.double();
         assert!(m.equivariant.is_none(), "the Euclidean process has no last-step network");
         let obs = observation(2);
@@ -858,7 +965,7 @@ mod tests {
         for equivariant_probability in [0.0, 1.0] {
             let mut vs = nn::VarStore::new(Device::Cpu);
             let cfg = EtseedConfig { equivariant_probability, ..point_net() };
-            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10);
+            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
             vs.double();
             let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
             let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows(&m) }, &mut rng);
@@ -869,7 +976,7 @@ mod tests {
             assert!(with_grad.count() > 0, "the {net} point network takes gradients");
         }
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let m = Etseed::new(vs.root(), &point_net(), Horizons::new(2, 4, 2).unwrap(), 10);
+        let m = Etseed::new(vs.root(), &point_net(), Horizons::new(2, 4, 2).unwrap(), 10, None);
         vs.double();
         // Not a symmetry of this network: the same noise gives another chunk than g·A.
         for (got, expected) in samples_of_moved_scenes(&m, &obs) {
@@ -904,7 +1011,7 @@ mod tests {
     #[test]
     fn rows_round_trip_through_poses_and_training_gives_a_finite_loss() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10);
+        let m = Etseed::new(vs.root(), &config(), Horizons::new(2, 4, 2).unwrap(), 10, None);
         let obs = observation(3);
         let obs = ObsBatch { cloud: obs.cloud.to_kind(Kind::Float), state: obs.state.to_kind(Kind::Float) };
         let poses = lie::exp(&(Tensor::randn([3, 4, 6], (Kind::Float, Device::Cpu)) * 0.4));

@@ -25,6 +25,7 @@ pub mod nets;
 pub mod optim;
 pub mod policy;
 pub mod random;
+pub mod schedule;
 pub mod se3_diffusion;
 pub mod so3;
 pub mod train;

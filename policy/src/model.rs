@@ -1,14 +1,11 @@
 //! The seam between the shared machinery (training, checkpoints, inference) and
 //! the methods: a [`Model`] turns a batch into a loss and observations into
-//! action chunks; a [`Network`] is a model with the `VarStore` that owns its weights.
+//! action chunks; a [`Network`] is a model with the `VarStore` that owns its
+//! weights (built from a run's configuration by `config::RunConfig::network`).
 
-use crate::config::{ModelConfig, RunConfig};
-use crate::data::{Batch, Normalizer, ObsBatch};
-use crate::dp3::Dp3;
-use crate::equibot::Equibot;
-use crate::etseed::Etseed;
+use crate::data::{Batch, ObsBatch};
 use rand_chacha::ChaCha8Rng;
-use tch::{Device, Tensor, nn};
+use tch::{Tensor, nn};
 
 /// A method's network. Every method reads and returns world units; what a
 /// method normalises, canonicalises or augments inside is its own affair.
@@ -35,22 +32,8 @@ pub struct Network {
 }
 
 impl Network {
-    /// The network of `run` for rows of width `dim`, its weights initialised from
-    /// `init_seed` (see [`crate::random::with_torch_seed`]).
-    pub fn build(run: &RunConfig, dim: usize, normalizer: &Normalizer, device: Device, init_seed: u64) -> Self {
-        let vs = nn::VarStore::new(device);
-        let model: Box<dyn Model> = crate::random::with_torch_seed(init_seed, || {
-            let p = vs.root();
-            match &run.model {
-                ModelConfig::Dp3(m) => {
-                    Box::new(Dp3::new(p, m, run.horizons, dim, normalizer.clone())) as Box<dyn Model>
-                }
-                // EquiBot's canonicalisation takes the place of the min-max normaliser,
-                // whose per-channel scaling no rotation commutes with.
-                ModelConfig::Equibot(m) => Box::new(Equibot::new(p, m, run.horizons, dim)),
-                ModelConfig::Etseed(m) => Box::new(Etseed::new(p, m, run.horizons, dim)),
-            }
-        });
+    /// `model`, whose weights live in `vs`.
+    pub fn new(vs: nn::VarStore, model: Box<dyn Model>) -> Self {
         let mut parameters: Vec<_> = vs.variables().into_iter().collect();
         parameters.sort_by(|a, b| a.0.cmp(&b.0));
         Self { vs, model, parameters }

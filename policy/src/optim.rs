@@ -2,7 +2,7 @@
 //! here rather than taken from libtorch's C++ optimiser so that their state (the
 //! moments) can be saved in a checkpoint and a resumed run continues exactly.
 
-use crate::config::{EmaConfig, TrainConfig};
+use crate::schedule::{EmaConfig, TrainConfig};
 use tch::Tensor;
 
 /// Decoupled weight decay Adam (Loshchilov & Hutter), PyTorch's `AdamW` update.

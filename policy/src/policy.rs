@@ -47,7 +47,10 @@ impl DiffusionPolicy {
     pub fn load(run_dir: &Path, device: Device, rng: ChaCha8Rng) -> Result<Self, CheckpointError> {
         let dir = checkpoint::find(run_dir).ok_or_else(|| CheckpointError::Missing { path: run_dir.to_owned() })?;
         let meta = checkpoint::read_meta(&dir)?;
-        let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device, 0);
+        let net = meta
+            .run
+            .network(meta.dim, &meta.normalizer, &meta.fitted, device, 0)
+            .map_err(|what| CheckpointError::Invalid { path: dir.join("checkpoint.json"), what })?;
         let weights = if meta.run.train.ema.is_some() { "ema.safetensors" } else { "model.safetensors" };
         checkpoint::load_into(&dir.join(weights), net.parameters())?;
         Ok(Self { meta, net, rng })

@@ -5,18 +5,13 @@
 
 use crate::augment::{random_transforms, transform_points, transform_poses, workspace_size};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, CheckpointTensors, FORMAT_VERSION};
-use crate::config::{Method, ModelConfig, RunConfig};
-use crate::data::{Batch, DataError, Demos, Normalizer, ObsBatch, Windows};
-use crate::diffusion::Prediction;
-use crate::equibot::fit_target_norm;
-use crate::etseed::{EtseedBackbone, EtseedProcess, fit_translation_range};
+use crate::config::RunConfig;
+use crate::data::{Batch, DataError, Demos, Fitted, Normalizer, ObsBatch, Windows};
 use crate::model::Network;
-use crate::nets::ConditionalUnet1d;
 use crate::optim::{AdamW, clip_grad_norm, ema_decay, ema_update, learning_rate};
 use crate::policy::DiffusionPolicy;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use sim::arm_row::WIDTH as ARM_DIM;
 use sim::seeds::{Purpose, mix, stream};
 use std::path::Path;
 use tch::{Device, Tensor};
@@ -53,9 +48,11 @@ fn step_stream(seed: u64, step: usize) -> ChaCha8Rng {
     stream(mix(seed).wrapping_add(step as u64), Purpose::Training)
 }
 
-/// Checks what the configuration promises against the data, and resolves the
-/// values derived from it (points read, workspace size, EquiBot's target norm).
-fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
+/// Checks what the configuration promises against the data (the schedule here, the
+/// network in its method's `resolve`), and fits what the run fits on the data: the
+/// method's values and DP3+Aug's workspace size. Returns the run with the network
+/// reading at most the points the data has.
+fn resolve(mut run: RunConfig, demos: &Demos) -> Result<(RunConfig, Fitted), TrainError> {
     let t = &run.train;
     // Zero steps is allowed: the policy as initialised (what an injected regression in CI looks like).
     if t.batch == 0 || t.checkpoint_every == 0 || t.lr.is_nan() || t.lr <= 0.0 {
@@ -64,104 +61,38 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<RunConfig, TrainError> {
             t.batch, t.checkpoint_every, t.lr
         )));
     }
-    let (levels, multiple) = match &run.model {
-        ModelConfig::Dp3(m) => (m.unet.down_dims.len(), ConditionalUnet1d::horizon_multiple(&m.unet)),
-        ModelConfig::Equibot(m) => (m.unet.down_dims.len(), m.unet.horizon_multiple()),
-        ModelConfig::Etseed(_) => (0, 1),
-    };
-    if !run.horizons.pred().is_multiple_of(multiple) {
-        return Err(TrainError::Config(format!(
-            "the prediction horizon {} must divide by {multiple} for a UNet of {levels} levels",
-            run.horizons.pred(),
-        )));
+    run.check_method().map_err(TrainError::Config)?;
+    let mut fitted = run.model.resolve(demos, run.horizons).map_err(TrainError::Config)?;
+    if run.train.augment.is_some() {
+        fitted.workspace_size = Some(workspace_size(&demos.cloud));
     }
-    let wanted_model = match run.method {
-        Method::Dp3 | Method::Dp3Aug => matches!(run.model, ModelConfig::Dp3(_)),
-        Method::Equibot => matches!(run.model, ModelConfig::Equibot(_)),
-        Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff => match &run.model {
-            ModelConfig::Etseed(m) => {
-                let point_net = matches!(m.backbone, EtseedBackbone::PointNet(_));
-                let euclidean = matches!(m.process, EtseedProcess::Euclidean(_));
-                (point_net, euclidean) == (run.method == Method::EtseedNoSe3, run.method == Method::EtseedNoEqvdiff)
-            }
-            _ => false,
-        },
-    };
-    if !wanted_model {
-        return Err(TrainError::Config(format!("method {} cannot train this network configuration", run.method)));
-    }
-    // The equivariant methods read each arm's row as vectors and a gripper.
-    let per_arm = matches!(run.model, ModelConfig::Equibot(_) | ModelConfig::Etseed(_));
-    if per_arm && !demos.dim().is_multiple_of(ARM_DIM) {
-        return Err(TrainError::Config(format!(
-            "{} reads rows of {ARM_DIM} numbers per arm; the data has {}",
-            run.method,
-            demos.dim()
-        )));
-    }
-    let points = demos.points();
-    match &mut run.model {
-        ModelConfig::Dp3(m) => {
-            if m.unet.down_dims.iter().any(|d| d % m.unet.groups != 0) {
-                return Err(TrainError::Config(format!(
-                    "UNet widths {:?} must divide by its {} groups",
-                    m.unet.down_dims, m.unet.groups
-                )));
-            }
-            m.encoder.points = m.encoder.points.min(points);
-        }
-        ModelConfig::Equibot(m) => {
-            if m.diffusion.inference_steps != m.diffusion.train_steps || m.diffusion.prediction != Prediction::Epsilon {
-                return Err(TrainError::Config(
-                    "EquiBot samples by DDPM over every training step with epsilon prediction".into(),
-                ));
-            }
-            m.encoder.points = m.encoder.points.min(points);
-            m.target_norm = fit_target_norm(&demos.cloud.narrow(1, 0, m.encoder.points as i64), &demos.action);
-        }
-        ModelConfig::Etseed(m) => {
-            if m.diffusion.steps < 2 || !(0.0..=1.0).contains(&m.equivariant_probability) || m.knn == 0 {
-                return Err(TrainError::Config(format!(
-                    "ET-SEED needs K ≥ 2 (got {}), knn ≥ 1 (got {}) and an equivariant probability in [0, 1] (got {})",
-                    m.diffusion.steps, m.knn, m.equivariant_probability
-                )));
-            }
-            m.points = m.points.min(points);
-            if let EtseedProcess::Euclidean(e) = &mut m.process {
-                let d = e.diffusion;
-                if d.inference_steps == 0 || !d.train_steps.is_multiple_of(d.inference_steps) {
-                    return Err(TrainError::Config(format!(
-                        "the Euclidean process's DDIM steps ({}) must divide its training steps ({})",
-                        d.inference_steps, d.train_steps
-                    )));
-                }
-                let (state, action) = Windows::new(&demos.episode_ends, run.horizons).states_and_actions(demos);
-                e.translation_range = fit_translation_range(&state, &action);
-            }
-        }
-    }
-    if let Some(aug) = &mut run.train.augment {
-        aug.workspace_size = workspace_size(&demos.cloud);
-    }
-    Ok(run)
+    Ok((run, fitted))
 }
 
 /// Fits the normaliser on the data the network will see: for DP3+Aug, on four
 /// augmented copies of every frame, so augmented samples stay near [−1, 1].
-fn fit_normalizer(run: &RunConfig, demos: &Demos, seed: u64) -> Normalizer {
+fn fit_normalizer(run: &RunConfig, fitted: &Fitted, demos: &Demos, seed: u64) -> Normalizer {
     let cloud = demos.cloud.narrow(1, 0, run.model.points() as i64);
-    let Some(aug) = &run.train.augment else {
+    let (Some(aug), Some(size)) = (&run.train.augment, fitted.workspace_size) else {
         return Normalizer::fit(&cloud, &demos.state, &demos.action);
     };
     let mut rng = stream(mix(seed) ^ 0xA06, Purpose::Training);
     let (mut clouds, mut states, mut actions) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..4 {
-        let (r, t) = random_transforms(aug, demos.steps(), &mut rng);
+        let (r, t) = random_transforms(aug, size, demos.steps(), &mut rng);
         clouds.push(transform_points(&cloud, &r, &t));
         states.push(transform_poses(&demos.state, &r, &t));
         actions.push(transform_poses(&demos.action, &r, &t));
     }
     Normalizer::fit(&Tensor::cat(&clouds, 0), &Tensor::cat(&states, 0), &Tensor::cat(&actions, 0))
+}
+
+/// The network of a run, with a configuration error where the fitted values do not fit it.
+fn network(meta: &CheckpointMeta, device: Device, init_seed: u64) -> Result<Network, TrainError> {
+    if meta.run.train.augment.is_some() && meta.fitted.workspace_size.is_none() {
+        return Err(TrainError::Config("the augmentation has no fitted workspace_size".into()));
+    }
+    meta.run.network(meta.dim, &meta.normalizer, &meta.fitted, device, init_seed).map_err(TrainError::Config)
 }
 
 impl Trainer {
@@ -173,25 +104,29 @@ impl Trainer {
         device: Device,
         provenance: serde_json::Value,
     ) -> Result<Self, TrainError> {
-        let run = resolve(run, &demos)?;
-        let normalizer = fit_normalizer(&run, &demos, seed);
-        let net = Network::build(&run, demos.dim(), &normalizer, device, mix(seed));
-        let ema = run.train.ema.as_ref().map(|_| {
-            let mut e = Network::build(&run, demos.dim(), &normalizer, device, mix(seed));
-            e.vs.copy(&net.vs).expect("same structure");
-            e
-        });
-        let opt = AdamW::new(net.parameters(), &run.train);
+        let (run, fitted) = resolve(run, &demos)?;
+        let normalizer = fit_normalizer(&run, &fitted, &demos, seed);
         let meta = CheckpointMeta {
             format_version: FORMAT_VERSION,
             dim: demos.dim(),
             run,
             normalizer,
+            fitted,
             seed,
             step: 0,
             losses: Vec::new(),
             provenance,
         };
+        let net = network(&meta, device, mix(seed))?;
+        let ema = match &meta.run.train.ema {
+            Some(_) => {
+                let mut e = network(&meta, device, mix(seed))?;
+                e.vs.copy(&net.vs).expect("same structure");
+                Some(e)
+            }
+            None => None,
+        };
+        let opt = AdamW::new(net.parameters(), &meta.run.train);
         let windows = Windows::new(&demos.episode_ends, meta.run.horizons);
         Ok(Self { meta, net, ema, opt, demos, windows, pending: (0.0, 0) })
     }
@@ -203,13 +138,8 @@ impl Trainer {
         let dir = checkpoint::find(run_dir).ok_or_else(|| CheckpointError::Missing { path: run_dir.to_owned() })?;
         let mut meta = checkpoint::read_meta(&dir)?;
         let json = dir.join("checkpoint.json");
-        let mut wanted = resolve(run, &demos)?;
-        if let (Some(w), Some(m)) = (&mut wanted.train.augment, &meta.run.train.augment) {
-            // Resolved from the same data, but compared without float noise.
-            if (w.workspace_size - m.workspace_size).abs() < 1e-9 {
-                w.workspace_size = m.workspace_size;
-            }
-        }
+        // The fitted values are the checkpoint's: those the weights were trained with.
+        let (wanted, _) = resolve(run, &demos)?;
         let mut stored = meta.run.clone();
         stored.train.steps = wanted.train.steps;
         if stored != wanted {
@@ -231,11 +161,11 @@ impl Trainer {
             .into());
         }
         meta.run.train.steps = wanted.train.steps;
-        let net = Network::build(&meta.run, meta.dim, &meta.normalizer, device, 0);
+        let net = network(&meta, device, 0)?;
         checkpoint::load_into(&dir.join("model.safetensors"), net.parameters())?;
         let ema = match &meta.run.train.ema {
             Some(_) => {
-                let e = Network::build(&meta.run, meta.dim, &meta.normalizer, device, 0);
+                let e = network(&meta, device, 0)?;
                 checkpoint::load_into(&dir.join("ema.safetensors"), e.parameters())?;
                 Some(e)
             }
@@ -264,7 +194,8 @@ impl Trainer {
         match &self.meta.run.train.augment {
             None => batch,
             Some(aug) => {
-                let (r, t) = random_transforms(aug, which.len(), rng);
+                let size = self.meta.fitted.workspace_size.expect("fitted with the augmentation");
+                let (r, t) = random_transforms(aug, size, which.len(), rng);
                 Batch {
                     obs: ObsBatch {
                         cloud: transform_points(&batch.obs.cloud, &r, &t),

@@ -230,7 +230,7 @@ fn equibot_trains_resumes_and_round_trips_through_its_checkpoint() {
     let (whole, split) = (scratch("equibot-whole"), scratch("equibot-split"));
     let run = tiny_equibot();
     let mut t = Trainer::new(run.clone(), demos(), 7, Device::Cpu, serde_json::json!({})).unwrap();
-    let norm = t.meta.run.model.equibot_mut().unwrap().target_norm;
+    let norm = t.meta.fitted.target_norm.expect("EquiBot fits its target norm");
     assert!(norm > 0.0 && norm.is_finite(), "target_norm {norm}");
     while !t.done() {
         t.step().unwrap();

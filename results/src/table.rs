@@ -9,9 +9,10 @@ use crate::summary::{SummaryRow, to_csv};
 pub const TASK_ORDER: [&str; 6] =
     ["open_bottle_cap", "open_door", "rotate_triangle", "calligraphy", "fold_garment", "fling_garment"];
 
-/// Row order: the baselines, ET-SEED and its ablations, the expert (the upper bound) last.
-pub const METHOD_ORDER: [&str; 7] =
-    ["dp3", "dp3_aug", "equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "expert"];
+/// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
+/// (`still`, the lower, and the expert, the upper) last.
+pub const METHOD_ORDER: [&str; 8] =
+    ["dp3", "dp3_aug", "equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "still", "expert"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
@@ -44,6 +45,7 @@ pub fn method_title(method: &str) -> String {
         "etseed" => "ET-SEED".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
         "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),
+        "still" => "Still".into(),
         "expert" => "Expert".into(),
         other => other.into(),
     }

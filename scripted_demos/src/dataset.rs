@@ -23,7 +23,7 @@ use sim::arm_row;
 use sim::se3::to_quaternion;
 use sim::world::ArmCommand;
 use std::path::{Path, PathBuf};
-use tasks::{Episode, Observation, Outcome, Setting, demo_seed, make, rollout};
+use tasks::{Episode, Observation, Outcome, Setting, TaskName, demo_seed, rollout};
 
 /// Bumped whenever the layout or the meaning of a field changes.
 pub const FORMAT_VERSION: u64 = 1;
@@ -49,7 +49,7 @@ pub enum DatasetError {
 /// What a dataset is made of.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DemoConfig {
-    pub task: String,
+    pub task: TaskName,
     pub setting: Setting,
     pub count: usize,
     pub seed: u64,
@@ -75,8 +75,8 @@ fn fnv1a(text: &str) -> u64 {
 /// its world's physics settings included), the sensor noise, the default physics
 /// settings, the T/NP samplers and the crate's version (which stands for the
 /// experts' and tasks' code).
-pub fn config_hash(task: &str) -> Result<u64, DatasetError> {
-    let t = make(task)?;
+pub fn config_hash(task: TaskName) -> u64 {
+    let t = task.make();
     let canonical = format!(
         "format={FORMAT_VERSION};physics={};version={};spec={:?};noise={};world={:?};t=({},{});np={}",
         sim::PHYSICS_REVISION,
@@ -88,12 +88,12 @@ pub fn config_hash(task: &str) -> Result<u64, DatasetError> {
         tasks::frame::T_YAW,
         tasks::frame::NP_OFFSET,
     );
-    Ok(fnv1a(&canonical))
+    fnv1a(&canonical)
 }
 
 /// The dataset's folder under `root`.
-pub fn dataset_dir(root: &Path, cfg: &DemoConfig) -> Result<PathBuf, DatasetError> {
-    Ok(dir_for(root, cfg, config_hash(&cfg.task)?))
+pub fn dataset_dir(root: &Path, cfg: &DemoConfig) -> PathBuf {
+    dir_for(root, cfg, config_hash(cfg.task))
 }
 
 fn dir_for(root: &Path, cfg: &DemoConfig, hash: u64) -> PathBuf {
@@ -115,9 +115,9 @@ pub struct RecordedEpisode {
 }
 
 /// Runs the expert on one episode, recording every step; `Err` carries the outcome of a failed demo.
-pub fn record_episode(task: &str, setting: Setting, seed: u64) -> Result<RecordedEpisode, DatasetError> {
-    let mut episode = Episode::new(make(task)?, setting, seed);
-    let mut expert = expert_for(task)?;
+pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<RecordedEpisode, DatasetError> {
+    let mut episode = Episode::new(task.make(), setting, seed);
+    let mut expert = expert_for(task);
     let mut rec = RecordedEpisode {
         seed,
         clouds: Vec::new(),
@@ -143,7 +143,7 @@ pub fn record_episode(task: &str, setting: Setting, seed: u64) -> Result<Recorde
     match result.outcome {
         Outcome::Success => Ok(rec),
         other => Err(DatasetError::ExpertFailing {
-            task: task.to_owned(),
+            task: task.to_string(),
             setting,
             failed: 1,
             tried: 1,
@@ -160,7 +160,7 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
     if cfg.count == 0 {
         return Err(DatasetError::ZeroCount);
     }
-    let hash_value = config_hash(&cfg.task)?;
+    let hash_value = config_hash(cfg.task);
     let dir = dir_for(root, cfg, hash_value);
     let hash = format!("{hash_value:016x}");
     // Fail on an unusable folder before minutes of recording, not after.
@@ -183,7 +183,7 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
         if next + want > 2 * cfg.count {
             let (seed, outcome) = rejected.first().cloned().unwrap_or_default();
             return Err(DatasetError::ExpertFailing {
-                task: cfg.task.clone(),
+                task: cfg.task.to_string(),
                 setting: cfg.setting,
                 failed: rejected.len(),
                 tried: next,
@@ -193,7 +193,7 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
         }
         let batch: Vec<_> = (next..next + want)
             .into_par_iter()
-            .map(|i| (demo_seed(cfg.seed, i), record_episode(&cfg.task, cfg.setting, demo_seed(cfg.seed, i))))
+            .map(|i| (demo_seed(cfg.seed, i), record_episode(cfg.task, cfg.setting, demo_seed(cfg.seed, i))))
             .collect();
         next += want;
         for (seed, r) in batch {
@@ -204,10 +204,10 @@ pub fn build(cfg: &DemoConfig, root: &Path) -> Result<(PathBuf, bool), DatasetEr
             }
         }
     }
-    let spec = make(&cfg.task)?.spec().clone();
+    let spec = cfg.task.make().spec().clone();
     let attrs = json!({
         "format_version": FORMAT_VERSION,
-        "task": cfg.task,
+        "task": cfg.task.as_str(),
         "setting": cfg.setting.as_str(),
         "count": cfg.count,
         "seed": cfg.seed,
@@ -281,7 +281,7 @@ fn write(dir: &Path, episodes: &[RecordedEpisode], spec: &tasks::TaskSpec, attrs
 pub struct Dataset {
     pub path: PathBuf,
     pub attrs: Value,
-    pub task: String,
+    pub task: TaskName,
     pub setting: Setting,
     /// `[T, N, 6]`
     pub point_cloud: Array,
@@ -305,8 +305,8 @@ pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
             attrs["format_version"]
         )));
     }
-    let task = attrs["task"].as_str().ok_or_else(|| invalid("no task attribute".into()))?.to_owned();
-    let spec = make(&task)?.spec().clone();
+    let task: TaskName = attrs["task"].as_str().ok_or_else(|| invalid("no task attribute".into()))?.parse()?;
+    let spec = task.make().spec().clone();
     let setting: Setting = attrs["setting"].as_str().unwrap_or("").parse().map_err(invalid)?;
     let get = |name: &str| zarr::read_array(&dir.join(name));
     let (point_cloud, state, action, expert_ee_pose) =

@@ -3,6 +3,9 @@
 //! observation moved by `g` when the initial deformation is the same (up to camera
 //! sampling).
 
+mod common;
+
+use common::episodes;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,9 +47,11 @@ impl Controller for RandomPickers {
 /// Steps per random episode.
 const RANDOM_STEPS: usize = 10;
 
+/// Random picker episodes (500 in full), the garments and settings alternating.
 #[test]
-fn five_hundred_random_picker_episodes_never_trip_the_watchdog() {
-    let reports: Vec<String> = (0..500u64)
+fn random_picker_episodes_never_trip_the_watchdog() {
+    let n = episodes(500);
+    let reports: Vec<String> = (0..n)
         .into_par_iter()
         .filter_map(|i| {
             let task = if i % 2 == 0 { "fold_garment" } else { "fling_garment" };
@@ -65,7 +70,7 @@ fn five_hundred_random_picker_episodes_never_trip_the_watchdog() {
             }
         })
         .collect();
-    assert!(reports.is_empty(), "the watchdog tripped in {} of 500 episodes:\n{}", reports.len(), reports.join("\n"));
+    assert!(reports.is_empty(), "the watchdog tripped in {} of {n} episodes:\n{}", reports.len(), reports.join("\n"));
 }
 
 /// Both grippers close on random particles, then pull them apart (by 0.2–1 m more,
@@ -124,12 +129,13 @@ impl Controller for GraspAndPull {
     }
 }
 
-/// 200 episodes per garment of grips carried apart: the grips slip instead of
-/// stretching the cloth (no failure, no seam held taut past the slip ratio), and
-/// they do slip.
+/// Grips carried apart (200 episodes per garment in full): the grips slip instead
+/// of stretching the cloth (no failure, no seam held taut past the slip ratio), and
+/// most of them do slip.
 #[test]
 fn grips_pulled_apart_slip_and_never_break_the_cloth() {
-    let results: Vec<(String, Option<String>, usize, f64)> = (0..400u64)
+    let n = episodes(400);
+    let results: Vec<(String, Option<String>, usize, f64)> = (0..n)
         .into_par_iter()
         .map(|i| {
             let task = if i % 2 == 0 { "fold_garment" } else { "fling_garment" };
@@ -158,9 +164,9 @@ fn grips_pulled_apart_slip_and_never_break_the_cloth() {
     let failed: Vec<String> = results.iter().filter_map(|(e, f, ..)| f.as_ref().map(|f| format!("{e}: {f}"))).collect();
     let slipped = results.iter().filter(|r| r.2 > 0).count();
     let worst = results.iter().map(|r| r.3).fold(0.0, f64::max);
-    println!("{slipped} of 400 episodes slipped; the most stretched spring reached {worst:.2}× its rest length");
-    assert!(failed.is_empty(), "{} of 400 episodes broke:\n{}", failed.len(), failed.join("\n"));
-    assert!(slipped >= 200, "only {slipped} of 400 pulls slipped");
+    println!("{slipped} of {n} episodes slipped; the most stretched spring reached {worst:.2}× its rest length");
+    assert!(failed.is_empty(), "{} of {n} episodes broke:\n{}", failed.len(), failed.join("\n"));
+    assert!(2 * slipped as u64 >= n, "only {slipped} of {n} pulls slipped");
 }
 
 /// Mean distance from each point of `a` to the nearest point of `b`.

@@ -32,7 +32,7 @@ fn files(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 }
 
 fn cfg(task: &str, setting: Setting) -> DemoConfig {
-    DemoConfig { task: task.into(), setting, count: 3, seed: 5 }
+    DemoConfig { task: task.parse().unwrap(), setting, count: 3, seed: 5 }
 }
 
 #[test]

@@ -4,17 +4,18 @@
 //! the five local initial states (its grasp can close on a coincident particle of
 //! another layer of the pile; T and NP share local states, so they miss together).
 
+use rayon::prelude::*;
 use scripted_demos::expert_for;
 use tasks::{Episode, Outcome, Setting, Still, TASKS, make, rollout};
 
 #[test]
 fn experts_succeed_and_still_fails() {
-    for task in TASKS {
+    TASKS.par_iter().for_each(|task| {
         let mut misses = Vec::new();
         for setting in Setting::ALL {
             for seed in 0..5 {
                 let mut ep = Episode::new(make(task).unwrap(), setting, 1000 + seed);
-                let r = rollout(&mut ep, &mut *expert_for(task).unwrap(), false, |_, _, _| {});
+                let r = rollout(&mut ep, &mut *expert_for(task.parse().unwrap()), false, |_, _, _| {});
                 if r.outcome != Outcome::Success {
                     misses
                         .push((seed, format!("{setting} seed {seed}: {:?} at progress {:.2}", r.outcome, r.progress)));
@@ -33,5 +34,5 @@ fn experts_succeed_and_still_fails() {
             "{task}: the expert missed from {} of 5 initial states: {misses:?}",
             states.len()
         );
-    }
+    });
 }

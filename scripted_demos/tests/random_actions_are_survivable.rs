@@ -1,9 +1,12 @@
-//! 200 episodes of random actions per rigid task (T and NP alternating), and 200
-//! more that drive the end effector into the table at full speed: no panic, no NaN,
-//! no body leaving the world. The watchdog would report any of those as a failure
+//! Episodes of random actions on each rigid task (T and NP alternating), and as
+//! many that drive the end effector into the table at full speed (200 of each per
+//! task in full, see `common::episodes`): no panic, no NaN, no body leaving the world. The watchdog would report any of those as a failure
 //! of the simulator; the tests list every report they get. (The garments have their
 //! own checks in `cloth_soundness.rs`.)
 
+mod common;
+
+use common::episodes;
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -45,12 +48,12 @@ impl Controller for RandomActions {
     }
 }
 
-/// 200 episodes per rigid task of `controller(seed)`, seeds from `first`: every
+/// Episodes of `controller(seed)` on each rigid task, seeds from `first`: every
 /// report of the watchdog, and a check that no body escaped unreported.
 fn sim_failures(first: u64, controller: impl Fn(u64) -> Box<dyn Controller>) -> Vec<String> {
     let mut reports = Vec::new();
     for task in TASKS.iter().filter(|t| !t.ends_with("_garment")) {
-        for i in 0..200u64 {
+        for i in 0..episodes(200) {
             let setting = if i % 2 == 0 { Setting::T } else { Setting::NP };
             let seed = first + i;
             let mut ep = Episode::new(make(task).unwrap(), setting, seed);
@@ -75,14 +78,14 @@ fn sim_failures(first: u64, controller: impl Fn(u64) -> Box<dyn Controller>) -> 
 }
 
 #[test]
-fn two_hundred_random_episodes_per_task_stay_sound() {
+fn random_episodes_stay_sound() {
     let reports =
         sim_failures(9_000, |seed| Box::new(RandomActions { rng: stream(seed, Purpose::Expert), into_table: false }));
     assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));
 }
 
 #[test]
-fn two_hundred_episodes_per_task_driven_into_the_table_stay_sound() {
+fn episodes_driven_into_the_table_stay_sound() {
     let reports =
         sim_failures(19_000, |seed| Box::new(RandomActions { rng: stream(seed, Purpose::Expert), into_table: true }));
     assert!(reports.is_empty(), "the watchdog reported {} failures:\n{}", reports.len(), reports.join("\n"));

@@ -27,7 +27,7 @@ fn moving_the_task_frame_moves_plans_and_trajectories() {
             let g = sample_np_transform(&mut rng);
             let mut a = Episode::in_frame(make(task).unwrap(), frame, seed);
             let mut b = Episode::in_frame(make(task).unwrap(), g * frame, seed);
-            let (mut ea, mut eb) = (expert_for(task).unwrap(), expert_for(task).unwrap());
+            let (mut ea, mut eb) = (expert_for(task.parse().unwrap()), expert_for(task.parse().unwrap()));
 
             let (ca, cb) = (ea.act(&a, None), eb.act(&b, None));
             for (x, y) in ca.iter().zip(&cb) {

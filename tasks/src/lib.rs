@@ -18,7 +18,8 @@ pub mod rotate_triangle;
 pub mod task;
 
 pub use frame::Setting;
-pub use registry::{TASKS, UnknownTask, make};
+pub use registry::{TASKS, TaskName, UnknownTask, make};
 pub use task::{
-    Controller, Episode, Observation, Outcome, Rollout, SlipEvent, Still, Task, TaskSpec, demo_seed, eval_seed, rollout,
+    Controller, Episode, Observation, Outcome, Rollout, SEED_LIMIT, SlipEvent, Still, Task, TaskSpec, demo_seed,
+    eval_seed, rollout,
 };

@@ -277,6 +277,11 @@ pub fn rollout(
     }
 }
 
+/// Base seeds (of a cell, of a dataset's demos) stay below this: demo and
+/// evaluation seeds shift the base up by 32 bits, so a base of 2³¹ or more would
+/// reach the top bit that keeps them apart.
+pub const SEED_LIMIT: u64 = 1 << 31;
+
 /// The seed of demonstration episode `i` of a dataset with base seed `base`.
 /// Demo seeds have the top bit clear and evaluation seeds have it set, so the
 /// two never meet (for bases below 2³¹ and fewer than 2³² episodes).

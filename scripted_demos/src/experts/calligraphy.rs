@@ -1,11 +1,12 @@
 //! The calligraphy expert: for each stroke in order, travel above its start with
 //! the brush up, descend to the press depth, trace its polyline, lift.
 
+use super::Expert;
 use nalgebra::{Vector2, Vector3};
 use sim::world::ArmCommand;
-use tasks::calligraphy::{PAPER_TOP, strokes};
+use tasks::Episode;
+use tasks::calligraphy::{Calligraphy, PAPER_TOP, strokes};
 use tasks::common::{frame_from_zx, pose};
-use tasks::{Controller, Episode, Observation};
 
 /// Brush tip height while travelling (m above the paper).
 const PEN_UP: f64 = 0.02;
@@ -34,12 +35,10 @@ fn plan(points: &[Vector2<f64>]) -> Vec<Vector3<f64>> {
     out
 }
 
-impl Controller for CalligraphyExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
+impl Expert for CalligraphyExpert {
+    type Task = Calligraphy;
 
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+    fn act(&mut self, _task: &Calligraphy, episode: &Episode) -> Vec<ArmCommand> {
         let world = episode.world();
         let tip = world.arms[0].local.translation.vector;
         let all = strokes();

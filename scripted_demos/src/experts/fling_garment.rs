@@ -4,10 +4,11 @@
 //! shoulder width, fling it forward and back, and lay it down while drawing back,
 //! then let go.
 
+use super::Expert;
 use super::stages::{Stage, Stages};
 use nalgebra::Vector3;
+use tasks::Episode;
 use tasks::fling_garment::FlingGarment;
-use tasks::{Controller, Episode, Observation};
 
 const ABOVE: f64 = 0.05;
 const GRASP: f64 = 0.004;
@@ -36,13 +37,10 @@ fn topmost_near(cloth: &sim::cloth::Cloth, landmark: nalgebra::Vector2<f64>) -> 
         .unwrap_or_else(|| cloth.mesh.nearest(landmark))
 }
 
-impl Controller for FlingExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
+impl Expert for FlingExpert {
+    type Task = FlingGarment;
 
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<sim::world::ArmCommand> {
-        let task = episode.task.as_any().downcast_ref::<FlingGarment>().expect("the fling expert drives fling_garment");
+    fn act(&mut self, task: &FlingGarment, episode: &Episode) -> Vec<sim::world::ArmCommand> {
         let g = &task.garment;
         let cloth = task.cloth();
         let (li, ri) = *self

@@ -3,10 +3,11 @@
 //! corner of the hem and lay it on the underarm line. Grasp points are read from
 //! the cloth's true state when each grasp begins.
 
+use super::Expert;
 use super::stages::{Stage, Stages};
 use nalgebra::{Vector2, Vector3};
+use tasks::Episode;
 use tasks::fold_garment::{FoldGarment, folded};
-use tasks::{Controller, Episode, Observation};
 
 /// Heights of the gripper above the table (m): travelling, carrying, laying down, grasping.
 const TRAVEL: f64 = 0.06;
@@ -19,13 +20,10 @@ pub struct FoldExpert {
     stages: Stages,
 }
 
-impl Controller for FoldExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
+impl Expert for FoldExpert {
+    type Task = FoldGarment;
 
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<sim::world::ArmCommand> {
-        let task = episode.task.as_any().downcast_ref::<FoldGarment>().expect("the folding expert drives fold_garment");
+    fn act(&mut self, task: &FoldGarment, episode: &Episode) -> Vec<sim::world::ArmCommand> {
         let g = &task.garment;
         let cloth = task.cloth();
         // Each fold: (left arm's rest point, right arm's rest point).

@@ -10,18 +10,48 @@ mod open_door;
 mod rotate_triangle;
 mod stages;
 
-use tasks::Controller;
+use sim::world::ArmCommand;
+use tasks::{Controller, Episode, Observation, Task, TaskName};
 
-/// The expert of a task, by the task's name.
-pub fn expert_for(task: &str) -> Result<Box<dyn Controller>, tasks::UnknownTask> {
-    match task {
-        tasks::open_door::NAME => Ok(Box::new(open_door::DoorExpert::default())),
-        tasks::open_bottle_cap::NAME => Ok(Box::new(open_bottle_cap::CapExpert::default())),
-        tasks::rotate_triangle::NAME => Ok(Box::new(rotate_triangle::PushExpert::default())),
-        tasks::fold_garment::NAME => Ok(Box::new(fold_garment::FoldExpert::default())),
-        tasks::fling_garment::NAME => Ok(Box::new(fling_garment::FlingExpert::default())),
-        tasks::calligraphy::NAME => Ok(Box::new(calligraphy::CalligraphyExpert::default())),
-        _ => Err(tasks::UnknownTask { name: task.to_owned() }),
+/// The expert of a task.
+pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
+    match task.as_str() {
+        tasks::open_door::NAME => Box::new(Typed(open_door::DoorExpert::default())),
+        tasks::open_bottle_cap::NAME => Box::new(Typed(open_bottle_cap::CapExpert::default())),
+        tasks::rotate_triangle::NAME => Box::new(Typed(rotate_triangle::PushExpert::default())),
+        tasks::fold_garment::NAME => Box::new(Typed(fold_garment::FoldExpert::default())),
+        tasks::fling_garment::NAME => Box::new(Typed(fling_garment::FlingExpert::default())),
+        tasks::calligraphy::NAME => Box::new(Typed(calligraphy::CalligraphyExpert::default())),
+        other => unreachable!("task {other} has no expert: add it here"),
+    }
+}
+
+/// An expert of one task type: it plans from that task's true state (never from
+/// the observation, so no camera runs for it).
+pub(crate) trait Expert {
+    type Task: Task + 'static;
+    /// One command per arm for the next control step.
+    fn act(&mut self, task: &Self::Task, episode: &Episode) -> Vec<ArmCommand>;
+}
+
+/// An [`Expert`] as a [`Controller`]: the one place that reads an episode's task
+/// as the expert's type. [`expert_for`] pairs each expert with its own task.
+struct Typed<E>(E);
+
+impl<E: Expert> Controller for Typed<E> {
+    fn needs_observation(&self) -> bool {
+        false
+    }
+
+    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        let Some(task) = episode.task.as_any().downcast_ref::<E::Task>() else {
+            panic!(
+                "the {} expert was given an episode of {}",
+                std::any::type_name::<E::Task>(),
+                episode.task.spec().name
+            )
+        };
+        self.0.act(task, episode)
     }
 }
 

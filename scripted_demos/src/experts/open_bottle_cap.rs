@@ -2,12 +2,13 @@
 //! counter-clockwise about the axis until the thread lets go, then lift.
 
 use super::Approach;
+use super::Expert;
 use nalgebra::{UnitQuaternion, Vector3};
 use sim::se3::Pose;
 use sim::world::ArmCommand;
+use tasks::Episode;
 use tasks::common::{frame_from_zx, pose};
 use tasks::open_bottle_cap::{OpenBottleCap, RELEASE_TWIST};
-use tasks::{Controller, Episode, Observation};
 
 const STANDOFF: f64 = 0.08;
 /// Twist ahead of the current one that each step aims for (rad).
@@ -22,13 +23,10 @@ pub struct CapExpert {
     lifting: bool,
 }
 
-impl Controller for CapExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
+impl Expert for CapExpert {
+    type Task = OpenBottleCap;
 
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        let cap = episode.task.as_any().downcast_ref::<OpenBottleCap>().expect("the cap expert drives open_bottle_cap");
+    fn act(&mut self, cap: &OpenBottleCap, episode: &Episode) -> Vec<ArmCommand> {
         let world = episode.world();
         let arm = &world.arms[0];
         let ee = arm.local;

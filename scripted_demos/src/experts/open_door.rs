@@ -3,12 +3,13 @@
 //! step from the true hinge angle. A lost grasp sends it back to the approach.
 
 use super::Approach;
+use super::Expert;
 use nalgebra::Vector3;
 use sim::se3::Pose;
 use sim::world::ArmCommand;
+use tasks::Episode;
 use tasks::common::{frame_from_zx, pose};
 use tasks::open_door::{HANDLE, OpenDoor};
-use tasks::{Controller, Episode, Observation};
 
 /// How far in front of the handle the approach stops (m).
 const STANDOFF: f64 = 0.08;
@@ -28,13 +29,10 @@ fn grasp_in_door() -> Pose {
     pose(Vector3::from(HANDLE), frame_from_zx(&Vector3::y(), &Vector3::z()))
 }
 
-impl Controller for DoorExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
+impl Expert for DoorExpert {
+    type Task = OpenDoor;
 
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        let door = episode.task.as_any().downcast_ref::<OpenDoor>().expect("the door expert drives open_door");
+    fn act(&mut self, door: &OpenDoor, episode: &Episode) -> Vec<ArmCommand> {
         let world = episode.world();
         let arm = &world.arms[0];
         let ee = arm.local;

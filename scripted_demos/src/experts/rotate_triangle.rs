@@ -11,12 +11,13 @@
 //! way; then a push through the centroid for the remaining offset. A corrective
 //! push is: lift, travel above the pre-contact point, descend, push, back off.
 
+use super::Expert;
 use nalgebra::{Vector2, Vector3};
 use sim::world::ArmCommand;
 use std::f64::consts::PI;
+use tasks::Episode;
 use tasks::common::{frame_from_zx, pose};
 use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS};
-use tasks::{Controller, Episode, Observation};
 
 /// Below these the triangle is where the expert wants it (IoU above 0.9).
 const ANGLE_TOLERANCE: f64 = 1.0 * PI / 180.0;
@@ -176,14 +177,10 @@ impl PushExpert {
     }
 }
 
-impl Controller for PushExpert {
-    fn needs_observation(&self) -> bool {
-        false
-    }
+impl Expert for PushExpert {
+    type Task = RotateTriangle;
 
-    fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        let task =
-            episode.task.as_any().downcast_ref::<RotateTriangle>().expect("the push expert drives rotate_triangle");
+    fn act(&mut self, task: &RotateTriangle, episode: &Episode) -> Vec<ArmCommand> {
         let world = episode.world();
         let ee = world.arms[0].local.translation.vector;
         let goal = self.goal(ee, &task.planar(), &task.target());

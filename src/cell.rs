@@ -1,0 +1,181 @@
+//! Who acts and where: the one vocabulary of `--method` ([`Driver`]: a scripted
+//! controller or a trained method) and the one cell type ([`Cell`]) that `bench
+//! train`, `eval`, `viz` and the grid share. Names are parsed once, at the command
+//! line or from a file; past that, nothing is looked up by string again.
+
+use policy::config::{Method, Size};
+use results::cell::CellKey;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use tasks::{Controller, Still, TaskName};
+
+/// A controller that needs no training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Scripted {
+    /// The task's scripted expert: the tables' upper bound (it plans from the true state).
+    Expert,
+    /// Holds every arm where it started: the lower bound.
+    Still,
+}
+
+impl Scripted {
+    pub const ALL: [Scripted; 2] = [Scripted::Expert, Scripted::Still];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Scripted::Expert => "expert",
+            Scripted::Still => "still",
+        }
+    }
+
+    /// A fresh controller for one episode of `task`.
+    pub fn controller(self, task: TaskName) -> Box<dyn Controller> {
+        match self {
+            Scripted::Expert => scripted_demos::expert_for(task),
+            Scripted::Still => Box::new(Still::default()),
+        }
+    }
+}
+
+/// Who acts in an episode: `--method` of `bench eval`, `viz` and `run`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Driver {
+    Scripted(Scripted),
+    Trained(Method),
+}
+
+impl Driver {
+    pub const EXPERT: Driver = Driver::Scripted(Scripted::Expert);
+
+    /// Every driver: the scripted ones, then every method (`Method::every`).
+    pub fn every() -> impl Iterator<Item = Driver> {
+        Scripted::ALL.into_iter().map(Driver::Scripted).chain(Method::every().map(Driver::Trained))
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Driver::Scripted(s) => s.as_str(),
+            Driver::Trained(m) => m.as_str(),
+        }
+    }
+
+    /// The names `--method` takes, comma-separated (for help and errors).
+    pub fn names() -> String {
+        Driver::every().map(Driver::as_str).collect::<Vec<_>>().join(", ")
+    }
+}
+
+impl fmt::Display for Driver {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl FromStr for Driver {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Driver::every()
+            .find(|d| d.as_str() == s)
+            .ok_or_else(|| format!("unknown method '{s}' (known: {})", Driver::names()))
+    }
+}
+
+/// One cell of the study: a driver on a task, with its demo count and seed. `D` is
+/// [`Driver`] in the grid and [`Method`] where only a trained method makes sense
+/// (training, checkpoints). A scripted driver trains on nothing: its `demos` is 0.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Cell<D = Driver> {
+    pub task: TaskName,
+    pub driver: D,
+    /// The networks' and schedule's preset (read by trained methods only).
+    pub size: Size,
+    pub demos: usize,
+    /// Seeds the training (initialisation, minibatches) and the evaluation episodes.
+    pub seed: u64,
+}
+
+impl<D: Copy + Into<Driver>> Cell<D> {
+    /// The cell's identity in result files (`results::cell`).
+    pub fn key(&self) -> CellKey {
+        let driver: Driver = self.driver.into();
+        CellKey { task: self.task.to_string(), method: driver.to_string(), demos: self.demos, seed: self.seed }
+    }
+}
+
+impl From<Method> for Driver {
+    fn from(m: Method) -> Self {
+        Driver::Trained(m)
+    }
+}
+
+impl<D> Cell<D> {
+    /// The same cell with `driver` acting (a grid cell's trained method, say).
+    pub fn with_driver<E>(&self, driver: E) -> Cell<E> {
+        Cell { task: self.task, driver, size: self.size, demos: self.demos, seed: self.seed }
+    }
+}
+
+impl Cell<Method> {
+    /// `<runs>/<task>/<method>_<size>/n<demos>_s<seed>`.
+    pub fn run_dir(&self, runs: &Path) -> PathBuf {
+        runs.join(self.task.as_str())
+            .join(format!("{}_{}", self.driver, self.size))
+            .join(format!("n{}_s{}", self.demos, self.seed))
+    }
+}
+
+impl<D: Copy + Into<Driver>> fmt::Display for Cell<D> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.key().fmt(f)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_driver_parses_from_its_name_and_unknown_names_list_them_all() {
+        for d in Driver::every() {
+            assert_eq!(d.as_str().parse::<Driver>(), Ok(d));
+        }
+        let e = "dp9".parse::<Driver>().unwrap_err();
+        assert!(e.starts_with("unknown method 'dp9' (known: expert, still, dp3, dp3_aug"), "{e}");
+    }
+
+    /// What a new method or task must come with besides its own file: a row in
+    /// the tables (order and title), presets at both sizes that build a network
+    /// for the data, and for a task its expert and its column.
+    #[test]
+    fn every_registered_method_and_task_has_what_the_tables_and_presets_need() {
+        use results::table::{METHOD_ORDER, TASK_ORDER, method_title};
+        for d in Driver::every() {
+            assert!(METHOD_ORDER.contains(&d.as_str()), "{d}: add it to results::table::METHOD_ORDER");
+            assert_ne!(method_title(d.as_str()), d.as_str(), "{d}: give it a title in results::table::method_title");
+        }
+        for m in Method::every() {
+            for size in Size::ALL {
+                let run = policy::config::RunConfig::preset(m, size);
+                assert_eq!((run.method, run.size), (m, size), "{m} {size}: its preset is another method's");
+            }
+        }
+        for t in TaskName::all() {
+            assert!(TASK_ORDER.contains(&t.as_str()), "{t}: add it to results::table::TASK_ORDER");
+            let mut episode = tasks::Episode::new(t.make(), tasks::Setting::T, 0);
+            let commands = Scripted::Expert.controller(t).act(&episode, None);
+            assert_eq!(commands.len(), episode.spec().arms, "{t}: its expert commands every arm");
+            episode.step(&commands);
+        }
+    }
+
+    #[test]
+    fn a_cell_names_its_file_and_its_run_folder() {
+        let task: TaskName = "open_door".parse().unwrap();
+        let cell = Cell { task, driver: Driver::Trained(Method::Dp3Aug), size: Size::Small, demos: 25, seed: 1 };
+        assert_eq!(cell.key(), CellKey { task: "open_door".into(), method: "dp3_aug".into(), demos: 25, seed: 1 });
+        let trained = cell.with_driver(Method::Dp3Aug);
+        assert_eq!(trained.key(), cell.key());
+        assert_eq!(trained.run_dir(Path::new("runs")), Path::new("runs/open_door/dp3_aug_small/n25_s1"));
+    }
+}

@@ -1,0 +1,151 @@
+//! Training a cell's method from its demos (building the dataset when missing,
+//! resuming from the last checkpoint, a progress bar), and loading its policy back.
+
+use crate::cell::Cell;
+use crate::demos::load_demos;
+use anyhow::{Context, Result, bail, ensure};
+use indicatif::{ProgressBar, ProgressStyle};
+use policy::checkpoint;
+use policy::config::{Method, RunConfig};
+use policy::policy::DiffusionPolicy;
+use policy::train::Trainer;
+use scripted_demos::dataset::{self, DemoConfig};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tasks::Setting;
+
+/// Where `bench train` writes and `bench eval` looks, unless told otherwise.
+pub const DEFAULT_RUNS_DIR: &str = "runs";
+
+/// What `bench train` reads, besides the cell.
+pub struct TrainOptions {
+    pub steps: Option<usize>,
+    pub device: tch::Device,
+    /// The dataset; by default the cell's T demos, built under `data_dir` if missing.
+    pub dataset: Option<PathBuf>,
+    pub data_dir: PathBuf,
+    pub demo_seed: u64,
+    pub run_dir: PathBuf,
+}
+
+/// Trains `cell` to the end of its schedule, resuming from its last checkpoint,
+/// showing progress on `bar` (its messages print above it); returns the run folder.
+pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Result<PathBuf> {
+    let say = |msg: String| bar.suspend(|| eprintln!("{msg}"));
+    let mut run = RunConfig::preset(cell.driver, cell.size);
+    if let Some(steps) = opts.steps {
+        run.train.steps = steps;
+    }
+    let dataset_dir = match &opts.dataset {
+        Some(d) => d.clone(),
+        None => {
+            let cfg = DemoConfig { task: cell.task, setting: Setting::T, count: cell.demos, seed: opts.demo_seed };
+            let start = Instant::now();
+            let (dir, reused) = dataset::build(&cfg, &opts.data_dir)?;
+            if !reused {
+                say(format!(
+                    "recorded {} {} demos in {:.1} s: {}",
+                    cell.demos,
+                    cell.task,
+                    start.elapsed().as_secs_f64(),
+                    dir.display()
+                ));
+            }
+            dir
+        }
+    };
+    let demos = load_demos(&dataset_dir, cell.task)?;
+    ensure!(
+        demos.episodes() == cell.demos,
+        "{}: holds {} demos, the cell asks for {}",
+        dataset_dir.display(),
+        demos.episodes(),
+        cell.demos
+    );
+    let dir = &opts.run_dir;
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the run folder", dir.display()))?;
+    let mut trainer = if let Some(found) = checkpoint::find(dir) {
+        let t = Trainer::resume(dir, run, demos, opts.device)?;
+        let json = found.join("checkpoint.json");
+        let trained_on = t.meta.provenance["dataset"].as_str().unwrap_or("");
+        ensure!(
+            t.meta.seed == cell.seed && trained_on == dataset_dir.display().to_string(),
+            "{}: trained with seed {} on {trained_on}, not seed {} on {} (train into another folder, or remove this one)",
+            json.display(),
+            t.meta.seed,
+            cell.seed,
+            dataset_dir.display()
+        );
+        say(format!("resuming {} at step {} of {}", dir.display(), t.step_count(), t.meta.run.train.steps));
+        t
+    } else {
+        let provenance = json!({
+            "task": cell.task.as_str(),
+            "demos": cell.demos,
+            "dataset": dataset_dir.display().to_string(),
+            "git_revision": env!("EQUIBENCH_GIT_REVISION"),
+        });
+        Trainer::new(run, demos, cell.seed, opts.device, provenance)?
+    };
+    let total = trainer.meta.run.train.steps;
+    bar.set_length(total as u64);
+    bar.set_position(trainer.step_count() as u64);
+    bar.reset_eta();
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} {per_sec} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("train {cell}"));
+    let start = Instant::now();
+    let first = trainer.step_count();
+    while !trainer.done() {
+        let loss = trainer.step()?;
+        bar.set_position(trainer.step_count() as u64);
+        bar.set_message(format!("{loss:.4}"));
+        if trainer.checkpoint_due() {
+            trainer.save(dir)?;
+        }
+    }
+    // A schedule of zero steps still leaves a (freshly initialised) policy to evaluate.
+    if checkpoint::find(dir).is_none() {
+        trainer.save(dir)?;
+    }
+    let done = trainer.step_count() - first;
+    let secs = start.elapsed().as_secs_f64();
+    let last = trainer.meta.losses.last().map(|l| l.1).unwrap_or(f64::NAN);
+    if done > 0 {
+        say(format!(
+            "trained {cell}: {done} steps in {secs:.1} s ({:.2} steps/s), last mean loss {last:.5}",
+            done as f64 / secs
+        ));
+    } else {
+        say(format!("already trained ({total} steps): {}", dir.display()));
+    }
+    Ok(dir.clone())
+}
+
+/// Loads the cell's policy from `dir` (EMA weights, sampling noise from the cell's
+/// evaluation stream), checking that the checkpoint is of the cell's task, method and size.
+pub fn load_policy(cell: &Cell<Method>, dir: &Path, device: tch::Device) -> Result<DiffusionPolicy> {
+    let rng = sim::seeds::stream(cell.seed, sim::seeds::Purpose::Evaluation);
+    let p = DiffusionPolicy::load(dir, device, rng)?;
+    let json = checkpoint::find(dir).unwrap_or_else(|| checkpoint::current(dir)).join("checkpoint.json");
+    let run = &p.meta.run;
+    if run.method != cell.driver || run.size != cell.size {
+        bail!(
+            "{}: a checkpoint of {} ({}), not of {} ({})",
+            json.display(),
+            run.method,
+            run.size,
+            cell.driver,
+            cell.size
+        );
+    }
+    let task = p.meta.provenance["task"].as_str().unwrap_or("");
+    if task != cell.task.as_str() {
+        bail!("{}: a checkpoint of {task}, not of {}", json.display(), cell.task);
+    }
+    Ok(p)
+}
