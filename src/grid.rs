@@ -45,14 +45,12 @@ impl Preset {
     }
 }
 
-/// Heaviest first (training cost per step on this CPU): the order cells start in.
+/// Heaviest first (training cost per step on this CPU): the order cells start in;
+/// scripted drivers, which train nothing, last.
 fn cost_rank(driver: Driver) -> u8 {
     match driver {
-        Driver::Trained(Method::Etseed | Method::EtseedNoEqvdiff) => 0,
-        Driver::Trained(Method::Equibot) => 1,
-        Driver::Trained(Method::Dp3Aug) => 2,
-        Driver::Trained(Method::Dp3 | Method::EtseedNoSe3) => 3,
-        Driver::Scripted(_) => 4,
+        Driver::Trained(m) => m.cost_rank(),
+        Driver::Scripted(_) => u8::MAX,
     }
 }
 

@@ -55,6 +55,17 @@ impl Method {
         }
     }
 
+    /// How heavy a training step is on a CPU, heaviest 0: the grid starts its cells
+    /// in this order, so the last to finish are short.
+    pub fn cost_rank(self) -> u8 {
+        match self {
+            Method::Etseed | Method::EtseedNoEqvdiff => 0,
+            Method::Equibot => 1,
+            Method::Dp3Aug => 2,
+            Method::Dp3 | Method::EtseedNoSe3 => 3,
+        }
+    }
+
     /// Every method this crate trains: [`Self::ALL`], then [`Self::ABLATIONS`].
     pub fn every() -> impl Iterator<Item = Method> {
         Self::ALL.into_iter().chain(Self::ABLATIONS)
