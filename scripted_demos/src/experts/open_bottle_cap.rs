@@ -1,8 +1,7 @@
 //! The cap expert: grasp the cap from above along the bottle axis, twist it
 //! counter-clockwise about the axis until the thread lets go, then lift.
 
-use super::Approach;
-use super::Expert;
+use super::{Approach, Expert};
 use nalgebra::{UnitQuaternion, Vector3};
 use sim::se3::Pose;
 use sim::world::ArmCommand;

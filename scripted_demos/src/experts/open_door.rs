@@ -2,8 +2,7 @@
 //! then pull along the hinge's arc while turning with the door, re-planned every
 //! step from the true hinge angle. A lost grasp sends it back to the approach.
 
-use super::Approach;
-use super::Expert;
+use super::{Approach, Expert};
 use nalgebra::Vector3;
 use sim::se3::Pose;
 use sim::world::ArmCommand;
