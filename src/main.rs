@@ -98,14 +98,12 @@ fn invalid(cmd: &clap::Command, arg: Option<&clap::Arg>, why: String) -> clap::E
 
 /// The help of a `--method` that takes only trained methods.
 fn trained_methods_help() -> String {
-    let names: Vec<&str> = Method::every().map(Method::as_str).collect();
-    format!("Trained method: {}", names.join(", "))
+    format!("Trained method: {}", Method::names())
 }
 
 /// The help of a `--method` that takes any driver.
 fn drivers_help() -> String {
-    let names: Vec<&str> = Method::every().map(Method::as_str).collect();
-    format!("expert (the scripted upper bound), still (holds its pose), or a trained method: {}", names.join(", "))
+    format!("expert (the scripted upper bound), still (holds its pose), or a trained method: {}", Method::names())
 }
 
 /// The help of a `--task`.

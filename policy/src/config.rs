@@ -70,6 +70,11 @@ impl Method {
     pub fn every() -> impl Iterator<Item = Method> {
         Self::ALL.into_iter().chain(Self::ABLATIONS)
     }
+
+    /// Every method's name, comma-separated (for help and errors).
+    pub fn names() -> String {
+        Method::every().map(Method::as_str).collect::<Vec<_>>().join(", ")
+    }
 }
 
 impl fmt::Display for Method {
@@ -81,12 +86,9 @@ impl fmt::Display for Method {
 impl FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Method::every().find(|m| m.as_str() == s).ok_or_else(|| {
-            format!(
-                "unknown method '{s}' (known: {})",
-                Method::every().map(|m| m.as_str()).collect::<Vec<_>>().join(", ")
-            )
-        })
+        Method::every()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("unknown method '{s}' (known: {})", Method::names()))
     }
 }
 
