@@ -7,6 +7,7 @@ use policy::config::{Method, RunConfig, Size};
 use policy::data::{Demos, ObsBatch};
 use policy::etseed::EtseedBackbone;
 use policy::policy::Policy;
+use policy::random::Noise;
 use policy::train::Trainer;
 use serde_json::json;
 use sim::rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, Vector};
@@ -186,19 +187,20 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     // Paper-sized configurations (timed over a couple of steps) time one plan, with
     // no warm-up call: EquiBot's 100 DDPM steps at that size take minutes.
     let (repeats, warm_up) = if timed_steps >= 10 { (10, true) } else { (1, false) };
-    let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
+    let mut policy = trainer.into_policy();
     let obs = |b: i64| ObsBatch {
         cloud: tch::Tensor::randn([b, to, points as i64, 6], (tch::Kind::Float, tch::Device::Cpu)),
         state: tch::Tensor::randn([b, to, dim as i64], (tch::Kind::Float, tch::Device::Cpu)),
     };
     let mut time_plan = |b: i64, repeats: usize| {
         let o = obs(b);
+        let noise = || Noise::seeded(0, b as usize);
         if warm_up {
-            let _ = policy.act(&o);
+            let _ = policy.act(&o, &mut noise());
         }
         let start = Instant::now();
         for _ in 0..repeats {
-            let _ = policy.act(&o);
+            let _ = policy.act(&o, &mut noise());
         }
         start.elapsed().as_secs_f64() * 1e3 / repeats as f64
     };

@@ -3,6 +3,7 @@
 
 use policy::data::ObsBatch;
 use policy::policy::Policy;
+use policy::random::Noise;
 use rayon::prelude::*;
 use scripted_demos::dataset;
 use sim::arm_row;
@@ -42,7 +43,9 @@ fn rows_per_episode(t: &tch::Tensor) -> Vec<Vec<Vec<f32>>> {
 
 /// Runs one episode per seed of `task` in `setting` under `policy`, all in
 /// lockstep: episodes whose action queue is empty are planned for together.
-/// Observations are captured only on the steps that a coming plan reads.
+/// Observations are captured only on the steps that a coming plan reads. Plan `k`
+/// of the episode seeded `s` samples from [`sim::seeds::plan_stream`]`(s, k)`, so
+/// an episode's rollout does not depend on which others run beside it.
 pub fn policy_rollouts(policy: &mut dyn Policy, task: TaskName, setting: Setting, seeds: &[u64]) -> Vec<Rollout> {
     rollouts_observed(policy, task, setting, seeds, None)
 }
@@ -61,6 +64,7 @@ pub fn rollouts_observed(
     let n = episodes.len();
     let mut history: Vec<VecDeque<Frame>> = (0..n).map(|_| VecDeque::new()).collect();
     let mut queue: Vec<VecDeque<Vec<f32>>> = (0..n).map(|_| VecDeque::new()).collect();
+    let mut plans_made = vec![0usize; n];
     let mut trajectories: Vec<Vec<Vec<Pose>>> =
         episodes.iter().map(|e| vec![e.world().arms.iter().map(|a| a.pose).collect()]).collect();
     loop {
@@ -106,10 +110,18 @@ pub fn rollouts_observed(
                 cloud: tch::Tensor::from_slice(&cloud).reshape([b, to, points as i64, 6]),
                 state: tch::Tensor::from_slice(&state).reshape([b, to, dim as i64]),
             };
+            let mut noise = Noise::new(
+                plan.iter()
+                    .map(|&i| {
+                        plans_made[i] += 1;
+                        sim::seeds::plan_stream(seeds[i], plans_made[i] - 1)
+                    })
+                    .collect(),
+            );
             let actions = match observer.as_deref_mut() {
-                None => policy.act(&obs),
+                None => policy.act(&obs, &mut noise),
                 Some(o) => {
-                    let p = policy.plan(&obs);
+                    let p = policy.plan(&obs, &mut noise);
                     let chunks = rows_per_episode(&p.chunk);
                     let steps: Vec<_> = p.path.iter().map(rows_per_episode).collect();
                     for (k, &i) in plan.iter().enumerate() {

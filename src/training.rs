@@ -126,11 +126,10 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
     Ok(dir.clone())
 }
 
-/// Loads the cell's policy from `dir` (EMA weights, sampling noise from the cell's
-/// evaluation stream), checking that the checkpoint is of the cell's task, method and size.
+/// Loads the cell's policy from `dir` (EMA weights), checking that the checkpoint is
+/// of the cell's task, method and size.
 pub fn load_policy(cell: &Cell<Method>, dir: &Path, device: tch::Device) -> Result<DiffusionPolicy> {
-    let rng = sim::seeds::stream(cell.seed, sim::seeds::Purpose::Evaluation);
-    let p = DiffusionPolicy::load(dir, device, rng)?;
+    let p = DiffusionPolicy::load(dir, device)?;
     let json = checkpoint::find(dir).unwrap_or_else(|| checkpoint::current(dir)).join("checkpoint.json");
     let run = &p.meta.run;
     if run.method != cell.driver || run.size != cell.size {

@@ -224,6 +224,39 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// The rollout records of each setting in `<run>/eval.json`.
+fn records(run_dir: &std::path::Path) -> Vec<(String, Vec<serde_json::Value>)> {
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("eval.json")).unwrap()).unwrap();
+    let settings = result["settings"].as_array().unwrap();
+    settings
+        .iter()
+        .map(|s| (s["setting"].as_str().unwrap().to_owned(), s["rollouts"].as_array().unwrap().clone()))
+        .collect()
+}
+
+/// `--setting NP` gives the NP rows of `--setting both` (each episode's noise is its
+/// own: `tests/episode_noise.rs` checks batching too).
+#[test]
+fn eval_of_one_setting_gives_that_settings_rows_of_both() {
+    let root = scratch("episode-noise");
+    let (data, runs) = (root.join("demos"), root.join("runs"));
+    let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
+    let cell = ["--task", "open_door", "--method", "dp3", "--demos", "2", "--seed", "3", "--runs", runs];
+    let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
+    assert!(ok, "{err}");
+    let run_dir = std::path::PathBuf::from(out.trim());
+    let eval = |setting: &str| {
+        let (ok, _, err) = bench(&[&["eval"][..], &cell, &["--setting", setting, "--episodes", "4"]].concat());
+        assert!(ok, "{err}");
+        records(&run_dir)
+    };
+    let both = eval("both");
+    assert_eq!((both[0].0.as_str(), both[1].0.as_str(), both[1].1.len()), ("T", "NP", 4));
+    assert_eq!(eval("NP")[0], both[1]);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
 #[test]
 fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
     let root = scratch("equivariant");

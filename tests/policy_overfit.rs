@@ -25,7 +25,7 @@ fn dp3_trained_on_one_demo_replays_it() {
         trainer.step().unwrap();
     }
     eprintln!("losses: {:?}", trainer.meta.losses.iter().step_by(5).collect::<Vec<_>>());
-    let mut policy = trainer.into_policy(sim::seeds::stream(0, sim::seeds::Purpose::Evaluation));
+    let mut policy = trainer.into_policy();
     let seed = demo_seed(0, 0);
     let replay = policy_rollouts(&mut policy, door, Setting::T, &[seed]).remove(0);
     let mut ep = Episode::new(door.make(), Setting::T, seed);

@@ -7,7 +7,7 @@ use crate::diffusion::{Diffusion, DiffusionConfig, Prediction};
 use crate::horizons::Horizons;
 use crate::model::Model;
 use crate::nets::{ConditionalUnet1d, Dp3Encoder, EncoderConfig, UnetConfig};
-use crate::random::{randn, uniform};
+use crate::random::{Noise, randn, uniform};
 use crate::schedule::{AugmentConfig, Preset, Size, TrainConfig};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -128,10 +128,10 @@ impl Model for Dp3 {
         (out - self.diffusion.target(&x0, &noise)).square().mean(None)
     }
 
-    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor {
+    fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         let b = obs.batch_size() as i64;
         let cond = self.condition(obs);
-        let mut x = randn(rng, &[b, self.horizons.pred() as i64, self.dim as i64]).to_device(self.device);
+        let mut x = noise.randn(&[self.horizons.pred() as i64, self.dim as i64]).to_device(self.device);
         for t in self.diffusion.ddim_timesteps() {
             let steps = Tensor::full([b], t as i64, (tch::Kind::Int64, self.device));
             let out = self.unet.forward(&x, &steps, &cond);

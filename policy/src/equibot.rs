@@ -26,7 +26,7 @@ use crate::horizons::Horizons;
 use crate::model::Model;
 use crate::nets::vn::vector_norm;
 use crate::nets::{VecConditionalUnet1d, VecEncoderConfig, VecPointNet, VecUnetConfig};
-use crate::random::{randn, uniform};
+use crate::random::{Noise, randn, uniform};
 use crate::schedule::{Preset, Size, TrainConfig};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -249,18 +249,21 @@ impl Model for Equibot {
         squared / (x0.vectors.numel() + x0.scalars.numel()) as f64
     }
 
-    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor {
+    fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         let b = obs.batch_size() as i64;
         let (tp, a) = (self.horizons.pred() as i64, self.arms as i64);
         let cond = self.condition(obs);
         let mut x = Chunk {
-            vectors: randn(rng, &[b, 3 * a, 3, tp]).to_device(self.device),
-            scalars: randn(rng, &[b, a, tp]).to_device(self.device),
+            vectors: noise.randn(&[3 * a, 3, tp]).to_device(self.device),
+            scalars: noise.randn(&[a, tp]).to_device(self.device),
         };
         for t in (0..self.diffusion.config.train_steps).rev() {
             let steps = Tensor::full([b], t as i64, (Kind::Int64, self.device));
             let eps = self.predict_noise(&x, &steps, &cond);
-            let (zv, zs) = (self.noise_like(rng, &x.vectors), self.noise_like(rng, &x.scalars));
+            let (zv, zs) = (
+                noise.randn_like(&x.vectors).to_device(self.device),
+                noise.randn_like(&x.scalars).to_device(self.device),
+            );
             x = Chunk {
                 vectors: self.diffusion.ddpm_step_clipped(&eps.vectors, t, &x.vectors, &zv, |x0| self.clip_vectors(x0)),
                 scalars: self.diffusion.ddpm_step_clipped(&eps.scalars, t, &x.scalars, &zs, |x0| x0.clamp(-1.0, 1.0)),
@@ -399,8 +402,8 @@ mod tests {
         let obs = observation(2);
         let g = (1.7, Tensor::eye(3, (Kind::Float, Device::Cpu)), Tensor::from_slice(&[0.4f32, -1.0, 2.0]));
         let moved = ObsBatch { cloud: act_cloud(&g, &obs.cloud), state: act_rows(&g, &obs.state) };
-        let rng = || <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
-        let (a, b) = tch::no_grad(|| (m.sample(&obs, &mut rng()), m.sample(&moved, &mut rng())));
+        let noise = || Noise::seeded(5, 2);
+        let (a, b) = tch::no_grad(|| (m.sample(&obs, &mut noise()), m.sample(&moved, &mut noise())));
         assert_eq!(a.size(), [2, 8, 20]);
         assert!(max_diff(&act_rows(&g, &a), &b) < 1e-4);
         // Clipped: no canonical vector of the result is longer than clip_norm.

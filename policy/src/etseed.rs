@@ -65,7 +65,7 @@ use crate::nets::se3t::{
     Features, Fibre, Graph, Se3Transformer, SelfInteraction, from_harmonic_order, to_harmonic_order,
 };
 use crate::nets::{Dp3Encoder, EncoderConfig, Mlp};
-use crate::random::{randn, uniform};
+use crate::random::{Noise, randn, uniform};
 use crate::schedule::{Preset, Size, TrainConfig};
 use crate::se3_diffusion::{Se3Diffusion, Se3DiffusionConfig};
 use rand::Rng;
@@ -768,11 +768,11 @@ impl Model for Etseed {
         }
     }
 
-    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor {
+    fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         let (poses, grippers) = match self.euclidean {
             None => self.denoise(obs, self.start(obs)),
             Some(_) => {
-                let noise = randn(rng, &[obs.batch_size() as i64, self.poses(), POSE_NUMBERS]);
+                let noise = noise.randn(&[self.poses(), POSE_NUMBERS]);
                 self.denoise_euclidean(obs, noise.to_kind(obs.cloud.kind()).to_device(self.device))
             }
         };
@@ -781,9 +781,9 @@ impl Model for Etseed {
 
     /// The intermediate poses are shown with the sample's grippers (the Euclidean
     /// ablation's intermediate samples are not poses: the sample alone).
-    fn sample_path(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+    fn sample_path(&self, obs: &ObsBatch, noise: &mut Noise) -> Vec<Tensor> {
         if self.euclidean.is_some() {
-            return vec![self.sample(obs, rng)];
+            return vec![self.sample(obs, noise)];
         }
         let mut path = Vec::new();
         let (poses, grippers) = self.denoise_along(obs, self.start(obs), Some(&mut path), true);
@@ -923,10 +923,7 @@ mod tests {
     /// Chunk rows `[B, 4, 10]` sampled from `obs` and from `obs` moved by each of 3 motions,
     /// from the same noise, with the rows of g·(the first) for each.
     fn samples_of_moved_scenes(m: &Etseed, obs: &ObsBatch) -> Vec<(Tensor, Tensor)> {
-        let sample = |o: &ObsBatch| {
-            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
-            tch::no_grad(|| m.sample(o, &mut rng))
-        };
+        let sample = |o: &ObsBatch| tch::no_grad(|| m.sample(o, &mut Noise::seeded(9, o.batch_size())));
         let a0 = sample(obs);
         (0..3)
             .map(|seed| {
@@ -1027,10 +1024,10 @@ mod tests {
             assert!(loss.double_value(&[]).is_finite());
             loss.backward();
         }
-        let out = m.sample(&obs, &mut rng);
+        let out = m.sample(&obs, &mut Noise::seeded(1, 3));
         assert_eq!(out.size(), [3, 4, 10]);
         // The recorded path: H^K … H¹ in the world, then the same sample.
-        let path = m.sample_path(&obs, &mut rng);
+        let path = m.sample_path(&obs, &mut Noise::seeded(1, 3));
         assert_eq!(path.len(), config().diffusion.steps + 1);
         assert!(path.iter().all(|p| p.size() == [3, 4, 10]));
         assert_eq!(path.last().unwrap(), &out);

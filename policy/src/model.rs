@@ -4,6 +4,7 @@
 //! weights (built from a run's configuration by `config::RunConfig::network`).
 
 use crate::data::{Batch, ObsBatch};
+use crate::random::Noise;
 use rand_chacha::ChaCha8Rng;
 use tch::{Tensor, nn};
 
@@ -13,13 +14,14 @@ pub trait Model {
     /// The scalar training loss of `batch` (on the CPU or the model's device),
     /// drawing the diffusion noise and timesteps from `rng`.
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor;
-    /// A predicted chunk `[B, Tp, D]` (world units, on the model's device) for `obs`.
-    fn sample(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Tensor;
+    /// A predicted chunk `[B, Tp, D]` (world units, on the model's device) for `obs`,
+    /// batch row `b`'s sampling noise drawn from `noise`'s stream `b` alone.
+    fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor;
     /// [`sample`](Self::sample) with the chunks it passed through, noisiest first,
     /// the sample last (each `[B, Tp, D]`), for recordings. Methods whose intermediate
     /// samples are not poses return the sample alone.
-    fn sample_path(&self, obs: &ObsBatch, rng: &mut ChaCha8Rng) -> Vec<Tensor> {
-        vec![self.sample(obs, rng)]
+    fn sample_path(&self, obs: &ObsBatch, noise: &mut Noise) -> Vec<Tensor> {
+        vec![self.sample(obs, noise)]
     }
 }
 

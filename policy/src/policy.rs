@@ -6,7 +6,7 @@ use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::data::ObsBatch;
 use crate::horizons::Horizons;
 use crate::model::Network;
-use rand_chacha::ChaCha8Rng;
+use crate::random::Noise;
 use std::path::Path;
 use tch::{Device, Tensor};
 
@@ -14,11 +14,12 @@ pub trait Policy {
     fn horizons(&self) -> Horizons;
     /// `obs`: `cloud [B, To, N, 6]`, `state [B, To, D]` (world units, oldest frame
     /// first) → the actions to execute, `[B, Ta, D]` on the CPU: per arm target
-    /// position, 6-D rotation (map it back with Gram–Schmidt) and gripper.
-    fn act(&mut self, obs: &ObsBatch) -> Tensor;
+    /// position, 6-D rotation (map it back with Gram–Schmidt) and gripper. Row `b`
+    /// draws its sampling noise from `noise`'s stream `b` (one stream per row).
+    fn act(&mut self, obs: &ObsBatch, noise: &mut Noise) -> Tensor;
     /// [`act`](Self::act) with what recordings show of the plan behind it.
-    fn plan(&mut self, obs: &ObsBatch) -> Plan {
-        let actions = self.act(obs);
+    fn plan(&mut self, obs: &ObsBatch, noise: &mut Noise) -> Plan {
+        let actions = self.act(obs, noise);
         Plan { chunk: actions.shallow_clone(), actions, path: Vec::new() }
     }
 }
@@ -35,16 +36,15 @@ pub struct Plan {
 }
 
 /// A trained diffusion policy: a network with its weights (the EMA ones when the
-/// run kept them) and the stream its sampling noise comes from.
+/// run kept them). Its sampling noise comes with each call, a stream per episode.
 pub struct DiffusionPolicy {
     pub meta: CheckpointMeta,
     net: Network,
-    rng: ChaCha8Rng,
 }
 
 impl DiffusionPolicy {
-    /// Loads the last checkpoint of `run_dir` onto `device`; `rng` seeds the sampling noise.
-    pub fn load(run_dir: &Path, device: Device, rng: ChaCha8Rng) -> Result<Self, CheckpointError> {
+    /// Loads the last checkpoint of `run_dir` onto `device`.
+    pub fn load(run_dir: &Path, device: Device) -> Result<Self, CheckpointError> {
         let dir = checkpoint::find(run_dir).ok_or_else(|| CheckpointError::Missing { path: run_dir.to_owned() })?;
         let meta = checkpoint::read_meta(&dir)?;
         let net = meta
@@ -53,18 +53,24 @@ impl DiffusionPolicy {
             .map_err(|what| CheckpointError::Invalid { path: dir.join("checkpoint.json"), what })?;
         let weights = if meta.run.train.ema.is_some() { "ema.safetensors" } else { "model.safetensors" };
         checkpoint::load_into(&dir.join(weights), net.parameters())?;
-        Ok(Self { meta, net, rng })
+        Ok(Self { meta, net })
     }
 
     /// A policy from a network in memory (a trainer's, for tests and perf).
-    pub fn from_network(meta: CheckpointMeta, net: Network, rng: ChaCha8Rng) -> Self {
-        Self { meta, net, rng }
+    pub fn from_network(meta: CheckpointMeta, net: Network) -> Self {
+        Self { meta, net }
     }
 
     /// The full predicted chunk `[B, Tp, D]` on the CPU.
-    pub fn predict(&mut self, obs: &ObsBatch) -> Tensor {
-        tch::no_grad(|| self.net.model.sample(obs, &mut self.rng)).to_device(Device::Cpu)
+    pub fn predict(&mut self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
+        check_rows(obs, noise);
+        tch::no_grad(|| self.net.model.sample(obs, noise)).to_device(Device::Cpu)
     }
+}
+
+/// A stream per batch row, or some rows would share (or lack) noise.
+fn check_rows(obs: &ObsBatch, noise: &Noise) {
+    assert_eq!(noise.rows(), obs.batch_size(), "one noise stream per planned episode");
 }
 
 impl Policy for DiffusionPolicy {
@@ -72,17 +78,16 @@ impl Policy for DiffusionPolicy {
         self.meta.run.horizons
     }
 
-    fn act(&mut self, obs: &ObsBatch) -> Tensor {
+    fn act(&mut self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         let h = self.horizons();
-        self.predict(obs).narrow(1, h.first_exec() as i64, h.exec() as i64)
+        self.predict(obs, noise).narrow(1, h.first_exec() as i64, h.exec() as i64)
     }
 
-    fn plan(&mut self, obs: &ObsBatch) -> Plan {
+    fn plan(&mut self, obs: &ObsBatch, noise: &mut Noise) -> Plan {
         let h = self.horizons();
-        let mut path: Vec<Tensor> = tch::no_grad(|| self.net.model.sample_path(obs, &mut self.rng))
-            .iter()
-            .map(|t| t.to_device(Device::Cpu))
-            .collect();
+        check_rows(obs, noise);
+        let mut path: Vec<Tensor> =
+            tch::no_grad(|| self.net.model.sample_path(obs, noise)).iter().map(|t| t.to_device(Device::Cpu)).collect();
         let chunk = path.pop().expect("a path ends in its sample");
         Plan { actions: chunk.narrow(1, h.first_exec() as i64, h.exec() as i64), chunk, path }
     }

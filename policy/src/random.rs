@@ -33,6 +33,39 @@ pub fn randn(rng: &mut ChaCha8Rng, shape: &[i64]) -> Tensor {
     Tensor::from_slice(&v).reshape(shape)
 }
 
+/// The sampling noise of one batch of plans: a stream per batch row, so a row's
+/// noise is the same whatever else is planned beside it.
+pub struct Noise {
+    streams: Vec<ChaCha8Rng>,
+}
+
+impl Noise {
+    /// Row `b` draws from `streams[b]`.
+    pub fn new(streams: Vec<ChaCha8Rng>) -> Self {
+        Self { streams }
+    }
+
+    /// `rows` streams, row `b` keyed by (`seed`, `b`): for tests and timings.
+    pub fn seeded(seed: u64, rows: usize) -> Self {
+        Self::new((0..rows).map(|b| sim::seeds::plan_stream(seed, b)).collect())
+    }
+
+    pub fn rows(&self) -> usize {
+        self.streams.len()
+    }
+
+    /// Standard normal f32 `[B, shape…]` on the CPU, row `b` from stream `b`.
+    pub fn randn(&mut self, shape: &[i64]) -> Tensor {
+        let rows: Vec<Tensor> = self.streams.iter_mut().map(|r| randn(r, shape)).collect();
+        Tensor::stack(&rows, 0)
+    }
+
+    /// [`randn`](Self::randn) shaped like `x` (`[B, …]`).
+    pub fn randn_like(&mut self, x: &Tensor) -> Tensor {
+        self.randn(&x.size()[1..])
+    }
+}
+
 /// `n` uniform draws in [0, 1).
 pub fn uniform(rng: &mut ChaCha8Rng, n: usize) -> Vec<f64> {
     (0..n).map(|_| rng.r#gen::<f64>()).collect()

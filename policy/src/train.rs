@@ -259,7 +259,7 @@ impl Trainer {
     }
 
     /// The trained policy: the EMA weights when the run keeps them, as evaluation uses.
-    pub fn into_policy(self, rng: ChaCha8Rng) -> DiffusionPolicy {
-        DiffusionPolicy::from_network(self.meta, self.ema.unwrap_or(self.net), rng)
+    pub fn into_policy(self) -> DiffusionPolicy {
+        DiffusionPolicy::from_network(self.meta, self.ema.unwrap_or(self.net))
     }
 }

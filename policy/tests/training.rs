@@ -6,6 +6,7 @@ use policy::config::{Method, RunConfig, Size};
 use policy::data::{Demos, ObsBatch};
 use policy::nets::{ConditionalUnet1d, Dp3Encoder, UnetConfig};
 use policy::policy::{DiffusionPolicy, Policy};
+use policy::random::Noise;
 use policy::train::{TrainError, Trainer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -116,14 +117,14 @@ fn a_checkpoint_round_trip_gives_identical_outputs() {
         t.step().unwrap();
     }
     t.save(&dir).unwrap();
-    let rng = || ChaCha8Rng::seed_from_u64(4);
-    let mut live = t.into_policy(rng());
-    let mut loaded = DiffusionPolicy::load(&dir, Device::Cpu, rng()).unwrap();
+    let noise = || Noise::seeded(4, 3);
+    let mut live = t.into_policy();
+    let mut loaded = DiffusionPolicy::load(&dir, Device::Cpu).unwrap();
     let o = obs(3);
-    let (a, b) = (live.predict(&o), loaded.predict(&o));
+    let (a, b) = (live.predict(&o, &mut noise()), loaded.predict(&o, &mut noise()));
     assert_eq!(a.size(), [3, 16, DIM as i64]);
     assert_eq!(max_diff(&a, &b), 0.0);
-    assert_eq!(loaded.act(&o).size(), [3, 8, DIM as i64]);
+    assert_eq!(loaded.act(&o, &mut noise()).size(), [3, 8, DIM as i64]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -182,8 +183,7 @@ fn mismatched_or_truncated_checkpoints_are_errors_naming_the_file() {
     let mut meta = checkpoint::read_meta(&checkpoint::current(&dir)).unwrap();
     meta.run.model.dp3_mut().unwrap().unet.down_dims = vec![16, 64];
     std::fs::write(&json, serde_json::to_string(&meta).unwrap()).unwrap();
-    let rng = ChaCha8Rng::seed_from_u64(0);
-    let err = DiffusionPolicy::load(&dir, Device::Cpu, rng.clone()).err().unwrap().to_string();
+    let err = DiffusionPolicy::load(&dir, Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("ema.safetensors") && err.contains("shape"), "{err}");
     // A truncated weights file.
     meta.run.model.dp3_mut().unwrap().unet.down_dims = vec![16, 32];
@@ -191,14 +191,14 @@ fn mismatched_or_truncated_checkpoints_are_errors_naming_the_file() {
     let weights = checkpoint::current(&dir).join("ema.safetensors");
     let bytes = std::fs::read(&weights).unwrap();
     std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
-    let err = DiffusionPolicy::load(&dir, Device::Cpu, rng.clone()).err().unwrap().to_string();
+    let err = DiffusionPolicy::load(&dir, Device::Cpu).err().unwrap().to_string();
     assert!(err.starts_with(&weights.display().to_string()), "{err}");
     // A checkpoint.json that is not JSON.
     std::fs::write(&json, "{\"format_version\": 1, ").unwrap();
-    let err = DiffusionPolicy::load(&dir, Device::Cpu, rng.clone()).err().unwrap().to_string();
+    let err = DiffusionPolicy::load(&dir, Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("checkpoint.json") && err.contains("not valid JSON"), "{err}");
     // No checkpoint at all.
-    let err = DiffusionPolicy::load(&dir.join("nothing"), Device::Cpu, rng).err().unwrap().to_string();
+    let err = DiffusionPolicy::load(&dir.join("nothing"), Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("no checkpoint here"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -236,12 +236,12 @@ fn equibot_trains_resumes_and_round_trips_through_its_checkpoint() {
         t.step().unwrap();
     }
     t.save(&whole).unwrap();
-    let rng = || ChaCha8Rng::seed_from_u64(4);
+    let noise = || Noise::seeded(4, 2);
     let o = obs(2);
-    let a = t.into_policy(rng()).predict(&o);
+    let a = t.into_policy().predict(&o, &mut noise());
     assert_eq!(a.size(), [2, 16, DIM as i64]);
-    let mut loaded = DiffusionPolicy::load(&whole, Device::Cpu, rng()).unwrap();
-    assert_eq!(max_diff(&a, &loaded.predict(&o)), 0.0);
+    let mut loaded = DiffusionPolicy::load(&whole, Device::Cpu).unwrap();
+    assert_eq!(max_diff(&a, &loaded.predict(&o, &mut noise())), 0.0);
     // Resumed half-way, the run ends where the uninterrupted one did.
     let mut t = Trainer::new(run.clone(), demos(), 7, Device::Cpu, serde_json::json!({})).unwrap();
     for _ in 0..3 {
@@ -252,7 +252,7 @@ fn equibot_trains_resumes_and_round_trips_through_its_checkpoint() {
     while !t.done() {
         t.step().unwrap();
     }
-    assert_eq!(max_diff(&t.into_policy(rng()).predict(&o), &a), 0.0);
+    assert_eq!(max_diff(&t.into_policy().predict(&o, &mut noise()), &a), 0.0);
     // A DP3 configuration does not read EquiBot's weights.
     let err = Trainer::resume(&whole, tiny_run(Method::Dp3), demos(), Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("checkpoint.json"), "{err}");
@@ -265,7 +265,7 @@ fn equibot_trains_resumes_and_round_trips_through_its_checkpoint() {
 fn networks_built_side_by_side_initialise_as_their_seed_says() {
     let weights = || {
         let t = Trainer::new(tiny_run(Method::Dp3), demos(), 6, Device::Cpu, serde_json::json!({})).unwrap();
-        t.into_policy(ChaCha8Rng::seed_from_u64(0)).predict(&obs(1))
+        t.into_policy().predict(&obs(1), &mut Noise::seeded(0, 1))
     };
     let alone = weights();
     let side_by_side: Vec<Tensor> = std::thread::scope(|s| {
@@ -289,13 +289,12 @@ fn a_checkpoint_of_an_older_etseed_is_refused_by_name() {
     let mut t = Trainer::new(run, demos(), 7, Device::Cpu, serde_json::json!({})).unwrap();
     t.step().unwrap();
     t.save(&dir).unwrap();
-    let rng = ChaCha8Rng::seed_from_u64(0);
-    assert!(DiffusionPolicy::load(&dir, Device::Cpu, rng.clone()).is_ok());
+    assert!(DiffusionPolicy::load(&dir, Device::Cpu).is_ok());
     let json = checkpoint::current(&dir).join("checkpoint.json");
     let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     meta["run"]["model"]["etseed"].as_object_mut().expect("the model's fields").remove("revision");
     std::fs::write(&json, meta.to_string()).unwrap();
-    let err = DiffusionPolicy::load(&dir, Device::Cpu, rng).err().unwrap().to_string();
+    let err = DiffusionPolicy::load(&dir, Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("checkpoint.json") && err.contains("revision 1"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 /// Bumped when the layout changes, or when the simulator changes what an episode
 /// does; older files are recomputed, never misread. 2: rollouts count their slips,
 /// and grips slip, arms stop at fixed geometry, cloth overstretch is no failure.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3: each episode samples its policy's noise from a stream of its own.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// How a rollout's outcome begins when the simulator's watchdog ended it.
 pub const SIM_FAILURE: &str = "sim_failure";

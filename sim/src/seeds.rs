@@ -18,8 +18,9 @@ pub enum Purpose {
     Expert = 4,
     /// Network initialisation and minibatches.
     Training = 5,
-    /// Anything an evaluation draws beyond the episode seeds.
-    Evaluation = 6,
+    // 6 was one sampling stream per evaluation, retired for `Sampling`.
+    /// A policy's sampling noise for one plan of an episode ([`plan_stream`]).
+    Sampling = 7,
 }
 
 /// SplitMix64's finaliser: a bijective, well-mixed map on u64.
@@ -33,6 +34,13 @@ pub fn mix(mut z: u64) -> u64 {
 /// The stream for `purpose` of the item `key` (an episode seed, a cell hash).
 pub fn stream(key: u64, purpose: Purpose) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(mix(mix(key) ^ (purpose as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)))
+}
+
+/// The sampling noise of plan `plan` (0, 1, …) of the episode seeded `episode_seed`:
+/// an episode draws the same noise whether it runs alone or batched with others,
+/// and whatever ran before it.
+pub fn plan_stream(episode_seed: u64, plan: usize) -> ChaCha8Rng {
+    stream(mix(episode_seed).wrapping_add(plan as u64), Purpose::Sampling)
 }
 
 #[cfg(test)]
