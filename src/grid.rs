@@ -11,6 +11,7 @@ use anyhow::{Context, Result, bail, ensure};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use policy::config::{Method, RunConfig, Size};
 use results::cell::{CellResult, SettingResult};
+use results::protocol::Protocol;
 use scripted_demos::dataset::{self, DemoConfig};
 use serde_json::json;
 use std::collections::{BTreeSet, VecDeque};
@@ -19,9 +20,16 @@ use std::sync::Mutex;
 use std::time::Instant;
 use tasks::{Setting, TaskName};
 
-/// Where a preset's results go unless `--out` says otherwise: `results/out/<preset>`.
-pub fn default_out(preset: Preset) -> PathBuf {
-    Path::new("results").join("out").join(preset.as_str())
+/// Where a preset's results go unless `--out` says otherwise: `results/out/<preset>`
+/// under the preset's own protocol, `results/out/<preset>_<protocol>` under the other
+/// (a table must not average the two).
+pub fn default_out(preset: Preset, protocol: Protocol) -> PathBuf {
+    let name = if protocol == preset.protocol() {
+        preset.as_str().to_owned()
+    } else {
+        format!("{}_{}", preset.as_str(), protocol.as_str())
+    };
+    Path::new("results").join("out").join(name)
 }
 
 /// The grids `bench run` knows.
@@ -41,6 +49,15 @@ impl Preset {
             Self::Ci => "ci",
             Self::Default => "default",
             Self::Paper => "paper",
+        }
+    }
+
+    /// The seeds a preset trains unless `--protocol` says otherwise: the CI gate's
+    /// baseline is a development figure; what `default` and `paper` print is reported.
+    pub fn protocol(self) -> Protocol {
+        match self {
+            Self::Ci => Protocol::Dev,
+            Self::Default | Self::Paper => Protocol::Report,
         }
     }
 }
@@ -85,7 +102,9 @@ pub struct Grid {
     pub tasks: Vec<TaskName>,
     pub methods: Vec<Driver>,
     pub demos: Vec<usize>,
+    /// How many training seeds, and from which protocol's range.
     pub seeds: usize,
+    pub protocol: Protocol,
     pub rollouts: usize,
     /// Training steps of every trained method; `None`: the preset's.
     pub steps: Option<usize>,
@@ -103,7 +122,8 @@ impl Grid {
             Preset::Paper => (all_tasks(), trained(&Method::ALL), vec![25, 50], 5, 20),
         };
         methods.push(Driver::EXPERT);
-        Self { preset, tasks, methods, demos, seeds, rollouts, steps: None, shard: Shard::ALL }
+        let protocol = preset.protocol();
+        Self { preset, tasks, methods, demos, seeds, protocol, rollouts, steps: None, shard: Shard::ALL }
     }
 
     /// Networks: `small` on the CPU presets, the official sizes for `paper`.
@@ -120,7 +140,7 @@ impl Grid {
         let full = RunConfig::preset(method, self.size()).train.steps;
         match (self.preset, method) {
             (Preset::Paper, _) => full,
-            (_, Method::Dp3 | Method::Dp3Aug) => 2000,
+            (_, Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon) => 2000,
             (_, Method::Equibot | Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff) => 1500,
         }
     }
@@ -145,7 +165,7 @@ impl Grid {
             for &driver in &self.methods {
                 let demos = if matches!(driver, Driver::Scripted(_)) { vec![0] } else { self.demos.clone() };
                 for d in demos {
-                    for seed in 0..self.seeds as u64 {
+                    for seed in self.protocol.seeds(self.seeds) {
                         let cell = Cell { task, driver, size: self.size(), demos: d, seed };
                         if !cells.contains(&cell) {
                             cells.push(cell);
@@ -166,7 +186,8 @@ impl Grid {
 
     /// What a cell's result depends on besides its key; a file with another config is recomputed.
     pub fn cell_config(&self, cell: &Cell) -> serde_json::Value {
-        let mut v = json!({"preset": self.preset.as_str(), "rollouts": self.rollouts});
+        let mut v =
+            json!({"preset": self.preset.as_str(), "protocol": self.protocol.as_str(), "rollouts": self.rollouts});
         if let Driver::Trained(m) = cell.driver {
             let mut run = RunConfig::preset(m, self.size());
             run.train.steps = self.steps(m);
@@ -353,13 +374,24 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
 
 /// The table cells of every result under `out`; files that fail their checks are
 /// named on stderr and left out.
-pub fn summary(out: &Path) -> Result<Vec<results::summary::SummaryRow>> {
+/// A results folder's table rows, and the protocol its cells were trained under.
+pub struct Summary {
+    pub rows: Vec<results::summary::SummaryRow>,
+    /// e.g. `protocol report (training seeds 100, 101)` ([`Protocol::describe`]).
+    pub protocol: String,
+}
+
+/// Reads every cell file of `out` into table rows; a folder that mixes the two
+/// protocols' seeds is refused, never averaged.
+pub fn summary(out: &Path) -> Result<Summary> {
     let (cells, bad) = results::cell::read_all(out).map_err(|e| anyhow::anyhow!("results folder {e}"))?;
     for e in &bad {
         eprintln!("skipped {e}");
     }
     ensure!(!cells.is_empty(), "{}: no cell results (run `bench run --out {}` first)", out.display(), out.display());
-    results::summary::summarise(&cells).map_err(anyhow::Error::msg)
+    let protocol =
+        Protocol::describe(cells.iter().map(|c| c.key.seed)).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+    Ok(Summary { rows: results::summary::summarise(&cells).map_err(anyhow::Error::msg)?, protocol })
 }
 
 /// Writes the success figure into `out` (`success.png`, `success.svg`).
@@ -377,14 +409,15 @@ pub fn write_plot(out: &Path, rows: &[results::summary::SummaryRow]) -> Result<V
 
 /// Writes both tables (`table.md`, `table.csv`, `table.tex`, each with the paper's
 /// figures beside ours except the CSV, which is the plain summary) and the figure into `out`.
-pub fn write_report(out: &Path, rows: &[results::summary::SummaryRow]) -> Result<Vec<PathBuf>> {
+pub fn write_report(out: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
     use results::table::{Format, render};
+    let (rows, protocol) = (&summary.rows, Some(summary.protocol.as_str()));
     let paper = results::paper::PaperTable::load();
     let mut written = Vec::new();
     for (name, text) in [
-        ("table.md", render(rows, Format::Markdown, Some(&paper))),
-        ("table.csv", render(rows, Format::Csv, None)),
-        ("table.tex", render(rows, Format::Tex, Some(&paper))),
+        ("table.md", render(rows, Format::Markdown, Some(&paper), protocol)),
+        ("table.csv", render(rows, Format::Csv, None, None)),
+        ("table.tex", render(rows, Format::Tex, Some(&paper), protocol)),
     ] {
         let path = out.join(name);
         results::write_atomic(&path, text.as_bytes()).with_context(|| path.display().to_string())?;
@@ -451,6 +484,20 @@ mod tests {
         g.steps = Some(0);
         assert_ne!(g.cell_config(&key), a, "another schedule is another result");
         let expert = Cell { driver: Driver::EXPERT, demos: 0, ..key };
-        assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "rollouts": 20}));
+        assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "protocol": "dev", "rollouts": 20}));
+    }
+
+    #[test]
+    fn the_protocol_picks_the_seeds_and_the_folder() {
+        let mut g = Grid::preset(Preset::Default);
+        assert_eq!(g.protocol, Protocol::Report);
+        g.seeds = 2;
+        let seeds: BTreeSet<u64> = g.cells().iter().map(|c| c.seed).collect();
+        assert_eq!(seeds, BTreeSet::from([100, 101]));
+        g.protocol = Protocol::Dev;
+        assert!(g.cells().iter().all(|c| c.seed < 2));
+        assert_eq!(default_out(Preset::Default, Protocol::Report), Path::new("results/out/default"));
+        assert_eq!(default_out(Preset::Default, Protocol::Dev), Path::new("results/out/default_dev"));
+        assert_eq!(default_out(Preset::Ci, Protocol::Dev), Path::new("results/out/ci"));
     }
 }

@@ -9,6 +9,7 @@ use equibench::training::{self, DEFAULT_RUNS_DIR, TrainOptions};
 use equibench::{eval, perf};
 use policy::config::{Method, Size};
 use policy::device::{self, DeviceChoice};
+use results::protocol::Protocol;
 use results::table::Format;
 use std::ffi::OsStr;
 use std::path::PathBuf;
@@ -299,9 +300,14 @@ struct CellArgs {
     /// Number of T demonstrations trained on.
     #[arg(long, default_value_t = 25, value_parser = AtLeastOne)]
     demos: usize,
-    /// Seed of the cell: training, and the evaluation episodes (which are disjoint from every demo seed; below 2^31).
-    #[arg(long, default_value_t = 0, value_parser = BaseSeed)]
-    seed: u64,
+    /// Seed of the cell: training, and the evaluation episodes (which are disjoint from every demo seed; below 2^31)
+    /// (default: the protocol's first, 0 or 100).
+    #[arg(long, value_parser = BaseSeed)]
+    seed: Option<u64>,
+    /// dev (seeds 0–99, for development) or report (100 and up, for reported figures):
+    /// --seed must be one of its seeds (default: the protocol of --seed; dev).
+    #[arg(long)]
+    protocol: Option<Protocol>,
     /// Folder of the run folders.
     #[arg(long, default_value = DEFAULT_RUNS_DIR)]
     runs: PathBuf,
@@ -311,8 +317,17 @@ struct CellArgs {
 }
 
 impl CellArgs {
-    fn cell<D>(&self, task: TaskName, driver: D) -> Cell<D> {
-        Cell { task, driver, size: self.size, demos: self.demos, seed: self.seed }
+    /// `--seed`, checked against `--protocol`, or the protocol's first seed.
+    fn seed(&self) -> Result<u64> {
+        match (self.seed, self.protocol) {
+            (Some(seed), Some(p)) => p.check(seed).map(|()| seed).map_err(|e| anyhow::anyhow!("--seed: {e}")),
+            (Some(seed), None) => Ok(seed),
+            (None, p) => Ok(p.unwrap_or(Protocol::Dev).first_seed()),
+        }
+    }
+
+    fn cell<D>(&self, task: TaskName, driver: D) -> Result<Cell<D>> {
+        Ok(Cell { task, driver, size: self.size, demos: self.demos, seed: self.seed()? })
     }
 
     fn run_dir(&self, cell: &Cell<Method>) -> PathBuf {
@@ -326,6 +341,10 @@ struct ResultsArgs {
     /// The preset whose default folder (results/out/<preset>) is read when --out is not given.
     #[arg(long, default_value = "default")]
     preset: Preset,
+    /// With --preset, the folder of a run under this protocol (results/out/<preset>_<protocol>
+    /// when it is not the preset's own).
+    #[arg(long)]
+    protocol: Option<Protocol>,
     /// The results folder (default: results/out/<preset>).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -333,7 +352,8 @@ struct ResultsArgs {
 
 impl ResultsArgs {
     fn dir(&self) -> PathBuf {
-        self.out.clone().unwrap_or_else(|| grid::default_out(self.preset))
+        let protocol = self.protocol.unwrap_or(self.preset.protocol());
+        self.out.clone().unwrap_or_else(|| grid::default_out(self.preset, protocol))
     }
 }
 
@@ -353,9 +373,13 @@ struct RunArgs {
     /// Demo counts, comma-separated (default: the preset's).
     #[arg(long, value_delimiter = ',', value_parser = AtLeastOne)]
     demos: Vec<usize>,
-    /// Number of seeds: 0..N (default: the preset's).
+    /// Number of training seeds, the first N of the protocol's (default: the preset's).
     #[arg(long, value_parser = AtLeastOne)]
     seeds: Option<usize>,
+    /// Whose seeds: dev (0–99, for development) or report (100 and up, for reported
+    /// figures) (default: report, dev for the ci preset).
+    #[arg(long)]
+    protocol: Option<Protocol>,
     /// Rollouts per setting and seed (default: the preset's).
     #[arg(long, value_parser = AtLeastOne)]
     rollouts: Option<usize>,
@@ -389,6 +413,7 @@ impl RunArgs {
             g.demos = self.demos.clone();
         }
         g.seeds = self.seeds.unwrap_or(g.seeds);
+        g.protocol = self.protocol.unwrap_or(g.protocol);
         g.rollouts = self.rollouts.unwrap_or(g.rollouts);
         g.steps = self.steps.or(g.steps);
         g.shard = self.shard;
@@ -396,7 +421,8 @@ impl RunArgs {
     }
 
     fn out(&self) -> PathBuf {
-        self.out.clone().unwrap_or_else(|| grid::default_out(self.preset))
+        let protocol = self.protocol.unwrap_or(self.preset.protocol());
+        self.out.clone().unwrap_or_else(|| grid::default_out(self.preset, protocol))
     }
 }
 
@@ -519,20 +545,20 @@ fn run_command(args: &RunArgs, threads: usize) -> Result<()> {
         done.computed,
         done.skipped
     );
-    let rows = grid::summary(&out)?;
-    let written = grid::write_report(&out, &rows)?;
-    println!("{}", results::table::render(&rows, Format::Markdown, None));
+    let summary = grid::summary(&out)?;
+    let written = grid::write_report(&out, &summary)?;
+    println!("{}", results::table::render(&summary.rows, Format::Markdown, None, Some(&summary.protocol)));
     eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     Ok(())
 }
 
 fn table_command(args: &TableArgs) -> Result<()> {
     let out = args.results.dir();
-    let rows = grid::summary(&out)?;
+    let summary = grid::summary(&out)?;
     let paper_table = args.paper.then(results::paper::PaperTable::load);
-    print!("{}", results::table::render(&rows, args.format, paper_table.as_ref()));
+    print!("{}", results::table::render(&summary.rows, args.format, paper_table.as_ref(), Some(&summary.protocol)));
     if args.plot {
-        let written = grid::write_plot(&out, &rows)?;
+        let written = grid::write_plot(&out, &summary.rows)?;
         eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     Ok(())
@@ -544,7 +570,7 @@ fn check_command(args: &CheckArgs) -> Result<()> {
         bail!("--z must be a positive number, not {z}");
     }
     let base = results::summary::read_csv(baseline).map_err(anyhow::Error::msg)?;
-    let rows = grid::summary(&out)?;
+    let rows = grid::summary(&out)?.rows;
     let report = results::check::check(&base, &rows, z);
     for r in &report.regressions {
         println!(
@@ -575,7 +601,7 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     print_header(args.json);
     for &task in &args.task {
         for s in args.setting.settings() {
-            print_row(&eval::evaluate(task, scripted, s, args.episodes, args.cell.seed), args.json);
+            print_row(&eval::evaluate(task, scripted, s, args.episodes, args.cell.seed()?), args.json);
         }
     }
     Ok(())
@@ -613,7 +639,7 @@ fn print_row(row: &eval::EvalRow, json: bool) {
 }
 
 fn train_command(args: &TrainArgs) -> Result<()> {
-    let cell = args.cell.cell(args.task, args.method);
+    let cell = args.cell.cell(args.task, args.method)?;
     let opts = TrainOptions {
         steps: args.steps,
         device: args.device.resolve()?,
@@ -635,7 +661,7 @@ fn eval_trained(args: &EvalArgs, method: Method) -> Result<()> {
     let device = args.device.resolve()?;
     let mut loaded = Vec::new();
     for &task in &args.task {
-        let cell = args.cell.cell(task, method);
+        let cell = args.cell.cell(task, method)?;
         let dir = args.cell.run_dir(&cell);
         let policy = training::load_policy(&cell, &dir, device)?;
         loaded.push((cell, dir, policy));
@@ -650,7 +676,7 @@ fn eval_trained(args: &EvalArgs, method: Method) -> Result<()> {
             rows.push((row, start.elapsed().as_secs_f64()));
         }
         let result = serde_json::json!({
-            "cell": {"task": cell.task.as_str(), "method": cell.driver.as_str(), "size": cell.size.as_str(), "demos": cell.demos, "seed": cell.seed},
+            "cell": {"task": cell.task.as_str(), "method": cell.driver.as_str(), "size": cell.size.as_str(), "demos": cell.demos, "seed": cell.seed, "protocol": Protocol::of_seed(cell.seed).as_str()},
             "git_revision": env!("EQUIBENCH_GIT_REVISION"),
             "checkpoint_step": policy.meta.step,
             "run": policy.meta.run,
@@ -754,12 +780,12 @@ fn viz_command(args: &VizArgs) -> Result<()> {
     use equibench::viz::{self, Actor, Target};
     let (task, setting, episodes) = (args.task, args.setting, args.episodes);
     let target = args.out.clone().map_or(Target::Spawn, Target::File);
-    let seeds = eval::episode_seeds(args.cell.seed, episodes);
+    let seeds = eval::episode_seeds(args.cell.seed()?, episodes);
     let start = Instant::now();
     let rollouts = match args.method {
         Driver::Scripted(scripted) => viz::record_rollouts(task, Actor::Scripted(scripted), setting, &seeds, &target)?,
         Driver::Trained(method) => {
-            let cell = args.cell.cell(task, method);
+            let cell = args.cell.cell(task, method)?;
             // A checkpoint folder's parent is its run folder.
             let dir = match &args.checkpoint {
                 Some(c) if c.join("checkpoint.json").is_file() => c.parent().map_or_else(|| c.clone(), PathBuf::from),

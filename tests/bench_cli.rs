@@ -71,7 +71,22 @@ fn eval_prints_one_json_object_per_setting() {
         assert!(row["progress_mean"].as_f64().unwrap() > 0.99);
         // The expert is its own reference trajectory.
         assert!(row["geodesic_mean"].as_f64().unwrap() < 1e-9, "{row}");
+        assert_eq!(row["seed"], 0, "development's first seed by default");
     }
+    let (ok, out, err) = bench(&[
+        "eval",
+        "--task",
+        "open_door",
+        "--method",
+        "still",
+        "--episodes",
+        "1",
+        "--json",
+        "--protocol",
+        "report",
+    ]);
+    assert!(ok, "{err}");
+    assert!(out.lines().all(|l| l.contains("\"seed\":100")), "report's first seed: {out}");
 }
 
 #[test]
@@ -90,6 +105,11 @@ fn bad_arguments_get_one_clear_line() {
         (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "0"], "--count must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "sideways", "--count", "1"], "unknown setting 'sideways'"),
         (vec!["eval", "--task", "open_door", "--method", "still", "--seed", "2147483648"], "--seed must be below 2^31"),
+        (
+            vec!["eval", "--task", "open_door", "--method", "still", "--seed", "3", "--protocol", "report"],
+            "--seed: seed 3 is a dev seed; report seeds are 100 and up",
+        ),
+        (vec!["run", "--protocol", "held-out"], "unknown protocol 'held-out' (dev or report)"),
         (
             vec!["train", "--task", "open_door", "--method", "dp3", "--demo-seed", "4294967296"],
             "--demo-seed must be below 2^31",
@@ -258,11 +278,11 @@ fn eval_of_one_setting_gives_that_settings_rows_of_both() {
 }
 
 #[test]
-fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
+fn the_equivariant_methods_and_dp3_canon_train_and_evaluate_from_the_command_line() {
     let root = scratch("equivariant");
     let (data, runs) = (root.join("demos"), root.join("runs"));
     let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
-    for method in ["equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff"] {
+    for method in ["equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "dp3_canon"] {
         let cell = ["--task", "open_door", "--method", method, "--demos", "2", "--seed", "1", "--runs", runs];
         let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
         assert!(ok, "{method}: {err}");
@@ -271,9 +291,11 @@ fn the_equivariant_methods_train_and_evaluate_from_the_command_line() {
             serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint/checkpoint.json")).unwrap())
                 .unwrap();
         assert_eq!(meta["run"]["method"], method);
-        // Each ablation is ET-SEED with one part swapped (the main method writes neither field).
+        // Each ablation is ET-SEED with one part swapped (the main method writes neither
+        // field); the control is DP3 in another frame.
         let model = &meta["run"]["model"]["etseed"];
         let swapped = match method {
+            "dp3_canon" => meta["run"]["model"]["dp3"]["frame"] == "end_effector",
             "etseed_no_se3" => model["backbone"].get("point_net").is_some() && model.get("process").is_none(),
             "etseed_no_eqvdiff" => {
                 // Its fitted translation range sits beside the normaliser, not in the configuration.

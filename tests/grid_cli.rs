@@ -49,6 +49,7 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
         stdout.contains("**Table 1") && stdout.contains("**Table 2") && stdout.contains("| Expert | 100.0"),
         "{stdout}"
     );
+    assert!(stdout.contains("over seeds, protocol dev (training seeds 0, 1)"), "the ci preset's seeds: {stdout}");
     for f in ["table.md", "table.csv", "table.tex", "success.png", "success.svg"] {
         assert!(whole.join(f).is_file(), "{f}");
     }

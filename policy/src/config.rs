@@ -8,8 +8,9 @@
 //! fields, and the whole is written next to each checkpoint, so a run can be read
 //! back exactly (the values fitted on the data beside it, in `data::Fitted`).
 
+use crate::canonical::InEndEffectorFrame;
 use crate::data::{Demos, Fitted, Normalizer};
-use crate::dp3::{self, Dp3, Dp3Config};
+use crate::dp3::{self, Dp3, Dp3Config, Frame};
 use crate::equibot::{self, Equibot, EquibotConfig};
 use crate::etseed::{self, Etseed, EtseedBackbone, EtseedConfig, EtseedProcess};
 use crate::horizons::Horizons;
@@ -36,6 +37,8 @@ pub enum Method {
     EtseedNoSe3,
     /// ET-SEED's ablation "w/o Eqv-Diff": the SE(3)-Transformers with Euclidean DDIM.
     EtseedNoEqvdiff,
+    /// A control the paper lacks: DP3 reading and predicting in the end effectors' frame.
+    Dp3Canon,
 }
 
 impl Method {
@@ -43,6 +46,9 @@ impl Method {
     pub const ALL: [Method; 4] = [Method::Dp3, Method::Dp3Aug, Method::Equibot, Method::Etseed];
     /// ET-SEED's ablations (the paper's Table 3), run by naming them.
     pub const ABLATIONS: [Method; 2] = [Method::EtseedNoSe3, Method::EtseedNoEqvdiff];
+    /// Controls the paper does not have, run by naming them: `dp3_canon` says how much
+    /// of a method's NP rate a canonical frame alone buys.
+    pub const CONTROLS: [Method; 1] = [Method::Dp3Canon];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -52,6 +58,7 @@ impl Method {
             Method::Etseed => "etseed",
             Method::EtseedNoSe3 => "etseed_no_se3",
             Method::EtseedNoEqvdiff => "etseed_no_eqvdiff",
+            Method::Dp3Canon => "dp3_canon",
         }
     }
 
@@ -62,13 +69,13 @@ impl Method {
             Method::Etseed | Method::EtseedNoEqvdiff => 0,
             Method::Equibot => 1,
             Method::Dp3Aug => 2,
-            Method::Dp3 | Method::EtseedNoSe3 => 3,
+            Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 => 3,
         }
     }
 
-    /// Every method this crate trains: [`Self::ALL`], then [`Self::ABLATIONS`].
+    /// Every method this crate trains: [`Self::ALL`], [`Self::ABLATIONS`], [`Self::CONTROLS`].
     pub fn every() -> impl Iterator<Item = Method> {
-        Self::ALL.into_iter().chain(Self::ABLATIONS)
+        Self::ALL.into_iter().chain(Self::ABLATIONS).chain(Self::CONTROLS)
     }
 
     /// Every method's name, comma-separated (for help and errors).
@@ -152,6 +159,12 @@ impl ModelConfig {
         }
     }
 
+    /// Whether the network reads the end effectors' frame ([`crate::canonical`]), so
+    /// that its normaliser is fitted in that frame.
+    pub fn end_effector_frame(&self) -> bool {
+        matches!(self, ModelConfig::Dp3(m) if m.frame == Frame::EndEffector)
+    }
+
     /// DDPM or DDIM steps per plan.
     pub fn denoising_steps(&self) -> usize {
         match self {
@@ -185,7 +198,13 @@ impl ModelConfig {
     ) -> Result<Box<dyn Model>, String> {
         let missing = |what: &str| format!("the checkpoint holds no fitted {what}");
         Ok(match self {
-            ModelConfig::Dp3(m) => Box::new(Dp3::new(p, m, horizons, dim, normalizer.clone())),
+            ModelConfig::Dp3(m) => {
+                let dp3 = Box::new(Dp3::new(p, m, horizons, dim, normalizer.clone()));
+                match m.frame {
+                    Frame::World => dp3,
+                    Frame::EndEffector => Box::new(InEndEffectorFrame::new(dp3)),
+                }
+            }
             // EquiBot's canonicalisation takes the place of the min-max normaliser,
             // whose per-channel scaling no rotation commutes with.
             ModelConfig::Equibot(m) => {
@@ -219,6 +238,7 @@ impl RunConfig {
         match method {
             Method::Dp3 => Self::of(method, size, ModelConfig::Dp3, dp3::preset(size)),
             Method::Dp3Aug => Self::of(method, size, ModelConfig::Dp3, dp3::augmented_preset(size)),
+            Method::Dp3Canon => Self::of(method, size, ModelConfig::Dp3, dp3::canonical_preset(size)),
             Method::Equibot => Self::of(method, size, ModelConfig::Equibot, equibot::preset(size)),
             Method::Etseed => Self::of(method, size, ModelConfig::Etseed, etseed::preset(size)),
             Method::EtseedNoSe3 => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_preset(size)),
@@ -233,7 +253,10 @@ impl RunConfig {
     /// Whether `model` is the network `method` trains (an ablation's one swapped part included).
     pub fn check_method(&self) -> Result<(), String> {
         let fits = match self.method {
-            Method::Dp3 | Method::Dp3Aug => matches!(self.model, ModelConfig::Dp3(_)),
+            Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon => match &self.model {
+                ModelConfig::Dp3(m) => (m.frame == Frame::EndEffector) == (self.method == Method::Dp3Canon),
+                _ => false,
+            },
             Method::Equibot => matches!(self.model, ModelConfig::Equibot(_)),
             Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff => match &self.model {
                 ModelConfig::Etseed(m) => {
@@ -302,6 +325,21 @@ mod tests {
         assert!(err.contains("learning_rate"), "{err}");
         assert_eq!("dp3_aug".parse::<Method>(), Ok(Method::Dp3Aug));
         assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot, etseed, etseed_no_se3"));
+    }
+
+    #[test]
+    fn dp3_canon_is_dp3_in_another_frame_and_neither_trains_the_others_network() {
+        let (dp3, canon) =
+            (RunConfig::preset(Method::Dp3, Size::Small), RunConfig::preset(Method::Dp3Canon, Size::Small));
+        let (ModelConfig::Dp3(a), ModelConfig::Dp3(b)) = (&dp3.model, &canon.model) else { panic!("DP3 networks") };
+        assert_eq!(Dp3Config { frame: Frame::World, ..b.clone() }, *a);
+        assert!(canon.model.end_effector_frame() && !dp3.model.end_effector_frame());
+        assert!(serde_json::to_value(&dp3.model).unwrap()["dp3"].get("frame").is_none(), "dp3 reads as before");
+        for (method, model) in [(Method::Dp3, &canon.model), (Method::Dp3Canon, &dp3.model)] {
+            let run = RunConfig { method, ..RunConfig { model: model.clone(), ..dp3.clone() } };
+            assert!(run.check_method().unwrap_err().contains(method.as_str()));
+        }
+        assert!(canon.check_method().is_ok() && dp3.check_method().is_ok());
     }
 
     #[test]

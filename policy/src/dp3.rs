@@ -20,6 +20,26 @@ pub struct Dp3Config {
     pub encoder: EncoderConfig,
     pub unet: UnetConfig,
     pub diffusion: DiffusionConfig,
+    /// Where the network reads and predicts (`dp3` and `dp3_aug` do not write it).
+    #[serde(default, skip_serializing_if = "Frame::is_world")]
+    pub frame: Frame,
+}
+
+/// The frame DP3 reads its inputs and predicts its actions in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// The world's, as the official code.
+    #[default]
+    World,
+    /// The end effectors' ([`crate::canonical`]): the control `dp3_canon`.
+    EndEffector,
+}
+
+impl Frame {
+    pub fn is_world(&self) -> bool {
+        *self == Frame::World
+    }
 }
 
 /// DP3's process: DDPM over 100 steps for training, 10 DDIM steps to sample,
@@ -51,8 +71,18 @@ pub fn preset(size: Size) -> Preset<Dp3Config> {
         encoder: EncoderConfig { points, point_dims, cloud_out: 64, state_dims: vec![64, 64], use_color: true },
         unet: UnetConfig { down_dims, kernel: 5, groups: 8, step_embed },
         diffusion: diffusion(),
+        frame: Frame::World,
     };
     Preset { horizons, model, train }
+}
+
+/// `dp3_canon`: DP3's preset reading and predicting in the end effectors' frame
+/// ([`crate::canonical`]), a control the paper does not have: exactly equivariant
+/// by its frame alone, with DP3's networks and schedule unchanged.
+pub fn canonical_preset(size: Size) -> Preset<Dp3Config> {
+    let mut p = preset(size);
+    p.model.frame = Frame::EndEffector;
+    p
 }
 
 /// DP3+Aug: DP3's preset trained with the paper's augmentation (each axis turned
@@ -121,7 +151,7 @@ impl Model for Dp3 {
         let b = batch.obs.batch_size();
         let cond = self.condition(&batch.obs);
         let x0 = self.normalizer.action.normalize(&batch.action.to_device(self.device));
-        let noise = randn(rng, &x0.size()).to_device(self.device);
+        let noise = randn(rng, &x0.size()).to_kind(x0.kind()).to_device(self.device);
         let t = self.diffusion.timesteps_from_uniform(&uniform(rng, b)).to_device(self.device);
         let noisy = self.diffusion.add_noise(&x0, &noise, &t);
         let out = self.unet.forward(&noisy, &t, &cond);
@@ -131,7 +161,8 @@ impl Model for Dp3 {
     fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         let b = obs.batch_size() as i64;
         let cond = self.condition(obs);
-        let mut x = noise.randn(&[self.horizons.pred() as i64, self.dim as i64]).to_device(self.device);
+        let mut x =
+            noise.randn(&[self.horizons.pred() as i64, self.dim as i64]).to_kind(cond.kind()).to_device(self.device);
         for t in self.diffusion.ddim_timesteps() {
             let steps = Tensor::full([b], t as i64, (tch::Kind::Int64, self.device));
             let out = self.unet.forward(&x, &steps, &cond);

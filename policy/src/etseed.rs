@@ -796,7 +796,7 @@ impl Model for Etseed {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Rotation3, Unit, Vector3};
+    use crate::testing::{motion, moved, moved_rows};
 
     fn config() -> EtseedConfig {
         EtseedConfig {
@@ -818,33 +818,9 @@ mod tests {
         }
     }
 
-    /// A random rigid motion as (R `[3, 3]`, t `[3]`) f64 tensors.
-    fn motion(seed: u64) -> (Tensor, Tensor) {
-        let axis = Unit::new_normalize(Vector3::new(0.2 + seed as f64, -1.0, 0.5 * seed as f64 - 0.3));
-        let m = Rotation3::from_axis_angle(&axis, 0.3 + 0.29 * seed as f64);
-        let r = Tensor::from_slice(m.matrix().transpose().as_slice()).reshape([3, 3]); // row-major R
-        (r, Tensor::from_slice(&[0.3 * seed as f64, -0.5, 1.0]))
-    }
-
+    /// One arm, 24 points.
     fn observation(b: i64) -> ObsBatch {
-        let xyz = Tensor::randn([b, 2, 24, 3], (Kind::Double, Device::Cpu)) * 0.2;
-        let rgb = Tensor::rand([b, 2, 24, 3], (Kind::Double, Device::Cpu));
-        let (poses, grip) = (
-            lie::exp(&(Tensor::randn([b, 2, 6], (Kind::Double, Device::Cpu)) * 0.4)),
-            Tensor::rand([b, 2, 1], (Kind::Double, Device::Cpu)),
-        );
-        let (r, t) = lie::to_rt(&poses);
-        let state = Tensor::cat(&[t, lie::matrix_to_rot6d(&r), grip], -1);
-        ObsBatch { cloud: Tensor::cat(&[xyz, rgb], -1), state }
-    }
-
-    fn moved(obs: &ObsBatch, r: &Tensor, t: &Tensor) -> ObsBatch {
-        let b = obs.cloud.size()[0];
-        let (r, t) = (r.expand([b, 3, 3], false), t.expand([b, 3], false));
-        ObsBatch {
-            cloud: crate::augment::transform_points(&obs.cloud, &r, &t),
-            state: crate::augment::transform_poses(&obs.state, &r, &t),
-        }
+        crate::testing::observation(b, 24, 1)
     }
 
     #[test]
@@ -883,9 +859,7 @@ mod tests {
         let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
         for seed in 0..3 {
             let (r, t) = motion(seed);
-            let moved_action =
-                crate::augment::transform_poses(&action, &r.expand([2, 3, 3], false), &t.expand([2, 3], false));
-            let l1 = loss(moved(&obs, &r, &t), moved_action);
+            let l1 = loss(moved(&obs, &r, &t), moved_rows(&action, &r, &t));
             assert!((l1 - l0).abs() < 1e-9, "{label}: {l0} vs {l1}");
         }
         l0
@@ -928,10 +902,7 @@ mod tests {
         (0..3)
             .map(|seed| {
                 let (r, t) = motion(seed);
-                let b = obs.batch_size() as i64;
-                let expected =
-                    crate::augment::transform_poses(&a0, &r.expand([b, 3, 3], false), &t.expand([b, 3], false));
-                (sample(&moved(obs, &r, &t)), expected)
+                (sample(&moved(obs, &r, &t)), moved_rows(&a0, &r, &t))
             })
             .collect()
     }

@@ -10,6 +10,7 @@
 
 pub mod appendix;
 pub mod augment;
+pub mod canonical;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
@@ -28,4 +29,6 @@ pub mod random;
 pub mod schedule;
 pub mod se3_diffusion;
 pub mod so3;
+#[cfg(test)]
+mod testing;
 pub mod train;

@@ -70,8 +70,12 @@ fn resolve(mut run: RunConfig, demos: &Demos) -> Result<(RunConfig, Fitted), Tra
 }
 
 /// Fits the normaliser on the data the network will see: for DP3+Aug, on four
-/// augmented copies of every frame, so augmented samples stay near [−1, 1].
+/// augmented copies of every frame, so augmented samples stay near [−1, 1]; in the
+/// end effectors' frame, on every training window in it.
 fn fit_normalizer(run: &RunConfig, fitted: &Fitted, demos: &Demos, seed: u64) -> Normalizer {
+    if run.model.end_effector_frame() {
+        return crate::canonical::fit_normalizer(demos, run.horizons, run.model.points());
+    }
     let cloud = demos.cloud.narrow(1, 0, run.model.points() as i64);
     let (Some(aug), Some(size)) = (&run.train.augment, fitted.workspace_size) else {
         return Normalizer::fit(&cloud, &demos.state, &demos.action);

@@ -1,13 +1,14 @@
 //! Results of the benchmark grid, with nothing heavy attached: one JSON file per cell
 //! (`cell`), their aggregation over seeds into table cells (`summary`), the paper's two
 //! tables in Markdown, CSV and LaTeX with the paper's own numbers beside ours (`table`,
-//! `paper`), the success-rate figure (`plot`) and the CI regression check against a
-//! committed baseline (`check`).
+//! `paper`), the success-rate figure (`plot`), the CI regression check against a
+//! committed baseline (`check`) and which seeds a figure may come from (`protocol`).
 
 pub mod cell;
 pub mod check;
 pub mod paper;
 pub mod plot;
+pub mod protocol;
 pub mod stats;
 pub mod summary;
 pub mod table;

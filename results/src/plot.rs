@@ -19,10 +19,11 @@ trait Canvas {
     fn text(&mut self, x: f64, y: f64, text: &str, scale: u32, centre: bool, color: Rgb);
 }
 
-/// Colour-blind-safe (Okabe–Ito), in `METHOD_ORDER`'s order.
-const PALETTE: [Rgb; 8] = [
+/// Colour-blind-safe (Okabe–Ito, and a brown), by each method's place among those shown.
+const PALETTE: [Rgb; 9] = [
     [0, 114, 178],
     [86, 180, 233],
+    [140, 90, 50],
     [0, 158, 115],
     [213, 94, 0],
     [230, 159, 0],

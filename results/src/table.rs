@@ -11,8 +11,8 @@ pub const TASK_ORDER: [&str; 6] =
 
 /// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
 /// (`still`, the lower, and the expert, the upper) last.
-pub const METHOD_ORDER: [&str; 8] =
-    ["dp3", "dp3_aug", "equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "still", "expert"];
+pub const METHOD_ORDER: [&str; 9] =
+    ["dp3", "dp3_aug", "dp3_canon", "equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "still", "expert"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
@@ -41,6 +41,7 @@ pub fn method_title(method: &str) -> String {
     match method {
         "dp3" => "DP3".into(),
         "dp3_aug" => "DP3+Aug".into(),
+        "dp3_canon" => "DP3 (EE frame)".into(),
         "equibot" => "EquiBot".into(),
         "etseed" => "ET-SEED".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
@@ -121,12 +122,16 @@ fn cell_text(
     s
 }
 
-fn caption(metric: Metric, paper: bool) -> String {
+fn caption(metric: Metric, paper: bool, protocol: Option<&str>) -> String {
     let what = match metric {
         Metric::Success => "Table 1: success rate (%, ↑), mean ± std over seeds",
         Metric::Geodesic => "Table 2: SE(3) geodesic distance to the expert's trajectory (↓), mean ± std over seeds",
     };
-    if paper { format!("{what}; the paper's figure in parentheses") } else { what.into() }
+    let what = match protocol {
+        Some(p) => format!("{what}, {p}"),
+        None => what.to_owned(),
+    };
+    if paper { format!("{what}; the paper's figure in parentheses") } else { what }
 }
 
 /// The note under a table that names every marked cell: `None` when no cell is marked.
@@ -140,12 +145,13 @@ fn failure_note(rows: &[SummaryRow]) -> Option<String> {
 }
 
 /// Both tables (or, for CSV, the summary rows, with the paper's figures as three
-/// more columns when `paper` is given).
-pub fn render(rows: &[SummaryRow], format: Format, paper: Option<&PaperTable>) -> String {
+/// more columns when `paper` is given); their captions name `protocol`, the seeds
+/// they come from (`crate::protocol::Protocol::describe`).
+pub fn render(rows: &[SummaryRow], format: Format, paper: Option<&PaperTable>, protocol: Option<&str>) -> String {
     match format {
         Format::Csv => csv(rows, paper),
-        Format::Markdown => [Metric::Success, Metric::Geodesic].map(|m| markdown(rows, m, paper)).join("\n"),
-        Format::Tex => [Metric::Success, Metric::Geodesic].map(|m| tex(rows, m, paper)).join("\n"),
+        Format::Markdown => [Metric::Success, Metric::Geodesic].map(|m| markdown(rows, m, paper, protocol)).join("\n"),
+        Format::Tex => [Metric::Success, Metric::Geodesic].map(|m| tex(rows, m, paper, protocol)).join("\n"),
     }
 }
 
@@ -161,9 +167,9 @@ fn columns(layout: &Layout, block: &[String]) -> Vec<(String, &'static str, usiz
     cols
 }
 
-fn markdown(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> String {
+fn markdown(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>, protocol: Option<&str>) -> String {
     let layout = Layout::of(rows);
-    let mut out = format!("**{}**\n", caption(metric, paper.is_some()));
+    let mut out = format!("**{}**\n", caption(metric, paper.is_some(), protocol));
     for block in layout.tasks.chunks(3) {
         let cols = columns(&layout, block);
         let head: Vec<String> = cols
@@ -187,10 +193,10 @@ fn markdown(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> 
     out
 }
 
-fn tex(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>) -> String {
+fn tex(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>, protocol: Option<&str>) -> String {
     let layout = Layout::of(rows);
     let nd = layout.demos.len();
-    let mut out = format!("% {}\n", caption(metric, paper.is_some()));
+    let mut out = format!("% {}\n", caption(metric, paper.is_some(), protocol));
     for block in layout.tasks.chunks(3) {
         let cols = columns(&layout, block);
         out += &format!("\\begin{{tabular}}{{@{{}}l{}@{{}}}}\n\\toprule\n", "c".repeat(cols.len()));
@@ -263,7 +269,8 @@ mod tests {
 
     #[test]
     fn markdown_has_the_papers_layout() {
-        let md = render(&rows(), Format::Markdown, None);
+        let md = render(&rows(), Format::Markdown, None, Some("protocol report (training seeds 100)"));
+        assert!(md.contains("mean ± std over seeds, protocol report (training seeds 100)"), "{md}");
         let lines: Vec<&str> = md.lines().collect();
         assert!(lines[0].starts_with("**Table 1"));
         assert!(
@@ -282,10 +289,10 @@ mod tests {
 
     #[test]
     fn the_paper_column_sits_beside_ours() {
-        let md = render(&rows(), Format::Markdown, Some(&PaperTable::load()));
+        let md = render(&rows(), Format::Markdown, Some(&PaperTable::load()), None);
         assert!(md.contains("| ET-SEED | 67.5 ± 3.5 (66 ± 2.24) | 60.0 ± 0.0 (66 ± 2.74) |"), "{md}");
         assert!(md.contains("| DP3 | 0.100 (0.384) |"), "{md}");
-        let csv = render(&rows(), Format::Csv, Some(&PaperTable::load()));
+        let csv = render(&rows(), Format::Csv, Some(&PaperTable::load()), None);
         assert!(csv.lines().next().unwrap().ends_with(",paper_success_mean,paper_success_std,paper_geodesic_mean"));
         assert!(csv.contains("open_door,etseed,NP,25,60.0000,0.0000,0.150000,0.070711,2,20,0,66,2.74,"), "{csv}");
     }
@@ -298,19 +305,19 @@ mod tests {
             r.outcome = "sim_failure: body 'door' left the world".into();
         }
         let rows = summarise(&[cell("open_door", "dp3", 25, 0, [12, 2], 20), failing]).unwrap();
-        let md = render(&rows, Format::Markdown, None);
+        let md = render(&rows, Format::Markdown, None, None);
         assert!(md.contains("| DP3 | 60.0 ± 0.0 | 10.0 ± 0.0† |"), "{md}");
         assert_eq!(md.matches("† simulator failures: open_door dp3 NP n25 (2 of 40 episodes)").count(), 2, "{md}");
-        let tex = render(&rows, Format::Tex, None);
+        let tex = render(&rows, Format::Tex, None, None);
         assert!(tex.contains("10.0\\textpm0.0\\textsuperscript{\\dag}") && !tex.contains('†'), "{tex}");
         let clean =
-            render(&summarise(&[cell("open_door", "dp3", 25, 0, [12, 2], 20)]).unwrap(), Format::Markdown, None);
+            render(&summarise(&[cell("open_door", "dp3", 25, 0, [12, 2], 20)]).unwrap(), Format::Markdown, None, None);
         assert!(!clean.contains('†'), "{clean}");
     }
 
     #[test]
     fn tex_is_a_booktabs_tabular_per_block() {
-        let tex = render(&rows(), Format::Tex, None);
+        let tex = render(&rows(), Format::Tex, None, None);
         assert_eq!(tex.matches("\\begin{tabular}").count(), 2, "one block per table here");
         assert!(tex.contains("& \\multicolumn{2}{c}{Open Door} & \\multicolumn{2}{c}{Rotate Triangle} \\\\"), "{tex}");
         assert!(tex.contains("ET-SEED & 67.5\\textpm3.5 & 60.0\\textpm0.0 & -- & -- \\\\"), "{tex}");
@@ -321,7 +328,7 @@ mod tests {
     fn seven_tasks_make_three_blocks() {
         let cells: Vec<_> =
             TASK_ORDER.iter().chain(&["extra_task"]).map(|t| cell(t, "dp3", 25, 0, [1, 1], 2)).collect();
-        let md = render(&summarise(&cells).unwrap(), Format::Markdown, None);
+        let md = render(&summarise(&cells).unwrap(), Format::Markdown, None, None);
         assert_eq!(md.matches("| method |").count(), 6, "three blocks in each of two tables");
         assert!(md.contains("| method | Open Bottle Cap T 25"), "the paper's order");
     }

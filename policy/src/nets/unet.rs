@@ -157,7 +157,7 @@ impl ConditionalUnet1d {
     }
 
     pub fn forward(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> Tensor {
-        let emb = sinusoidal_embedding(t, self.config.step_embed);
+        let emb = sinusoidal_embedding(t, self.config.step_embed).to_kind(x.kind());
         let emb = self.step_mlp.1.forward(&self.step_mlp.0.forward(&emb).mish());
         let cond = Tensor::cat(&[emb, cond.shallow_clone()], 1);
         let mut h = x.transpose(1, 2);
