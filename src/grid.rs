@@ -141,7 +141,14 @@ impl Grid {
         match (self.preset, method) {
             (Preset::Paper, _) => full,
             (_, Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon) => 2000,
-            (_, Method::Equibot | Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff) => 1500,
+            (
+                _,
+                Method::Equibot
+                | Method::Etseed
+                | Method::EtseedNoSe3
+                | Method::EtseedNoSe3World
+                | Method::EtseedNoEqvdiff,
+            ) => 1500,
         }
     }
 

@@ -282,7 +282,7 @@ fn the_equivariant_methods_and_dp3_canon_train_and_evaluate_from_the_command_lin
     let root = scratch("equivariant");
     let (data, runs) = (root.join("demos"), root.join("runs"));
     let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
-    for method in ["equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "dp3_canon"] {
+    for method in ["equibot", "etseed", "etseed_no_se3", "etseed_no_se3_world", "etseed_no_eqvdiff", "dp3_canon"] {
         let cell = ["--task", "open_door", "--method", method, "--demos", "2", "--seed", "1", "--runs", runs];
         let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
         assert!(ok, "{method}: {err}");
@@ -296,7 +296,10 @@ fn the_equivariant_methods_and_dp3_canon_train_and_evaluate_from_the_command_lin
         let model = &meta["run"]["model"]["etseed"];
         let swapped = match method {
             "dp3_canon" => meta["run"]["model"]["dp3"]["frame"] == "end_effector",
-            "etseed_no_se3" => model["backbone"].get("point_net").is_some() && model.get("process").is_none(),
+            "etseed_no_se3" | "etseed_no_se3_world" => {
+                let inputs = if method == "etseed_no_se3" { "end_effector" } else { "world" };
+                model["backbone"]["point_net"]["inputs"] == inputs && model.get("process").is_none()
+            }
             "etseed_no_eqvdiff" => {
                 // Its fitted translation range sits beside the normaliser, not in the configuration.
                 let range = meta["fitted"]["translation_range"].as_f64().unwrap();

@@ -81,6 +81,12 @@ impl Frames {
     }
 }
 
+/// `obs`'s cloud and state in arm 0's latest end-effector frame (what a model in this
+/// frame reads; ET-SEED's one-change ablation reads it too).
+pub fn in_end_effector_frame(obs: &ObsBatch) -> ObsBatch {
+    Frames::of(&obs.state).observation(obs)
+}
+
 /// `batch` as the wrapped model reads it: the observation in arm 0's frame, each
 /// arm's actions in its own.
 pub fn to_end_effector(batch: &Batch) -> Batch {
@@ -128,13 +134,11 @@ impl Model for InEndEffectorFrame {
     }
 
     fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
-        let seen = Frames::of(&obs.state).observation(obs);
-        Self::map_back(obs, vec![self.inner.sample(&seen, noise)]).remove(0)
+        Self::map_back(obs, vec![self.inner.sample(&in_end_effector_frame(obs), noise)]).remove(0)
     }
 
     fn sample_path(&self, obs: &ObsBatch, noise: &mut Noise) -> Vec<Tensor> {
-        let seen = Frames::of(&obs.state).observation(obs);
-        Self::map_back(obs, self.inner.sample_path(&seen, noise))
+        Self::map_back(obs, self.inner.sample_path(&in_end_effector_frame(obs), noise))
     }
 }
 

@@ -12,7 +12,7 @@ use crate::canonical::InEndEffectorFrame;
 use crate::data::{Demos, Fitted, Normalizer};
 use crate::dp3::{self, Dp3, Dp3Config, Frame};
 use crate::equibot::{self, Equibot, EquibotConfig};
-use crate::etseed::{self, Etseed, EtseedBackbone, EtseedConfig, EtseedProcess};
+use crate::etseed::{self, Etseed, EtseedBackbone, EtseedConfig, EtseedProcess, InputFrame};
 use crate::horizons::Horizons;
 use crate::model::{Model, Network};
 pub use crate::schedule::{AugmentConfig, EmaConfig, Preset, Size, TrainConfig};
@@ -33,8 +33,11 @@ pub enum Method {
     Equibot,
     /// ET-SEED: SE(3) diffusion of the poses, invariant and equivariant SE(3)-Transformers.
     Etseed,
-    /// ET-SEED's ablation "w/o SE(3)": plain point networks in place of the SE(3)-Transformers.
+    /// ET-SEED's ablation "w/o SE(3)" as one change: plain point networks in place of the
+    /// SE(3)-Transformers, reading ET-SEED's inputs in the end-effector frame.
     EtseedNoSe3,
+    /// The same point networks reading the world, as the paper's row describes: two changes.
+    EtseedNoSe3World,
     /// ET-SEED's ablation "w/o Eqv-Diff": the SE(3)-Transformers with Euclidean DDIM.
     EtseedNoEqvdiff,
     /// A control the paper lacks: DP3 reading and predicting in the end effectors' frame.
@@ -45,7 +48,7 @@ impl Method {
     /// The paper's four methods (the default and paper grids, the tables' rows).
     pub const ALL: [Method; 4] = [Method::Dp3, Method::Dp3Aug, Method::Equibot, Method::Etseed];
     /// ET-SEED's ablations (the paper's Table 3), run by naming them.
-    pub const ABLATIONS: [Method; 2] = [Method::EtseedNoSe3, Method::EtseedNoEqvdiff];
+    pub const ABLATIONS: [Method; 3] = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
     /// Controls the paper does not have, run by naming them: `dp3_canon` says how much
     /// of a method's NP rate a canonical frame alone buys.
     pub const CONTROLS: [Method; 1] = [Method::Dp3Canon];
@@ -57,6 +60,7 @@ impl Method {
             Method::Equibot => "equibot",
             Method::Etseed => "etseed",
             Method::EtseedNoSe3 => "etseed_no_se3",
+            Method::EtseedNoSe3World => "etseed_no_se3_world",
             Method::EtseedNoEqvdiff => "etseed_no_eqvdiff",
             Method::Dp3Canon => "dp3_canon",
         }
@@ -69,7 +73,7 @@ impl Method {
             Method::Etseed | Method::EtseedNoEqvdiff => 0,
             Method::Equibot => 1,
             Method::Dp3Aug => 2,
-            Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 => 3,
+            Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 | Method::EtseedNoSe3World => 3,
         }
     }
 
@@ -242,6 +246,7 @@ impl RunConfig {
             Method::Equibot => Self::of(method, size, ModelConfig::Equibot, equibot::preset(size)),
             Method::Etseed => Self::of(method, size, ModelConfig::Etseed, etseed::preset(size)),
             Method::EtseedNoSe3 => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_preset(size)),
+            Method::EtseedNoSe3World => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_world_preset(size)),
             Method::EtseedNoEqvdiff => Self::of(method, size, ModelConfig::Etseed, etseed::no_eqvdiff_preset(size)),
         }
     }
@@ -258,15 +263,24 @@ impl RunConfig {
                 _ => false,
             },
             Method::Equibot => matches!(self.model, ModelConfig::Equibot(_)),
-            Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff => match &self.model {
-                ModelConfig::Etseed(m) => {
-                    let point_net = matches!(m.backbone, EtseedBackbone::PointNet(_));
-                    let euclidean = matches!(m.process, EtseedProcess::Euclidean(_));
-                    (point_net, euclidean)
-                        == (self.method == Method::EtseedNoSe3, self.method == Method::EtseedNoEqvdiff)
+            Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoSe3World | Method::EtseedNoEqvdiff => {
+                match &self.model {
+                    ModelConfig::Etseed(m) => {
+                        let point_net = match &m.backbone {
+                            EtseedBackbone::PointNet(pn) => Some(pn.inputs),
+                            EtseedBackbone::Se3Transformer => None,
+                        };
+                        let euclidean = matches!(m.process, EtseedProcess::Euclidean(_));
+                        let expected = match self.method {
+                            Method::EtseedNoSe3 => Some(InputFrame::EndEffector),
+                            Method::EtseedNoSe3World => Some(InputFrame::World),
+                            _ => None,
+                        };
+                        (point_net, euclidean) == (expected, self.method == Method::EtseedNoEqvdiff)
+                    }
+                    _ => false,
                 }
-                _ => false,
-            },
+            }
         };
         if fits { Ok(()) } else { Err(format!("method {} cannot train this network configuration", self.method)) }
     }
@@ -351,7 +365,11 @@ mod tests {
         let main = etseed(Method::Etseed);
         let no_se3 = etseed(Method::EtseedNoSe3);
         let no_eqvdiff = etseed(Method::EtseedNoEqvdiff);
-        assert!(matches!(no_se3.backbone, EtseedBackbone::PointNet(_)));
+        let EtseedBackbone::PointNet(pn) = &no_se3.backbone else { panic!("point networks") };
+        assert_eq!(pn.inputs, InputFrame::EndEffector, "one change: ET-SEED's inputs");
+        let world = etseed(Method::EtseedNoSe3World);
+        let world_pn = etseed::PointNetConfig { inputs: InputFrame::World, ..pn.clone() };
+        assert_eq!(world, EtseedConfig { backbone: EtseedBackbone::PointNet(world_pn), ..no_se3.clone() });
         assert_eq!(EtseedConfig { backbone: EtseedBackbone::Se3Transformer, ..no_se3 }, main);
         assert!(matches!(no_eqvdiff.process, EtseedProcess::Euclidean(_)));
         assert_eq!(EtseedConfig { process: EtseedProcess::Se3, ..no_eqvdiff }, main);

@@ -140,12 +140,12 @@ pub enum EtseedBackbone {
     /// equivariant for the last.
     #[default]
     Se3Transformer,
-    /// "Ours w/o SE(3)": a plain point network in both places, reading the cloud and
-    /// the state in world coordinates and returning the same quantities, with no
-    /// symmetry. The paper used PointNet++; the stand-in here is DP3's PointNet
+    /// "Ours w/o SE(3)": a plain point network in both places, returning the same
+    /// quantities. The paper used PointNet++; the stand-in here is DP3's PointNet
     /// encoder (per-point MLP with LayerNorm, max-pool; the crate has no
     /// set-abstraction layers, and DP3's authors report this encoder ahead of
-    /// PointNet++ for policies), followed by an MLP.
+    /// PointNet++ for policies), followed by an MLP. What it reads is its
+    /// [`PointNetConfig::inputs`].
     PointNet(PointNetConfig),
 }
 
@@ -158,6 +158,25 @@ pub struct PointNetConfig {
     pub cloud_out: usize,
     /// MLP widths of the latest state.
     pub state_dims: Vec<usize>,
+    /// The frame of the cloud and state it reads (files without the field: world).
+    #[serde(default)]
+    pub inputs: InputFrame,
+}
+
+/// What the ablation's point networks read.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputFrame {
+    /// `etseed_no_se3_world`, the paper's row as described: the cloud and the state
+    /// in world coordinates, and the last step's transform read as a world one, so
+    /// nothing is symmetric; it changes both the networks and their inputs.
+    #[default]
+    World,
+    /// `etseed_no_se3`, one change: the cloud and the state in arm 0's latest
+    /// end-effector frame E (the information of ET-SEED's node inputs, in the frame
+    /// of its type-0 ones), and the last step's transform placed by E, so the policy
+    /// is exactly equivariant as ET-SEED is and only the networks differ.
+    EndEffector,
 }
 
 /// The diffusion process (the ablation `etseed_no_eqvdiff` swaps it).
@@ -368,16 +387,28 @@ pub fn preset(size: Size) -> Preset<EtseedConfig> {
     Preset { horizons, model, train }
 }
 
-/// The ablation "w/o SE(3)": [`preset`] with a DP3-style PointNet encoder (DP3's
-/// widths at each size) in place of both SE(3)-Transformer pairs; the rest, schedule
-/// included, is kept.
+/// The ablation "w/o SE(3)" as one change: [`preset`] with a DP3-style PointNet
+/// encoder (DP3's widths at each size) in place of both SE(3)-Transformer pairs,
+/// reading ET-SEED's inputs in the end-effector frame ([`InputFrame::EndEffector`]);
+/// the rest, schedule included, is kept.
 pub fn no_se3_preset(size: Size) -> Preset<EtseedConfig> {
+    no_se3_preset_reading(size, InputFrame::EndEffector)
+}
+
+/// The ablation as the paper's row describes it: [`no_se3_preset`] reading the world
+/// ([`InputFrame::World`]).
+pub fn no_se3_world_preset(size: Size) -> Preset<EtseedConfig> {
+    no_se3_preset_reading(size, InputFrame::World)
+}
+
+fn no_se3_preset_reading(size: Size, inputs: InputFrame) -> Preset<EtseedConfig> {
     let mut p = preset(size);
     let point_dims = match size {
         Size::Small => vec![32, 64, 128],
         Size::Paper => vec![64, 128, 256],
     };
-    p.model.backbone = EtseedBackbone::PointNet(PointNetConfig { point_dims, cloud_out: 64, state_dims: vec![64, 64] });
+    let pn = PointNetConfig { point_dims, cloud_out: 64, state_dims: vec![64, 64], inputs };
+    p.model.backbone = EtseedBackbone::PointNet(pn);
     p
 }
 
@@ -589,13 +620,27 @@ impl Etseed {
                 };
                 Tensor::cat(&[pooled(position), pooled(orientation)], 1)
             }
-            SceneEncoder::PointNet(encoder) => Self::encode_points(encoder, scene),
+            SceneEncoder::PointNet(encoder) => self.encode_points(encoder, scene),
         })
     }
 
-    /// A point encoder's feature `[B, F]` of the latest cloud and state.
-    fn encode_points(encoder: &Dp3Encoder, scene: &Scene) -> Tensor {
-        encoder.forward(&scene.cloud.unsqueeze(1), &scene.state.unsqueeze(1))
+    /// A point encoder's feature `[B, F]` of the latest cloud and state, in the frame
+    /// its configuration names.
+    fn encode_points(&self, encoder: &Dp3Encoder, scene: &Scene) -> Tensor {
+        let seen = ObsBatch { cloud: scene.cloud.unsqueeze(1), state: scene.state.unsqueeze(1) };
+        let seen = match self.point_inputs() {
+            InputFrame::World => seen,
+            InputFrame::EndEffector => crate::canonical::in_end_effector_frame(&seen),
+        };
+        encoder.forward(&seen.cloud, &seen.state)
+    }
+
+    /// What the point networks read (world for the SE(3) backbone, which has none).
+    fn point_inputs(&self) -> InputFrame {
+        match &self.config.backbone {
+            EtseedBackbone::PointNet(pn) => pn.inputs,
+            EtseedBackbone::Se3Transformer => InputFrame::World,
+        }
     }
 
     /// The invariant network's numbers `[B', P, 10]` (translation, six rotation
@@ -628,8 +673,13 @@ impl Etseed {
                 (lie::from_rt(&rotation, &(centroid + offset)), gripper)
             }
             EquivariantNet::PointNet { encoder, head } => {
-                let feature = scene.encoded[1].get_or_init(|| Self::encode_points(encoder, scene));
-                numbers_to_transform(&run_head(head, feature, x, step))
+                let feature = scene.encoded[1].get_or_init(|| self.encode_points(encoder, scene));
+                let (relative, gripper) = numbers_to_transform(&run_head(head, feature, x, step));
+                match self.point_inputs() {
+                    InputFrame::World => (relative, gripper),
+                    // Ĥ^{1→0} = E·X: the head's X is read in E's frame, as its inputs are.
+                    InputFrame::EndEffector => (lie::compose(&scene.frame, &relative), gripper),
+                }
             }
         }
     }
@@ -889,8 +939,8 @@ mod tests {
         EtseedConfig { process: EtseedProcess::Euclidean(EuclideanProcess { diffusion }), ..config() }
     }
 
-    fn point_net() -> EtseedConfig {
-        let pn = PointNetConfig { point_dims: vec![8, 8], cloud_out: 8, state_dims: vec![8] };
+    fn point_net(inputs: InputFrame) -> EtseedConfig {
+        let pn = PointNetConfig { point_dims: vec![8, 8], cloud_out: 8, state_dims: vec![8], inputs };
         EtseedConfig { backbone: EtseedBackbone::PointNet(pn), ..config() }
     }
 
@@ -925,14 +975,30 @@ mod tests {
     }
 
     #[test]
-    fn the_point_net_ablation_trains_but_does_not_follow_a_moved_scene() {
+    fn the_one_change_point_net_ablation_follows_a_moved_scene_exactly() {
+        // Reading ET-SEED's inputs in E's frame, with the last step placed by E, the
+        // point networks keep the policy exactly equivariant (f64): only the networks differ.
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &point_net(InputFrame::EndEffector), Horizons::new(2, 4, 2).unwrap(), 10, None);
+        vs.double();
+        let obs = observation(2);
+        for (got, expected) in samples_of_moved_scenes(&m, &obs) {
+            let err = (got - expected).abs().max().double_value(&[]);
+            assert!(err < 1e-9, "rows: {err}");
+        }
+        let l0 = assert_the_loss_is_invariant(&m, "point networks in E's frame");
+        assert!(l0.is_finite() && l0 > 0.0);
+    }
+
+    #[test]
+    fn the_world_point_net_ablation_trains_but_does_not_follow_a_moved_scene() {
         let obs = observation(2);
         let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
         let rows = |m: &Etseed| m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
         // Both networks (steps K … 2 and the last) take gradients.
         for equivariant_probability in [0.0, 1.0] {
             let mut vs = nn::VarStore::new(Device::Cpu);
-            let cfg = EtseedConfig { equivariant_probability, ..point_net() };
+            let cfg = EtseedConfig { equivariant_probability, ..point_net(InputFrame::World) };
             let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
             vs.double();
             let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
@@ -944,7 +1010,7 @@ mod tests {
             assert!(with_grad.count() > 0, "the {net} point network takes gradients");
         }
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let m = Etseed::new(vs.root(), &point_net(), Horizons::new(2, 4, 2).unwrap(), 10, None);
+        let m = Etseed::new(vs.root(), &point_net(InputFrame::World), Horizons::new(2, 4, 2).unwrap(), 10, None);
         vs.double();
         // Not a symmetry of this network: the same noise gives another chunk than g·A.
         for (got, expected) in samples_of_moved_scenes(&m, &obs) {

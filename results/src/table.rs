@@ -11,8 +11,18 @@ pub const TASK_ORDER: [&str; 6] =
 
 /// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
 /// (`still`, the lower, and the expert, the upper) last.
-pub const METHOD_ORDER: [&str; 9] =
-    ["dp3", "dp3_aug", "dp3_canon", "equibot", "etseed", "etseed_no_se3", "etseed_no_eqvdiff", "still", "expert"];
+pub const METHOD_ORDER: [&str; 10] = [
+    "dp3",
+    "dp3_aug",
+    "dp3_canon",
+    "equibot",
+    "etseed",
+    "etseed_no_se3",
+    "etseed_no_se3_world",
+    "etseed_no_eqvdiff",
+    "still",
+    "expert",
+];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
@@ -45,6 +55,7 @@ pub fn method_title(method: &str) -> String {
         "equibot" => "EquiBot".into(),
         "etseed" => "ET-SEED".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
+        "etseed_no_se3_world" => "ET-SEED w/o SE(3), world inputs".into(),
         "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),
         "still" => "Still".into(),
         "expert" => "Expert".into(),
