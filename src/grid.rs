@@ -379,8 +379,6 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
     Ok(result)
 }
 
-/// The table cells of every result under `out`; files that fail their checks are
-/// named on stderr and left out.
 /// A results folder's table rows, and the protocol its cells were trained under.
 pub struct Summary {
     pub rows: Vec<results::summary::SummaryRow>,
@@ -388,8 +386,9 @@ pub struct Summary {
     pub protocol: String,
 }
 
-/// Reads every cell file of `out` into table rows; a folder that mixes the two
-/// protocols' seeds is refused, never averaged.
+/// The table cells of every result under `out` (files that fail their checks are
+/// named on stderr and left out); a folder that mixes the two protocols' seeds is
+/// refused, never averaged.
 pub fn summary(out: &Path) -> Result<Summary> {
     let (cells, bad) = results::cell::read_all(out).map_err(|e| anyhow::anyhow!("results folder {e}"))?;
     for e in &bad {
