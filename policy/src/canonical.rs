@@ -106,7 +106,9 @@ pub fn fit_normalizer(demos: &Demos, horizons: Horizons, points: usize) -> Norma
         let mut b = windows.batch(demos, which);
         b.obs.cloud = b.obs.cloud.narrow(2, 0, points as i64);
         let b = to_end_effector(&b);
-        (clouds.push(b.obs.cloud), states.push(b.obs.state), actions.push(b.action));
+        clouds.push(b.obs.cloud);
+        states.push(b.obs.state);
+        actions.push(b.action);
     }
     Normalizer::fit(&Tensor::cat(&clouds, 0), &Tensor::cat(&states, 0), &Tensor::cat(&actions, 0))
 }
