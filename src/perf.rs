@@ -233,11 +233,14 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
         ("dp3 small", Size::Small, RunConfig::preset(Method::Dp3, Size::Small), 20),
         ("dp3 simple (UNet 128/256/384, batch 32)", Size::Paper, simple, 5),
         ("dp3 paper", Size::Paper, RunConfig::preset(Method::Dp3, Size::Paper), 2),
+        ("dp3_aug small", Size::Small, RunConfig::preset(Method::Dp3Aug, Size::Small), 20),
+        ("dp3_canon small", Size::Small, RunConfig::preset(Method::Dp3Canon, Size::Small), 20),
         ("equibot small", Size::Small, RunConfig::preset(Method::Equibot, Size::Small), 10),
         ("equibot paper", Size::Paper, RunConfig::preset(Method::Equibot, Size::Paper), 2),
         ("etseed small", Size::Small, RunConfig::preset(Method::Etseed, Size::Small), 10),
         ("etseed paper (training at batch 4)", Size::Paper, etseed_paper, 2),
         ("etseed_no_se3 small", Size::Small, RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
+        ("etseed_no_se3_world small", Size::Small, RunConfig::preset(Method::EtseedNoSe3World, Size::Small), 10),
         ("etseed_no_eqvdiff small", Size::Small, RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),
     ]
 }
@@ -439,4 +442,18 @@ pub fn run(tasks: &[TaskName], episodes: usize, as_json: bool) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_method_has_a_small_configuration_to_time() {
+        // `bench perf --method M` must time something for every method it accepts.
+        for method in Method::every() {
+            let timed = perf_configs().iter().any(|(_, size, run, _)| run.method == method && *size == Size::Small);
+            assert!(timed, "{method}: add it to perf_configs");
+        }
+    }
 }
