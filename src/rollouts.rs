@@ -110,14 +110,11 @@ pub fn rollouts_observed(
                 cloud: tch::Tensor::from_slice(&cloud).reshape([b, to, points as i64, 6]),
                 state: tch::Tensor::from_slice(&state).reshape([b, to, dim as i64]),
             };
-            let mut noise = Noise::new(
-                plan.iter()
-                    .map(|&i| {
-                        plans_made[i] += 1;
-                        sim::seeds::plan_stream(seeds[i], plans_made[i] - 1)
-                    })
-                    .collect(),
-            );
+            let mut noise =
+                Noise::new(plan.iter().map(|&i| sim::seeds::plan_stream(seeds[i], plans_made[i])).collect());
+            for &i in &plan {
+                plans_made[i] += 1;
+            }
             let actions = match observer.as_deref_mut() {
                 None => policy.act(&obs, &mut noise),
                 Some(o) => {

@@ -258,10 +258,10 @@ impl RunConfig {
     /// Whether `model` is the network `method` trains (an ablation's one swapped part included).
     pub fn check_method(&self) -> Result<(), String> {
         let fits = match self.method {
-            Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon => match &self.model {
-                ModelConfig::Dp3(m) => (m.frame == Frame::EndEffector) == (self.method == Method::Dp3Canon),
-                _ => false,
-            },
+            Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon => {
+                matches!(self.model, ModelConfig::Dp3(_))
+                    && self.model.end_effector_frame() == (self.method == Method::Dp3Canon)
+            }
             Method::Equibot => matches!(self.model, ModelConfig::Equibot(_)),
             Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoSe3World | Method::EtseedNoEqvdiff => {
                 match &self.model {

@@ -965,12 +965,16 @@ mod tests {
         let m = Etseed::new(vs.root(), &euclidean(), Horizons::new(2, 4, 2).unwrap(), 10, Some(0.4));
         vs.double();
         assert!(m.equivariant.is_none(), "the Euclidean process has no last-step network");
-        let obs = observation(2);
-        for (got, expected) in samples_of_moved_scenes(&m, &obs) {
+        assert_exactly_equivariant(&m, "Euclidean");
+    }
+
+    /// Samples of moved scenes are the moved samples, and the loss is unchanged (f64, 1e-9).
+    fn assert_exactly_equivariant(m: &Etseed, label: &str) {
+        for (got, expected) in samples_of_moved_scenes(m, &observation(2)) {
             let err = (got - expected).abs().max().double_value(&[]);
-            assert!(err < 1e-9, "rows: {err}");
+            assert!(err < 1e-9, "{label} rows: {err}");
         }
-        let l0 = assert_the_loss_is_invariant(&m, "Euclidean");
+        let l0 = assert_the_loss_is_invariant(m, label);
         assert!(l0.is_finite() && l0 > 0.0);
     }
 
@@ -981,13 +985,7 @@ mod tests {
         let mut vs = nn::VarStore::new(Device::Cpu);
         let m = Etseed::new(vs.root(), &point_net(InputFrame::EndEffector), Horizons::new(2, 4, 2).unwrap(), 10, None);
         vs.double();
-        let obs = observation(2);
-        for (got, expected) in samples_of_moved_scenes(&m, &obs) {
-            let err = (got - expected).abs().max().double_value(&[]);
-            assert!(err < 1e-9, "rows: {err}");
-        }
-        let l0 = assert_the_loss_is_invariant(&m, "point networks in E's frame");
-        assert!(l0.is_finite() && l0 > 0.0);
+        assert_exactly_equivariant(&m, "point networks in E's frame");
     }
 
     #[test]
