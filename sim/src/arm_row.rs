@@ -17,29 +17,34 @@ pub const ROTATION: Range<usize> = 3..9;
 /// Where the gripper lies in a row.
 pub const GRIPPER: usize = 9;
 
-/// One arm's pose and gripper as a row.
+/// One arm's pose and gripper as a row (the datasets' f32).
 pub fn encode(pose: &Pose, gripper: f64) -> [f32; WIDTH] {
-    let t = pose.translation.vector;
-    let r = to_rot6d(&pose.rotation);
-    [t.x, t.y, t.z, r[0], r[1], r[2], r[3], r[4], r[5], gripper].map(|x| x as f32)
+    encode_f64(pose, gripper).map(|x| x as f32)
 }
 
-/// An action row back to a command: Gram–Schmidt on the two columns, the gripper
-/// clamped to [0, 1]. Degenerate columns keep `current`'s rotation. Panics unless
-/// `row` has [`WIDTH`] numbers.
-pub fn decode(row: &[f32], current: &Pose) -> ArmCommand {
+/// [`encode`] at full precision: what the Python environments' expert hands out, so
+/// that stepping with it replays the expert's own commands.
+pub fn encode_f64(pose: &Pose, gripper: f64) -> [f64; WIDTH] {
+    let t = pose.translation.vector;
+    let r = to_rot6d(&pose.rotation);
+    [t.x, t.y, t.z, r[0], r[1], r[2], r[3], r[4], r[5], gripper]
+}
+
+/// An action row (f32 from a network, f64 from Python) back to a command:
+/// Gram–Schmidt on the two columns, the gripper clamped to [0, 1]. Degenerate
+/// columns keep `current`'s rotation. Panics unless `row` has [`WIDTH`] numbers.
+pub fn decode<T: Copy + Into<f64>>(row: &[T], current: &Pose) -> ArmCommand {
     assert_eq!(row.len(), WIDTH, "an arm row holds {WIDTH} numbers");
-    let f = |i: usize| row[i] as f64;
+    let f = |i: usize| row[i].into();
     let translation = nalgebra::Translation3::new(f(0), f(1), f(2));
-    let r = &row[ROTATION];
-    let columns = [r[0], r[1], r[2], r[3], r[4], r[5]].map(|x| x as f64);
+    let columns: [f64; 6] = std::array::from_fn(|k| f(ROTATION.start + k));
     let rotation = from_rot6d(columns).unwrap_or(current.rotation);
     ArmCommand { target: Pose::from_parts(translation, rotation), gripper: f(GRIPPER).clamp(0.0, 1.0) }
 }
 
 /// The arms' rows of a row of several arms. Panics unless its length is a whole
 /// number of rows.
-pub fn arms(row: &[f32]) -> std::slice::ChunksExact<'_, f32> {
+pub fn arms<T>(row: &[T]) -> std::slice::ChunksExact<'_, T> {
     assert!(row.len().is_multiple_of(WIDTH), "{} numbers are not whole arm rows of {WIDTH}", row.len());
     row.chunks_exact(WIDTH)
 }
