@@ -571,22 +571,21 @@ fn check_command(args: &CheckArgs) -> Result<()> {
     }
     let base = results::summary::read_csv(baseline).map_err(anyhow::Error::msg)?;
     let rows = grid::summary(&out)?.rows;
-    let report = results::check::check(&base, &rows, z);
+    // The expert is equivariant too (it plans from the true state in the task frame).
+    let equivariant = |name: &str| match name.parse::<Driver>() {
+        Ok(Driver::Trained(m)) => m.equivariant(),
+        Ok(driver) => driver == Driver::EXPERT,
+        Err(_) => false,
+    };
+    let report = results::check::check(&base, &rows, z, &equivariant);
     for r in &report.regressions {
-        println!(
-            "REGRESSION {}: {:.1}% < {:.1}% (baseline {:.1}%, tolerance at {} rollouts, z = {z})",
-            r.label, r.measured, r.floor, r.baseline, r.rollouts
-        );
+        println!("REGRESSION {}", r.describe(z));
     }
     for m in &report.missing {
         println!("MISSING {m}: in {} but not in {}", baseline.display(), out.display());
     }
     if !report.ok() {
-        bail!(
-            "{} of {} baseline cells regressed or are missing",
-            report.regressions.len() + report.missing.len(),
-            base.len()
-        );
+        bail!("{} of {} baseline cells regressed or are missing", base.len() - report.passed, base.len());
     }
     println!("ok: {} cells within tolerance of {}", report.passed, baseline.display());
     Ok(())

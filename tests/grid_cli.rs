@@ -55,7 +55,7 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     }
     let expected = csv_table(whole.to_str().unwrap());
     assert_eq!(expected.lines().count(), 1 + 4, "dp3 and expert × T and NP: {expected}");
-    assert!(expected.contains("open_door,expert,T,0,100.0000,0.0000,0.000000,0.000000,2,2"), "{expected}");
+    assert!(expected.contains("open_door,expert,T,0,100.0000,0.0000,0.000000,0.000000,0.000000,2,2"), "{expected}");
 
     // Killed (SIGKILL) once the first cell is written, then run again.
     let killed = scratch("killed");
@@ -127,6 +127,54 @@ fn check_names_an_injected_regression_and_passes_an_unchanged_grid() {
     assert!(stdout.contains("REGRESSION open_door dp3 NP n2: 0.0% < "), "{stdout}");
     assert_eq!(stdout.matches("REGRESSION").count(), 1, "{stdout}");
     assert!(err.contains("1 of 4 baseline cells regressed or are missing"), "{err}");
+
+    // A baseline in which dp3 followed the expert exactly in T (distance 0, no
+    // spread): the measured distance lies above its ceiling.
+    let edited = with_fields(&table, "open_door,dp3,T,2,", &[(6, "0.000000"), (8, "0.000000")]);
+    std::fs::write(&baseline, edited).unwrap();
+    let (ok, stdout, err) = bench(&["check", "--out", out, "--baseline", baseline.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(stdout.contains("REGRESSION open_door dp3 T n2: geodesic distance "), "{stdout}");
+    assert!(stdout.contains("> 0.0000 (baseline 0.0000"), "{stdout}");
+    assert_eq!(stdout.matches("REGRESSION").count(), 1, "{stdout}");
+    assert!(err.contains("1 of 4 baseline cells regressed or are missing"), "{err}");
+
+    // The expert's NP episodes rewritten as timeouts in its cell files, checked against
+    // that run's own table: every cell matches its baseline, but the expert acts the
+    // same under NP's motion, so NP at 0% under its T's 100% is a gap.
+    for entry in std::fs::read_dir(Path::new(out).join("cells/open_door/expert")).unwrap() {
+        let path = entry.unwrap().path();
+        let mut cell: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        for setting in cell["settings"].as_array_mut().unwrap() {
+            if setting["setting"] == "NP" {
+                for r in setting["rollouts"].as_array_mut().unwrap() {
+                    (r["success"], r["outcome"]) = (false.into(), "timeout".into());
+                }
+            }
+        }
+        std::fs::write(&path, cell.to_string()).unwrap();
+    }
+    std::fs::write(&baseline, csv_table(out)).unwrap();
+    let (ok, stdout, err) = bench(&["check", "--out", out, "--baseline", baseline.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(
+        stdout.contains("REGRESSION open_door expert NP n0: NP 0.0% < 51.0%, the floor of its T rate 100.0%"),
+        "{stdout}"
+    );
+    assert_eq!(stdout.matches("REGRESSION").count(), 1, "{stdout}");
+    assert!(err.contains("1 of 4 baseline cells regressed or are missing"), "{err}");
+}
+
+/// `table` (CSV) with the numbered fields of the line starting with `prefix` replaced.
+fn with_fields(table: &str, prefix: &str, fields: &[(usize, &str)]) -> String {
+    let line = |l: &str| {
+        let mut f: Vec<String> = l.split(',').map(String::from).collect();
+        for &(i, value) in fields {
+            f[i] = value.into();
+        }
+        f.join(",")
+    };
+    table.lines().map(|l| if l.starts_with(prefix) { line(l) } else { l.into() }).collect::<Vec<_>>().join("\n")
 }
 
 #[test]

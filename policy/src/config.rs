@@ -77,6 +77,18 @@ impl Method {
         }
     }
 
+    /// Whether the policy is equivariant under NP's motion (scene and arms moved
+    /// together by one SE(3) element), so that its NP rate should match its T rate up
+    /// to sampling: the CI check's gap gate. EquiBot by its SIM(3) canonicalisation;
+    /// ET-SEED and its two one-change ablations and `dp3_canon` by reading and
+    /// predicting in the end effector's frame (each has an exactness test).
+    pub fn equivariant(self) -> bool {
+        match self {
+            Method::Equibot | Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff | Method::Dp3Canon => true,
+            Method::Dp3 | Method::Dp3Aug | Method::EtseedNoSe3World => false,
+        }
+    }
+
     /// Every method this crate trains: [`Self::ALL`], [`Self::ABLATIONS`], [`Self::CONTROLS`].
     pub fn every() -> impl Iterator<Item = Method> {
         Self::ALL.into_iter().chain(Self::ABLATIONS).chain(Self::CONTROLS)

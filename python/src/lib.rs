@@ -43,6 +43,27 @@ fn outcome_name(outcome: &Option<Outcome>) -> Option<&'static str> {
     })
 }
 
+/// An episode under way and its score after its last step: a task's score can cost
+/// as much as a physics step (an IoU, a garment's silhouette), so it is computed
+/// once per step, not at every question.
+struct Scored {
+    episode: Episode,
+    progress: f64,
+    outcome: Option<Outcome>,
+}
+
+impl Scored {
+    fn new(episode: Episode) -> Self {
+        let mut scored = Self { episode, progress: 0.0, outcome: None };
+        scored.rescore();
+        scored
+    }
+
+    fn rescore(&mut self) {
+        (self.progress, self.outcome) = (self.episode.task.progress(), self.episode.outcome());
+    }
+}
+
 /// One task in one setting, reset by episode seed: the episode `bench eval` runs
 /// for that seed. Not shared between threads (`unsendable`): one per environment.
 #[pyclass(unsendable, module = "equibench._native")]
@@ -50,10 +71,7 @@ pub struct Env {
     task: TaskName,
     setting: Setting,
     spec: TaskSpec,
-    episode: Option<Episode>,
-    /// The episode's progress and outcome, scored once per step (a task's score can
-    /// cost as much as a physics step: an IoU, a garment's silhouette).
-    scored: Option<(f64, Option<Outcome>)>,
+    current: Option<Scored>,
     expert: Box<dyn Controller>,
     /// The expert's action row for the step it was asked at (asking twice must not
     /// advance a scripted expert's phase twice).
@@ -61,25 +79,20 @@ pub struct Env {
 }
 
 impl Env {
+    fn started(&self, what: &str) -> PyResult<&Scored> {
+        self.current.as_ref().ok_or_else(|| PyRuntimeError::new_err(format!("{what}: call reset() first")))
+    }
+
+    /// The episode, refused once it has ended.
     fn running(&self, what: &str) -> PyResult<&Episode> {
-        let episode =
-            self.episode.as_ref().ok_or_else(|| PyRuntimeError::new_err(format!("{what}: call reset() first")))?;
-        match outcome_name(&self.scored.as_ref().expect("scored with the episode").1) {
+        let current = self.started(what)?;
+        match outcome_name(&current.outcome) {
             Some(ended) => Err(PyRuntimeError::new_err(format!(
                 "{what}: the episode (seed {}) has ended ({ended} after {} steps); call reset()",
-                episode.seed, episode.steps
+                current.episode.seed, current.episode.steps
             ))),
-            None => Ok(episode),
+            None => Ok(&current.episode),
         }
-    }
-
-    fn started(&self) -> PyResult<&Episode> {
-        self.episode.as_ref().ok_or_else(|| PyRuntimeError::new_err("call reset() first"))
-    }
-
-    fn score(&mut self) {
-        let episode = self.episode.as_ref().expect("started");
-        self.scored = Some((episode.task.progress(), episode.outcome()));
     }
 
     fn width(&self) -> usize {
@@ -96,7 +109,7 @@ impl Env {
         let setting = parse_setting(setting)?;
         let spec = task.make().spec().clone();
         let expert = scripted_demos::expert_for(task);
-        Ok(Self { task, setting, spec, episode: None, scored: None, expert, expert_row: None })
+        Ok(Self { task, setting, spec, current: None, expert, expert_row: None })
     }
 
     #[getter]
@@ -128,18 +141,17 @@ impl Env {
     /// with a fresh expert.
     fn reset(&mut self, seed: &Bound<'_, PyAny>) -> PyResult<()> {
         let seed = parse_seed("seed", seed)?;
-        self.episode = Some(Episode::new(self.task.make(), self.setting, seed));
+        self.current = Some(Scored::new(Episode::new(self.task.make(), self.setting, seed)));
         self.expert = scripted_demos::expert_for(self.task);
         self.expert_row = None;
-        self.score();
         Ok(())
     }
 
     /// The observation now: (cloud `[N·6]` f32 bytes, state `[10·arms]` f32 bytes,
     /// rays that hit before sampling).
     fn observe<'py>(&mut self, py: Python<'py>) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, usize)> {
-        self.started()?;
-        let obs = self.episode.as_mut().expect("started").observe();
+        self.started("observe")?;
+        let obs = self.current.as_mut().expect("started").episode.observe();
         let state = scripted_demos::dataset::state_vector(&obs);
         Ok((f32_bytes(py, obs.cloud.iter().flatten().copied()), f32_bytes(py, state.into_iter()), obs.visible_points))
     }
@@ -162,13 +174,14 @@ impl Env {
         if let Some((i, x)) = action.iter().enumerate().find(|(_, x)| !x.is_finite()) {
             return Err(value_error(format!("action[{i}] is {x}: every number of an action must be finite")));
         }
-        let episode = self.episode.as_mut().expect("running");
+        let current = self.current.as_mut().expect("running");
+        let episode = &mut current.episode;
         let commands: Vec<_> = arm_row::arms(&action)
             .zip(&episode.world().arms)
             .map(|(row, arm)| arm_row::decode(row, &arm.pose))
             .collect();
         episode.step(&commands);
-        self.score();
+        current.rescore();
         Ok(())
     }
 
@@ -180,7 +193,7 @@ impl Env {
         {
             return Ok(row.clone());
         }
-        let episode = self.episode.as_ref().expect("running");
+        let episode = &self.current.as_ref().expect("running").episode;
         let commands = self.expert.act(episode, None);
         let row: Vec<f64> = commands.iter().flat_map(|c| arm_row::encode_f64(&c.target, c.gripper)).collect();
         self.expert_row = Some((steps, row.clone()));
@@ -191,8 +204,7 @@ impl Env {
     /// None, end-effector poses `[arms·16]` row-major 4×4, gripper states, slips).
     #[allow(clippy::type_complexity)]
     fn status(&self) -> PyResult<(usize, f64, Option<&'static str>, Option<String>, Vec<f64>, Vec<f64>, usize)> {
-        let episode = self.started()?;
-        let (progress, outcome) = self.scored.as_ref().expect("scored with the episode");
+        let Scored { episode, progress, outcome } = self.started("status")?;
         let arms = &episode.world().arms;
         let poses = arms.iter().flat_map(|a| a.pose.to_homogeneous().transpose().iter().copied().collect::<Vec<_>>());
         Ok((

@@ -1,7 +1,8 @@
 //! From cell files to table cells: per (task, method, setting, demos), the mean and
 //! sample standard deviation over seeds of each seed's success rate (percent) and
-//! mean geodesic distance. This is the CSV that `bench table --format csv` prints
-//! and that a CI baseline holds.
+//! mean geodesic distance, and the spread of the geodesic distance over rollouts
+//! (what bounds a mean's sampling error). This is the CSV that `bench table
+//! --format csv` prints and that a CI baseline holds.
 
 use crate::cell::{CellResult, SETTINGS};
 use crate::stats::{mean, sample_std};
@@ -9,8 +10,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The CSV's header, in column order.
-pub const CSV_HEADER: &str =
-    "task,method,setting,demos,success_mean,success_std,geodesic_mean,geodesic_std,seeds,rollouts,sim_failures";
+pub const CSV_HEADER: &str = "task,method,setting,demos,success_mean,success_std,geodesic_mean,geodesic_std,geodesic_rollout_std,seeds,rollouts,sim_failures";
 
 /// One table cell.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,7 +23,11 @@ pub struct SummaryRow {
     pub success_mean: f64,
     pub success_std: f64,
     pub geodesic_mean: f64,
+    /// Over seeds, of each seed's mean.
     pub geodesic_std: f64,
+    /// Over every rollout of every seed, pooled: a mean over n rollouts varies by
+    /// about this / √n (the CI check's geodesic tolerance).
+    pub geodesic_rollout_std: f64,
     pub seeds: usize,
     /// Rollouts per seed.
     pub rollouts: usize,
@@ -47,8 +51,9 @@ impl SummaryRow {
     }
 }
 
-/// One seed's figures of a table cell: success %, geodesic mean, rollouts, simulator failures.
-type SeedFigures = (f64, f64, usize, usize);
+/// One seed's figures of a table cell: success %, each rollout's geodesic distance,
+/// rollouts, simulator failures.
+type SeedFigures = (f64, Vec<f64>, usize, usize);
 
 /// Aggregates cells into table cells, sorted by task, method, setting and demos.
 /// Seeds of one table cell must share their rollout count (a grid run guarantees it).
@@ -62,7 +67,7 @@ pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
             let geodesic: Vec<f64> = r.rollouts.iter().filter_map(|x| x.geodesic).collect();
             groups.entry((c.key.task.clone(), c.key.method.clone(), si, c.key.demos)).or_default().push((
                 success,
-                mean(&geodesic),
+                geodesic,
                 n,
                 r.sim_failures(),
             ));
@@ -72,6 +77,8 @@ pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
         .into_iter()
         .map(|((task, method, si, demos), seeds)| {
             let rollouts = seeds[0].2;
+            let seed_geodesic: Vec<f64> = seeds.iter().map(|s| mean(&s.1)).collect();
+            let pooled: Vec<f64> = seeds.iter().flat_map(|s| s.1.iter().copied()).collect();
             let row = SummaryRow {
                 task,
                 method,
@@ -79,8 +86,9 @@ pub fn summarise(cells: &[CellResult]) -> Result<Vec<SummaryRow>, String> {
                 demos,
                 success_mean: mean(&seeds.iter().map(|s| s.0).collect::<Vec<_>>()),
                 success_std: sample_std(&seeds.iter().map(|s| s.0).collect::<Vec<_>>()),
-                geodesic_mean: mean(&seeds.iter().map(|s| s.1).collect::<Vec<_>>()),
-                geodesic_std: sample_std(&seeds.iter().map(|s| s.1).collect::<Vec<_>>()),
+                geodesic_mean: mean(&seed_geodesic),
+                geodesic_std: sample_std(&seed_geodesic),
+                geodesic_rollout_std: sample_std(&pooled),
                 seeds: seeds.len(),
                 rollouts,
                 sim_failures: seeds.iter().map(|s| s.3).sum(),
@@ -102,7 +110,7 @@ pub fn to_csv(rows: &[SummaryRow]) -> String {
     let mut s = format!("{CSV_HEADER}\n");
     for r in rows {
         s += &format!(
-            "{},{},{},{},{:.4},{:.4},{:.6},{:.6},{},{},{}\n",
+            "{},{},{},{},{:.4},{:.4},{:.6},{:.6},{:.6},{},{},{}\n",
             r.task,
             r.method,
             r.setting,
@@ -111,6 +119,7 @@ pub fn to_csv(rows: &[SummaryRow]) -> String {
             r.success_std,
             r.geodesic_mean,
             r.geodesic_std,
+            r.geodesic_rollout_std,
             r.seeds,
             r.rollouts,
             r.sim_failures
@@ -163,9 +172,10 @@ pub fn read_csv(path: &Path) -> Result<Vec<SummaryRow>, String> {
                 success_std: num(5)?,
                 geodesic_mean: num(6)?,
                 geodesic_std: num(7)?,
-                seeds: int(8)?,
-                rollouts: int(9)?,
-                sim_failures: int(10)?,
+                geodesic_rollout_std: num(8)?,
+                seeds: int(9)?,
+                rollouts: int(10)?,
+                sim_failures: int(11)?,
             };
             if !(0.0..=100.0).contains(&row.success_mean) {
                 return Err(format!("{}: {} is not a percentage", at(4), row.success_mean));
@@ -195,6 +205,8 @@ mod tests {
         assert!((t25.success_std - sample_std(&[65.0, 65.0, 70.0])).abs() < 1e-9);
         assert!((t25.geodesic_mean - 0.2).abs() < 1e-9, "seeds' geodesic 0.1, 0.2, 0.3");
         assert!((t25.geodesic_std - 0.1).abs() < 1e-9);
+        // Pooled over the 60 rollouts: 20 each at 0.1, 0.2 and 0.3.
+        assert!((t25.geodesic_rollout_std - (20.0f64 * 0.02 / 59.0).sqrt()).abs() < 1e-9);
         assert_eq!((t25.seeds, t25.rollouts, t25.successes(), t25.total_rollouts()), (3, 20, 40, 60));
         let np50 = rows.iter().find(|r| r.setting == "NP" && r.demos == 50).unwrap();
         assert_eq!((np50.success_mean, np50.seeds, np50.success_std), (0.0, 1, 0.0));
@@ -218,12 +230,12 @@ mod tests {
         let back = read_csv(&path).unwrap();
         assert_eq!(to_csv(&back), text);
         assert_eq!((back[1].setting.as_str(), back[1].success_mean, back[1].rollouts), ("NP", 50.0, 8));
-        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,T,25,lots,0,0.1,0,1,20,0\n")).unwrap();
+        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,T,25,lots,0,0.1,0,0.05,1,20,0\n")).unwrap();
         let e = read_csv(&path).unwrap_err();
         assert!(e.contains("line 2, field success_mean: 'lots' is not a number"), "{e}");
         std::fs::write(&path, "task,method\n").unwrap();
         assert!(read_csv(&path).unwrap_err().contains("expected the header"));
-        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,X,25,1,0,0.1,0,1,20,0\n")).unwrap();
+        std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,X,25,1,0,0.1,0,0.05,1,20,0\n")).unwrap();
         assert!(read_csv(&path).unwrap_err().contains("field setting: 'X' is not T or NP"));
     }
 }
