@@ -140,8 +140,9 @@ fn check_names_an_injected_regression_and_passes_an_unchanged_grid() {
     assert!(err.contains("1 of 4 baseline cells regressed or are missing"), "{err}");
 
     // The expert's NP episodes rewritten as timeouts in its cell files, checked against
-    // that run's own table: every cell matches its baseline, but the expert acts the
-    // same under NP's motion, so NP at 0% under its T's 100% is a gap.
+    // a baseline in which it failed in T as in NP (no gap): every cell is at or above
+    // its baseline, but the expert acts alike under NP's motion, so NP at 0% while T
+    // rose to 100% is a gap that grew.
     for entry in std::fs::read_dir(Path::new(out).join("cells/open_door/expert")).unwrap() {
         let path = entry.unwrap().path();
         let mut cell: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
@@ -154,13 +155,10 @@ fn check_names_an_injected_regression_and_passes_an_unchanged_grid() {
         }
         std::fs::write(&path, cell.to_string()).unwrap();
     }
-    std::fs::write(&baseline, csv_table(out)).unwrap();
+    std::fs::write(&baseline, with_fields(&csv_table(out), "open_door,expert,T,", &[(4, "0.0000")])).unwrap();
     let (ok, stdout, err) = bench(&["check", "--out", out, "--baseline", baseline.to_str().unwrap()]);
     assert!(!ok);
-    assert!(
-        stdout.contains("REGRESSION open_door expert NP n0: NP 0.0% < 51.0%, the floor of its T rate 100.0%"),
-        "{stdout}"
-    );
+    assert!(stdout.contains("REGRESSION open_door expert NP n0: NP 0.0% < 51.0%, the floor of 100.0%"), "{stdout}");
     assert_eq!(stdout.matches("REGRESSION").count(), 1, "{stdout}");
     assert!(err.contains("1 of 4 baseline cells regressed or are missing"), "{err}");
 }

@@ -3,7 +3,7 @@
 //! - success below the Wilson floor of the baseline's rate;
 //! - geodesic distance above the baseline's by more than z standard errors;
 //! - for a method that is equivariant under NP's motion, NP success below the
-//!   Wilson floor of its own T rate (the NP − T gap, measured within one run).
+//!   Wilson floor of this run's T rate less the baseline's T − NP gap: the gap grew.
 
 use crate::stats::wilson_interval;
 use crate::summary::SummaryRow;
@@ -20,7 +20,7 @@ pub const GEODESIC_SLACK: f64 = 1e-6;
 pub enum Gate {
     Success,
     Geodesic,
-    /// NP against the same run's T, for an equivariant method.
+    /// NP against the same run's T less the baseline's gap, for an equivariant method.
     Gap,
 }
 
@@ -30,7 +30,8 @@ pub struct Regression {
     pub label: String,
     pub gate: Gate,
     /// What it is measured against: the baseline's success (%) or geodesic
-    /// distance, or (`Gap`) the same run's T success (%).
+    /// distance, or (`Gap`) the NP rate expected from this run's T rate and the
+    /// baseline's gap (%).
     pub reference: f64,
     pub measured: f64,
     /// The bound it crossed: the lowest success (%) or the highest distance still
@@ -51,8 +52,8 @@ impl Regression {
                 "{label}: geodesic distance {m:.4} > {b:.4} (baseline {r:.4}, tolerance at {n} rollouts, z = {z})"
             ),
             Gate::Gap => format!(
-                "{label}: NP {m:.1}% < {b:.1}%, the floor of its T rate {r:.1}% (an equivariant method's NP \
-                 should match its T; tolerance at {n} rollouts, z = {z})"
+                "{label}: NP {m:.1}% < {b:.1}%, the floor of {r:.1}% (this run's T less the baseline's T − NP \
+                 gap: an equivariant method's NP follows its T; tolerance at {n} rollouts, z = {z})"
             ),
         }
     }
@@ -89,9 +90,11 @@ fn find<'a>(rows: &'a [SummaryRow], task: &str, method: &str, setting: &str, dem
 /// plus [`GEODESIC_SLACK`].
 ///
 /// An NP cell of a method for which `equivariant` holds also regresses when its
-/// success falls below the Wilson floor of the same run's T rate: under NP's motion
-/// of the whole cell such a method acts as in T, so a gap is a broken equivariance
-/// (a frame, a canonicalisation) whatever the baseline says. Improvements never fail.
+/// success falls below the Wilson floor of this run's T rate less the baseline's
+/// T − NP gap. Such a policy acts alike under NP's motion of the whole cell, but its
+/// observations are not exactly moved with it (the cameras stay in the world), so
+/// the baseline's gap is allowed and only its growth flags (a broken frame or
+/// canonicalisation: NP that no longer follows T). Improvements never fail.
 pub fn check(
     baseline: &[SummaryRow],
     measured: &[SummaryRow],
@@ -118,10 +121,12 @@ pub fn check(
         if b.setting == "NP"
             && equivariant(&b.method)
             && let Some(t) = find(measured, &b.task, &b.method, "T", b.demos)
+            && let Some(t_base) = find(baseline, &b.task, &b.method, "T", b.demos)
         {
-            let (lower, _) = wilson_interval(t.success_mean / 100.0, n, z);
+            let expected = (t.success_mean - (t_base.success_mean - b.success_mean)).clamp(0.0, 100.0);
+            let (lower, _) = wilson_interval(expected / 100.0, n, z);
             if m.success_mean / 100.0 < lower - 1e-9 {
-                found.push((Gate::Gap, t.success_mean, m.success_mean, 100.0 * lower));
+                found.push((Gate::Gap, expected, m.success_mean, 100.0 * lower));
             }
         }
         if found.is_empty() {
@@ -223,25 +228,28 @@ mod tests {
     }
 
     #[test]
-    fn an_equivariant_methods_np_must_match_its_own_t() {
-        // Baseline and run agree on T (80%); NP fell to 40% in the run while the
-        // baseline's NP was as low: only the gap gate sees it, and only for a method
-        // named equivariant.
-        let base = [row("dp3_canon", "T", 80.0, 0.1, 20), row("dp3_canon", "NP", 40.0, 0.1, 20)];
+    fn an_equivariant_methods_np_must_follow_its_t() {
+        // The baseline: 40% T, 30% NP (a gap of 10 points). This run: T rose to 80%,
+        // NP stayed at 30%: both pass their own gates, but NP should be near 70%.
+        let base = [row("dp3_canon", "T", 40.0, 0.1, 20), row("dp3_canon", "NP", 30.0, 0.1, 20)];
+        let run = [row("dp3_canon", "T", 80.0, 0.1, 20), row("dp3_canon", "NP", 30.0, 0.1, 20)];
         let equivariant: &dyn Fn(&str) -> bool = &|m| m == "dp3_canon";
-        let r = check(&base, &base, DEFAULT_Z, equivariant);
+        let r = check(&base, &run, DEFAULT_Z, equivariant);
         assert_eq!(r.regressions.len(), 1);
         let gap = &r.regressions[0];
         assert_eq!(
             (gap.label.as_str(), gap.gate, gap.reference, gap.measured),
-            ("open_door dp3_canon NP n25", Gate::Gap, 80.0, 40.0)
+            ("open_door dp3_canon NP n25", Gate::Gap, 70.0, 30.0)
         );
-        assert!((gap.bound - 58.40).abs() < 0.01);
-        assert!(gap.describe(1.96).contains("NP 40.0% < 58.4%, the floor of its T rate 80.0%"));
-        assert!(check(&base, &base, DEFAULT_Z, NONE).ok());
-        // NP within the tolerance of T passes.
-        let close = [base[0].clone(), row("dp3_canon", "NP", 65.0, 0.1, 20)];
-        assert!(check(&close, &close, DEFAULT_Z, equivariant).ok());
+        // The Wilson floor of 70% at 20 rollouts.
+        assert!((gap.bound - 100.0 * wilson_interval(0.7, 20, DEFAULT_Z).0).abs() < 1e-9);
+        assert!(gap.describe(1.96).contains("NP 30.0% < 48.1%, the floor of 70.0%"), "{}", gap.describe(1.96));
+        // Not for a method not named equivariant; and the baseline's own gap passes.
+        assert!(check(&base, &run, DEFAULT_Z, NONE).ok());
+        assert!(check(&base, &base, DEFAULT_Z, equivariant).ok());
+        // NP that followed T within the tolerance passes.
+        let followed = [run[0].clone(), row("dp3_canon", "NP", 55.0, 0.1, 20)];
+        assert!(check(&base, &followed, DEFAULT_Z, equivariant).ok());
     }
 
     #[test]

@@ -305,7 +305,10 @@ mod tests {
         assert!(md.contains("| DP3 | 0.100 (0.384) |"), "{md}");
         let csv = render(&rows(), Format::Csv, Some(&PaperTable::load()), None);
         assert!(csv.lines().next().unwrap().ends_with(",paper_success_mean,paper_success_std,paper_geodesic_mean"));
-        assert!(csv.contains("open_door,etseed,NP,25,60.0000,0.0000,0.150000,0.070711,0.050637,2,20,0,66,2.74,"), "{csv}");
+        assert!(
+            csv.contains("open_door,etseed,NP,25,60.0000,0.0000,0.150000,0.070711,0.050637,2,20,0,66,2.74,"),
+            "{csv}"
+        );
     }
 
     #[test]
