@@ -78,8 +78,9 @@ impl Method {
     }
 
     /// Whether the policy is equivariant under NP's motion (scene and arms moved
-    /// together by one SE(3) element), so that its NP rate should match its T rate up
-    /// to sampling: the CI check's gap gate. EquiBot by its SIM(3) canonicalisation;
+    /// together by one SE(3) element), so that its NP rate follows its T rate (not
+    /// to the episode: the cameras stay in the world, so NP observes other sides):
+    /// the CI check's gap gate. EquiBot by its SIM(3) canonicalisation;
     /// ET-SEED and its two one-change ablations and `dp3_canon` by reading and
     /// predicting in the end effector's frame (each has an exactness test).
     pub fn equivariant(self) -> bool {

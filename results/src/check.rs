@@ -188,7 +188,7 @@ mod tests {
 
     #[test]
     fn the_tolerance_is_the_wilson_floor_at_the_measured_count() {
-        let base = vec![success("expert", 100.0, 20), success("dp3", 80.0, 20)];
+        let base = [success("expert", 100.0, 20), success("dp3", 80.0, 20)];
         let ok = |b: &[SummaryRow], m: SummaryRow| check(b, &[m], DEFAULT_Z, NONE).ok();
         // 100% at 20 rollouts: floor 20/(20 + 1.96²) = 83.9%.
         assert!(ok(&base[..1], success("expert", 85.0, 20)));
