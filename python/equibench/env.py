@@ -80,8 +80,9 @@ class EquibenchEnv(gymnasium.Env):
             seed = int(self.np_random.integers(0, 2**63))
             self._native.reset(seed)
         self.episode_seed = seed
-        self._progress = self._native.status()[1]
-        return self._observation(), self._info()
+        info = self._info()
+        self._progress = info["progress"]
+        return self._observation(), info
 
     def step(self, action):
         try:

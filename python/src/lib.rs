@@ -34,13 +34,13 @@ fn f32_bytes<'py>(py: Python<'py>, values: impl Iterator<Item = f32>) -> Bound<'
     PyBytes::new(py, &bytes)
 }
 
-/// The outcome as a word: `None` while the episode runs.
-fn outcome_name(outcome: &Option<Outcome>) -> Option<&'static str> {
-    outcome.as_ref().map(|o| match o {
+/// The outcome as a word.
+fn outcome_name(outcome: &Outcome) -> &'static str {
+    match outcome {
         Outcome::Success => "success",
         Outcome::Timeout => "timeout",
         Outcome::SimFailure(_) => "sim_failure",
-    })
+    }
 }
 
 /// An episode under way and its score after its last step: a task's score can cost
@@ -86,7 +86,7 @@ impl Env {
     /// The episode, refused once it has ended.
     fn running(&self, what: &str) -> PyResult<&Episode> {
         let current = self.started(what)?;
-        match outcome_name(&current.outcome) {
+        match current.outcome.as_ref().map(outcome_name) {
             Some(ended) => Err(PyRuntimeError::new_err(format!(
                 "{what}: the episode (seed {}) has ended ({ended} after {} steps); call reset()",
                 current.episode.seed, current.episode.steps
@@ -210,7 +210,7 @@ impl Env {
         Ok((
             episode.steps,
             *progress,
-            outcome_name(outcome),
+            outcome.as_ref().map(outcome_name),
             episode.failure.as_ref().map(|f| f.to_string()),
             poses.collect(),
             arms.iter().map(|a| if a.closed { 1.0 } else { 0.0 }).collect(),
@@ -287,7 +287,7 @@ fn expert_rollout(
     let (task, setting, seed) = (parse_task(task)?, parse_setting(setting)?, parse_seed("seed", seed)?);
     let mut episode = Episode::new(task.make(), setting, seed);
     let rollout = tasks::rollout(&mut episode, &mut *scripted_demos::expert_for(task), observe, |_, _, _| {});
-    Ok((outcome_name(&Some(rollout.outcome)).expect("ended"), rollout.steps, rollout.progress))
+    Ok((outcome_name(&rollout.outcome), rollout.steps, rollout.progress))
 }
 
 #[pymodule]
