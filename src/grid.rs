@@ -1,6 +1,6 @@
 //! `bench run`: the benchmark grid. A preset names tasks × methods × demo counts ×
-//! seeds, the rollouts per setting and the training schedule; each cell trains (or,
-//! for the expert, does not), evaluates T and NP and writes one result file. Cells run
+//! seeds, the settings, the rollouts per setting and the training schedule; each cell
+//! trains (or, for the expert, does not), evaluates its settings and writes one result file. Cells run
 //! in parallel workers; a rerun skips the cells whose files answer the same question,
 //! so a killed grid resumes; `--shard i/n` takes every n-th cell for a job array.
 
@@ -105,6 +105,8 @@ pub struct Grid {
     /// How many training seeds, and from which protocol's range.
     pub seeds: usize,
     pub protocol: Protocol,
+    /// The settings every cell evaluates, in table order.
+    pub settings: Vec<Setting>,
     pub rollouts: usize,
     /// Training steps of every trained method; `None`: the preset's.
     pub steps: Option<usize>,
@@ -123,7 +125,17 @@ impl Grid {
         };
         methods.push(Driver::EXPERT);
         let protocol = preset.protocol();
-        Self { preset, tasks, methods, demos, seeds, protocol, rollouts, steps: None, shard: Shard::ALL }
+        // The CI gate keeps to T and NP (its time is the limit); the study adds NPO.
+        let settings = match preset {
+            Preset::Ci => vec![Setting::T, Setting::NP],
+            Preset::Default | Preset::Paper => Setting::ALL.to_vec(),
+        };
+        Self { preset, tasks, methods, demos, seeds, protocol, settings, rollouts, steps: None, shard: Shard::ALL }
+    }
+
+    /// The settings' names, as cell files hold them.
+    pub fn setting_names(&self) -> Vec<&'static str> {
+        self.settings.iter().map(|s| s.as_str()).collect()
     }
 
     /// Networks: `small` on the CPU presets, the official sizes for `paper`.
@@ -160,6 +172,7 @@ impl Grid {
         ensure!(!self.demos.is_empty(), "--demos: no count given");
         ensure!(self.seeds > 0, "--seeds must be at least 1");
         ensure!(self.rollouts > 0, "--rollouts must be at least 1");
+        ensure!(!self.settings.is_empty(), "--settings: no setting given");
         Ok(())
     }
 
@@ -237,7 +250,9 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
             continue;
         }
         match CellResult::read(&path, &opts.out) {
-            Ok(c) if c.answers(&cell.key(), &grid.cell_config(cell), grid.rollouts) => summary.skipped += 1,
+            Ok(c) if c.answers(&cell.key(), &grid.cell_config(cell), &grid.setting_names(), grid.rollouts) => {
+                summary.skipped += 1
+            }
             Ok(_) => {
                 eprintln!("{}: from another configuration; recomputing", path.display());
                 todo.push(cell.clone());
@@ -292,15 +307,18 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                     let start = Instant::now();
                     match run_cell(grid, opts, &cell, &bar) {
                         Ok(result) => {
-                            let t = |s: &str| result.setting(s).map_or(f64::NAN, |r| r.success_percent());
+                            let rates: Vec<String> = result
+                                .settings
+                                .iter()
+                                .map(|r| format!("{} {:.0}%", r.setting, r.success_percent()))
+                                .collect();
                             // A line per cell, for logs where the bars are hidden (CI, a cluster).
                             // Read before `suspend`, which holds the bar's state.
                             let (done, of) = (total.position() + 1, total.length().unwrap_or(0));
                             total.suspend(|| {
                                 eprintln!(
-                                    "[{done}/{of}] done {cell}: T {:.0}%, NP {:.0}% ({:.0} s)",
-                                    t("T"),
-                                    t("NP"),
+                                    "[{done}/{of}] done {cell}: {} ({:.0} s)",
+                                    rates.join(", "),
                                     start.elapsed().as_secs_f64()
                                 )
                             });
@@ -324,7 +342,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
     Ok(summary)
 }
 
-/// Trains (unless it is the expert), evaluates T and NP and writes the cell's file.
+/// Trains (unless it is the expert), evaluates the grid's settings and writes the cell's file.
 fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> Result<CellResult> {
     let start = Instant::now();
     let mut timings = serde_json::Map::new();
@@ -337,7 +355,7 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
     let mut settings = Vec::new();
     match cell.driver {
         Driver::Scripted(scripted) => {
-            for s in Setting::ALL {
+            for &s in &grid.settings {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();
                 let row = eval::evaluate(cell.task, scripted, s, grid.rollouts, cell.seed);
@@ -358,7 +376,7 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
             let dir = training::train(&cell, &train_opts, bar)?;
             timings.insert("train".into(), t.elapsed().as_secs_f64().into());
             let mut policy = training::load_policy(&cell, &dir, opts.device)?;
-            for s in Setting::ALL {
+            for &s in &grid.settings {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();
                 let row = eval::evaluate_policy(&mut policy, &cell, s, grid.rollouts);

@@ -171,7 +171,7 @@ struct EvalArgs {
     task: Vec<TaskName>,
     #[arg(long, help = drivers_help())]
     method: Driver,
-    /// T, NP or both.
+    /// T, NP, NPO, a comma-separated list of them, both (T and NP) or all.
     #[arg(long, default_value = "both")]
     setting: SettingChoice,
     /// Episodes per setting.
@@ -380,6 +380,10 @@ struct RunArgs {
     /// figures) (default: report, dev for the ci preset).
     #[arg(long)]
     protocol: Option<Protocol>,
+    /// Settings every cell evaluates: T, NP, NPO, a comma-separated list, both (T and NP)
+    /// or all (default: the preset's; T and NP for ci, all for the others).
+    #[arg(long)]
+    settings: Option<SettingChoice>,
     /// Rollouts per setting and seed (default: the preset's).
     #[arg(long, value_parser = AtLeastOne)]
     rollouts: Option<usize>,
@@ -415,6 +419,9 @@ impl RunArgs {
         g.seeds = self.seeds.unwrap_or(g.seeds);
         g.protocol = self.protocol.unwrap_or(g.protocol);
         g.rollouts = self.rollouts.unwrap_or(g.rollouts);
+        if let Some(s) = &self.settings {
+            g.settings = s.settings();
+        }
         g.steps = self.steps.or(g.steps);
         g.shard = self.shard;
         g
@@ -426,26 +433,29 @@ impl RunArgs {
     }
 }
 
-/// `--setting`: one setting or both.
-#[derive(Debug, Clone, Copy)]
-enum SettingChoice {
-    One(Setting),
-    Both,
-}
+/// `--setting(s)`: settings in table order, each once: a comma-separated list of
+/// T, NP and NPO, `both` (T and NP) or `all`.
+#[derive(Debug, Clone)]
+struct SettingChoice(Vec<Setting>);
 
 impl std::str::FromStr for SettingChoice {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        if s == "both" { Ok(Self::Both) } else { s.parse().map(Self::One).map_err(|e: String| format!("{e}, or both")) }
+        let named = match s {
+            "both" => vec![Setting::T, Setting::NP],
+            "all" => Setting::ALL.to_vec(),
+            list => list
+                .split(',')
+                .map(|x| x.trim().parse().map_err(|e: String| format!("{e}, a list of them, both or all")))
+                .collect::<Result<_, _>>()?,
+        };
+        Ok(Self(Setting::ALL.into_iter().filter(|s| named.contains(s)).collect()))
     }
 }
 
 impl SettingChoice {
-    fn settings(self) -> Vec<Setting> {
-        match self {
-            Self::One(s) => vec![s],
-            Self::Both => Setting::ALL.to_vec(),
-        }
+    fn settings(&self) -> Vec<Setting> {
+        self.0.clone()
     }
 }
 

@@ -58,11 +58,13 @@ fn an_unknown_device_is_rejected_by_name() {
 
 #[test]
 fn eval_prints_one_json_object_per_setting() {
-    let (ok, out, err) = bench(&["eval", "--task", "open_door", "--method", "expert", "--episodes", "2", "--json"]);
+    let args =
+        ["eval", "--task", "open_door", "--method", "expert", "--episodes", "2", "--json", "--setting", "NPO,T,NP"];
+    let (ok, out, err) = bench(&args);
     assert!(ok, "{err}");
     let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    assert_eq!(rows.len(), 2);
-    for (row, setting) in rows.iter().zip(["T", "NP"]) {
+    assert_eq!(rows.len(), 3, "{out}");
+    for (row, setting) in rows.iter().zip(["T", "NP", "NPO"]) {
         assert_eq!(row["task"], "open_door");
         assert_eq!(row["method"], "expert");
         assert_eq!(row["setting"], setting);
@@ -102,6 +104,10 @@ fn bad_arguments_get_one_clear_line() {
             "no checkpoint here (train first",
         ),
         (vec!["eval", "--task", "open_door", "--method", "still", "--episodes", "0"], "--episodes must be at least 1"),
+        (
+            vec!["eval", "--task", "open_door", "--method", "still", "--setting", "T,XP"],
+            "unknown setting 'XP' (expected T, NP or NPO), a list of them, both or all",
+        ),
         (vec!["demos", "--task", "open_door", "--setting", "T", "--count", "0"], "--count must be at least 1"),
         (vec!["demos", "--task", "open_door", "--setting", "sideways", "--count", "1"], "unknown setting 'sideways'"),
         (vec!["eval", "--task", "open_door", "--method", "still", "--seed", "2147483648"], "--seed must be below 2^31"),

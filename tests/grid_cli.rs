@@ -212,6 +212,7 @@ fn bad_grid_arguments_get_one_clear_line() {
         (vec!["run", "--demos", "25,0"], "--demos must be at least 1"),
         (vec!["run", "--methods", "dp9"], "unknown method 'dp9'"),
         (vec!["run", "--shard", "3/2"], "'3/2' is not i/n with 1 ≤ i ≤ n"),
+        (vec!["run", "--settings", "T,NQ"], "unknown setting 'NQ' (expected T, NP or NPO)"),
         (vec!["run", "--rollouts", "0", "--out", missing], "--rollouts must be at least 1"),
         (vec!["run", "--workers", "1000"], "exceeds the"),
         (vec!["run", "--preset", "huge"], "invalid value 'huge'"),
@@ -225,4 +226,41 @@ fn bad_grid_arguments_get_one_clear_line() {
         assert!(first.contains(expect), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
+}
+
+#[test]
+fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun() {
+    let out = scratch("settings");
+    let out = out.to_str().unwrap();
+    let grid = |settings: &str| {
+        let (ok, _, err) = bench(&[
+            "run",
+            "--preset",
+            "ci",
+            "--methods",
+            "expert",
+            "--rollouts",
+            "2",
+            "--settings",
+            settings,
+            "--out",
+            out,
+        ]);
+        assert!(ok, "{err}");
+        err
+    };
+    grid("T");
+    let table = csv_table(out);
+    assert_eq!(table.lines().count(), 1 + 1, "T only: {table}");
+    let err = grid("all");
+    assert!(err.contains("0 already done, 1 to run"), "a T-only cell does not answer T, NP, NPO: {err}");
+    let table = csv_table(out);
+    let settings: Vec<&str> = table.lines().skip(1).map(|l| l.split(',').nth(2).unwrap()).collect();
+    assert_eq!(settings, ["T", "NP", "NPO"], "{table}");
+    assert!(table.contains("open_door,expert,NPO,0,100.0000,"), "the expert's transit and task in NPO: {table}");
+    let err = grid("NPO");
+    assert!(err.contains("1 already done, 0 to run"), "a cell with NPO answers an NPO grid: {err}");
+    let (ok, md, err) = bench(&["table", "--out", out]);
+    assert!(ok, "{err}");
+    assert!(md.contains("| method | Open Door T | Open Door NP | Open Door NPO |"), "{md}");
 }

@@ -12,7 +12,7 @@ setting="NP")``; ``ENV_IDS`` maps task names to ids.
 
 import gymnasium
 
-from equibench._native import ARM_WIDTH, SETTINGS, TASKS, demo_seed, eval_seed, expert_rollout
+from equibench._native import ARM_WIDTH, SETTINGS, TASKS, TRANSIT_STEPS, demo_seed, eval_seed, expert_rollout
 from equibench.env import EquibenchEnv, geodesic_distance, make, trajectory_distance
 
 ENV_IDS = {task: "equibench/" + "".join(word.title() for word in task.split("_")) + "-v0" for task in TASKS}
@@ -25,6 +25,7 @@ __all__ = [
     "ARM_WIDTH",
     "ENV_IDS",
     "SETTINGS",
+    "TRANSIT_STEPS",
     "TASKS",
     "EquibenchEnv",
     "demo_seed",

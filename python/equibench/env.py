@@ -1,9 +1,11 @@
 """The equibench tasks as Gymnasium environments.
 
 One environment is one task in one setting (``T``: training poses, ``NP``: new
-SE(3) poses). ``reset(seed=s)`` starts the episode that ``bench eval`` runs for
-episode seed ``s`` (``eval_seed(base, i)`` gives those of ``bench eval --seed base``),
-and stepping with the expert's rows replays ``bench eval --method expert``.
+SE(3) poses of the whole cell, ``NPO``: of the cell with the arms where ``T``
+starts them, and ``TRANSIT_STEPS`` more steps to get there). ``reset(seed=s)``
+starts the episode that ``bench eval`` runs for episode seed ``s``
+(``eval_seed(base, i)`` gives those of ``bench eval --seed base``), and stepping
+with the expert's rows replays ``bench eval --method expert``.
 
 Observations follow the datasets' layout (``bench demos``, the DP3 zarr layout):
 
@@ -126,7 +128,7 @@ class EquibenchEnv(gymnasium.Env):
 
 
 def make(task: str, setting: str = "T") -> EquibenchEnv:
-    """The environment of ``task`` in ``setting`` (``T`` or ``NP``), unwrapped."""
+    """The environment of ``task`` in ``setting`` (``T``, ``NP`` or ``NPO``), unwrapped."""
     return EquibenchEnv(task, setting)
 
 

@@ -102,7 +102,7 @@ impl Env {
 
 #[pymethods]
 impl Env {
-    /// `task` and `setting` as the CLI takes them (`open_door`, `T` or `NP`).
+    /// `task` and `setting` as the CLI takes them (`open_door`, `T`, `NP` or `NPO`).
     #[new]
     fn new(task: &str, setting: &str) -> PyResult<Self> {
         let task = parse_task(task)?;
@@ -134,7 +134,7 @@ impl Env {
 
     #[getter]
     fn step_limit(&self) -> usize {
-        self.spec.step_limit
+        self.spec.step_limit_in(self.setting)
     }
 
     /// Starts the episode of `seed` (an episode seed, e.g. `eval_seed(base, i)`)
@@ -294,6 +294,7 @@ fn expert_rollout(
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
     m.add("TASKS", tasks::TASKS.to_vec())?;
+    m.add("TRANSIT_STEPS", tasks::transit::TRANSIT_STEPS)?;
     m.add("SETTINGS", Setting::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>())?;
     m.add("ARM_WIDTH", arm_row::WIDTH)?;
     m.add_function(wrap_pyfunction!(eval_seed, m)?)?;

@@ -45,7 +45,7 @@ def python_expert_episode(task, setting, seed):
 
 
 @pytest.mark.parametrize("task", equibench.TASKS)
-@pytest.mark.parametrize("setting", ["T", "NP"])
+@pytest.mark.parametrize("setting", equibench.SETTINGS)
 def test_every_task_resets_and_steps_within_its_spaces(task, setting):
     env = equibench.make(task, setting)
     obs, info = env.reset(seed=equibench.eval_seed(0, 0))
@@ -69,7 +69,13 @@ def test_every_task_resets_and_steps_within_its_spaces(task, setting):
 
 @pytest.mark.parametrize(
     "task,setting,base",
-    [("rotate_triangle", "T", 0), ("rotate_triangle", "NP", 1), ("open_door", "NP", 2), ("fold_garment", "NP", 0)],
+    [
+        ("rotate_triangle", "T", 0),
+        ("rotate_triangle", "NP", 1),
+        ("open_door", "NP", 2),
+        ("fold_garment", "NP", 0),
+        ("open_door", "NPO", 3),
+    ],
 )
 def test_python_expert_rollout_is_bench_evals(task, setting, base):
     row = bench_eval_expert(task, setting, base)
@@ -107,6 +113,7 @@ def test_the_episode_truncates_at_the_step_limit():
         total += reward
         ended = terminated or truncated
     assert truncated and not terminated and info["steps"] == env.step_limit and not info["success"]
+    assert equibench.make("rotate_triangle", "NPO").step_limit == env.step_limit + equibench.TRANSIT_STEPS
     assert total == pytest.approx(info["progress"] - env.reset(seed=0)[1]["progress"], abs=1e-12)
 
 
@@ -135,7 +142,7 @@ def test_every_task_is_registered_with_gymnasium():
 def test_bad_inputs_raise_exceptions_that_name_them():
     with pytest.raises(ValueError, match=re.escape("unknown task 'open_dor' (known: rotate_triangle, ")):
         equibench.make("open_dor")
-    with pytest.raises(ValueError, match=re.escape("unknown setting 'XP' (expected T or NP)")):
+    with pytest.raises(ValueError, match=re.escape("unknown setting 'XP' (expected T, NP or NPO)")):
         equibench.make("open_door", "XP")
     env = equibench.make("open_door")
     with pytest.raises(RuntimeError, match=r"step: call reset\(\) first"):

@@ -14,8 +14,9 @@ pub const FORMAT_VERSION: u32 = 3;
 /// How a rollout's outcome begins when the simulator's watchdog ended it.
 pub const SIM_FAILURE: &str = "sim_failure";
 
-/// The settings every cell evaluates, in table order.
-pub const SETTINGS: [&str; 2] = ["T", "NP"];
+/// The settings a cell may hold, in table order. A grid names the ones it
+/// evaluates (`bench run --settings`); every file holds at least one.
+pub const SETTINGS: [&str; 3] = ["T", "NP", "NPO"];
 
 /// Which cell: the grid's coordinates. `demos` is 0 for the scripted expert, which
 /// trains on nothing (the tables show its row under every demo count).
@@ -114,16 +115,16 @@ impl CellResult {
         self.settings.iter().find(|s| s.setting == setting)
     }
 
-    /// Whether this file answers `key` under `config` with `rollouts` per setting: a
-    /// finished cell a rerun can skip.
-    pub fn answers(&self, key: &CellKey, config: &serde_json::Value, rollouts: usize) -> bool {
+    /// Whether this file answers `key` under `config` with `rollouts` in each of
+    /// `settings`: a finished cell a rerun can skip.
+    pub fn answers(&self, key: &CellKey, config: &serde_json::Value, settings: &[&str], rollouts: usize) -> bool {
         &self.key == key
             && &self.config == config
-            && SETTINGS.iter().all(|s| self.setting(s).is_some_and(|r| r.rollouts.len() == rollouts))
+            && settings.iter().all(|s| self.setting(s).is_some_and(|r| r.rollouts.len() == rollouts))
     }
 
     /// Reads and checks one file: its version, that it lies where its key says, and
-    /// that every setting is there with at least one rollout.
+    /// that it holds at least one setting, each known, once, with at least one rollout.
     pub fn read(path: &Path, out: &Path) -> Result<Self, CellError> {
         let text = std::fs::read_to_string(path).map_err(|source| CellError::Io { path: path.into(), source })?;
         let cell: Self =
@@ -135,11 +136,19 @@ impl CellResult {
         if cell.key.path(out) != path {
             return invalid(format!("holds the cell {}, which belongs in {}", cell.key, cell.key.path(out).display()));
         }
-        for s in SETTINGS {
-            match cell.setting(s) {
-                None => return invalid(format!("no rollouts of setting {s}")),
-                Some(r) if r.rollouts.is_empty() => return invalid(format!("setting {s} has no rollouts")),
-                Some(_) => {}
+        if cell.settings.is_empty() {
+            return invalid("no settings".into());
+        }
+        for (i, r) in cell.settings.iter().enumerate() {
+            let s = &r.setting;
+            if !SETTINGS.contains(&s.as_str()) {
+                return invalid(format!("unknown setting '{s}' (expected one of {})", SETTINGS.join(", ")));
+            }
+            if cell.settings[..i].iter().any(|o| &o.setting == s) {
+                return invalid(format!("setting {s} appears twice"));
+            }
+            if r.rollouts.is_empty() {
+                return invalid(format!("setting {s} has no rollouts"));
             }
         }
         Ok(cell)
@@ -247,9 +256,12 @@ pub(crate) mod tests {
         assert_eq!(path, out.join("cells/open_door/dp3/n25_s3.json"));
         let back = CellResult::read(&path, &out).unwrap();
         assert_eq!(back, c);
-        assert!(back.answers(&c.key, &c.config, 5));
-        assert!(!back.answers(&c.key, &c.config, 6), "another rollout count is another cell");
-        assert!(!back.answers(&c.key, &serde_json::json!({"preset": "other"}), 5));
+        let both = ["T", "NP"];
+        assert!(back.answers(&c.key, &c.config, &both, 5));
+        assert!(back.answers(&c.key, &c.config, &["NP"], 5), "a grid of fewer settings skips it");
+        assert!(!back.answers(&c.key, &c.config, &SETTINGS, 5), "a grid that asks for NPO too reruns it");
+        assert!(!back.answers(&c.key, &c.config, &both, 6), "another rollout count is another cell");
+        assert!(!back.answers(&c.key, &serde_json::json!({"preset": "other"}), &both, 5));
         let (cells, bad) = read_all(&out).unwrap();
         assert_eq!((cells.len(), bad.len()), (1, 0));
         assert!(!path.with_extension("json.partial").exists());
@@ -271,6 +283,29 @@ pub(crate) mod tests {
         assert_eq!(msgs.len(), 2);
         assert!(msgs[0].contains("n25_s1.json") && msgs[0].contains("not a cell result"), "{}", msgs[0]);
         assert!(msgs[1].contains("n25_s2.json") && msgs[1].contains("belongs in"), "{}", msgs[1]);
+    }
+
+    #[test]
+    fn unknown_repeated_or_absent_settings_are_refused_by_name() {
+        let out = scratch("settings");
+        let mut c = cell("open_door", "dp3", 25, 0, [1, 1], 2);
+        let path = c.key.path(&out);
+        let refused = |c: &CellResult| {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, serde_json::to_string(c).unwrap()).unwrap();
+            CellResult::read(&path, &out).unwrap_err().to_string()
+        };
+        c.settings[1].setting = "XP".into();
+        assert!(refused(&c).contains("unknown setting 'XP'"), "{}", refused(&c));
+        c.settings[1].setting = "T".into();
+        assert!(refused(&c).contains("setting T appears twice"), "{}", refused(&c));
+        c.settings.clear();
+        assert!(refused(&c).contains("no settings"), "{}", refused(&c));
+        let mut one = cell("open_door", "dp3", 25, 0, [1, 1], 2);
+        one.settings.remove(0);
+        one.settings[0].setting = "NPO".into();
+        std::fs::write(&path, serde_json::to_string(&one).unwrap()).unwrap();
+        assert_eq!(CellResult::read(&path, &out).unwrap(), one, "a cell of NPO alone is a cell");
     }
 
     #[test]

@@ -161,7 +161,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<SummaryRow>, String> {
             let int =
                 |col: usize| f[col].parse::<usize>().map_err(|_| format!("{}: '{}' is not a count", at(col), f[col]));
             if !SETTINGS.contains(&f[2]) {
-                return Err(format!("{}: '{}' is not T or NP", at(2), f[2]));
+                return Err(format!("{}: '{}' is not one of {}", at(2), f[2], SETTINGS.join(", ")));
             }
             let row = SummaryRow {
                 task: f[0].to_string(),
@@ -236,6 +236,6 @@ mod tests {
         std::fs::write(&path, "task,method\n").unwrap();
         assert!(read_csv(&path).unwrap_err().contains("expected the header"));
         std::fs::write(&path, format!("{CSV_HEADER}\nopen_door,dp3,X,25,1,0,0.1,0,0.05,1,20,0\n")).unwrap();
-        assert!(read_csv(&path).unwrap_err().contains("field setting: 'X' is not T or NP"));
+        assert!(read_csv(&path).unwrap_err().contains("field setting: 'X' is not one of T, NP, NPO"));
     }
 }

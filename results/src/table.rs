@@ -2,6 +2,7 @@
 //! order), each task split into T and NP and each setting into demo counts, a row per
 //! method. Rendered as Markdown, LaTeX (booktabs, the paper's layout) or CSV.
 
+use crate::cell::SETTINGS;
 use crate::paper::{Metric, PaperTable, PaperValue};
 use crate::summary::{SummaryRow, to_csv};
 
@@ -74,6 +75,8 @@ fn order<'a>(names: impl Iterator<Item = &'a str>, known: &[&str]) -> Vec<String
 struct Layout {
     tasks: Vec<String>,
     methods: Vec<String>,
+    /// The settings the rows hold, in [`SETTINGS`] order.
+    settings: Vec<&'static str>,
     demos: Vec<usize>,
 }
 
@@ -88,6 +91,7 @@ impl Layout {
         Self {
             tasks: order(rows.iter().map(|r| r.task.as_str()), &TASK_ORDER),
             methods: order(rows.iter().map(|r| r.method.as_str()), &METHOD_ORDER),
+            settings: SETTINGS.into_iter().filter(|s| rows.iter().any(|r| r.setting == *s)).collect(),
             demos,
         }
     }
@@ -169,7 +173,7 @@ pub fn render(rows: &[SummaryRow], format: Format, paper: Option<&PaperTable>, p
 fn columns(layout: &Layout, block: &[String]) -> Vec<(String, &'static str, usize)> {
     let mut cols = Vec::new();
     for t in block {
-        for s in ["T", "NP"] {
+        for &s in &layout.settings {
             for &d in &layout.demos {
                 cols.push((t.clone(), s, d));
             }
@@ -211,20 +215,22 @@ fn tex(rows: &[SummaryRow], metric: Metric, paper: Option<&PaperTable>, protocol
     for block in layout.tasks.chunks(3) {
         let cols = columns(&layout, block);
         out += &format!("\\begin{{tabular}}{{@{{}}l{}@{{}}}}\n\\toprule\n", "c".repeat(cols.len()));
+        let ns = layout.settings.len();
         let tasks: Vec<String> =
-            block.iter().map(|t| format!("\\multicolumn{{{}}}{{c}}{{{}}}", 2 * nd, task_title(t))).collect();
+            block.iter().map(|t| format!("\\multicolumn{{{}}}{{c}}{{{}}}", ns * nd, task_title(t))).collect();
         out += &format!("& {} \\\\\n", tasks.join(" & "));
         let rule = |width: usize, groups: usize| {
             (0..groups)
                 .map(|g| format!("\\cmidrule(lr){{{}-{}}}", 2 + g * width, 1 + (g + 1) * width))
                 .collect::<String>()
         };
-        out += &format!("{}\n", rule(2 * nd, block.len()));
-        let settings: Vec<String> =
-            (0..block.len() * 2).map(|i| format!("\\multicolumn{{{nd}}}{{c}}{{{}}}", ["T", "NP"][i % 2])).collect();
+        out += &format!("{}\n", rule(ns * nd, block.len()));
+        let settings: Vec<String> = (0..block.len() * ns)
+            .map(|i| format!("\\multicolumn{{{nd}}}{{c}}{{{}}}", layout.settings[i % ns]))
+            .collect();
         out += &format!("& {} \\\\\n", settings.join(" & "));
         if nd > 1 || layout.demos[0] > 0 {
-            out += &format!("{}\n", rule(nd, block.len() * 2));
+            out += &format!("{}\n", rule(nd, block.len() * ns));
             let demos: Vec<String> = cols.iter().map(|c| c.2.to_string()).collect();
             out += &format!("Method & {} \\\\\n", demos.join(" & "));
         }
@@ -296,6 +302,24 @@ mod tests {
         assert_eq!(body[2], &"| Expert | 100.0 | 100.0 | – | – |");
         assert!(md.contains("**Table 2"));
         assert!(md.contains("| ET-SEED | 0.150 ± 0.071 | 0.150 ± 0.071 | – | – |"), "{md}");
+    }
+
+    #[test]
+    fn npo_rows_add_a_column_per_task_and_the_paper_has_none_there() {
+        let mut door = cell("open_door", "dp3", 25, 0, [12, 2], 20);
+        let mut npo = door.settings[1].clone();
+        npo.setting = "NPO".into();
+        npo.rollouts.iter_mut().take(5).for_each(|r| r.success = true);
+        door.settings.push(npo);
+        let rows = summarise(&[door, cell("rotate_triangle", "dp3", 25, 0, [10, 1], 20)]).unwrap();
+        let md = render(&rows, Format::Markdown, Some(&PaperTable::load()), None);
+        let head = "| method | Open Door T 25 | Open Door NP 25 | Open Door NPO 25 | Rotate Triangle T 25 | \
+                    Rotate Triangle NP 25 | Rotate Triangle NPO 25 |";
+        assert!(md.lines().any(|l| l == head), "{md}");
+        // The paper's figures stand under T and NP; it has no NPO column.
+        assert!(md.contains("| 10.0 (9 ± 3.54) | 25.0 | 50.0 (67 ± 2.74) |"), "{md}");
+        let tex = render(&rows, Format::Tex, None, None);
+        assert!(tex.contains("\\multicolumn{3}{c}{Open Door}") && tex.contains("\\multicolumn{1}{c}{NPO}"), "{tex}");
     }
 
     #[test]

@@ -266,6 +266,34 @@ impl World {
         self.arms.len() - 1
     }
 
+    /// Moves arm `i` to `local` (task frame) at once, before the first control step:
+    /// where a setting starts the arm elsewhere than the task laid it out (NPO). Its
+    /// gripper must be open and hold nothing.
+    pub fn place_arm(&mut self, i: usize, local: &Pose) {
+        let arm = &mut self.arms[i];
+        assert!(!arm.closed && arm.held.is_none(), "arm {i} is placed with its gripper open");
+        (arm.local, arm.period_start, arm.period_end) = (*local, *local, *local);
+        arm.pose = self.frame * local;
+        let body = &mut self.physics.bodies[arm.body];
+        body.set_position(pose_to_glam(local), true);
+        body.set_next_kinematic_position(pose_to_glam(local));
+    }
+
+    /// The boxes (task frame, axis-aligned) of every collider an arm could touch: all
+    /// but sensors and the arms' own colliders.
+    pub fn obstacle_boxes(&self) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        let own: Vec<ColliderHandle> = self.arms.iter().filter_map(|a| a.collider).collect();
+        self.physics
+            .colliders
+            .iter()
+            .filter(|(h, c)| !c.is_sensor() && !own.contains(h))
+            .map(|(_, c)| {
+                let aabb = c.compute_aabb();
+                (vec_from_glam(aabb.mins), vec_from_glam(aabb.maxs))
+            })
+            .collect()
+    }
+
     pub fn add_graspable(&mut self, graspable: Graspable) {
         self.graspables.push(graspable);
     }
@@ -529,6 +557,25 @@ mod tests {
         world.step_control(&[ArmCommand { target: near, gripper: 0.0 }], |_| {}).unwrap();
         world.step_control(&[ArmCommand { target: near, gripper: 0.0 }], |_| {}).unwrap();
         assert!(geodesic_distance(&world.arms[0].pose, &near) < 1e-9);
+    }
+
+    #[test]
+    fn a_placed_arm_starts_where_placed_and_its_obstacles_leave_out_its_own_collider() {
+        let frame = exp(&Vector6::new(0.1, 0.2, 0.3, 1.0, -0.5, 2.0));
+        let mut world = World::new(frame, WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.5, 0.5, 0.01));
+        world.add_arm(&Pose::translation(0.0, 0.0, 0.2), Some(ColliderBuilder::ball(0.01)), limits(), region());
+        let there = Pose::translation(0.3, -0.1, 0.4);
+        world.place_arm(0, &there);
+        assert!(geodesic_distance(&world.arms[0].pose, &(frame * there)) < 1e-12);
+        let hold = world.arms[0].pose;
+        world.step_control(&[ArmCommand { target: hold, gripper: 0.0 }], |_| {}).unwrap();
+        assert!(geodesic_distance(&world.arms[0].local, &there) < 1e-9);
+        let body = pose_from_glam(world.physics.bodies[world.arms[0].body].position());
+        assert!(geodesic_distance(&body, &there) < 1e-6, "Rapier's body moved with it");
+        let boxes = world.obstacle_boxes();
+        assert_eq!(boxes.len(), 1, "the table only");
+        assert!((boxes[0].1 - Vector3::new(0.5, 0.5, 0.0)).norm() < 1e-6);
     }
 
     #[test]

@@ -231,6 +231,10 @@ impl Task for Calligraphy {
         &self.world
     }
 
+    fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
         let ink = &mut self.ink;
         self.world.step_control(commands, |w| lay_ink(ink, w))

@@ -119,6 +119,10 @@ impl Task for FlingGarment {
         &self.scene().world
     }
 
+    fn world_mut(&mut self) -> &mut World {
+        &mut self.scene.as_mut().expect("reset before use").world
+    }
+
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
         self.scene.as_mut().expect("reset before use").step(commands)
     }

@@ -152,6 +152,10 @@ impl Task for FoldGarment {
         &self.scene().world
     }
 
+    fn world_mut(&mut self) -> &mut World {
+        &mut self.scene.as_mut().expect("reset before use").world
+    }
+
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
         self.scene.as_mut().expect("reset before use").step(commands)
     }

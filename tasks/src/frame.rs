@@ -1,9 +1,12 @@
-//! The two evaluation settings and their samplers of the task frame.
+//! The three evaluation settings and their samplers of the task frame.
 //!
 //! - `T`: the training distribution, a planar offset of up to 5 cm and a yaw of
 //!   up to 15° on the table.
 //! - `NP`: a T frame moved by a random SE(3) element `g`: a uniform rotation on
-//!   SO(3) and a translation uniform in a 20 cm box. Gravity turns with the frame.
+//!   SO(3) and a translation uniform in a 20 cm box. Gravity turns with the frame,
+//!   and the arms move with the cell.
+//! - `NPO`: the paper's NP, the object only: the cell moves by `g` as in NP but the
+//!   arms start where they would in T, in world coordinates (see `task::Episode::new`).
 
 use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -16,17 +19,20 @@ use std::str::FromStr;
 pub enum Setting {
     /// Training poses.
     T,
-    /// New SE(3) poses.
+    /// New SE(3) poses of the whole cell, arms included.
     NP,
+    /// New SE(3) poses of the cell, the arms where T starts them.
+    NPO,
 }
 
 impl Setting {
-    pub const ALL: [Setting; 2] = [Setting::T, Setting::NP];
+    pub const ALL: [Setting; 3] = [Setting::T, Setting::NP, Setting::NPO];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Setting::T => "T",
             Setting::NP => "NP",
+            Setting::NPO => "NPO",
         }
     }
 }
@@ -43,7 +49,8 @@ impl FromStr for Setting {
         match s {
             "T" | "t" => Ok(Setting::T),
             "NP" | "np" => Ok(Setting::NP),
-            other => Err(format!("unknown setting '{other}' (expected T or NP)")),
+            "NPO" | "npo" => Ok(Setting::NPO),
+            other => Err(format!("unknown setting '{other}' (expected T, NP or NPO)")),
         }
     }
 }
@@ -85,12 +92,13 @@ pub fn sample_np_transform<R: Rng + ?Sized>(rng: &mut R) -> Pose {
     Pose::from_parts(Translation3::from(t), r)
 }
 
-/// A task frame for `setting`.
+/// A task frame for T or NP (NPO's frame is NP's, drawn again while its arms' start
+/// is not clear: `task::Episode::new`).
 pub fn sample_frame<R: Rng + ?Sized>(setting: Setting, rng: &mut R) -> Pose {
     let t = sample_t(rng);
     match setting {
         Setting::T => t,
-        Setting::NP => sample_np_transform(rng) * t,
+        Setting::NP | Setting::NPO => sample_np_transform(rng) * t,
     }
 }
 

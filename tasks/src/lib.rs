@@ -1,5 +1,5 @@
 //! The manipulation tasks of equibench. Each builds its scene in a task frame on
-//! `sim`'s world, samples that frame for T and NP, and scores progress and success
+//! `sim`'s world, samples that frame for T, NP and NPO, and scores progress and success
 //! against a documented threshold; `registry` finds them by name, and `task` runs
 //! any [`task::Controller`] on any of them.
 //!
@@ -16,6 +16,7 @@ pub mod open_door;
 pub mod registry;
 pub mod rotate_triangle;
 pub mod task;
+pub mod transit;
 
 pub use frame::Setting;
 pub use registry::{TASKS, TaskName, UnknownTask, make};

@@ -190,6 +190,10 @@ impl Task for OpenBottleCap {
         &self.world
     }
 
+    fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
         let thread = self.thread.as_mut().expect("reset before use");
         self.world.step_control(commands, |w| thread.update(w))

@@ -144,6 +144,10 @@ impl Task for OpenDoor {
         &self.world
     }
 
+    fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
         self.world.step_control(commands, |_| {})
     }

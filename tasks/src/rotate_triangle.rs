@@ -246,6 +246,10 @@ impl Task for RotateTriangle {
         &self.world
     }
 
+    fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
         self.world.step_control(commands, |_| {})
     }

@@ -1,7 +1,8 @@
 //! What every task provides, and the episode loop that runs any controller on any
 //! task: N tasks and M controllers cost N + M code.
 
-use crate::frame::{Setting, sample_frame};
+use crate::frame::{Setting, sample_np_transform, sample_t};
+use crate::transit;
 use nalgebra::Point3;
 use rand_chacha::ChaCha8Rng;
 use sim::camera::{Camera, Hit, capture, farthest_point_sampling, tetrahedral_rig};
@@ -31,6 +32,14 @@ pub struct TaskSpec {
     pub world: WorldConfig,
 }
 
+impl TaskSpec {
+    /// Control steps before an episode in `setting` times out: the task's, and in NPO
+    /// [`transit::TRANSIT_STEPS`] more for the way to the cell.
+    pub fn step_limit_in(&self, setting: Setting) -> usize {
+        self.step_limit + if setting == Setting::NPO { transit::TRANSIT_STEPS } else { 0 }
+    }
+}
+
 /// Four cameras on a tetrahedron 1 m around the workspace centre (the world
 /// origin, where T frames sit), with `focal` pixels of focal length on
 /// `size`×`size` images: the rig every rigid task uses, at its own resolution.
@@ -44,6 +53,8 @@ pub trait Task: Send {
     /// Builds the scene in `frame`, drawing the local initial state from `scene`.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng);
     fn world(&self) -> &World;
+    /// For settings that place the arms after the scene is built (NPO).
+    fn world_mut(&mut self) -> &mut World;
     /// One control step with one command per arm (world frame).
     fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure>;
     /// A continuous score in [0, 1]; 1 at or beyond the success threshold.
@@ -101,6 +112,9 @@ pub struct Episode {
     pub setting: Setting,
     pub seed: u64,
     pub frame: Pose,
+    /// The arms' start poses in the task frame as the task laid them out. The arms
+    /// start there in T and NP; in NPO they start elsewhere and experts go here first.
+    pub cell_starts: Vec<Pose>,
     pub steps: usize,
     /// Depth noise of the cameras (m).
     pub depth_noise: f64,
@@ -110,16 +124,53 @@ pub struct Episode {
     pub slips: Vec<SlipEvent>,
 }
 
+/// How many cells NPO draws for one episode before it gives up (a task whose layout
+/// leaves its arms no clear start in most cells is a bug of the task).
+const NPO_DRAWS: usize = 1000;
+
 /// Standard deviation of the cameras' depth noise (m).
 pub const DEPTH_NOISE: f64 = 0.001;
 
 impl Episode {
     /// Resets `task` for `seed` in `setting`: the frame and the local state come
-    /// from separate streams, so the same seed gives the same local state in T and NP.
+    /// from separate streams, so the same seed gives the same local state in T, NP
+    /// and NPO, and the same T frame `t` under NP's and NPO's `g`.
+    ///
+    /// NPO builds the cell in NP's frame `g·t` and then puts each arm where T
+    /// would start it in the world, `t·s` for its laid-out start `s`. A `g` that
+    /// leaves an arm's start below the cell's floor, inside a body's grown bounds,
+    /// or with no transit to `s` ([`transit::plan`]) is drawn again: a robot
+    /// stands in front of its work, not inside or under it.
     pub fn new(mut task: Box<dyn Task>, setting: Setting, seed: u64) -> Self {
-        let frame = sample_frame(setting, &mut stream(seed, Purpose::Frame));
-        task.reset(frame, &mut stream(seed, Purpose::Scene));
-        Self::started(task, setting, seed, frame)
+        let mut frames = stream(seed, Purpose::Frame);
+        let t = sample_t(&mut frames);
+        if setting == Setting::T {
+            task.reset(t, &mut stream(seed, Purpose::Scene));
+            return Self::started(task, setting, seed, t);
+        }
+        for _ in 0..NPO_DRAWS {
+            let frame = sample_np_transform(&mut frames) * t;
+            task.reset(frame, &mut stream(seed, Purpose::Scene));
+            if setting == Setting::NP {
+                return Self::started(task, setting, seed, frame);
+            }
+            let starts: Vec<Pose> = task.world().arms.iter().map(|a| a.local).collect();
+            let moved: Vec<Pose> = starts.iter().map(|s| frame.inverse() * t * s).collect();
+            let obstacles = transit::obstacles(&*task);
+            let reachable = moved
+                .iter()
+                .zip(&starts)
+                .all(|(m, s)| transit::plan(&m.translation.vector, &s.translation.vector, &obstacles).is_some());
+            if reachable {
+                let mut episode = Self::started(task, setting, seed, frame);
+                let world = episode.task.world_mut();
+                for (i, m) in moved.iter().enumerate() {
+                    world.place_arm(i, m);
+                }
+                return episode;
+            }
+        }
+        panic!("{}: no NPO cell in {NPO_DRAWS} draws for seed {seed} leaves its arms a clear start", task.spec().name)
     }
 
     /// Resets `task` in an explicit frame (for equivariance checks), with the local
@@ -131,6 +182,7 @@ impl Episode {
 
     fn started(task: Box<dyn Task>, setting: Setting, seed: u64, frame: Pose) -> Self {
         Self {
+            cell_starts: task.world().arms.iter().map(|a| a.local).collect(),
             task,
             setting,
             seed,
@@ -141,6 +193,11 @@ impl Episode {
             failure: None,
             slips: Vec::new(),
         }
+    }
+
+    /// Control steps before the episode times out ([`TaskSpec::step_limit_in`]).
+    pub fn step_limit(&self) -> usize {
+        self.task.spec().step_limit_in(self.setting)
     }
 
     pub fn spec(&self) -> &TaskSpec {
@@ -200,7 +257,7 @@ impl Episode {
             Some(Outcome::SimFailure(f.clone()))
         } else if self.task.success() {
             Some(Outcome::Success)
-        } else if self.steps >= self.task.spec().step_limit {
+        } else if self.steps >= self.step_limit() {
             Some(Outcome::Timeout)
         } else {
             None

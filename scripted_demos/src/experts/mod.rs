@@ -1,6 +1,8 @@
 //! One scripted expert per task. Experts plan from the true state (they may read
 //! what policies cannot), in the task frame, and map their plan to the world
-//! through the frame: a scene moved by `g` gets a plan moved by `g`.
+//! through the frame: a scene moved by `g` gets a plan moved by `g`. In NPO, where
+//! the arms start away from the moved cell, every expert first makes the transit
+//! to the cell (`transit`).
 
 mod calligraphy;
 mod fling_garment;
@@ -9,19 +11,20 @@ mod open_bottle_cap;
 mod open_door;
 mod rotate_triangle;
 mod stages;
+mod transit;
 
 use sim::world::ArmCommand;
-use tasks::{Controller, Episode, Observation, Task, TaskName};
+use tasks::{Controller, Episode, Observation, Setting, Task, TaskName};
 
 /// The expert of a task.
 pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
     match task.as_str() {
-        tasks::open_door::NAME => Box::new(Typed(open_door::DoorExpert::default())),
-        tasks::open_bottle_cap::NAME => Box::new(Typed(open_bottle_cap::CapExpert::default())),
-        tasks::rotate_triangle::NAME => Box::new(Typed(rotate_triangle::PushExpert::default())),
-        tasks::fold_garment::NAME => Box::new(Typed(fold_garment::FoldExpert::default())),
-        tasks::fling_garment::NAME => Box::new(Typed(fling_garment::FlingExpert::default())),
-        tasks::calligraphy::NAME => Box::new(Typed(calligraphy::CalligraphyExpert::default())),
+        tasks::open_door::NAME => Typed::boxed(open_door::DoorExpert::default()),
+        tasks::open_bottle_cap::NAME => Typed::boxed(open_bottle_cap::CapExpert::default()),
+        tasks::rotate_triangle::NAME => Typed::boxed(rotate_triangle::PushExpert::default()),
+        tasks::fold_garment::NAME => Typed::boxed(fold_garment::FoldExpert::default()),
+        tasks::fling_garment::NAME => Typed::boxed(fling_garment::FlingExpert::default()),
+        tasks::calligraphy::NAME => Typed::boxed(calligraphy::CalligraphyExpert::default()),
         other => unreachable!("task {other} has no expert: add it here"),
     }
 }
@@ -35,8 +38,20 @@ pub(crate) trait Expert {
 }
 
 /// An [`Expert`] as a [`Controller`]: the one place that reads an episode's task
-/// as the expert's type. [`expert_for`] pairs each expert with its own task.
-struct Typed<E>(E);
+/// as the expert's type, and that runs the NPO transit before it. [`expert_for`]
+/// pairs each expert with its own task.
+struct Typed<E> {
+    expert: E,
+    /// `None` before the first step; then the transit, until it ends.
+    transit: Option<transit::Transit>,
+    arrived: bool,
+}
+
+impl<E: Expert + 'static> Typed<E> {
+    fn boxed(expert: E) -> Box<dyn Controller> {
+        Box::new(Self { expert, transit: None, arrived: false })
+    }
+}
 
 impl<E: Expert> Controller for Typed<E> {
     fn needs_observation(&self) -> bool {
@@ -44,6 +59,13 @@ impl<E: Expert> Controller for Typed<E> {
     }
 
     fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
+        if episode.setting == Setting::NPO && !self.arrived {
+            let transit = self.transit.get_or_insert_with(|| transit::Transit::plan(episode));
+            match transit.act(episode) {
+                Some(commands) => return commands,
+                None => self.arrived = true,
+            }
+        }
         let Some(task) = episode.task.as_any().downcast_ref::<E::Task>() else {
             panic!(
                 "the {} expert was given an episode of {}",
@@ -51,7 +73,7 @@ impl<E: Expert> Controller for Typed<E> {
                 episode.task.spec().name
             )
         };
-        self.0.act(task, episode)
+        self.expert.act(task, episode)
     }
 }
 
