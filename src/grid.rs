@@ -253,8 +253,13 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
             Ok(c) if c.answers(&cell.key(), &grid.cell_config(cell), &grid.setting_names(), grid.rollouts) => {
                 summary.skipped += 1
             }
-            Ok(_) => {
-                eprintln!("{}: from another configuration; recomputing", path.display());
+            Ok(c) => {
+                let why = if c.config == grid.cell_config(cell) {
+                    format!("does not hold {} rollouts of each of {}", grid.rollouts, grid.setting_names().join(", "))
+                } else {
+                    "from another configuration".into()
+                };
+                eprintln!("{}: {why}; recomputing", path.display());
                 todo.push(cell.clone());
             }
             Err(e) => {

@@ -254,6 +254,7 @@ fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun() {
     assert_eq!(table.lines().count(), 1 + 1, "T only: {table}");
     let err = grid("all");
     assert!(err.contains("0 already done, 1 to run"), "a T-only cell does not answer T, NP, NPO: {err}");
+    assert!(err.contains("n0_s0.json: does not hold 2 rollouts of each of T, NP, NPO; recomputing"), "{err}");
     let table = csv_table(out);
     let settings: Vec<&str> = table.lines().skip(1).map(|l| l.split(',').nth(2).unwrap()).collect();
     assert_eq!(settings, ["T", "NP", "NPO"], "{table}");

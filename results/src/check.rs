@@ -94,7 +94,9 @@ fn find<'a>(rows: &'a [SummaryRow], task: &str, method: &str, setting: &str, dem
 /// T − NP gap. Such a policy acts alike under NP's motion of the whole cell, but its
 /// observations are not exactly moved with it (the cameras stay in the world), so
 /// the baseline's gap is allowed and only its growth flags (a broken frame or
-/// canonicalisation: NP that no longer follows T). Improvements never fail.
+/// canonicalisation: NP that no longer follows T). NPO cells meet the first two gates
+/// only: no method is equivariant to NPO's motion (the arms stay in the world).
+/// Improvements never fail.
 pub fn check(
     baseline: &[SummaryRow],
     measured: &[SummaryRow],

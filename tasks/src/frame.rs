@@ -6,7 +6,9 @@
 //!   SO(3) and a translation uniform in a 20 cm box. Gravity turns with the frame,
 //!   and the arms move with the cell.
 //! - `NPO`: the paper's NP, the object only: the cell moves by `g` as in NP but the
-//!   arms start where they would in T, in world coordinates (see `task::Episode::new`).
+//!   arms start where they would in T, in world coordinates.
+//!
+//! `task::Episode::new` composes them: `t` first, then `g`, from one stream.
 
 use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -92,16 +94,6 @@ pub fn sample_np_transform<R: Rng + ?Sized>(rng: &mut R) -> Pose {
     Pose::from_parts(Translation3::from(t), r)
 }
 
-/// A task frame for T or NP (NPO's frame is NP's, drawn again while its arms' start
-/// is not clear: `task::Episode::new`).
-pub fn sample_frame<R: Rng + ?Sized>(setting: Setting, rng: &mut R) -> Pose {
-    let t = sample_t(rng);
-    match setting {
-        Setting::T => t,
-        Setting::NP | Setting::NPO => sample_np_transform(rng) * t,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,10 +104,10 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut tilted = 0;
         for _ in 0..200 {
-            let t = sample_frame(Setting::T, &mut rng);
+            let t = sample_t(&mut rng);
             assert!(t.translation.z == 0.0 && (t.rotation * Vector3::z() - Vector3::z()).norm() < 1e-12);
             assert!(t.rotation.angle() <= T_YAW + 1e-12);
-            let np = sample_frame(Setting::NP, &mut rng);
+            let np = sample_np_transform(&mut rng) * t;
             if (np.rotation * Vector3::z()).z < 0.5 {
                 tilted += 1;
             }
