@@ -134,26 +134,34 @@ pub const DEPTH_NOISE: f64 = 0.001;
 impl Episode {
     /// Resets `task` for `seed` in `setting`: the frame and the local state come
     /// from separate streams, so the same seed gives the same local state in T, NP
-    /// and NPO, and the same T frame `t` under NP's and NPO's `g`.
-    ///
-    /// NPO builds the cell in NP's frame `g·t` and then puts each arm where T
-    /// would start it in the world, `t·s` for its laid-out start `s`. A `g` that
-    /// leaves an arm's start below the cell's floor, inside a body's grown bounds,
-    /// or with no transit to `s` ([`transit::plan`]) is drawn again: a robot
-    /// stands in front of its work, not inside or under it.
+    /// and NPO, one T frame `t`, and NP's `g` as NPO's first draw.
     pub fn new(mut task: Box<dyn Task>, setting: Setting, seed: u64) -> Self {
         let mut frames = stream(seed, Purpose::Frame);
         let t = sample_t(&mut frames);
-        if setting == Setting::T {
-            task.reset(t, &mut stream(seed, Purpose::Scene));
-            return Self::started(task, setting, seed, t);
-        }
-        for _ in 0..NPO_DRAWS {
-            let frame = sample_np_transform(&mut frames) * t;
-            task.reset(frame, &mut stream(seed, Purpose::Scene));
-            if setting == Setting::NP {
-                return Self::started(task, setting, seed, frame);
+        let mut draw_cell = || sample_np_transform(&mut frames) * t;
+        match setting {
+            Setting::T => {
+                task.reset(t, &mut stream(seed, Purpose::Scene));
+                Self::started(task, setting, seed, t)
             }
+            Setting::NP => {
+                let frame = draw_cell();
+                task.reset(frame, &mut stream(seed, Purpose::Scene));
+                Self::started(task, setting, seed, frame)
+            }
+            Setting::NPO => Self::object_moved(task, seed, t, draw_cell),
+        }
+    }
+
+    /// NPO: builds the cell in a frame from `draw_cell` (NP's `g·t`), then puts each
+    /// arm where T would start it in the world, `t·s` for its laid-out start `s`. A
+    /// cell that leaves an arm's start below its floor, inside a body's grown bounds,
+    /// or with no transit to `s` ([`transit::plan`]) is drawn again: a robot stands in
+    /// front of its work, not inside or under it.
+    fn object_moved(mut task: Box<dyn Task>, seed: u64, t: Pose, mut draw_cell: impl FnMut() -> Pose) -> Self {
+        for _ in 0..NPO_DRAWS {
+            let frame = draw_cell();
+            task.reset(frame, &mut stream(seed, Purpose::Scene));
             let starts: Vec<Pose> = task.world().arms.iter().map(|a| a.local).collect();
             let moved: Vec<Pose> = starts.iter().map(|s| frame.inverse() * t * s).collect();
             let obstacles = transit::obstacles(&*task);
@@ -162,7 +170,7 @@ impl Episode {
                 .zip(&starts)
                 .all(|(m, s)| transit::plan(&m.translation.vector, &s.translation.vector, &obstacles).is_some());
             if reachable {
-                let mut episode = Self::started(task, setting, seed, frame);
+                let mut episode = Self::started(task, Setting::NPO, seed, frame);
                 let world = episode.task.world_mut();
                 for (i, m) in moved.iter().enumerate() {
                     world.place_arm(i, m);
