@@ -113,6 +113,13 @@ fn demos_and_a_garment_rollout_record_their_entities() {
         assert!(!entities.contains_key(&format!("{root}/arm_0/expert")), "a demo is the expert's own path");
     }
 
+    // An NPO rollout: the expert's transit to the moved cell, then the door.
+    let npo = dir.join("npo.rrd");
+    let door = ["viz", "--task", "open_door", "--method", "expert", "--setting", "NPO", "--out"];
+    let (ok, err) = bench(&[&door[..], &[npo.to_str().unwrap()]].concat());
+    assert!(ok, "{err}");
+    has_episode_entities(&read_back(&npo).0, "episode_0");
+
     // The cloth, on the garment with the shortest expert.
     let cloth = dir.join("fling.rrd");
     let fling = ["viz", "--task", "fling_garment", "--method", "expert", "--setting", "T", "--out"];

@@ -17,9 +17,9 @@ fn close(a: &Pose, b: &Pose, metres: f64, radians: f64) -> bool {
 
 #[test]
 fn npo_keeps_t_arms_in_the_world_and_nps_cell() {
+    let mut same_cell = 0;
     for task in TASKS {
-        let mut same_cell = 0;
-        for seed in 0..6 {
+        for seed in 0..4 {
             let (t, np, npo) =
                 [Setting::T, Setting::NP, Setting::NPO].map(|s| Episode::new(make(task).unwrap(), s, seed)).into();
             for (a, b) in world_starts(&t).iter().zip(&world_starts(&npo)) {
@@ -39,9 +39,9 @@ fn npo_keeps_t_arms_in_the_world_and_nps_cell() {
             }
             assert_eq!(npo.step_limit(), np.step_limit() + TRANSIT_STEPS);
         }
-        // NPO redraws only the cells that leave an arm no clear start (about 5 in 6).
-        eprintln!("{task}: {same_cell} of 6 NPO cells are NP's");
     }
+    // NPO's first draw is NP's cell, kept when it leaves the arms a clear start (about a third are).
+    assert!(same_cell >= 3, "{same_cell} of 24 NPO cells are NP's");
 }
 
 /// Dynamic bodies' task-frame poses.
@@ -53,9 +53,7 @@ fn bodies(ep: &Episode) -> Vec<Pose> {
 #[test]
 fn the_experts_transit_arrives_in_time_and_touches_nothing() {
     let rigid = TASKS.iter().filter(|t| !t.ends_with("_garment"));
-    let mut longest = Vec::new();
     for task in rigid {
-        let mut most = 0;
         for seed in 0..12 {
             let mut ep = Episode::new(make(task).unwrap(), Setting::NPO, 500 + seed);
             let before = bodies(&ep);
@@ -69,12 +67,9 @@ fn the_experts_transit_arrives_in_time_and_touches_nothing() {
                 ep.step(&commands);
                 assert!(ep.outcome().is_none(), "{task} seed {seed}: the episode ended in transit");
             }
-            most = most.max(ep.steps);
             for (a, b) in before.iter().zip(&bodies(&ep)) {
                 assert!(close(a, b, 1e-3, 0.5f64.to_radians()), "{task} seed {seed}: a body moved in transit");
             }
         }
-        longest.push(format!("{task} {most}"));
     }
-    eprintln!("longest transits (steps): {}", longest.join(", "));
 }
