@@ -255,6 +255,17 @@ mod tests {
     }
 
     #[test]
+    fn npo_cells_meet_the_success_and_distance_gates_and_not_the_gap() {
+        let equivariant: &dyn Fn(&str) -> bool = &|m| m == "dp3_canon";
+        let base = [row("dp3_canon", "T", 80.0, 0.1, 20), row("dp3_canon", "NPO", 60.0, 0.2, 20)];
+        // T held, NPO far below T: no gap gate for NPO, and 60% → 55% is within its own floor.
+        assert!(check(&base, &[base[0].clone(), row("dp3_canon", "NPO", 55.0, 0.2, 20)], DEFAULT_Z, equivariant).ok());
+        let fell = [base[0].clone(), row("dp3_canon", "NPO", 20.0, 0.9, 20)];
+        let gates: Vec<Gate> = check(&base, &fell, DEFAULT_Z, equivariant).regressions.iter().map(|r| r.gate).collect();
+        assert_eq!(gates, [Gate::Success, Gate::Geodesic]);
+    }
+
+    #[test]
     fn a_cell_that_did_not_run_fails() {
         let r = check(&[success("dp3", 50.0, 20)], &[], DEFAULT_Z, NONE);
         assert_eq!(r.missing, vec!["open_door dp3 T n25".to_string()]);
