@@ -241,30 +241,41 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("{}: cannot create the results folder", opts.out.display()))?;
     let cells = grid.shard_cells();
-    let mut todo = Vec::new();
+    // Each cell to run, with the settings it evaluates: the grid's, and those its old
+    // file holds under the same configuration (a rerun for a missing setting keeps them).
+    let mut todo: Vec<(Cell, Vec<Setting>)> = Vec::new();
     let mut summary = RunSummary::default();
     for cell in &cells {
         let path = cell.key().path(&opts.out);
         if !path.exists() {
-            todo.push(cell.clone());
+            todo.push((cell.clone(), grid.settings.clone()));
             continue;
         }
         match CellResult::read(&path, &opts.out) {
             Ok(c) if c.answers(&cell.key(), &grid.cell_config(cell), &grid.setting_names(), grid.rollouts) => {
                 summary.skipped += 1
             }
-            Ok(c) => {
-                let why = if c.config == grid.cell_config(cell) {
-                    format!("does not hold {} rollouts of each of {}", grid.rollouts, grid.setting_names().join(", "))
-                } else {
-                    "from another configuration".into()
-                };
-                eprintln!("{}: {why}; recomputing", path.display());
-                todo.push(cell.clone());
+            Ok(c) if c.config == grid.cell_config(cell) => {
+                let held: Vec<Setting> = c.settings.iter().filter_map(|r| r.setting.parse().ok()).collect();
+                let settings: Vec<Setting> =
+                    Setting::ALL.into_iter().filter(|s| grid.settings.contains(s) || held.contains(s)).collect();
+                let names: Vec<&str> = settings.iter().map(|s| s.as_str()).collect();
+                eprintln!(
+                    "{}: does not hold {} rollouts of each of {}; recomputing it in {}",
+                    path.display(),
+                    grid.rollouts,
+                    grid.setting_names().join(", "),
+                    names.join(", ")
+                );
+                todo.push((cell.clone(), settings));
+            }
+            Ok(_) => {
+                eprintln!("{}: from another configuration; recomputing", path.display());
+                todo.push((cell.clone(), grid.settings.clone()));
             }
             Err(e) => {
                 eprintln!("{e}; recomputing");
-                todo.push(cell.clone());
+                todo.push((cell.clone(), grid.settings.clone()));
             }
         }
     }
@@ -280,7 +291,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         opts.out.display()
     );
     let datasets: BTreeSet<(TaskName, usize)> =
-        todo.iter().filter(|c| c.demos > 0).map(|c| (c.task, c.demos)).collect();
+        todo.iter().filter(|(c, _)| c.demos > 0).map(|(c, _)| (c.task, c.demos)).collect();
     for (task, count) in datasets {
         let cfg = DemoConfig { task, setting: Setting::T, count, seed: 0 };
         let start = Instant::now();
@@ -290,7 +301,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         }
     }
     // The longest cells first, so that the last ones to finish are short.
-    todo.sort_by_key(|c| (cost_rank(c.driver), c.key()));
+    todo.sort_by_key(|(c, _)| (cost_rank(c.driver), c.key()));
     summary.computed = todo.len();
     let multi = MultiProgress::new();
     let total = multi.add(ProgressBar::new(todo.len() as u64));
@@ -308,9 +319,9 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                 loop {
                     // Taken in its own statement: a `while let` would hold the lock for the whole cell.
                     let next = queue.lock().expect("queue").pop_front();
-                    let Some(cell) = next else { break };
+                    let Some((cell, settings)) = next else { break };
                     let start = Instant::now();
-                    match run_cell(grid, opts, &cell, &bar) {
+                    match run_cell(grid, opts, &cell, &settings, &bar) {
                         Ok(result) => {
                             let rates: Vec<String> = result
                                 .settings
@@ -347,8 +358,14 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
     Ok(summary)
 }
 
-/// Trains (unless it is the expert), evaluates the grid's settings and writes the cell's file.
-fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> Result<CellResult> {
+/// Trains (unless it is the expert), evaluates `settings` and writes the cell's file.
+fn run_cell(
+    grid: &Grid,
+    opts: &RunOptions,
+    cell: &Cell,
+    settings: &[Setting],
+    bar: &ProgressBar,
+) -> Result<CellResult> {
     let start = Instant::now();
     let mut timings = serde_json::Map::new();
     let stage = |msg: String| {
@@ -357,14 +374,14 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
         bar.set_message(msg);
         bar.reset_elapsed();
     };
-    let mut settings = Vec::new();
+    let mut results = Vec::new();
     match cell.driver {
         Driver::Scripted(scripted) => {
-            for &s in &grid.settings {
+            for &s in settings {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();
                 let row = eval::evaluate(cell.task, scripted, s, grid.rollouts, cell.seed);
-                settings.push(setting_result(&row, t));
+                results.push(setting_result(&row, t));
             }
         }
         Driver::Trained(method) => {
@@ -381,11 +398,11 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
             let dir = training::train(&cell, &train_opts, bar)?;
             timings.insert("train".into(), t.elapsed().as_secs_f64().into());
             let mut policy = training::load_policy(&cell, &dir, opts.device)?;
-            for &s in &grid.settings {
+            for &s in settings {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();
                 let row = eval::evaluate_policy(&mut policy, &cell, s, grid.rollouts);
-                settings.push(setting_result(&row, t));
+                results.push(setting_result(&row, t));
             }
         }
     }
@@ -396,7 +413,7 @@ fn run_cell(grid: &Grid, opts: &RunOptions, cell: &Cell, bar: &ProgressBar) -> R
         config: grid.cell_config(cell),
         git_revision: env!("EQUIBENCH_GIT_REVISION").into(),
         timings,
-        settings,
+        settings: results,
     };
     result.write(&opts.out)?;
     Ok(result)

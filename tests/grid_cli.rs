@@ -229,7 +229,7 @@ fn bad_grid_arguments_get_one_clear_line() {
 }
 
 #[test]
-fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun() {
+fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun_keeping_the_rest() {
     let out = scratch("settings");
     let out = out.to_str().unwrap();
     let grid = |settings: &str| {
@@ -252,9 +252,12 @@ fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun() {
     grid("T");
     let table = csv_table(out);
     assert_eq!(table.lines().count(), 1 + 1, "T only: {table}");
+    // A grid of NP alone reruns the cell and keeps its T.
+    let err = grid("NP");
+    assert!(err.contains("n0_s0.json: does not hold 2 rollouts of each of NP; recomputing it in T, NP"), "{err}");
+    assert_eq!(csv_table(out).lines().count(), 1 + 2);
     let err = grid("all");
-    assert!(err.contains("0 already done, 1 to run"), "a T-only cell does not answer T, NP, NPO: {err}");
-    assert!(err.contains("n0_s0.json: does not hold 2 rollouts of each of T, NP, NPO; recomputing"), "{err}");
+    assert!(err.contains("0 already done, 1 to run"), "a T, NP cell does not answer T, NP, NPO: {err}");
     let table = csv_table(out);
     let settings: Vec<&str> = table.lines().skip(1).map(|l| l.split(',').nth(2).unwrap()).collect();
     assert_eq!(settings, ["T", "NP", "NPO"], "{table}");
