@@ -251,11 +251,10 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
             todo.push((cell.clone(), grid.settings.clone()));
             continue;
         }
+        let config = grid.cell_config(cell);
         match CellResult::read(&path, &opts.out) {
-            Ok(c) if c.answers(&cell.key(), &grid.cell_config(cell), &grid.setting_names(), grid.rollouts) => {
-                summary.skipped += 1
-            }
-            Ok(c) if c.config == grid.cell_config(cell) => {
+            Ok(c) if c.answers(&cell.key(), &config, &grid.setting_names(), grid.rollouts) => summary.skipped += 1,
+            Ok(c) if c.config == config => {
                 let held: Vec<Setting> = c.settings.iter().filter_map(|r| r.setting.parse().ok()).collect();
                 let settings: Vec<Setting> =
                     Setting::ALL.into_iter().filter(|s| grid.settings.contains(s) || held.contains(s)).collect();

@@ -3,7 +3,7 @@
 
 use crate::frame::{Setting, sample_np_transform, sample_t};
 use crate::transit;
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use rand_chacha::ChaCha8Rng;
 use sim::camera::{Camera, Hit, capture, farthest_point_sampling, tetrahedral_rig};
 use sim::rapier3d::prelude::ColliderHandle;
@@ -115,6 +115,9 @@ pub struct Episode {
     /// The arms' start poses in the task frame as the task laid them out. The arms
     /// start there in T and NP; in NPO they start elsewhere and experts go here first.
     pub cell_starts: Vec<Pose>,
+    /// NPO: per arm, the waypoints (task frame) of the transit from its start to its
+    /// laid-out start that made the cell acceptable ([`transit::plan`]); empty in T and NP.
+    pub transits: Vec<Vec<Vector3<f64>>>,
     pub steps: usize,
     /// Depth noise of the cameras (m).
     pub depth_noise: f64,
@@ -165,12 +168,14 @@ impl Episode {
             let starts: Vec<Pose> = task.world().arms.iter().map(|a| a.local).collect();
             let moved: Vec<Pose> = starts.iter().map(|s| frame.inverse() * t * s).collect();
             let obstacles = transit::obstacles(&*task);
-            let reachable = moved
+            let transits: Option<Vec<_>> = moved
                 .iter()
                 .zip(&starts)
-                .all(|(m, s)| transit::plan(&m.translation.vector, &s.translation.vector, &obstacles).is_some());
-            if reachable {
+                .map(|(m, s)| transit::plan(&m.translation.vector, &s.translation.vector, &obstacles))
+                .collect();
+            if let Some(transits) = transits {
                 let mut episode = Self::started(task, Setting::NPO, seed, frame);
+                episode.transits = transits;
                 let world = episode.task.world_mut();
                 for (i, m) in moved.iter().enumerate() {
                     world.place_arm(i, m);
@@ -191,6 +196,7 @@ impl Episode {
     fn started(task: Box<dyn Task>, setting: Setting, seed: u64, frame: Pose) -> Self {
         Self {
             cell_starts: task.world().arms.iter().map(|a| a.local).collect(),
+            transits: Vec::new(),
             task,
             setting,
             seed,

@@ -42,14 +42,13 @@ pub(crate) trait Expert {
 /// pairs each expert with its own task.
 struct Typed<E> {
     expert: E,
-    /// `None` before the first step; then the transit, until it ends.
+    /// NPO: `None` before the first step, then the transit (done once every arm arrived).
     transit: Option<transit::Transit>,
-    arrived: bool,
 }
 
 impl<E: Expert + 'static> Typed<E> {
     fn boxed(expert: E) -> Box<dyn Controller> {
-        Box::new(Self { expert, transit: None, arrived: false })
+        Box::new(Self { expert, transit: None })
     }
 }
 
@@ -59,12 +58,10 @@ impl<E: Expert> Controller for Typed<E> {
     }
 
     fn act(&mut self, episode: &Episode, _: Option<&Observation>) -> Vec<ArmCommand> {
-        if episode.setting == Setting::NPO && !self.arrived {
-            let transit = self.transit.get_or_insert_with(|| transit::Transit::plan(episode));
-            match transit.act(episode) {
-                Some(commands) => return commands,
-                None => self.arrived = true,
-            }
+        if episode.setting == Setting::NPO
+            && let Some(commands) = self.transit.get_or_insert_with(|| transit::Transit::plan(episode)).act(episode)
+        {
+            return commands;
         }
         let Some(task) = episode.task.as_any().downcast_ref::<E::Task>() else {
             panic!(

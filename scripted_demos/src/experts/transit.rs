@@ -1,8 +1,8 @@
 //! The first phase of every expert in NPO: each arm goes from where it starts to
-//! where its task laid it out (`Episode::cell_starts`), along the path
-//! `tasks::transit::plan` gives around the scene, turning to the laid-out
-//! orientation in proportion to the distance covered, gripper open. From there the
-//! task's own expert runs as it does in NP.
+//! where its task laid it out (`Episode::cell_starts`), along the path that
+//! `Episode::new` found around the scene (`Episode::transits`), turning to the
+//! laid-out orientation in proportion to the distance covered, gripper open. From
+//! there the task's own expert runs as it does in NP.
 
 use super::near;
 use sim::se3::Pose;
@@ -24,21 +24,18 @@ pub(crate) struct Transit {
 }
 
 impl Transit {
-    /// Plans every arm's path from its current pose in `episode`'s scene.
+    /// Every arm's poses along its path, from its start pose in `episode` (called
+    /// before the first step).
     pub(crate) fn plan(episode: &Episode) -> Self {
-        let obstacles = transit::obstacles(&*episode.task);
         let legs = episode
             .world()
             .arms
             .iter()
             .zip(&episode.cell_starts)
-            .map(|(arm, goal)| {
+            .zip(&episode.transits)
+            .map(|((arm, goal), points)| {
                 let from = arm.local.translation.vector;
-                let to = goal.translation.vector;
-                // `Episode::new` drew the cell so that a path exists; a goal that became
-                // unreachable since (a scene that moved) is approached straight.
-                let points = transit::plan(&from, &to, &obstacles).unwrap_or_else(|| vec![to]);
-                let total = transit::length(&from, &points);
+                let total = transit::length(&from, points);
                 let mut covered = 0.0;
                 let mut last = from;
                 let waypoints = points
