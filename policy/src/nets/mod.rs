@@ -3,6 +3,7 @@
 //! point encoder and UNet; the SE(3)-Transformer layers of ET-SEED.
 
 pub mod encoder;
+pub mod fused;
 pub mod se3t;
 pub mod unet;
 pub mod vec_encoder;

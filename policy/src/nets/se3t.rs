@@ -245,18 +245,13 @@ impl Conv {
 
     /// Messages per output degree, `[E, C_l, 2l+1]`.
     ///
-    /// Per output degree, one batched product over all its input degrees and paths:
-    /// the inputs mixed on the nodes are gathered onto the edges once, each pair's
-    /// `[E, C_l, 2k+1]` is scaled by its radial weights per path into
-    /// `[E, C_l, n_J·(2k+1)]`, and the concatenation over k meets the stacked bases
-    /// `[E, Σ n_J·(2k+1), 2l+1]` in one `bmm`, which sums over k, J and m_k at once.
-    /// Against broadcast products per pair and path (`bench perf`'s SE(3)-Transformer
-    /// at the e3nn reference size, training step): the same at degrees 0–1, 27% less
-    /// time at 0–2 and 28% at 0–3. Most of what is left is the radial weighting and
-    /// the gathers, whose backward reduces over dimensions of 1 to 7 elements.
+    /// Per output degree, the inputs mixed on the nodes are gathered onto the edges
+    /// once, and one contraction ([`super::fused::contract`]) weights each pair's
+    /// `[E, C_l, 2k+1]` by its radial weights per path and sums it against the
+    /// stacked bases `[E, Σ n_J·(2k+1), 2l+1]` over k, J and m_k at once: on a CPU in
+    /// one fused pass over the edges, elsewhere with libtorch's operators.
     pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
         let weights = graph.radial_weights(self.id, || self.radial.forward(&graph.length));
-        let e = graph.edges();
         (0..self.fibre_out.len())
             .map(|l| {
                 let pairs: Vec<(usize, usize, &Tensor, &Tensor)> = self
@@ -269,22 +264,20 @@ impl Conv {
                 if pairs.is_empty() {
                     return None;
                 }
-                let c = self.fibre_out[l] as i64;
                 let mixed: Vec<Tensor> = pairs.iter().map(|(_, _, mix, x)| mix.matmul(x)).collect();
                 let gathered = Tensor::cat(&mixed, 2).index_select(0, &graph.src); // [E, C_l, Σ (2k+1)]
-                let mut column = 0;
-                let weighted: Vec<Tensor> = pairs
-                    .iter()
-                    .map(|&(i, k, _, _)| {
-                        let (m, paths) = ((2 * k + 1) as i64, Graph::paths(l, k) as i64);
-                        let x = gathered.narrow(2, column, m).unsqueeze(2);
-                        column += m;
-                        let w = weights.narrow(1, self.offsets[i], c * paths).reshape([e, c, paths, 1]);
-                        (w * x).reshape([e, c, paths * m])
-                    })
-                    .collect();
                 let ks: Vec<usize> = pairs.iter().map(|p| p.1).collect();
-                Some(Tensor::cat(&weighted, 2).bmm(&graph.stacked_bases(l, &ks)))
+                // The radial weights of these pairs, [E, C_l·Σ n_J] pair-major (a view
+                // when, as usual, every input degree is present and they are adjacent).
+                let spans: Vec<(i64, i64)> =
+                    pairs.iter().map(|&(i, ..)| (self.offsets[i], self.offsets[i + 1] - self.offsets[i])).collect();
+                let w = if spans.windows(2).all(|s| s[0].0 + s[0].1 == s[1].0) {
+                    weights.narrow(1, spans[0].0, spans.iter().map(|s| s.1).sum())
+                } else {
+                    Tensor::cat(&spans.iter().map(|&(at, n)| weights.narrow(1, at, n)).collect::<Vec<_>>(), 1)
+                };
+                let shape: Vec<(i64, i64)> = ks.iter().map(|&k| ((2 * k + 1) as i64, Graph::paths(l, k) as i64)).collect();
+                Some(super::fused::contract(&gathered, &w, &graph.stacked_bases(l, &ks), &shape))
             })
             .collect()
     }
@@ -468,6 +461,54 @@ mod tests {
             .zip(b)
             .filter_map(|(x, y)| Some((x.as_ref()? - y.as_ref()?).abs().max().double_value(&[])))
             .fold(0.0, f64::max)
+    }
+
+    /// The convolution by its definition, one edge, output channel and path at a time:
+    /// `Σ_k Σ_J w_{lkJ,c}(|x_e|) · Σ_{a,b,m} Q_J[a, b, m] Y_J^m(x̂_e) (M_{lk} f^k)_c[s, b]`.
+    fn conv_by_definition(conv: &Conv, g: &Graph, rel: &Tensor, f: &Features) -> Features {
+        use crate::so3::{kernel_basis, spherical_harmonics_up_to};
+        let harmonics = spherical_harmonics_up_to(6, rel);
+        let w = conv.radial.forward(&g.length); // [E, Σ C·n_J]
+        let src = Vec::<i64>::try_from(&g.src).unwrap();
+        let mut out: Features = conv.fibre_out.iter().map(|_| None).collect();
+        for (i, (l, k, mix)) in conv.pairs.iter().enumerate() {
+            let (l, k) = (*l, *k);
+            let co = conv.fibre_out[l] as i64;
+            let mixed = mix.matmul(f[k].as_ref().unwrap()); // [N, C_l, 2k+1]
+            let msg = Tensor::zeros([g.edges(), co, (2 * l + 1) as i64], F64);
+            for (p, (j, q)) in kernel_basis(l, k).into_iter().enumerate() {
+                let q = q.to_kind(Kind::Double);
+                for e in 0..g.edges() {
+                    let kernel = Tensor::einsum("abm,m->ab", &[&q, &harmonics[j].get(e)], None::<i64>);
+                    for c in 0..co {
+                        let weight = w.get(e).get(conv.offsets[i] + c * Graph::paths(l, k) as i64 + p as i64);
+                        let x = mixed.get(src[e as usize]).get(c); // [2k+1]
+                        let add = weight * kernel.mv(&x);
+                        let _ = msg.get(e).get(c).f_add_(&add).unwrap();
+                    }
+                }
+            }
+            out[l] = Some(match out[l].take() {
+                Some(acc) => acc + msg,
+                None => msg,
+            });
+        }
+        out
+    }
+
+    #[test]
+    fn the_convolution_computes_its_definition() {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let (fin, fout): (Fibre, Fibre) = (vec![3, 2, 2], vec![2, 3, 2]);
+        let conv = Conv::new(vs.root(), &fin, &fout, 8);
+        vs.double();
+        let xyz = Tensor::randn([1, 12, 3], F64);
+        let g = Graph::knn(&xyz, 3, 2);
+        let flat = xyz.reshape([12, 3]);
+        let rel = flat.index_select(0, &g.dst) - flat.index_select(0, &g.src);
+        let f = features(12, &fin);
+        let e = tch::no_grad(|| max_diff(&conv.forward(&g, &f), &conv_by_definition(&conv, &g, &rel, &f)));
+        assert!(e < 1e-12, "{e}");
     }
 
     fn features(n: i64, fibre: &Fibre) -> Features {

@@ -1,0 +1,22 @@
+//! Build script of `policy`: link libtorch (see `libtorch_link.rs`) and compile the
+//! fused kernels of `csrc/` against libtorch's headers.
+
+#[path = "../build/libtorch_link.rs"]
+mod libtorch_link;
+
+fn main() {
+    libtorch_link::emit();
+    println!("cargo:rerun-if-changed=csrc/tfn.cpp");
+    let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys reports libtorch's directory");
+    let include = std::path::Path::new(&lib).join("../include");
+    cc::Build::new()
+        .cpp(true)
+        .file("csrc/tfn.cpp")
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .flag("-std=c++17")
+        .flag("-D_GLIBCXX_USE_CXX11_ABI=1")
+        .flag("-w")
+        .opt_level(3)
+        .compile("equibench_kernels");
+}

@@ -1,0 +1,249 @@
+// The tensor-field contraction of an SE(3)-Transformer convolution, fused into one
+// pass over the edges, with its backward: what `policy::nets::se3t::Conv` computes
+// per output degree on a CPU (see `policy/src/nets/fused.rs` for the Rust side).
+//
+//   y[e, c, a] = sum_k sum_j sum_b  w[e, c, j] x[e, c, b] B[e, q, a]
+//
+// over the input degrees k of the output degree (pairs, in order), their paths j
+// and components b; q = (pair's first row) + j m_k + b. Written with libtorch's
+// operators the same contraction stores the weighted inputs, concatenates them and
+// calls E tiny matrix products whose backward reduces over 1 to 7 elements; here
+// every edge reads its inputs once and writes its message once.
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/csrc/autograd/custom_function.h>
+#include <cstring>
+#include <string>
+#include <vector>
+
+namespace {
+
+using torch::autograd::AutogradContext;
+using torch::autograd::variable_list;
+
+// One pair (input degree k) of an output degree: components m = 2k+1, paths n.
+struct Pair {
+  int64_t m, n;
+};
+
+// Offsets of pair i: its first column of x, row of B and weight column (per channel).
+struct Layout {
+  std::vector<Pair> pairs;
+  int64_t columns = 0, rows = 0, paths = 0;
+  explicit Layout(const std::vector<int64_t>& spec) {
+    for (size_t i = 0; i + 1 < spec.size(); i += 2) {
+      pairs.push_back({spec[i], spec[i + 1]});
+      columns += spec[i];
+      rows += spec[i] * spec[i + 1];
+      paths += spec[i + 1];
+    }
+  }
+};
+
+// The kernels work on one edge at a time with the channels innermost (x, w and g
+// are transposed into small buffers first), so that every inner loop runs over the
+// C channels with one basis entry broadcast: the compiler vectorises it, and
+// `target_clones` builds it for AVX2 as well as for the baseline.
+
+// x [E, C, M], w [E, C·P] (pair-major: pair i's columns c·n_i + j), B [E, Q, A] → y [E, C, A].
+template <typename T>
+__attribute__((always_inline)) inline void forward_kernel(const Layout& lay, const T* x, const T* w, const T* basis,
+                                                          T* y, int64_t edges, int64_t C, int64_t A) {
+  const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
+  at::parallel_for(0, edges, 64, [&](int64_t begin, int64_t end) {
+    std::vector<T> xt(M * C), wt(P * C), v(C), acc(A * C);
+    for (int64_t e = begin; e < end; ++e) {
+      const T *xe = x + e * C * M, *we = w + e * C * P, *be = basis + e * Q * A;
+      for (int64_t c = 0; c < C; ++c)
+        for (int64_t b = 0; b < M; ++b) xt[b * C + c] = xe[c * M + b];
+      int64_t wcol = 0, path = 0;
+      for (const Pair& p : lay.pairs) {
+        for (int64_t c = 0; c < C; ++c)
+          for (int64_t j = 0; j < p.n; ++j) wt[(path + j) * C + c] = we[wcol + c * p.n + j];
+        wcol += C * p.n;
+        path += p.n;
+      }
+      std::fill(acc.begin(), acc.end(), T(0));
+      int64_t col = 0, row = 0;
+      path = 0;
+      for (const Pair& p : lay.pairs) {
+        for (int64_t j = 0; j < p.n; ++j) {
+          const T* wj = &wt[(path + j) * C];
+          for (int64_t b = 0; b < p.m; ++b) {
+            const T* xb = &xt[(col + b) * C];
+            const T* br = be + (row + j * p.m + b) * A;
+            for (int64_t c = 0; c < C; ++c) v[c] = wj[c] * xb[c];
+            for (int64_t a = 0; a < A; ++a) {
+              const T s = br[a];
+              T* acc_a = &acc[a * C];
+              for (int64_t c = 0; c < C; ++c) acc_a[c] += s * v[c];
+            }
+          }
+        }
+        col += p.m;
+        row += p.n * p.m;
+        path += p.n;
+      }
+      T* ye = y + e * C * A;
+      for (int64_t c = 0; c < C; ++c)
+        for (int64_t a = 0; a < A; ++a) ye[c * A + a] = acc[a * C + c];
+    }
+  });
+}
+
+// Given g [E, C, A]: h = B g per row q; gx[b] = Σ_j w[j] h[q], gw[j] = Σ_b x[b] h[q].
+template <typename T>
+__attribute__((always_inline)) inline void backward_kernel(const Layout& lay, const T* x, const T* w, const T* basis,
+                                                           const T* g, T* gx, T* gw, int64_t edges, int64_t C,
+                                                           int64_t A) {
+  const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
+  at::parallel_for(0, edges, 64, [&](int64_t begin, int64_t end) {
+    std::vector<T> xt(M * C), wt(P * C), gt(A * C), h(C), gxt(M * C), gwt(P * C);
+    for (int64_t e = begin; e < end; ++e) {
+      const T *xe = x + e * C * M, *we = w + e * C * P, *be = basis + e * Q * A, *ge = g + e * C * A;
+      for (int64_t c = 0; c < C; ++c) {
+        for (int64_t b = 0; b < M; ++b) xt[b * C + c] = xe[c * M + b];
+        for (int64_t a = 0; a < A; ++a) gt[a * C + c] = ge[c * A + a];
+      }
+      int64_t wcol = 0, path = 0;
+      for (const Pair& p : lay.pairs) {
+        for (int64_t c = 0; c < C; ++c)
+          for (int64_t j = 0; j < p.n; ++j) wt[(path + j) * C + c] = we[wcol + c * p.n + j];
+        wcol += C * p.n;
+        path += p.n;
+      }
+      std::fill(gxt.begin(), gxt.end(), T(0));
+      std::fill(gwt.begin(), gwt.end(), T(0));
+      int64_t col = 0, row = 0;
+      path = 0;
+      for (const Pair& p : lay.pairs) {
+        for (int64_t j = 0; j < p.n; ++j) {
+          const T* wj = &wt[(path + j) * C];
+          T* gwj = &gwt[(path + j) * C];
+          for (int64_t b = 0; b < p.m; ++b) {
+            const T* br = be + (row + j * p.m + b) * A;
+            std::fill(h.begin(), h.end(), T(0));
+            for (int64_t a = 0; a < A; ++a) {
+              const T s = br[a];
+              const T* ga = &gt[a * C];
+              for (int64_t c = 0; c < C; ++c) h[c] += s * ga[c];
+            }
+            const T* xb = &xt[(col + b) * C];
+            T* gxb = &gxt[(col + b) * C];
+            for (int64_t c = 0; c < C; ++c) {
+              gxb[c] += wj[c] * h[c];
+              gwj[c] += xb[c] * h[c];
+            }
+          }
+        }
+        col += p.m;
+        row += p.n * p.m;
+        path += p.n;
+      }
+      T *gxe = gx + e * C * M, *gwe = gw + e * C * P;
+      for (int64_t c = 0; c < C; ++c)
+        for (int64_t b = 0; b < M; ++b) gxe[c * M + b] = gxt[b * C + c];
+      wcol = 0;
+      path = 0;
+      for (const Pair& p : lay.pairs) {
+        for (int64_t c = 0; c < C; ++c)
+          for (int64_t j = 0; j < p.n; ++j) gwe[wcol + c * p.n + j] = gwt[(path + j) * C + c];
+        wcol += C * p.n;
+        path += p.n;
+      }
+    }
+  });
+}
+
+#define EQUIBENCH_CLONES __attribute__((target_clones("avx2", "default")))
+
+EQUIBENCH_CLONES void forward_f32(const Layout& l, const float* x, const float* w, const float* b, float* y,
+                                  int64_t e, int64_t c, int64_t a) {
+  forward_kernel<float>(l, x, w, b, y, e, c, a);
+}
+EQUIBENCH_CLONES void forward_f64(const Layout& l, const double* x, const double* w, const double* b, double* y,
+                                  int64_t e, int64_t c, int64_t a) {
+  forward_kernel<double>(l, x, w, b, y, e, c, a);
+}
+EQUIBENCH_CLONES void backward_f32(const Layout& l, const float* x, const float* w, const float* b, const float* g,
+                                   float* gx, float* gw, int64_t e, int64_t c, int64_t a) {
+  backward_kernel<float>(l, x, w, b, g, gx, gw, e, c, a);
+}
+EQUIBENCH_CLONES void backward_f64(const Layout& l, const double* x, const double* w, const double* b,
+                                   const double* g, double* gx, double* gw, int64_t e, int64_t c, int64_t a) {
+  backward_kernel<double>(l, x, w, b, g, gx, gw, e, c, a);
+}
+
+void check(const Layout& lay, const at::Tensor& x, const at::Tensor& w, const at::Tensor& basis) {
+  TORCH_CHECK(x.dim() == 3 && w.dim() == 2 && basis.dim() == 3, "tfn_contract: x [E, C, M], w [E, C·P], bases [E, Q, A]");
+  const int64_t E = x.size(0), C = x.size(1);
+  TORCH_CHECK(x.size(2) == lay.columns, "tfn_contract: x has ", x.size(2), " columns, the pairs ", lay.columns);
+  TORCH_CHECK(w.size(0) == E && w.size(1) == C * lay.paths, "tfn_contract: w is ", w.sizes(), ", expected [", E, ", ",
+              C * lay.paths, "]");
+  TORCH_CHECK(basis.size(0) == E && basis.size(1) == lay.rows, "tfn_contract: bases are ", basis.sizes(),
+              ", expected [", E, ", ", lay.rows, ", A]");
+  TORCH_CHECK(x.device().is_cpu() && w.device().is_cpu() && basis.device().is_cpu(), "tfn_contract: CPU tensors only");
+  TORCH_CHECK(x.scalar_type() == w.scalar_type() && x.scalar_type() == basis.scalar_type(),
+              "tfn_contract: x, w and bases differ in dtype");
+  TORCH_CHECK(x.scalar_type() == at::kFloat || x.scalar_type() == at::kDouble,
+              "tfn_contract: f32 or f64 tensors only, got ", x.scalar_type());
+}
+
+struct TfnContract : public torch::autograd::Function<TfnContract> {
+  static at::Tensor forward(AutogradContext* ctx, const at::Tensor& x_in, const at::Tensor& w_in,
+                            const at::Tensor& basis_in, std::vector<int64_t> spec) {
+    const Layout lay(spec);
+    check(lay, x_in, w_in, basis_in);
+    const at::Tensor x = x_in.contiguous(), w = w_in.contiguous(), basis = basis_in.contiguous();
+    const int64_t E = x.size(0), C = x.size(1), A = basis.size(2);
+    at::Tensor y = at::empty({E, C, A}, x.options());
+    if (x.scalar_type() == at::kFloat)
+      forward_f32(lay, x.data_ptr<float>(), w.data_ptr<float>(), basis.data_ptr<float>(), y.data_ptr<float>(), E, C, A);
+    else if (x.scalar_type() == at::kDouble)
+      forward_f64(lay, x.data_ptr<double>(), w.data_ptr<double>(), basis.data_ptr<double>(), y.data_ptr<double>(), E, C,
+                  A);
+    else
+      TORCH_CHECK(false, "tfn_contract: f32 or f64 tensors only, got ", x.scalar_type());
+    ctx->save_for_backward({x, w, basis});
+    ctx->saved_data["spec"] = spec;
+    return y;
+  }
+
+  // First-order only: the gradients come from a kernel, not from traced operators.
+  static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const at::Tensor &x = saved[0], &w = saved[1], &basis = saved[2];
+    const Layout lay(ctx->saved_data["spec"].toIntVector());
+    const at::Tensor g = grads[0].contiguous();
+    const int64_t E = x.size(0), C = x.size(1), A = basis.size(2);
+    at::Tensor gx = at::empty_like(x), gw = at::empty_like(w);
+    if (x.scalar_type() == at::kFloat)
+      backward_f32(lay, x.data_ptr<float>(), w.data_ptr<float>(), basis.data_ptr<float>(), g.data_ptr<float>(),
+                   gx.data_ptr<float>(), gw.data_ptr<float>(), E, C, A);
+    else
+      backward_f64(lay, x.data_ptr<double>(), w.data_ptr<double>(), basis.data_ptr<double>(), g.data_ptr<double>(),
+                   gx.data_ptr<double>(), gw.data_ptr<double>(), E, C, A);
+    return {gx, gw, at::Tensor(), at::Tensor()};
+  }
+};
+
+thread_local std::string last_error;
+
+}  // namespace
+
+extern "C" {
+
+// Returns a new tensor, or null with the message in `equibench_last_error`.
+at::Tensor* equibench_tfn_contract(at::Tensor* x, at::Tensor* w, at::Tensor* basis, const int64_t* spec,
+                                   int64_t spec_len) {
+  try {
+    std::vector<int64_t> s(spec, spec + spec_len);
+    return new at::Tensor(TfnContract::apply(*x, *w, *basis, s));
+  } catch (const std::exception& e) {
+    last_error = e.what();
+    return nullptr;
+  }
+}
+
+const char* equibench_last_error() { return last_error.c_str(); }
+}

@@ -1,0 +1,122 @@
+//! Fused CPU kernels written in C++ against libtorch (`policy/csrc/`), each an
+//! autograd function: where a sequence of libtorch operators on tensors with
+//! dimensions of 1 to 7 elements costs more in memory traffic and loop overhead
+//! than in arithmetic.
+
+use tch::Tensor;
+use torch_sys::C_tensor;
+
+unsafe extern "C" {
+    fn equibench_tfn_contract(
+        x: *mut C_tensor,
+        w: *mut C_tensor,
+        bases: *mut C_tensor,
+        spec: *const i64,
+        spec_len: i64,
+    ) -> *mut C_tensor;
+    fn equibench_last_error() -> *const std::ffi::c_char;
+}
+
+/// The tensor-field contraction of one output degree of a convolution:
+/// `y[e, c, a] = Σ_i Σ_j Σ_b w[e, o_i + c·n_i + j] · x[e, c, col_i + b] · B[e, row_i + j·m_i + b, a]`
+/// for the input degrees `i` of `pairs` = `[(m_i = 2k_i + 1, n_i paths), …]` in order.
+///
+/// `x [E, C, Σ m_i]` (inputs on the edges), `w [E, C·Σ n_i]` (radial weights, pair-major),
+/// `bases [E, Σ n_i·m_i, A]` (no gradient) → `[E, C, A]`.
+///
+/// On a CPU, the fused kernel with its (first-order) backward; elsewhere
+/// [`contract_with_operators`].
+pub fn contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+    if x.device() == tch::Device::Cpu { fused_contract(x, w, bases, pairs) } else { contract_with_operators(x, w, bases, pairs) }
+}
+
+/// [`contract`] with libtorch's operators: each pair's inputs scaled by their weights
+/// per path, `[E, C, n_i·m_i]`, concatenated and multiplied by the bases in one `bmm`.
+/// It stores the weighted inputs and runs E tiny matrix products, whose backward
+/// reduces over dimensions of 1 to 7 elements: on a CPU the fused kernel costs
+/// a fraction of it (`bench perf`, README).
+pub fn contract_with_operators(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+    let s = x.size();
+    let (e, c) = (s[0], s[1]);
+    let (mut column, mut weight) = (0, 0);
+    let weighted: Vec<Tensor> = pairs
+        .iter()
+        .map(|&(m, n)| {
+            let xi = x.narrow(2, column, m).unsqueeze(2); // [E, C, 1, m]
+            let wi = w.narrow(1, weight, c * n).reshape([e, c, n, 1]);
+            column += m;
+            weight += c * n;
+            (wi * xi).reshape([e, c, n * m])
+        })
+        .collect();
+    Tensor::cat(&weighted, 2).bmm(bases)
+}
+
+fn fused_contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+    let spec: Vec<i64> = pairs.iter().flat_map(|&(m, n)| [m, n]).collect();
+    // SAFETY: the pointers are live tensors for the call; the kernel copies what it
+    // keeps and returns a new tensor (owned by the result) or null.
+    unsafe {
+        let y = equibench_tfn_contract(x.as_ptr() as *mut _, w.as_ptr() as *mut _, bases.as_ptr() as *mut _, spec.as_ptr(), spec.len() as i64);
+        if y.is_null() {
+            let message = std::ffi::CStr::from_ptr(equibench_last_error()).to_string_lossy();
+            panic!("{message}");
+        }
+        Tensor::from_ptr(y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    /// Random inputs of a contraction with input degrees 0, 1, 2 to output degree 2.
+    fn inputs(kind: Kind) -> (Tensor, Tensor, Tensor, Vec<(i64, i64)>) {
+        let pairs = vec![(1, 1), (3, 3), (5, 5)];
+        let (e, c) = (37, 4);
+        let m: i64 = pairs.iter().map(|p| p.0).sum();
+        let n: i64 = pairs.iter().map(|p| p.1).sum();
+        let q: i64 = pairs.iter().map(|p| p.0 * p.1).sum();
+        let x = Tensor::randn([e, c, m], (kind, Device::Cpu)).set_requires_grad(true);
+        let w = Tensor::randn([e, c * n], (kind, Device::Cpu)).set_requires_grad(true);
+        (x, w, Tensor::randn([e, q, 5], (kind, Device::Cpu)), pairs)
+    }
+
+    fn value_and_gradients(
+        f: fn(&Tensor, &Tensor, &Tensor, &[(i64, i64)]) -> Tensor,
+        (x, w, b, pairs): &(Tensor, Tensor, Tensor, Vec<(i64, i64)>),
+        upstream: &Tensor,
+    ) -> [Tensor; 3] {
+        let y = f(x, w, b, pairs);
+        let grads = Tensor::run_backward(&[(&y * upstream).sum(Kind::Double)], &[x, w], false, false);
+        [y.detach(), grads[0].shallow_clone(), grads[1].shallow_clone()]
+    }
+
+    #[test]
+    fn the_fused_kernel_and_its_backward_equal_the_operators_in_f64() {
+        let inputs = inputs(Kind::Double);
+        let upstream = Tensor::randn([37, 4, 5], (Kind::Double, Device::Cpu));
+        let fused = value_and_gradients(fused_contract, &inputs, &upstream);
+        let operators = value_and_gradients(contract_with_operators, &inputs, &upstream);
+        for (what, (a, b)) in ["value", "x's gradient", "w's gradient"].iter().zip(fused.iter().zip(&operators)) {
+            let diff = (a - b).abs().max().double_value(&[]);
+            assert!(diff < 1e-12, "{what}: {diff}");
+        }
+    }
+
+    #[test]
+    fn the_fused_kernel_accepts_non_contiguous_inputs_and_names_bad_shapes() {
+        let (x, w, b, pairs) = inputs(Kind::Float);
+        let wt = w.transpose(0, 1).contiguous().transpose(0, 1); // same values, other strides
+        let diff = (fused_contract(&x, &wt, &b, &pairs) - contract_with_operators(&x, &w, &b, &pairs))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(diff < 1e-4, "{diff}");
+        let message = std::panic::catch_unwind(|| fused_contract(&x, &w.narrow(1, 0, 5), &b, &pairs))
+            .expect_err("a short w is refused");
+        let message = message.downcast_ref::<String>().expect("a message");
+        assert!(message.contains("tfn_contract: w is [37, 5], expected [37, 36]"), "{message}");
+    }
+}
