@@ -6,12 +6,15 @@ mod libtorch_link;
 
 fn main() {
     libtorch_link::emit();
-    println!("cargo:rerun-if-changed=csrc/tfn.cpp");
+    let sources = ["csrc/tfn.cpp", "csrc/vn.cpp"];
+    for source in sources {
+        println!("cargo:rerun-if-changed={source}");
+    }
     let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys reports libtorch's directory");
     let include = std::path::Path::new(&lib).join("../include");
     cc::Build::new()
         .cpp(true)
-        .file("csrc/tfn.cpp")
+        .files(sources)
         .include(&include)
         .include(include.join("torch/csrc/api/include"))
         .flag("-std=c++17")

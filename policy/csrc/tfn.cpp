@@ -42,15 +42,14 @@ struct Layout {
 
 // The kernels work on one edge at a time with the channels innermost (x, w and g
 // are transposed into small buffers first), so that every inner loop runs over the
-// C channels with one basis entry broadcast: the compiler vectorises it, and
-// `target_clones` builds it for AVX2 as well as for the baseline.
+// C channels with one basis entry broadcast, which the compiler vectorises.
 
 // x [E, C, M], w [E, C·P] (pair-major: pair i's columns c·n_i + j), B [E, Q, A] → y [E, C, A].
 template <typename T>
 __attribute__((always_inline)) inline void forward_kernel(const Layout& lay, const T* x, const T* w, const T* basis,
-                                                          T* y, int64_t edges, int64_t C, int64_t A) {
+                                                          T* y, int64_t begin, int64_t end, int64_t C, int64_t A) {
   const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
-  at::parallel_for(0, edges, 64, [&](int64_t begin, int64_t end) {
+  {
     std::vector<T> xt(M * C), wt(P * C), v(C), acc(A * C);
     for (int64_t e = begin; e < end; ++e) {
       const T *xe = x + e * C * M, *we = w + e * C * P, *be = basis + e * Q * A;
@@ -88,16 +87,16 @@ __attribute__((always_inline)) inline void forward_kernel(const Layout& lay, con
       for (int64_t c = 0; c < C; ++c)
         for (int64_t a = 0; a < A; ++a) ye[c * A + a] = acc[a * C + c];
     }
-  });
+  }
 }
 
 // Given g [E, C, A]: h = B g per row q; gx[b] = Σ_j w[j] h[q], gw[j] = Σ_b x[b] h[q].
 template <typename T>
 __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, const T* x, const T* w, const T* basis,
-                                                           const T* g, T* gx, T* gw, int64_t edges, int64_t C,
-                                                           int64_t A) {
+                                                           const T* g, T* gx, T* gw, int64_t begin, int64_t end,
+                                                           int64_t C, int64_t A) {
   const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
-  at::parallel_for(0, edges, 64, [&](int64_t begin, int64_t end) {
+  {
     std::vector<T> xt(M * C), wt(P * C), gt(A * C), h(C), gxt(M * C), gwt(P * C);
     for (int64_t e = begin; e < end; ++e) {
       const T *xe = x + e * C * M, *we = w + e * C * P, *be = basis + e * Q * A, *ge = g + e * C * A;
@@ -152,26 +151,36 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
         path += p.n;
       }
     }
-  });
+  }
 }
 
+// Edges [begin, end) of each kernel, built for AVX2 and the baseline (a lambda
+// handed to at::parallel_for would be compiled for the baseline only, so the
+// parallel loop calls these).
 #define EQUIBENCH_CLONES __attribute__((target_clones("avx2", "default")))
 
 EQUIBENCH_CLONES void forward_f32(const Layout& l, const float* x, const float* w, const float* b, float* y,
-                                  int64_t e, int64_t c, int64_t a) {
-  forward_kernel<float>(l, x, w, b, y, e, c, a);
+                                  int64_t begin, int64_t end, int64_t c, int64_t a) {
+  forward_kernel<float>(l, x, w, b, y, begin, end, c, a);
 }
 EQUIBENCH_CLONES void forward_f64(const Layout& l, const double* x, const double* w, const double* b, double* y,
-                                  int64_t e, int64_t c, int64_t a) {
-  forward_kernel<double>(l, x, w, b, y, e, c, a);
+                                  int64_t begin, int64_t end, int64_t c, int64_t a) {
+  forward_kernel<double>(l, x, w, b, y, begin, end, c, a);
 }
 EQUIBENCH_CLONES void backward_f32(const Layout& l, const float* x, const float* w, const float* b, const float* g,
-                                   float* gx, float* gw, int64_t e, int64_t c, int64_t a) {
-  backward_kernel<float>(l, x, w, b, g, gx, gw, e, c, a);
+                                   float* gx, float* gw, int64_t begin, int64_t end, int64_t c, int64_t a) {
+  backward_kernel<float>(l, x, w, b, g, gx, gw, begin, end, c, a);
 }
 EQUIBENCH_CLONES void backward_f64(const Layout& l, const double* x, const double* w, const double* b,
-                                   const double* g, double* gx, double* gw, int64_t e, int64_t c, int64_t a) {
-  backward_kernel<double>(l, x, w, b, g, gx, gw, e, c, a);
+                                   const double* g, double* gx, double* gw, int64_t begin, int64_t end, int64_t c,
+                                   int64_t a) {
+  backward_kernel<double>(l, x, w, b, g, gx, gw, begin, end, c, a);
+}
+
+// Runs `range(begin, end)` over the edges, in parallel where libtorch has threads.
+template <typename F>
+void over_edges(int64_t edges, const F& range) {
+  at::parallel_for(0, edges, 256, [&](int64_t begin, int64_t end) { range(begin, end); });
 }
 
 void check(const Layout& lay, const at::Tensor& x, const at::Tensor& w, const at::Tensor& basis) {
@@ -197,13 +206,14 @@ struct TfnContract : public torch::autograd::Function<TfnContract> {
     const at::Tensor x = x_in.contiguous(), w = w_in.contiguous(), basis = basis_in.contiguous();
     const int64_t E = x.size(0), C = x.size(1), A = basis.size(2);
     at::Tensor y = at::empty({E, C, A}, x.options());
-    if (x.scalar_type() == at::kFloat)
-      forward_f32(lay, x.data_ptr<float>(), w.data_ptr<float>(), basis.data_ptr<float>(), y.data_ptr<float>(), E, C, A);
-    else if (x.scalar_type() == at::kDouble)
-      forward_f64(lay, x.data_ptr<double>(), w.data_ptr<double>(), basis.data_ptr<double>(), y.data_ptr<double>(), E, C,
-                  A);
-    else
-      TORCH_CHECK(false, "tfn_contract: f32 or f64 tensors only, got ", x.scalar_type());
+    over_edges(E, [&](int64_t begin, int64_t end) {
+      if (x.scalar_type() == at::kFloat)
+        forward_f32(lay, x.data_ptr<float>(), w.data_ptr<float>(), basis.data_ptr<float>(), y.data_ptr<float>(), begin,
+                    end, C, A);
+      else
+        forward_f64(lay, x.data_ptr<double>(), w.data_ptr<double>(), basis.data_ptr<double>(), y.data_ptr<double>(),
+                    begin, end, C, A);
+    });
     ctx->save_for_backward({x, w, basis});
     ctx->saved_data["spec"] = spec;
     return y;
@@ -217,12 +227,14 @@ struct TfnContract : public torch::autograd::Function<TfnContract> {
     const at::Tensor g = grads[0].contiguous();
     const int64_t E = x.size(0), C = x.size(1), A = basis.size(2);
     at::Tensor gx = at::empty_like(x), gw = at::empty_like(w);
-    if (x.scalar_type() == at::kFloat)
-      backward_f32(lay, x.data_ptr<float>(), w.data_ptr<float>(), basis.data_ptr<float>(), g.data_ptr<float>(),
-                   gx.data_ptr<float>(), gw.data_ptr<float>(), E, C, A);
-    else
-      backward_f64(lay, x.data_ptr<double>(), w.data_ptr<double>(), basis.data_ptr<double>(), g.data_ptr<double>(),
-                   gx.data_ptr<double>(), gw.data_ptr<double>(), E, C, A);
+    over_edges(E, [&](int64_t begin, int64_t end) {
+      if (x.scalar_type() == at::kFloat)
+        backward_f32(lay, x.data_ptr<float>(), w.data_ptr<float>(), basis.data_ptr<float>(), g.data_ptr<float>(),
+                     gx.data_ptr<float>(), gw.data_ptr<float>(), begin, end, C, A);
+      else
+        backward_f64(lay, x.data_ptr<double>(), w.data_ptr<double>(), basis.data_ptr<double>(), g.data_ptr<double>(),
+                     gx.data_ptr<double>(), gw.data_ptr<double>(), begin, end, C, A);
+    });
     return {gx, gw, at::Tensor(), at::Tensor()};
   }
 };

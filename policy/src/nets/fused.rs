@@ -15,6 +15,47 @@ unsafe extern "C" {
         spec_len: i64,
     ) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
+    fn equibench_vn_relu_mean(xd: *mut C_tensor) -> *mut C_tensor;
+    fn equibench_vn_last_error() -> *const std::ffi::c_char;
+}
+
+/// A kernel's new tensor, or a panic with the message the kernel left (a shape or
+/// kind the caller got wrong, as libtorch's own operators panic in tch).
+///
+/// # Safety
+/// `y` is null or a tensor the caller owns from now on; `error` reads the kernel's
+/// last message.
+unsafe fn take(y: *mut C_tensor, error: unsafe extern "C" fn() -> *const std::ffi::c_char) -> Tensor {
+    unsafe {
+        if y.is_null() {
+            panic!("{}", std::ffi::CStr::from_ptr(error()).to_string_lossy());
+        }
+        Tensor::from_ptr(y)
+    }
+}
+
+/// EquiBot's edge layer after its linear maps: the vector-neuron ReLU of features
+/// `x` along their learned directions `d`, averaged over the last axis (each
+/// point's neighbours), with `xd [B, 2C, 3, N, K]` = x (channels `0..C`) and d
+/// (`C..2C`): `[B, C, 3, N]`, `mean_k x − u·min(x·u, 0)` with `u = d / max(|d|, 1e-12)`.
+///
+/// On a CPU one fused pass with its (first-order) backward; elsewhere
+/// [`vn_relu_mean_with_operators`].
+pub fn vn_relu_mean(xd: &Tensor) -> Tensor {
+    if xd.device() != tch::Device::Cpu {
+        return vn_relu_mean_with_operators(xd);
+    }
+    // SAFETY: a live tensor for the call; the kernel returns a new tensor or null.
+    unsafe { take(equibench_vn_relu_mean(xd.as_ptr() as *mut _), equibench_vn_last_error) }
+}
+
+/// [`vn_relu_mean`] with libtorch's operators (`VecActivation`'s formula).
+pub fn vn_relu_mean_with_operators(xd: &Tensor) -> Tensor {
+    let c = xd.size()[1] / 2;
+    let (x, d) = (xd.narrow(1, 0, c), xd.narrow(1, c, c));
+    let inv_norm = (&d * &d).sum_dim_intlist(2, true, None::<tch::Kind>).clamp_min(1e-24).rsqrt();
+    let along = (&x * &d).sum_dim_intlist(2, true, None::<tch::Kind>) * &inv_norm;
+    (x + d * ((along.relu() - &along) * inv_norm)).mean_dim(-1, false, None::<tch::Kind>)
 }
 
 /// The tensor-field contraction of one output degree of a convolution:
@@ -54,15 +95,11 @@ pub fn contract_with_operators(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[
 
 fn fused_contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
     let spec: Vec<i64> = pairs.iter().flat_map(|&(m, n)| [m, n]).collect();
-    // SAFETY: the pointers are live tensors for the call; the kernel copies what it
-    // keeps and returns a new tensor (owned by the result) or null.
+    // SAFETY: live tensors for the call; the kernel copies what it keeps and returns
+    // a new tensor or null.
     unsafe {
-        let y = equibench_tfn_contract(x.as_ptr() as *mut _, w.as_ptr() as *mut _, bases.as_ptr() as *mut _, spec.as_ptr(), spec.len() as i64);
-        if y.is_null() {
-            let message = std::ffi::CStr::from_ptr(equibench_last_error()).to_string_lossy();
-            panic!("{message}");
-        }
-        Tensor::from_ptr(y)
+        let (x, w, b) = (x.as_ptr() as *mut _, w.as_ptr() as *mut _, bases.as_ptr() as *mut _);
+        take(equibench_tfn_contract(x, w, b, spec.as_ptr(), spec.len() as i64), equibench_last_error)
     }
 }
 
@@ -118,5 +155,28 @@ mod tests {
             .expect_err("a short w is refused");
         let message = message.downcast_ref::<String>().expect("a message");
         assert!(message.contains("tfn_contract: w is [37, 5], expected [37, 36]"), "{message}");
+    }
+
+    #[test]
+    fn the_fused_vector_relu_and_its_backward_equal_the_operators_in_f64() {
+        let xd = Tensor::randn([2, 10, 3, 7, 4], (Kind::Double, Device::Cpu));
+        // Batch 1's directions of zero length: the clamped branch.
+        let zero = Tensor::zeros([5, 3, 7, 4], (Kind::Double, Device::Cpu));
+        let _ = xd.get(1).narrow(0, 5, 5).copy_(&zero);
+        let xd = xd.set_requires_grad(true);
+        let upstream = Tensor::randn([2, 5, 3, 7], (Kind::Double, Device::Cpu));
+        let run = |f: fn(&Tensor) -> Tensor| {
+            let y = f(&xd);
+            let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&xd], false, false);
+            [y.detach(), g[0].shallow_clone()]
+        };
+        let (fused, operators) = (run(vn_relu_mean), run(vn_relu_mean_with_operators));
+        for (what, (a, b)) in ["value", "gradient"].iter().zip(fused.iter().zip(&operators)) {
+            let diff = (a - b).abs().max().double_value(&[]);
+            assert!(diff < 1e-10, "{what}: {diff}");
+        }
+        let message = std::panic::catch_unwind(|| vn_relu_mean(&xd.narrow(1, 0, 3))).expect_err("odd channels");
+        let message = message.downcast_ref::<String>().expect("a message");
+        assert!(message.contains("vn_relu_mean: features and directions must be [B, 2C, 3, N, K], got [2, 3, 3, 7, 4]"), "{message}");
     }
 }

@@ -66,7 +66,7 @@ impl VecPointNet {
         let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
         // [B, 3 channels, 3, N, K]
         let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], 1).permute([0, 1, 4, 2, 3]);
-        let mut y = self.input.forward(&edges, None).mean_dim(-1, false, None::<Kind>);
+        let mut y = self.input.forward_mean(&edges);
         // [B, 3, N]: per-point colour, read by the first layer (gating on the
         // edges instead cost as much as the rest of the encoder).
         let colour = self.use_color.then(|| rgb.transpose(1, 2));

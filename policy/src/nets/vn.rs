@@ -160,6 +160,22 @@ impl VecLinearAct {
     pub fn forward(&self, v: &Tensor, s: Option<&Tensor>) -> Tensor {
         self.act.forward(&self.linear.vectors(v, s))
     }
+
+    /// `forward(v, None)` of a ReLU layer averaged over the last axis of
+    /// `v [B, C_in, 3, N, K]`: `[B, C_out, 3, N]`. The same function, computed as
+    /// EquiBot's edge layer needs it cheap: both linear maps act on the C_in inputs
+    /// at once (the direction `W_d (W v)` as `(W_d W) v`, so no C_out × C_out product
+    /// runs on the edges), and the activation and the mean are one fused pass
+    /// ([`super::fused::vn_relu_mean`]).
+    pub fn forward_mean(&self, v: &Tensor) -> Tensor {
+        assert!(self.act.act == Act::Relu && self.linear.scalar_to_vec.is_none(), "a ReLU layer without scalars");
+        let w = self.linear.weight.as_ref().expect("vector output");
+        let wd = self.act.direction.weight.as_ref().expect("vector output");
+        let s = v.size();
+        let stacked = Tensor::cat(&[w.shallow_clone(), wd.matmul(w)], 0); // [2·C_out, C_in]
+        let both = stacked.matmul(&v.reshape([s[0], s[1], -1])); // [B, 2·C_out, 3·N·K]
+        super::fused::vn_relu_mean(&both.reshape([s[0], 2 * w.size()[0], s[2], s[3], s[4]]))
+    }
 }
 
 /// A temporal convolution of vector sequences `[B, C_in, 3, L]` → `[B, C_out, 3, L']`:
@@ -243,6 +259,22 @@ pub(crate) mod tests {
         }
         assert_eq!(conv.forward(&Tensor::zeros([2, 5, 3, 8], (Kind::Float, Device::Cpu))).size(), [2, 6, 3, 4]);
         assert_eq!(up.forward(&Tensor::zeros([2, 5, 3, 8], (Kind::Float, Device::Cpu))).size(), [2, 5, 3, 16]);
+    }
+
+    #[test]
+    fn the_fused_edge_layer_is_the_layer_averaged_over_neighbours() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let layer = VecLinearAct::new(vs.root(), 3, 16, 0, Act::Relu);
+        let v = Tensor::randn([4, 3, 3, 32, 8], (Kind::Float, Device::Cpu));
+        let reference = layer.forward(&v, None).mean_dim(-1, false, None::<Kind>);
+        let fused = layer.forward_mean(&v);
+        assert!(max_diff(&fused, &reference) < 1e-5, "{}", max_diff(&fused, &reference));
+        let grad = |y: Tensor| {
+            let g = Tensor::run_backward(&[y.square().sum(Kind::Float)], &vs.trainable_variables(), false, false);
+            Tensor::cat(&g.iter().map(|t| t.reshape([-1])).collect::<Vec<_>>(), 0)
+        };
+        let (a, b) = (grad(layer.forward_mean(&v)), grad(layer.forward(&v, None).mean_dim(-1, false, None::<Kind>)));
+        assert!(max_diff(&a, &b) < 1e-4 * b.abs().max().double_value(&[]), "gradients {}", max_diff(&a, &b));
     }
 
     #[test]
