@@ -253,6 +253,7 @@ pub fn run_policy(device: tch::Device, methods: &[Method], sizes: &[Size], as_js
     };
     // First, as ET-SEED's paper configuration takes long on a CPU.
     if wanted(Method::Etseed, Size::Small) {
+        conv_stack_perf(device, as_json);
         se3t_perf(device, as_json);
         etseed_plan_reuse(device, as_json);
     }
@@ -343,6 +344,59 @@ fn etseed_plan_reuse(device: tch::Device, as_json: bool) {
             one_indep / one,
             twenty_indep / twenty
         );
+    }
+}
+
+/// The SE(3) convolution stack alone, layer for layer as `../shared/peers/run dense`
+/// builds its nets (4 layers of convolution → mean over each node's incoming edges →
+/// non-linearity, 8 channels per degree, kNN-16 graphs of 256-point clouds, batch 8,
+/// a constant scalar in): µs per edge of a training step (graph built, forward,
+/// backward; no optimiser) for degrees up to 1 and 2. The convolution here has one
+/// radial weight per output channel and path after a channel mixing on the nodes,
+/// so its function class sits between the reference's `dw:tfn` and `full:tfn`.
+fn conv_stack_perf(device: tch::Device, as_json: bool) {
+    use policy::nets::se3t::{Conv, Graph, NormNonlinearity};
+    use tch::{Kind, Tensor};
+    let (batch, points, knn, channels, layers) = (8i64, 256i64, 16usize, 8usize, 4);
+    for lmax in 1..=2usize {
+        let vs = tch::nn::VarStore::new(device);
+        let hidden = vec![channels; lmax + 1];
+        let stack: Vec<(Conv, NormNonlinearity)> = (0..layers)
+            .map(|i| {
+                let input = if i == 0 { vec![1] } else { hidden.clone() };
+                let p = vs.root() / format!("layer{i}");
+                (Conv::new(&p / "conv", &input, &hidden, 32), NormNonlinearity::new(&p / "norm", &hidden))
+            })
+            .collect();
+        let xyz = Tensor::rand([batch, points, 3], (Kind::Float, device)) * 0.3;
+        let nodes = batch * points;
+        let step = || {
+            let graph = Graph::knn(&xyz, knn, lmax);
+            let degree = graph.sum_at_destinations(&graph.length.ones_like()).clamp_min(1.0).reshape([-1, 1, 1]);
+            let mut h = vec![Some(Tensor::ones([nodes, 1, 1], (Kind::Float, device)))];
+            for (conv, norm) in &stack {
+                let messages = conv.forward(&graph, &h);
+                h = norm.forward(&messages.iter().map(|m| Some(graph.sum_at_destinations(m.as_ref()?) / &degree)).collect());
+            }
+            h[1].as_ref().expect("type-1 output").sum(Kind::Float).backward();
+            for mut v in vs.trainable_variables() {
+                v.zero_grad();
+            }
+        };
+        step();
+        let repeats = 5;
+        let clock = Instant::now();
+        for _ in 0..repeats {
+            step();
+        }
+        let us = clock.elapsed().as_secs_f64() * 1e6 / repeats as f64 / (nodes * knn as i64) as f64;
+        if as_json {
+            println!("{}", json!({"config": format!("se3 convolution stack degrees 0-{lmax}"), "train_us_per_edge": us}));
+        } else {
+            println!(
+                "SE(3) convolution stack, degrees 0–{lmax} ({layers} layers, {channels} channels, kNN {knn}, {points} points × {batch}; as peers' dense): {us:.2} µs per edge per training step"
+            );
+        }
     }
 }
 
