@@ -44,27 +44,51 @@ struct Layout {
 // are transposed into small buffers first), so that every inner loop runs over the
 // C channels with one basis entry broadcast, which the compiler vectorises.
 
+// One edge's [C, M] block ↔ [M, C] (channels innermost).
+template <typename T>
+__attribute__((always_inline)) inline void channels_last(const T* src, T* dst, int64_t C, int64_t M) {
+  for (int64_t c = 0; c < C; ++c)
+    for (int64_t b = 0; b < M; ++b) dst[b * C + c] = src[c * M + b];
+}
+
+template <typename T>
+__attribute__((always_inline)) inline void channels_first(const T* src, T* dst, int64_t C, int64_t M) {
+  for (int64_t c = 0; c < C; ++c)
+    for (int64_t b = 0; b < M; ++b) dst[c * M + b] = src[b * C + c];
+}
+
+// One edge's radial weights, pair-major [Σ_i C·n_i] ↔ [Σ_i n_i, C]: pair i's block
+// [C, n_i] turns like a [C, M] block.
+template <typename T>
+__attribute__((always_inline)) inline void weights_channels_last(const Layout& lay, const T* src, T* dst, int64_t C) {
+  for (const Pair& p : lay.pairs) {
+    channels_last(src, dst, C, p.n);
+    src += C * p.n;
+    dst += C * p.n;
+  }
+}
+
+template <typename T>
+__attribute__((always_inline)) inline void weights_channels_first(const Layout& lay, const T* src, T* dst, int64_t C) {
+  for (const Pair& p : lay.pairs) {
+    channels_first(src, dst, C, p.n);
+    src += C * p.n;
+    dst += C * p.n;
+  }
+}
+
 // x [E, C, M], w [E, C·P] (pair-major: pair i's columns c·n_i + j), B [E, Q, A] → y [E, C, A].
 template <typename T>
 __attribute__((always_inline)) inline void forward_kernel(const Layout& lay, const T* x, const T* w, const T* basis,
                                                           T* y, int64_t begin, int64_t end, int64_t C, int64_t A) {
   const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
-  {
-    std::vector<T> xt(M * C), wt(P * C), v(C), acc(A * C);
+  std::vector<T> xt(M * C), wt(P * C), v(C), acc(A * C);
     for (int64_t e = begin; e < end; ++e) {
-      const T *xe = x + e * C * M, *we = w + e * C * P, *be = basis + e * Q * A;
-      for (int64_t c = 0; c < C; ++c)
-        for (int64_t b = 0; b < M; ++b) xt[b * C + c] = xe[c * M + b];
-      int64_t wcol = 0, path = 0;
-      for (const Pair& p : lay.pairs) {
-        for (int64_t c = 0; c < C; ++c)
-          for (int64_t j = 0; j < p.n; ++j) wt[(path + j) * C + c] = we[wcol + c * p.n + j];
-        wcol += C * p.n;
-        path += p.n;
-      }
+      const T* be = basis + e * Q * A;
+      channels_last(x + e * C * M, xt.data(), C, M);
+      weights_channels_last(lay, w + e * C * P, wt.data(), C);
       std::fill(acc.begin(), acc.end(), T(0));
-      int64_t col = 0, row = 0;
-      path = 0;
+      int64_t col = 0, row = 0, path = 0;
       for (const Pair& p : lay.pairs) {
         for (int64_t j = 0; j < p.n; ++j) {
           const T* wj = &wt[(path + j) * C];
@@ -83,11 +107,8 @@ __attribute__((always_inline)) inline void forward_kernel(const Layout& lay, con
         row += p.n * p.m;
         path += p.n;
       }
-      T* ye = y + e * C * A;
-      for (int64_t c = 0; c < C; ++c)
-        for (int64_t a = 0; a < A; ++a) ye[c * A + a] = acc[a * C + c];
+      channels_first(acc.data(), y + e * C * A, C, A);
     }
-  }
 }
 
 // Given g [E, C, A]: h = B g per row q; gx[b] = Σ_j w[j] h[q], gw[j] = Σ_b x[b] h[q].
@@ -96,25 +117,15 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
                                                            const T* g, T* gx, T* gw, int64_t begin, int64_t end,
                                                            int64_t C, int64_t A) {
   const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
-  {
-    std::vector<T> xt(M * C), wt(P * C), gt(A * C), h(C), gxt(M * C), gwt(P * C);
+  std::vector<T> xt(M * C), wt(P * C), gt(A * C), h(C), gxt(M * C), gwt(P * C);
     for (int64_t e = begin; e < end; ++e) {
-      const T *xe = x + e * C * M, *we = w + e * C * P, *be = basis + e * Q * A, *ge = g + e * C * A;
-      for (int64_t c = 0; c < C; ++c) {
-        for (int64_t b = 0; b < M; ++b) xt[b * C + c] = xe[c * M + b];
-        for (int64_t a = 0; a < A; ++a) gt[a * C + c] = ge[c * A + a];
-      }
-      int64_t wcol = 0, path = 0;
-      for (const Pair& p : lay.pairs) {
-        for (int64_t c = 0; c < C; ++c)
-          for (int64_t j = 0; j < p.n; ++j) wt[(path + j) * C + c] = we[wcol + c * p.n + j];
-        wcol += C * p.n;
-        path += p.n;
-      }
+      const T* be = basis + e * Q * A;
+      channels_last(x + e * C * M, xt.data(), C, M);
+      channels_last(g + e * C * A, gt.data(), C, A);
+      weights_channels_last(lay, w + e * C * P, wt.data(), C);
       std::fill(gxt.begin(), gxt.end(), T(0));
       std::fill(gwt.begin(), gwt.end(), T(0));
-      int64_t col = 0, row = 0;
-      path = 0;
+      int64_t col = 0, row = 0, path = 0;
       for (const Pair& p : lay.pairs) {
         for (int64_t j = 0; j < p.n; ++j) {
           const T* wj = &wt[(path + j) * C];
@@ -139,19 +150,9 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
         row += p.n * p.m;
         path += p.n;
       }
-      T *gxe = gx + e * C * M, *gwe = gw + e * C * P;
-      for (int64_t c = 0; c < C; ++c)
-        for (int64_t b = 0; b < M; ++b) gxe[c * M + b] = gxt[b * C + c];
-      wcol = 0;
-      path = 0;
-      for (const Pair& p : lay.pairs) {
-        for (int64_t c = 0; c < C; ++c)
-          for (int64_t j = 0; j < p.n; ++j) gwe[wcol + c * p.n + j] = gwt[(path + j) * C + c];
-        wcol += C * p.n;
-        path += p.n;
-      }
+      channels_first(gxt.data(), gx + e * C * M, C, M);
+      weights_channels_first(lay, gwt.data(), gw + e * C * P, C);
     }
-  }
 }
 
 // Edges [begin, end) of each kernel, built for AVX2 and the baseline (a lambda

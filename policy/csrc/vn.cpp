@@ -18,13 +18,29 @@ namespace {
 using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
-// 1 / max(|d|, 1e-12), as rsqrt(max(Σd², 1e-24)): whether it is clamped, and its value.
+// One edge-channel: its feature x, its unit direction u = d · inv with
+// inv = rsqrt(max(Σd², 1e-24)) (`clamped` when the max took 1e-24), and a = x·u.
 template <typename T>
-inline T inverse_norm(T d0, T d1, T d2, bool& clamped) {
-  const T s = d0 * d0 + d1 * d1 + d2 * d2;
-  clamped = s < T(1e-24);
-  return T(1) / std::sqrt(clamped ? T(1e-24) : s);
-}
+struct Edge {
+  T x[3], u[3], inv, along;
+  bool clamped;
+  // Component m of edge t lies at [m·NK + t] of its plane.
+  __attribute__((always_inline)) Edge(const T* x0, const T* d0, int64_t t, int64_t NK) {
+    T s = 0;
+    for (int m = 0; m < 3; ++m) {
+      x[m] = x0[m * NK + t];
+      u[m] = d0[m * NK + t];
+      s += u[m] * u[m];
+    }
+    clamped = s < T(1e-24);
+    inv = T(1) / std::sqrt(clamped ? T(1e-24) : s);
+    along = 0;
+    for (int m = 0; m < 3; ++m) {
+      u[m] *= inv;
+      along += x[m] * u[m];
+    }
+  }
+};
 
 // Output planes [begin, end) of the B·C, each [3, N, K] contiguous; plane p = b·C + c
 // reads x's plane b·2C + c and d's b·2C + C + c.
@@ -38,23 +54,13 @@ void forward_planes(const T* xd, T* y, int64_t begin, int64_t end, int64_t C, in
     const T *x0 = xd + x_plane(p, C) * 3 * NK, *d0 = x0 + C * 3 * NK;
     T* y0 = y + p * 3 * N;
     for (int64_t n = 0; n < N; ++n) {
-      T s0 = 0, s1 = 0, s2 = 0;
+      T sum[3] = {0, 0, 0};
       for (int64_t k = 0; k < K; ++k) {
-        const int64_t t = n * K + k;
-        const T a0 = x0[t], a1 = x0[NK + t], a2 = x0[2 * NK + t];
-        const T e0 = d0[t], e1 = d0[NK + t], e2 = d0[2 * NK + t];
-        bool clamped;
-        const T inv = inverse_norm(e0, e1, e2, clamped);
-        const T u0 = e0 * inv, u1 = e1 * inv, u2 = e2 * inv;
-        const T along = a0 * u0 + a1 * u1 + a2 * u2;
-        const T m = along > T(0) ? T(0) : along;
-        s0 += a0 - m * u0;
-        s1 += a1 - m * u1;
-        s2 += a2 - m * u2;
+        const Edge<T> e(x0, d0, n * K + k, NK);
+        const T below = e.along > T(0) ? T(0) : e.along;
+        for (int m = 0; m < 3; ++m) sum[m] += e.x[m] - below * e.u[m];
       }
-      y0[n] = s0 * scale;
-      y0[N + n] = s1 * scale;
-      y0[2 * N + n] = s2 * scale;
+      for (int m = 0; m < 3; ++m) y0[m * N + n] = sum[m] * scale;
     }
   }
 }
@@ -70,28 +76,25 @@ void backward_planes(const T* xd, const T* g, T* gxd, int64_t begin, int64_t end
     const T *x0 = xd + x_plane(p, C) * 3 * NK, *d0 = x0 + C * 3 * NK, *g0 = g + p * 3 * N;
     T *gx0 = gxd + x_plane(p, C) * 3 * NK, *gd0 = gx0 + C * 3 * NK;
     for (int64_t n = 0; n < N; ++n) {
-      const T o0 = g0[n] * scale, o1 = g0[N + n] * scale, o2 = g0[2 * N + n] * scale;
+      T o[3];
+      for (int m = 0; m < 3; ++m) o[m] = g0[m * N + n] * scale;
       for (int64_t k = 0; k < K; ++k) {
         const int64_t t = n * K + k;
-        const T a0 = x0[t], a1 = x0[NK + t], a2 = x0[2 * NK + t];
-        const T e0 = d0[t], e1 = d0[NK + t], e2 = d0[2 * NK + t];
-        bool clamped;
-        const T inv = inverse_norm(e0, e1, e2, clamped);
-        const T u0 = e0 * inv, u1 = e1 * inv, u2 = e2 * inv;
-        const T along = a0 * u0 + a1 * u1 + a2 * u2;
-        if (along > T(0)) {
-          gx0[t] = o0, gx0[NK + t] = o1, gx0[2 * NK + t] = o2;
-          gd0[t] = 0, gd0[NK + t] = 0, gd0[2 * NK + t] = 0;
+        const Edge<T> e(x0, d0, t, NK);
+        if (e.along > T(0)) {
+          for (int m = 0; m < 3; ++m) gx0[m * NK + t] = o[m], gd0[m * NK + t] = 0;
           continue;
         }
-        const T ou = o0 * u0 + o1 * u1 + o2 * u2;
-        gx0[t] = o0 - ou * u0, gx0[NK + t] = o1 - ou * u1, gx0[2 * NK + t] = o2 - ou * u2;
-        T v0 = ou * a0 + along * o0, v1 = ou * a1 + along * o1, v2 = ou * a2 + along * o2;
-        if (!clamped) {
-          const T vu = v0 * u0 + v1 * u1 + v2 * u2;
-          v0 -= vu * u0, v1 -= vu * u1, v2 -= vu * u2;
+        T ou = 0;
+        for (int m = 0; m < 3; ++m) ou += o[m] * e.u[m];
+        T v[3], vu = 0;
+        for (int m = 0; m < 3; ++m) {
+          gx0[m * NK + t] = o[m] - ou * e.u[m];
+          v[m] = ou * e.x[m] + e.along * o[m];
+          vu += v[m] * e.u[m];
         }
-        gd0[t] = -inv * v0, gd0[NK + t] = -inv * v1, gd0[2 * NK + t] = -inv * v2;
+        if (e.clamped) vu = 0;
+        for (int m = 0; m < 3; ++m) gd0[m * NK + t] = -e.inv * (v[m] - vu * e.u[m]);
       }
     }
   }
