@@ -44,34 +44,24 @@ struct Layout {
 // are transposed into small buffers first), so that every inner loop runs over the
 // C channels with one basis entry broadcast, which the compiler vectorises.
 
-// One edge's [C, M] block ↔ [M, C] (channels innermost).
-template <typename T>
-__attribute__((always_inline)) inline void channels_last(const T* src, T* dst, int64_t C, int64_t M) {
+// One edge's block [C, M] → [M, C] (channels innermost), or back when !to_last.
+template <bool to_last, typename T>
+__attribute__((always_inline)) inline void turn(const T* src, T* dst, int64_t C, int64_t M) {
   for (int64_t c = 0; c < C; ++c)
-    for (int64_t b = 0; b < M; ++b) dst[b * C + c] = src[c * M + b];
+    for (int64_t b = 0; b < M; ++b) {
+      if (to_last)
+        dst[b * C + c] = src[c * M + b];
+      else
+        dst[c * M + b] = src[b * C + c];
+    }
 }
 
-template <typename T>
-__attribute__((always_inline)) inline void channels_first(const T* src, T* dst, int64_t C, int64_t M) {
-  for (int64_t c = 0; c < C; ++c)
-    for (int64_t b = 0; b < M; ++b) dst[c * M + b] = src[b * C + c];
-}
-
-// One edge's radial weights, pair-major [Σ_i C·n_i] ↔ [Σ_i n_i, C]: pair i's block
-// [C, n_i] turns like a [C, M] block.
-template <typename T>
-__attribute__((always_inline)) inline void weights_channels_last(const Layout& lay, const T* src, T* dst, int64_t C) {
+// One edge's radial weights, pair-major [Σ_i C·n_i] → [Σ_i n_i, C] (or back): each
+// pair's block [C, n_i] turns on its own.
+template <bool to_last, typename T>
+__attribute__((always_inline)) inline void turn_weights(const Layout& lay, const T* src, T* dst, int64_t C) {
   for (const Pair& p : lay.pairs) {
-    channels_last(src, dst, C, p.n);
-    src += C * p.n;
-    dst += C * p.n;
-  }
-}
-
-template <typename T>
-__attribute__((always_inline)) inline void weights_channels_first(const Layout& lay, const T* src, T* dst, int64_t C) {
-  for (const Pair& p : lay.pairs) {
-    channels_first(src, dst, C, p.n);
+    turn<to_last>(src, dst, C, p.n);
     src += C * p.n;
     dst += C * p.n;
   }
@@ -85,8 +75,8 @@ __attribute__((always_inline)) inline void forward_kernel(const Layout& lay, con
   std::vector<T> xt(M * C), wt(P * C), v(C), acc(A * C);
     for (int64_t e = begin; e < end; ++e) {
       const T* be = basis + e * Q * A;
-      channels_last(x + e * C * M, xt.data(), C, M);
-      weights_channels_last(lay, w + e * C * P, wt.data(), C);
+      turn<true>(x + e * C * M, xt.data(), C, M);
+      turn_weights<true>(lay, w + e * C * P, wt.data(), C);
       std::fill(acc.begin(), acc.end(), T(0));
       int64_t col = 0, row = 0, path = 0;
       for (const Pair& p : lay.pairs) {
@@ -107,7 +97,7 @@ __attribute__((always_inline)) inline void forward_kernel(const Layout& lay, con
         row += p.n * p.m;
         path += p.n;
       }
-      channels_first(acc.data(), y + e * C * A, C, A);
+      turn<false>(acc.data(), y + e * C * A, C, A);
     }
 }
 
@@ -120,9 +110,9 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
   std::vector<T> xt(M * C), wt(P * C), gt(A * C), h(C), gxt(M * C), gwt(P * C);
     for (int64_t e = begin; e < end; ++e) {
       const T* be = basis + e * Q * A;
-      channels_last(x + e * C * M, xt.data(), C, M);
-      channels_last(g + e * C * A, gt.data(), C, A);
-      weights_channels_last(lay, w + e * C * P, wt.data(), C);
+      turn<true>(x + e * C * M, xt.data(), C, M);
+      turn<true>(g + e * C * A, gt.data(), C, A);
+      turn_weights<true>(lay, w + e * C * P, wt.data(), C);
       std::fill(gxt.begin(), gxt.end(), T(0));
       std::fill(gwt.begin(), gwt.end(), T(0));
       int64_t col = 0, row = 0, path = 0;
@@ -150,8 +140,8 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
         row += p.n * p.m;
         path += p.n;
       }
-      channels_first(gxt.data(), gx + e * C * M, C, M);
-      weights_channels_first(lay, gwt.data(), gw + e * C * P, C);
+      turn<false>(gxt.data(), gx + e * C * M, C, M);
+      turn_weights<false>(lay, gwt.data(), gw + e * C * P, C);
     }
 }
 
