@@ -376,7 +376,9 @@ fn conv_stack_perf(device: tch::Device, as_json: bool) {
             let mut h = vec![Some(Tensor::ones([nodes, 1, 1], (Kind::Float, device)))];
             for (conv, norm) in &stack {
                 let messages = conv.forward(&graph, &h);
-                h = norm.forward(&messages.iter().map(|m| Some(graph.sum_at_destinations(m.as_ref()?) / &degree)).collect());
+                h = norm.forward(
+                    &messages.iter().map(|m| Some(graph.sum_at_destinations(m.as_ref()?) / &degree)).collect(),
+                );
             }
             h[1].as_ref().expect("type-1 output").sum(Kind::Float).backward();
             for mut v in vs.trainable_variables() {
@@ -391,7 +393,10 @@ fn conv_stack_perf(device: tch::Device, as_json: bool) {
         }
         let us = clock.elapsed().as_secs_f64() * 1e6 / repeats as f64 / (nodes * knn as i64) as f64;
         if as_json {
-            println!("{}", json!({"config": format!("se3 convolution stack degrees 0-{lmax}"), "train_us_per_edge": us}));
+            println!(
+                "{}",
+                json!({"config": format!("se3 convolution stack degrees 0-{lmax}"), "train_us_per_edge": us})
+            );
         } else {
             println!(
                 "SE(3) convolution stack, degrees 0–{lmax} ({layers} layers, {channels} channels, kNN {knn}, {points} points × {batch}; as peers' dense): {us:.2} µs per edge per training step"

@@ -68,7 +68,11 @@ pub fn vn_relu_mean_with_operators(xd: &Tensor) -> Tensor {
 /// On a CPU, the fused kernel with its (first-order) backward; elsewhere
 /// [`contract_with_operators`].
 pub fn contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
-    if x.device() == tch::Device::Cpu { fused_contract(x, w, bases, pairs) } else { contract_with_operators(x, w, bases, pairs) }
+    if x.device() == tch::Device::Cpu {
+        fused_contract(x, w, bases, pairs)
+    } else {
+        contract_with_operators(x, w, bases, pairs)
+    }
 }
 
 /// [`contract`] with libtorch's operators: each pair's inputs scaled by their weights
@@ -177,6 +181,9 @@ mod tests {
         }
         let message = std::panic::catch_unwind(|| vn_relu_mean(&xd.narrow(1, 0, 3))).expect_err("odd channels");
         let message = message.downcast_ref::<String>().expect("a message");
-        assert!(message.contains("vn_relu_mean: features and directions must be [B, 2C, 3, N, K], got [2, 3, 3, 7, 4]"), "{message}");
+        assert!(
+            message.contains("vn_relu_mean: features and directions must be [B, 2C, 3, N, K], got [2, 3, 3, 7, 4]"),
+            "{message}"
+        );
     }
 }

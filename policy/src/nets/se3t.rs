@@ -276,7 +276,8 @@ impl Conv {
                 } else {
                     Tensor::cat(&spans.iter().map(|&(at, n)| weights.narrow(1, at, n)).collect::<Vec<_>>(), 1)
                 };
-                let shape: Vec<(i64, i64)> = ks.iter().map(|&k| ((2 * k + 1) as i64, Graph::paths(l, k) as i64)).collect();
+                let shape: Vec<(i64, i64)> =
+                    ks.iter().map(|&k| ((2 * k + 1) as i64, Graph::paths(l, k) as i64)).collect();
                 Some(super::fused::contract(&gathered, &w, &graph.stacked_bases(l, &ks), &shape))
             })
             .collect()
