@@ -6,8 +6,8 @@ mod libtorch_link;
 
 fn main() {
     libtorch_link::emit();
-    let sources = ["csrc/tfn.cpp", "csrc/vn.cpp"];
-    for source in sources {
+    let sources = ["csrc/ffi.cpp", "csrc/tfn.cpp", "csrc/vn.cpp"];
+    for source in sources.iter().chain(&["csrc/ffi.h"]) {
         println!("cargo:rerun-if-changed={source}");
     }
     let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys reports libtorch's directory");

@@ -12,8 +12,7 @@
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/csrc/autograd/custom_function.h>
-#include <cstring>
-#include <string>
+#include "ffi.h"
 #include <vector>
 
 namespace {
@@ -230,23 +229,10 @@ struct TfnContract : public torch::autograd::Function<TfnContract> {
   }
 };
 
-thread_local std::string last_error;
-
 }  // namespace
 
-extern "C" {
-
-// Returns a new tensor, or null with the message in `equibench_last_error`.
-at::Tensor* equibench_tfn_contract(at::Tensor* x, at::Tensor* w, at::Tensor* basis, const int64_t* spec,
-                                   int64_t spec_len) {
-  try {
-    std::vector<int64_t> s(spec, spec + spec_len);
-    return new at::Tensor(TfnContract::apply(*x, *w, *basis, s));
-  } catch (const std::exception& e) {
-    last_error = e.what();
-    return nullptr;
-  }
-}
-
-const char* equibench_last_error() { return last_error.c_str(); }
+// A new tensor, or null with the message in `equibench_last_error` (ffi.h).
+extern "C" at::Tensor* equibench_tfn_contract(at::Tensor* x, at::Tensor* w, at::Tensor* basis, const int64_t* spec,
+                                              int64_t spec_len) {
+  return guarded([&] { return TfnContract::apply(*x, *w, *basis, std::vector<int64_t>(spec, spec + spec_len)); });
 }

@@ -10,8 +10,8 @@
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/csrc/autograd/custom_function.h>
+#include "ffi.h"
 #include <cmath>
-#include <string>
 
 namespace {
 
@@ -154,21 +154,9 @@ struct VnReluMean : public torch::autograd::Function<VnReluMean> {
   }
 };
 
-thread_local std::string last_error;
-
 }  // namespace
 
-extern "C" {
-
-// Returns a new tensor, or null with the message in `equibench_vn_last_error`.
-at::Tensor* equibench_vn_relu_mean(at::Tensor* xd) {
-  try {
-    return new at::Tensor(VnReluMean::apply(*xd));
-  } catch (const std::exception& e) {
-    last_error = e.what();
-    return nullptr;
-  }
-}
-
-const char* equibench_vn_last_error() { return last_error.c_str(); }
+// A new tensor, or null with the message in `equibench_last_error` (ffi.h).
+extern "C" at::Tensor* equibench_vn_relu_mean(at::Tensor* xd) {
+  return guarded([&] { return VnReluMean::apply(*xd); });
 }

@@ -14,21 +14,20 @@ unsafe extern "C" {
         spec: *const i64,
         spec_len: i64,
     ) -> *mut C_tensor;
-    fn equibench_last_error() -> *const std::ffi::c_char;
     fn equibench_vn_relu_mean(xd: *mut C_tensor) -> *mut C_tensor;
-    fn equibench_vn_last_error() -> *const std::ffi::c_char;
+    fn equibench_last_error() -> *const std::ffi::c_char;
 }
 
 /// A kernel's new tensor, or a panic with the message the kernel left (a shape or
 /// kind the caller got wrong, as libtorch's own operators panic in tch).
 ///
 /// # Safety
-/// `y` is null or a tensor the caller owns from now on; `error` reads the kernel's
-/// last message.
-unsafe fn take(y: *mut C_tensor, error: unsafe extern "C" fn() -> *const std::ffi::c_char) -> Tensor {
+/// `y` is null or a tensor the caller owns from now on, returned by a kernel called
+/// on this thread just before.
+unsafe fn take(y: *mut C_tensor) -> Tensor {
     unsafe {
         if y.is_null() {
-            panic!("{}", std::ffi::CStr::from_ptr(error()).to_string_lossy());
+            panic!("{}", std::ffi::CStr::from_ptr(equibench_last_error()).to_string_lossy());
         }
         Tensor::from_ptr(y)
     }
@@ -46,16 +45,17 @@ pub fn vn_relu_mean(xd: &Tensor) -> Tensor {
         return vn_relu_mean_with_operators(xd);
     }
     // SAFETY: a live tensor for the call; the kernel returns a new tensor or null.
-    unsafe { take(equibench_vn_relu_mean(xd.as_ptr() as *mut _), equibench_vn_last_error) }
+    unsafe { take(equibench_vn_relu_mean(xd.as_ptr() as *mut _)) }
 }
 
-/// [`vn_relu_mean`] with libtorch's operators (`VecActivation`'s formula).
+/// [`vn_relu_mean`] with libtorch's operators ([`super::vn::act_along`], then the mean).
 pub fn vn_relu_mean_with_operators(xd: &Tensor) -> Tensor {
     let c = xd.size()[1] / 2;
-    let (x, d) = (xd.narrow(1, 0, c), xd.narrow(1, c, c));
-    let inv_norm = (&d * &d).sum_dim_intlist(2, true, None::<tch::Kind>).clamp_min(1e-24).rsqrt();
-    let along = (&x * &d).sum_dim_intlist(2, true, None::<tch::Kind>) * &inv_norm;
-    (x + d * ((along.relu() - &along) * inv_norm)).mean_dim(-1, false, None::<tch::Kind>)
+    super::vn::act_along(&xd.narrow(1, 0, c), &xd.narrow(1, c, c), super::vn::Act::Relu).mean_dim(
+        -1,
+        false,
+        None::<tch::Kind>,
+    )
 }
 
 /// The tensor-field contraction of one output degree of a convolution:
@@ -103,7 +103,7 @@ fn fused_contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) 
     // a new tensor or null.
     unsafe {
         let (x, w, b) = (x.as_ptr() as *mut _, w.as_ptr() as *mut _, bases.as_ptr() as *mut _);
-        take(equibench_tfn_contract(x, w, b, spec.as_ptr(), spec.len() as i64), equibench_last_error)
+        take(equibench_tfn_contract(x, w, b, spec.as_ptr(), spec.len() as i64))
     }
 }
 

@@ -132,14 +132,18 @@ impl VecActivation {
         Self { direction: VecLinear::new(p / "direction", channels, channels, 0, 0), act }
     }
 
-    /// As `x + k̂·(act(a) − a)` with `a = x·k̂`, written so that only four
-    /// operations touch full-size tensors (this layer dominates the encoder's cost).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let k = self.direction.vectors(x, None);
-        let inv_norm = (&k * &k).sum_dim_intlist(2, true, None::<Kind>).clamp_min(1e-24).rsqrt();
-        let along = (x * &k).sum_dim_intlist(2, true, None::<Kind>) * &inv_norm;
-        x + k * ((self.act.apply(&along) - &along) * inv_norm)
+        act_along(x, &self.direction.vectors(x, None), self.act)
     }
+}
+
+/// The activation of `x [B, C, 3, …]` along directions `k` (same shape), per channel:
+/// `x + k̂·(act(a) − a)` with `a = x·k̂`, `k̂ = k / max(|k|, 1e-12)`, written so that
+/// only four operations touch full-size tensors (this layer dominates the encoder's cost).
+pub fn act_along(x: &Tensor, k: &Tensor, act: Act) -> Tensor {
+    let inv_norm = (k * k).sum_dim_intlist(2, true, None::<Kind>).clamp_min(1e-24).rsqrt();
+    let along = (x * k).sum_dim_intlist(2, true, None::<Kind>) * &inv_norm;
+    x + k * ((act.apply(&along) - &along) * inv_norm)
 }
 
 /// [`VecLinear`] (vector output, optional scalar input) then [`VecActivation`].
