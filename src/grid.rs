@@ -35,7 +35,7 @@ pub fn default_out(preset: Preset, protocol: Protocol) -> PathBuf {
 /// The grids `bench run` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
-    /// `open_door` with the expert, `dp3` and `equibot`, short schedules: the CI gate (about 10 minutes here).
+    /// `open_door` with the expert, `dp3` and `etseed`, short schedules, 100 rollouts per setting: the CI gate.
     Ci,
     /// All six tasks, all four methods and the expert, 25 demos, one seed, short schedules (about 2 hours here).
     Default,
@@ -119,7 +119,7 @@ impl Grid {
         let trained = |ms: &[Method]| ms.iter().map(|&m| Driver::Trained(m)).collect::<Vec<_>>();
         let door = tasks::open_door::NAME.parse().expect("a task");
         let (tasks, mut methods, demos, seeds, rollouts) = match preset {
-            Preset::Ci => (vec![door], trained(&[Method::Dp3, Method::Equibot]), vec![25], 1, 20),
+            Preset::Ci => (vec![door], trained(&[Method::Dp3, Method::Etseed]), vec![25], 1, 100),
             Preset::Default => (all_tasks(), trained(&Method::ALL), vec![25], 1, 20),
             Preset::Paper => (all_tasks(), trained(&Method::ALL), vec![25, 50], 5, 20),
         };
@@ -152,6 +152,10 @@ impl Grid {
         let full = RunConfig::preset(method, self.size()).train.steps;
         match (self.preset, method) {
             (Preset::Paper, _) => full,
+            // The gate needs a cell that has learned, so that it can fall: on the door (`dev`
+            // seed 0, 100 episodes) ET-SEED scores 0% T after 1500 steps, 11% after 3000 and
+            // 32% (28% NP) after 4500.
+            (Preset::Ci, Method::Etseed) => 4500,
             (_, Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon) => 2000,
             (
                 _,
@@ -526,10 +530,12 @@ mod tests {
         let key = Cell { task, driver: Driver::Trained(Method::Dp3), size: Size::Small, demos: 25, seed: 0 };
         let a = g.cell_config(&key);
         assert_eq!(a["run"]["train"]["steps"], 2000);
+        let etseed = Cell { driver: Driver::Trained(Method::Etseed), ..key };
+        assert_eq!(g.cell_config(&etseed)["run"]["train"]["steps"], 4500);
         g.steps = Some(0);
         assert_ne!(g.cell_config(&key), a, "another schedule is another result");
         let expert = Cell { driver: Driver::EXPERT, demos: 0, ..key };
-        assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "protocol": "dev", "rollouts": 20}));
+        assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "protocol": "dev", "rollouts": 100}));
     }
 
     #[test]
