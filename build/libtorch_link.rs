@@ -12,8 +12,11 @@ pub fn emit() {
     // torch-sys reports the directory on Linux and macOS (links = "tch").
     if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
         println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
+        // The directory, not the CUDA library itself: a watched file that does not exist
+        // (the CPU set) reruns this script, and recompiles its package, on every build.
+        // Installing the CUDA set writes into the directory.
+        println!("cargo:rerun-if-changed={lib}");
         let cuda_lib = std::path::Path::new(&lib).join("libtorch_cuda.so");
-        println!("cargo:rerun-if-changed={}", cuda_lib.display());
         cuda = cuda_lib.exists();
         if cuda {
             println!("cargo:rustc-link-arg=-Wl,--no-as-needed,-ltorch_cuda,--as-needed");
