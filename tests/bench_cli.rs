@@ -371,16 +371,15 @@ fn generated_blocks(readme: &str) -> Vec<(Vec<String>, String)> {
 
 #[test]
 fn the_readme_blocks_are_what_bench_prints_now() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
+    // Cargo runs integration tests from the package root, where the README's paths start.
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).expect("README.md");
     let blocks = generated_blocks(&readme);
     assert!(!blocks.is_empty(), "README.md has no generated block");
     for (args, body) in blocks {
         // Only tables: they read committed cell files, so the block is fixed by the commit.
         assert_eq!(args[0], "table", "README.md: a generated block runs `bench {}`", args.join(" "));
-        let out = Command::new(env!("CARGO_BIN_EXE_bench")).args(&args).current_dir(root).output().expect("bench runs");
-        let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        assert!(out.status.success(), "`bench {}`: {stderr}", args.join(" "));
+        let (ok, stdout, stderr) = bench(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(ok, "`bench {}`: {stderr}", args.join(" "));
         assert!(
             body == stdout,
             "README.md's block of `bench {}` is not what it prints now (regenerate: scripts/readme-tables):\n{stdout}",
