@@ -49,6 +49,8 @@ enum Command {
     Check(CheckArgs),
     /// The paper's appendix experiment: P1Net, P2Net and P3Net trained on the same clouds, and the Inv.+Eqv. and Pure Eqv. processes; loss curves as CSV and figures.
     Appendix(AppendixArgs),
+    /// Calligraphy's success criterion against the expert's own paths with smooth errors of known size: coverage, chamfer and pass rates per error, and the thresholds that pass a share of the paths at the tolerated error.
+    Calibrate(CalibrateArgs),
     /// Throughput of the simulator (per task, and a fixed reference scene) and of each method's training and planning.
     Perf(PerfArgs),
 }
@@ -256,6 +258,44 @@ struct AppendixArgs {
     /// Where the CSV files and figures go.
     #[arg(long, default_value = "results/out/appendix")]
     out: PathBuf,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct CalibrateArgs {
+    /// Path errors to trace, RMS per axis in mm, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4,6", value_parser = millimetres)]
+    errors: Vec<f64>,
+    /// The error the criterion must tolerate (mm, RMS per axis; one of --errors): see `tasks::calligraphy`.
+    #[arg(long, default_value_t = 2.0, value_parser = millimetres)]
+    tolerance: f64,
+    /// The share of the tolerated paths that each threshold passes.
+    #[arg(long, default_value_t = 0.9, value_parser = share)]
+    share: f64,
+    /// Episodes per error.
+    #[arg(long, default_value_t = 100, value_parser = AtLeastOne)]
+    episodes: usize,
+    /// Base seed of the episodes (scenes and errors).
+    #[arg(long, default_value_t = 0, value_parser = BaseSeed)]
+    seed: u64,
+    /// One JSON object per line per error.
+    #[arg(long)]
+    json: bool,
+}
+
+/// A length in mm, finite and not negative.
+fn millimetres(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("must be a length in mm, 0 or more, not '{text}'")),
+    }
+}
+
+/// A share strictly between 0 and 1.
+fn share(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v > 0.0 && v < 1.0 => Ok(v),
+        _ => Err(format!("must be a share between 0 and 1 (exclusive), not '{text}'")),
+    }
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -487,6 +527,7 @@ fn main() -> ExitCode {
         Command::Appendix(args) => appendix_command(&args),
         Command::Env(args) => env(args.device, cli.threads),
         Command::Perf(args) => perf_command(&args),
+        Command::Calibrate(args) => calibrate_command(&args),
         Command::Demos(args) => demos_command(&args),
         #[cfg(feature = "viz")]
         Command::Viz(args) => viz_command(&args),
@@ -602,6 +643,57 @@ fn check_command(args: &CheckArgs) -> Result<()> {
 }
 
 /// `bench eval`: a scripted controller's rows, or a trained method's (and its cell files).
+fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
+    use equibench::calibrate::{Thresholds, level};
+    anyhow::ensure!(
+        args.errors.contains(&args.tolerance),
+        "--tolerance {} mm is not one of --errors ({:?} mm): the thresholds are read off its paths",
+        args.tolerance,
+        args.errors
+    );
+    let levels: Vec<_> = args.errors.iter().map(|&e| level(1e-3 * e, args.episodes, args.seed)).collect();
+    let at = levels.iter().find(|l| l.rms == 1e-3 * args.tolerance).expect("checked above");
+    let calibrated = at.thresholds(args.share);
+    let criteria = [("present", Thresholds::present()), ("calibrated", calibrated)];
+    if args.json {
+        for l in &levels {
+            println!("{}", l.to_json(&criteria));
+        }
+        return Ok(());
+    }
+    let t = Thresholds::present();
+    println!(
+        "calligraphy, expert with a smooth path error (RMS per axis), {} episodes per error, base seed {}",
+        args.episodes, args.seed
+    );
+    println!(
+        "thresholds read off the {} mm paths ({:.0}% of them pass each): coverage >= {:.2}, chamfer <= {:.1} mm (present: {:.2}, {:.1} mm)",
+        args.tolerance,
+        100.0 * args.share,
+        calibrated.coverage,
+        1e3 * calibrated.chamfer,
+        t.coverage,
+        1e3 * t.chamfer
+    );
+    println!(
+        "{:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}",
+        "error mm", "cov p10", "cov p50", "chamf p50", "chamf p90", "pass now", "pass calib"
+    );
+    for l in &levels {
+        println!(
+            "{:>9.1} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>9.0}% {:>10.0}%",
+            1e3 * l.rms,
+            l.coverage_quantile(0.1),
+            l.coverage_quantile(0.5),
+            1e3 * l.chamfer_quantile(0.5),
+            1e3 * l.chamfer_quantile(0.9),
+            100.0 * l.pass_rate(t),
+            100.0 * l.pass_rate(calibrated)
+        );
+    }
+    Ok(())
+}
+
 fn eval_command(args: &EvalArgs) -> Result<()> {
     let scripted = match args.method {
         Driver::Trained(method) => return eval_trained(args, method),

@@ -28,7 +28,7 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "demos", "train", "eval", "viz", "run", "table", "check", "appendix", "perf", "help"]);
+    assert_eq!(commands, ["env", "demos", "train", "eval", "viz", "run", "table", "check", "appendix", "calibrate", "perf", "help"]);
 }
 
 #[test]
@@ -120,6 +120,9 @@ fn bad_arguments_get_one_clear_line() {
             vec!["train", "--task", "open_door", "--method", "dp3", "--demo-seed", "4294967296"],
             "--demo-seed must be below 2^31",
         ),
+        (vec!["calibrate", "--errors", "0,2", "--tolerance", "3"], "--tolerance 3 mm is not one of --errors"),
+        (vec!["calibrate", "--share", "1.5"], "must be a share between 0 and 1"),
+        (vec!["calibrate", "--errors", "0,-1"], "must be a length in mm, 0 or more, not '-1'"),
         (
             vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
             "/proc/equibench",
@@ -131,6 +134,21 @@ fn bad_arguments_get_one_clear_line() {
         assert!(first.contains(expect), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
+}
+
+#[test]
+fn calibrate_prints_one_row_per_error_and_the_exact_expert_passes() {
+    let (ok, out, err) = bench(&["calibrate", "--errors", "0,6", "--tolerance", "0", "--episodes", "3", "--json"]);
+    assert!(ok, "{err}");
+    let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["rms_mm"], 0.0);
+    assert_eq!(rows[0]["episodes"], 3);
+    assert_eq!(rows[0]["pass_present"], 1.0);
+    // Read off the exact paths, the thresholds pass them all and none 6 mm off.
+    assert_eq!(rows[0]["pass_calibrated"], 1.0);
+    assert_eq!(rows[1]["pass_calibrated"], 0.0);
+    assert!(rows[1]["coverage_median"].as_f64().unwrap() < rows[0]["coverage_median"].as_f64().unwrap());
 }
 
 #[test]

@@ -8,9 +8,25 @@
 //!
 //! Success: the symmetric chamfer distance between the inked cells' centres and
 //! the target strokes (sampled every 2 mm), the mean of the two directed mean
-//! distances, is at most [`SUCCESS_CHAMFER`] (3 mm), and at least
-//! [`SUCCESS_COVERAGE`] (98%) of the target samples have ink within 2 mm (the
+//! distances, is at most [`SUCCESS_CHAMFER`] (2.2 mm), and at least
+//! [`SUCCESS_COVERAGE`] (85%) of the target samples have ink within 2 mm (the
 //! mean alone would forgive a missing stroke). Progress: that coverage.
+//!
+//! How the thresholds were set (`bench calibrate`). The rule, from the character
+//! alone: ink still reads as 永 while no stroke comes near enough another to merge
+//! with it. The closest strokes that do not touch (the long vertical and the short
+//! falling stroke on the right) are 16 mm apart and the expert's ink reaches 3 mm
+//! either side of the brush, so a path may stray by at most (16 − 2·3)/2 = 5 mm
+//! at its worst. A smooth error of 2 mm RMS per axis (the expert's path displaced
+//! by `scripted_demos::experts::PathError`, wavelengths 4–20 cm) peaks near 2.5σ =
+//! 5 mm over the character, and in depth lifts the brush off the paper on about
+//! 7% of it: gaps a reader bridges. The thresholds are those that 90% of 100 such
+//! paths pass on each measure (coverage's 10th percentile rounded down to a
+//! percent, chamfer's 90th rounded up to 0.1 mm), read off the expert's own paths,
+//! never off a method's. With them (100 episodes per error, base seed 0): every
+//! path at 0–1.5 mm RMS passes, 90% at 2 mm, 35% at 2.5 mm, 4% at 3 mm, none at
+//! 4 mm. The earlier criterion (3 mm, 98%) passed 62% at 1.5 mm and 5% at 2 mm:
+//! it asked for near-exact tracing of the whole character.
 //!
 //! Task frame: the paper's centre at the origin, its surface at z = [`PAPER_TOP`].
 
@@ -27,8 +43,10 @@ use std::any::Any;
 use std::sync::OnceLock;
 
 pub const NAME: &str = "calligraphy";
-pub const SUCCESS_CHAMFER: f64 = 0.003;
-pub const SUCCESS_COVERAGE: f64 = 0.98;
+/// Set by `bench calibrate` (see the module's doc).
+pub const SUCCESS_CHAMFER: f64 = 0.0022;
+/// Set by `bench calibrate` (see the module's doc).
+pub const SUCCESS_COVERAGE: f64 = 0.85;
 pub const STEP_LIMIT: usize = 150;
 /// Where the character's data lives in the repository (compiled in).
 pub const STROKES_FILE: &str = "tasks/data/yong.strokes";

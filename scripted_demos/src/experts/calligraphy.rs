@@ -1,12 +1,18 @@
 //! The calligraphy expert: for each stroke in order, travel above its start with
 //! the brush up, descend to the press depth, trace its polyline, lift.
+//!
+//! With a [`PathError`] it traces every stroke displaced by a smooth random error
+//! of known size: the paths that calibrate the task's success criterion
+//! (`bench calibrate`, see `tasks::calligraphy`).
 
-use super::Expert;
+use super::{Expert, Typed};
 use nalgebra::{Vector2, Vector3};
+use rand::Rng;
+use sim::seeds::{Purpose, stream};
 use sim::world::ArmCommand;
-use tasks::Episode;
 use tasks::calligraphy::{Calligraphy, PAPER_TOP, strokes};
 use tasks::common::{frame_from_zx, pose};
+use tasks::{Controller, Episode};
 
 /// Brush tip height while travelling (m above the paper).
 const PEN_UP: f64 = 0.02;
@@ -14,24 +20,95 @@ const PEN_UP: f64 = 0.02;
 const PRESS: f64 = 0.003;
 /// A waypoint counts as reached within this distance (m).
 const REACHED: f64 = 5e-4;
+/// With a path error, the strokes are traced through points at most this far apart
+/// (m), so that the error bends them between their corners.
+const ERROR_SPACING: f64 = 0.01;
+/// Wavelengths of the error's cosines along the path (m): from a fifth of the
+/// character's box (bends within a stroke) to its size (a stroke moved whole).
+const ERROR_WAVELENGTHS: std::ops::Range<f64> = 0.04..0.2;
+/// Cosines per axis of the error.
+const ERROR_WAVES: usize = 6;
 
 #[derive(Debug, Default)]
 pub struct CalligraphyExpert {
+    /// `None`: the exact strokes (the demos' expert).
+    error: Option<PathError>,
     stroke: usize,
     /// Index into the current stroke's plan: 0 above the start, then the pressed
     /// polyline, then the lift.
     waypoint: usize,
 }
 
+/// The expert whose brush path carries a smooth error of `rms` metres per axis
+/// (x, y on the paper and z, the press depth), drawn for each episode from its
+/// seed ([`Purpose::Expert`]).
+pub fn with_path_error(rms: f64) -> Box<dyn Controller> {
+    Typed::boxed(CalligraphyExpert { error: Some(PathError { rms, waves: None }), ..Default::default() })
+}
+
+/// A smooth random displacement of the brush path as a function of the arc length
+/// `s` along the whole character (strokes in order): on each axis
+/// `rms · √(2/K) · Σₖ cos(2π s / λₖ + φₖ)` with K = [`ERROR_WAVES`] wavelengths λₖ
+/// uniform in [`ERROR_WAVELENGTHS`] and phases φₖ uniform, so that over draws its
+/// mean square is `rms²` on each axis at every `s`.
+#[derive(Debug, Clone)]
+pub struct PathError {
+    rms: f64,
+    /// `[axis][wave]` = (λ, φ); drawn at the episode's first step.
+    waves: Option<[[(f64, f64); ERROR_WAVES]; 3]>,
+}
+
+impl PathError {
+    /// The error of `rms` metres per axis with its waves drawn from `rng`.
+    pub fn draw(rms: f64, rng: &mut impl Rng) -> Self {
+        let waves = std::array::from_fn(|_| {
+            std::array::from_fn(|_| (rng.gen_range(ERROR_WAVELENGTHS), rng.gen_range(0.0..std::f64::consts::TAU)))
+        });
+        Self { rms, waves: Some(waves) }
+    }
+
+    /// The displacement (m) at arc length `s` (m).
+    pub fn at(&self, s: f64) -> Vector3<f64> {
+        let Some(waves) = &self.waves else { return Vector3::zeros() };
+        let scale = self.rms * (2.0 / ERROR_WAVES as f64).sqrt();
+        Vector3::from_fn(|axis, _| {
+            scale * waves[axis].iter().map(|(l, p)| (std::f64::consts::TAU * s / l + p).cos()).sum::<f64>()
+        })
+    }
+}
+
+/// The pressed points of stroke `points`, starting at arc length `s0` along the
+/// character: the corners themselves without an error; with one, points at most
+/// [`ERROR_SPACING`] apart, each displaced by the error at its arc length.
+fn pressed(points: &[Vector2<f64>], s0: f64, error: Option<&PathError>) -> Vec<Vector3<f64>> {
+    let down = |p: Vector2<f64>| Vector3::new(p.x, p.y, PAPER_TOP - PRESS);
+    let Some(error) = error else { return points.iter().map(|&p| down(p)).collect() };
+    let mut out = vec![down(points[0]) + error.at(s0)];
+    let mut s = s0;
+    for seg in points.windows(2) {
+        let length = (seg[1] - seg[0]).norm();
+        let n = (length / ERROR_SPACING).ceil().max(1.0) as usize;
+        for i in 1..=n {
+            let f = i as f64 / n as f64;
+            out.push(down(seg[0] + (seg[1] - seg[0]) * f) + error.at(s + f * length));
+        }
+        s += length;
+    }
+    out
+}
+
+/// The arc length of a polyline (m).
+fn length(points: &[Vector2<f64>]) -> f64 {
+    points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
 /// The waypoints (task frame) of stroke `s`: above its start, its points pressed, above its end.
-fn plan(points: &[Vector2<f64>]) -> Vec<Vector3<f64>> {
-    let up = PAPER_TOP + PEN_UP;
-    let down = PAPER_TOP - PRESS;
-    let first = points[0];
-    let last = points[points.len() - 1];
-    let mut out = vec![Vector3::new(first.x, first.y, up)];
-    out.extend(points.iter().map(|p| Vector3::new(p.x, p.y, down)));
-    out.push(Vector3::new(last.x, last.y, up));
+fn plan(pressed: Vec<Vector3<f64>>) -> Vec<Vector3<f64>> {
+    let above = |p: &Vector3<f64>| Vector3::new(p.x, p.y, PAPER_TOP + PEN_UP);
+    let mut out = vec![above(&pressed[0])];
+    let last = above(pressed.last().expect("a stroke has two points"));
+    out.extend(pressed);
+    out.push(last);
     out
 }
 
@@ -39,13 +116,19 @@ impl Expert for CalligraphyExpert {
     type Task = Calligraphy;
 
     fn act(&mut self, _task: &Calligraphy, episode: &Episode) -> Vec<ArmCommand> {
+        if let Some(e) = &mut self.error
+            && e.waves.is_none()
+        {
+            *e = PathError::draw(e.rms, &mut stream(episode.seed, Purpose::Expert));
+        }
         let world = episode.world();
         let tip = world.arms[0].local.translation.vector;
         let all = strokes();
         let brush = frame_from_zx(&-Vector3::z(), &Vector3::x());
         let mut target = None;
         while self.stroke < all.len() {
-            let wps = plan(&all[self.stroke]);
+            let s0 = all[..self.stroke].iter().map(|s| length(s)).sum();
+            let wps = plan(pressed(&all[self.stroke], s0, self.error.as_ref()));
             if self.waypoint >= wps.len() {
                 self.stroke += 1;
                 self.waypoint = 0;
@@ -62,5 +145,40 @@ impl Expert for CalligraphyExpert {
         // Done: hold above the last point.
         let at = target.unwrap_or(Vector3::new(tip.x, tip.y, PAPER_TOP + PEN_UP));
         vec![ArmCommand { target: world.to_world(&pose(at, brush)), gripper: 0.0 }]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_error_has_the_stated_rms_per_axis_and_is_smooth() {
+        let rms = 0.002;
+        let mut sq = Vector3::zeros();
+        let draws = 4000;
+        for seed in 0..draws {
+            let e = PathError::draw(rms, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+            sq += e.at(0.137).component_mul(&e.at(0.137));
+            // Smooth: 1 mm along the path moves it by at most 2π·1 mm/4 cm of its amplitude.
+            let bound = rms * (2.0 * ERROR_WAVES as f64).sqrt() * std::f64::consts::TAU * 0.001 / 0.04;
+            assert!((e.at(0.201) - e.at(0.200)).amax() <= bound + 1e-12);
+        }
+        let measured = (sq / draws as f64).map(f64::sqrt);
+        // The sample RMS of 4000 draws is within 5% of the stated one (its own spread is ~1.1%).
+        assert!(measured.iter().all(|m| (m / rms - 1.0).abs() < 0.05), "{measured:?}");
+    }
+
+    #[test]
+    fn without_an_error_the_plan_is_the_strokes_and_with_one_it_follows_them() {
+        let stroke = &strokes()[1];
+        let exact = pressed(stroke, 0.0, None);
+        assert_eq!(exact.len(), stroke.len());
+        let zero = PathError::draw(0.0, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        let dense = pressed(stroke, 0.0, Some(&zero));
+        assert!(dense.windows(2).all(|w| (w[1] - w[0]).norm() <= ERROR_SPACING + 1e-12));
+        assert_eq!((dense[0] - exact[0]).norm(), 0.0);
+        assert!((dense.last().unwrap() - exact.last().unwrap()).norm() < 1e-12);
     }
 }

@@ -13,6 +13,7 @@ mod rotate_triangle;
 mod stages;
 mod transit;
 
+pub use calligraphy::{PathError, with_path_error as calligraphy_expert_with_path_error};
 use sim::world::ArmCommand;
 use tasks::{Controller, Episode, Observation, Setting, Task, TaskName};
 
