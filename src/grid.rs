@@ -37,7 +37,7 @@ pub fn default_out(preset: Preset, protocol: Protocol) -> PathBuf {
 pub enum Preset {
     /// `open_door` with the expert, `dp3` and `etseed`, short schedules, 100 rollouts per setting: the CI gate.
     Ci,
-    /// All six tasks, all four methods and the expert, 25 demos, one seed, short schedules (about 2 hours here).
+    /// `open_door` with the four methods, `dp3_canon` and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (under 90 min on a 2-core CPU).
     Default,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
     Paper,
@@ -120,7 +120,13 @@ impl Grid {
         let door = tasks::open_door::NAME.parse().expect("a task");
         let (tasks, mut methods, demos, seeds, rollouts) = match preset {
             Preset::Ci => (vec![door], trained(&[Method::Dp3, Method::Etseed]), vec![25], 1, 100),
-            Preset::Default => (all_tasks(), trained(&Method::ALL), vec![25], 1, 20),
+            // What two cores can train at the full `small` schedule in the main job's 90
+            // minutes: one task, every method (see the README's "The default preset").
+            Preset::Default => {
+                let mut methods = trained(&Method::ALL);
+                methods.extend(trained(&Method::CONTROLS));
+                (vec![door], methods, vec![25], 1, 50)
+            }
             Preset::Paper => (all_tasks(), trained(&Method::ALL), vec![25, 50], 5, 20),
         };
         methods.push(Driver::EXPERT);
@@ -143,24 +149,24 @@ impl Grid {
         if self.preset == Preset::Paper { Size::Paper } else { Size::Small }
     }
 
-    /// The training steps of `method` in this grid. The CPU presets shorten the `small`
-    /// schedule (6000 steps) so that the whole grid fits its time; `paper` keeps the official one.
+    /// The training steps of `method` in this grid: the preset's schedule (`small`'s
+    /// 6000 steps on `default`, the official one on `paper`), shortened on `ci` so that
+    /// the gate fits CI's time.
     pub fn steps(&self, method: Method) -> usize {
         if let Some(s) = self.steps {
             return s;
         }
         let full = RunConfig::preset(method, self.size()).train.steps;
         match (self.preset, method) {
-            (Preset::Paper, _) => full,
+            (Preset::Paper | Preset::Default, _) => full,
             // The gate needs a cell that has learned, so that it can fall: on the door (`dev`
             // seed 0, 100 episodes) ET-SEED scores 0% T after 1500 steps, 11% after 3000 and
             // 32% (28% NP) after 4500.
             (Preset::Ci, Method::Etseed) => 4500,
-            (_, Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon) => 2000,
+            (Preset::Ci, Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon) => 2000,
             (
-                _,
+                Preset::Ci,
                 Method::Equibot
-                | Method::Etseed
                 | Method::EtseedNoSe3
                 | Method::EtseedNoSe3World
                 | Method::EtseedNoEqvdiff,
@@ -536,6 +542,41 @@ mod tests {
         assert_ne!(g.cell_config(&key), a, "another schedule is another result");
         let expert = Cell { driver: Driver::EXPERT, demos: 0, ..key };
         assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "protocol": "dev", "rollouts": 100}));
+    }
+
+    #[test]
+    fn the_default_preset_reruns_the_reference_cells_of_its_seed() {
+        let g = Grid::preset(Preset::Default);
+        assert_eq!(g.tasks, ["open_door".parse::<TaskName>().unwrap()]);
+        let methods: Vec<&str> = g.methods.iter().map(|m| m.as_str()).collect();
+        assert_eq!(methods, ["dp3", "dp3_aug", "equibot", "etseed", "dp3_canon", "expert"]);
+        assert_eq!((g.rollouts, g.settings.len()), (50, 3));
+        let reference = Path::new("results/reference/small");
+        let mut matched = Vec::new();
+        for cell in g.cells() {
+            assert_eq!(cell.seed, 100);
+            let key = results::cell::CellKey {
+                task: cell.task.to_string(),
+                method: cell.driver.as_str().into(),
+                demos: cell.demos,
+                seed: cell.seed,
+            };
+            if !key.path(reference).exists() {
+                continue;
+            }
+            let committed = results::cell::CellResult::read(&key.path(reference), reference).unwrap();
+            let mut ours = committed.clone();
+            ours.config = g.cell_config(&cell);
+            assert_eq!(
+                results::reference::training(&ours),
+                results::reference::training(&committed),
+                "{key}: the preset trains it otherwise than the reference cell"
+            );
+            matched.push(key.method);
+        }
+        for m in ["dp3", "dp3_canon", "etseed", "expert"] {
+            assert!(matched.iter().any(|x| x == m), "no committed reference cell of {m}: {matched:?}");
+        }
     }
 
     #[test]

@@ -400,7 +400,7 @@ impl ResultsArgs {
 /// `bench run`: a preset and what overrides it.
 #[derive(clap::Args, Debug, Clone)]
 struct RunArgs {
-    /// ci (minutes, the CI gate), default (all tasks and methods on a CPU) or paper (the paper's protocol and sizes).
+    /// ci (minutes, the CI gate), default (the main job: every method on the door at the full small schedule, on a CPU) or paper (the paper's protocol and sizes).
     #[arg(long, default_value = "default")]
     preset: Preset,
     /// The results folder: cell files, training runs, tables, figure (default: results/out/<preset>).
@@ -442,7 +442,13 @@ struct RunArgs {
     /// Folder that holds the datasets (built there when missing).
     #[arg(long, default_value = scripted_demos::dataset::DEFAULT_DATA_DIR)]
     data: PathBuf,
+    /// The reference set the run's cells are set beside, episode for episode, after its tables.
+    #[arg(long, default_value = REFERENCE_DIR)]
+    reference: PathBuf,
 }
+
+/// The committed reference set (cell files only; see the README's "Results").
+const REFERENCE_DIR: &str = "results/reference/small";
 
 impl RunArgs {
     fn grid(&self) -> Grid {
@@ -600,6 +606,28 @@ fn run_command(args: &RunArgs, threads: usize) -> Result<()> {
     let written = grid::write_report(&out, &summary)?;
     println!("{}", results::table::render(&summary.rows, Format::Markdown, None, Some(&summary.protocol)));
     eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    print_beside_reference(&out, &args.reference)
+}
+
+/// Prints the run's cells beside the reference set's (`results::reference`); a run
+/// into the reference set itself has nothing to compare.
+fn print_beside_reference(out: &std::path::Path, reference: &std::path::Path) -> Result<()> {
+    if !reference.is_dir() {
+        eprintln!("no reference set at {}: nothing to set this run beside", reference.display());
+        return Ok(());
+    }
+    if std::fs::canonicalize(out)? == std::fs::canonicalize(reference)? {
+        return Ok(());
+    }
+    let read = |dir: &std::path::Path| -> Result<Vec<results::cell::CellResult>> {
+        let (cells, bad) = results::cell::read_all(dir).map_err(|e| anyhow::anyhow!("results folder {e}"))?;
+        for e in &bad {
+            eprintln!("skipped {e}");
+        }
+        Ok(cells)
+    };
+    let report = results::reference::compare(&read(out)?, &read(reference)?);
+    println!("{}", results::reference::render(&report, &reference.display().to_string()));
     Ok(())
 }
 

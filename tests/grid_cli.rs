@@ -66,7 +66,7 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
         .spawn()
         .unwrap();
     let start = Instant::now();
-    while cell_files(&killed) == 0 && start.elapsed() < Duration::from_secs(120) {
+    while cell_files(&killed) == 0 && start.elapsed() < Duration::from_secs(600) {
         std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().unwrap();
@@ -77,6 +77,16 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     assert!(ok, "{err}");
     assert!(err.contains(&format!("{before} already done")), "{err}");
     assert_eq!(csv_table(killed.to_str().unwrap()), expected);
+
+    // Set beside the uninterrupted grid as its reference, every episode ends alike (one machine).
+    let mut args = tiny_grid(killed.to_str().unwrap(), data);
+    args.extend(["--reference", whole.to_str().unwrap()]);
+    let (ok, stdout, err) = bench(&args);
+    assert!(ok, "{err}");
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("| open_door ")).collect();
+    assert!(stdout.contains("This run beside the reference set"), "{stdout}");
+    assert_eq!(rows.len(), 4 * 2, "four cells × T and NP: {stdout}");
+    assert!(rows.iter().all(|r| r.split(" | ").nth(4) == Some("2/2")), "{stdout}");
 
     // Two shards into one folder; the first shard's rerun does nothing.
     let sharded = scratch("sharded");

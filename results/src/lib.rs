@@ -9,6 +9,7 @@ pub mod check;
 pub mod paper;
 pub mod plot;
 pub mod protocol;
+pub mod reference;
 pub mod stats;
 pub mod summary;
 pub mod table;
