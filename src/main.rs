@@ -670,7 +670,7 @@ fn check_command(args: &CheckArgs) -> Result<()> {
     Ok(())
 }
 
-/// `bench eval`: a scripted controller's rows, or a trained method's (and its cell files).
+/// `bench calibrate`: the expert's ink per path error, and the thresholds read off the tolerated one.
 fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
     use equibench::calibrate::{Thresholds, level};
     anyhow::ensure!(
@@ -722,6 +722,7 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
     Ok(())
 }
 
+/// `bench eval`: a scripted controller's rows, or a trained method's (and its cell files).
 fn eval_command(args: &EvalArgs) -> Result<()> {
     let scripted = match args.method {
         Driver::Trained(method) => return eval_trained(args, method),
