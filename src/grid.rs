@@ -435,14 +435,20 @@ pub struct Summary {
     pub protocol: String,
 }
 
-/// The table cells of every result under `out` (files that fail their checks are
-/// named on stderr and left out); a folder that mixes the two protocols' seeds is
-/// refused, never averaged.
-pub fn summary(out: &Path) -> Result<Summary> {
+/// Every readable cell file under `out`; those that fail their checks are named on stderr.
+pub fn read_cells(out: &Path) -> Result<Vec<CellResult>> {
     let (cells, bad) = results::cell::read_all(out).map_err(|e| anyhow::anyhow!("results folder {e}"))?;
     for e in &bad {
         eprintln!("skipped {e}");
     }
+    Ok(cells)
+}
+
+/// The table cells of every result under `out` (files that fail their checks are
+/// named on stderr and left out); a folder that mixes the two protocols' seeds is
+/// refused, never averaged.
+pub fn summary(out: &Path) -> Result<Summary> {
+    let cells = read_cells(out)?;
     ensure!(!cells.is_empty(), "{}: no cell results (run `bench run --out {}` first)", out.display(), out.display());
     let protocol =
         Protocol::describe(cells.iter().map(|c| c.key.seed)).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
@@ -555,12 +561,7 @@ mod tests {
         let mut matched = Vec::new();
         for cell in g.cells() {
             assert_eq!(cell.seed, 100);
-            let key = results::cell::CellKey {
-                task: cell.task.to_string(),
-                method: cell.driver.as_str().into(),
-                demos: cell.demos,
-                seed: cell.seed,
-            };
+            let key = cell.key();
             if !key.path(reference).exists() {
                 continue;
             }

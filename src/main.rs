@@ -619,14 +619,7 @@ fn print_beside_reference(out: &std::path::Path, reference: &std::path::Path) ->
     if std::fs::canonicalize(out)? == std::fs::canonicalize(reference)? {
         return Ok(());
     }
-    let read = |dir: &std::path::Path| -> Result<Vec<results::cell::CellResult>> {
-        let (cells, bad) = results::cell::read_all(dir).map_err(|e| anyhow::anyhow!("results folder {e}"))?;
-        for e in &bad {
-            eprintln!("skipped {e}");
-        }
-        Ok(cells)
-    };
-    let report = results::reference::compare(&read(out)?, &read(reference)?);
+    let report = results::reference::compare(&grid::read_cells(out)?, &grid::read_cells(reference)?);
     println!("{}", results::reference::render(&report, &reference.display().to_string()));
     Ok(())
 }

@@ -52,7 +52,7 @@ pub fn training(cell: &CellResult) -> serde_json::Value {
 
 fn mean_geodesic<'a>(rollouts: impl Iterator<Item = &'a RolloutRecord>) -> Option<f64> {
     let d: Vec<f64> = rollouts.filter_map(|r| r.geodesic).collect();
-    (!d.is_empty()).then(|| d.iter().sum::<f64>() / d.len() as f64)
+    (!d.is_empty()).then(|| crate::stats::mean(&d))
 }
 
 /// Sets each of `run`'s cells beside the `reference` cell of the same key trained the same way.
