@@ -2,11 +2,192 @@
 //! paths traced with smooth errors of known size
 //! ([`scripted_demos::experts::PathError`]), never from a method's results. See
 //! `tasks::calligraphy` for the rule that names the tolerated error.
+//!
+//! It also says where a path's ink went missing ([`Trace`]): the same measures for
+//! the perturbed experts and for a trained policy's rollouts put a policy's errors
+//! on the scale of errors of known size and axis.
 
+use nalgebra::{Vector2, Vector3};
+use policy::data::{Demos, Windows};
+use policy::policy::Policy;
+use policy::random::Noise;
 use rayon::prelude::*;
+use scripted_demos::experts::ErrorAxes;
 use serde_json::json;
-use tasks::calligraphy::{Calligraphy, SUCCESS_CHAMFER, SUCCESS_COVERAGE};
-use tasks::{Episode, Setting, eval_seed, rollout};
+use sim::se3::Pose;
+use tch::Tensor;
+use tasks::calligraphy::{
+    Calligraphy, PAPER_TOP, SUCCESS_CHAMFER, SUCCESS_COVERAGE, nearest_on_strokes, segment_distance, stroke_distance,
+    target_samples,
+};
+use tasks::{Episode, Rollout, Setting, eval_seed, rollout};
+
+/// A target sample within this lateral distance (m) of the pressed tip's path is
+/// reached: the expert's ink radius at its 3 mm press.
+pub const REACH: f64 = 0.003;
+/// A sample the path passes no nearer than [`REACH`] but within this distance (m)
+/// was strayed from; beyond it, missed (a stroke left out or cut short).
+pub const NEAR: f64 = 0.01;
+
+/// How a brush path ran against the target, read off the tip's position after
+/// each control step (task frame) with straight moves between them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trace {
+    /// Control steps the episode took.
+    pub steps: usize,
+    /// Share of the steps that end with the tip below the paper's surface.
+    pub pressed: f64,
+    /// RMS lateral distance (m) of those pressed tips to the nearest stroke
+    /// (NaN with none pressed).
+    pub lateral_rms: f64,
+    /// The same after the rigid motion of the paper's plane that brings the
+    /// pressed tips nearest the strokes ([`rigid_fit`]): what is left once a
+    /// character drawn whole but misplaced is put back.
+    pub lateral_rigid_rms: f64,
+    /// That motion's shift (m) and turn (rad): how far the character was misplaced.
+    pub misplaced_by: f64,
+    pub misturned_by: f64,
+    /// Mean press depth (m) of the pressed tips (NaN with none).
+    pub depth: f64,
+    /// Shares of the target's samples, summing to 1: passed within [`REACH`] by a
+    /// move pressed at both ends; passed within it only with the brush up (lifted);
+    /// within [`NEAR`] only (strayed); farther (missed).
+    pub reached: f64,
+    pub lifted: f64,
+    pub strayed: f64,
+    pub missed: f64,
+}
+
+/// The [`Trace`] of tip positions `tips` (task frame, one per step, the initial first).
+pub fn trace(tips: &[Vector3<f64>]) -> Trace {
+    let depth = |p: &Vector3<f64>| PAPER_TOP - p.z;
+    let flat = |p: &Vector3<f64>| Vector2::new(p.x, p.y);
+    let pressed: Vec<&Vector3<f64>> = tips[1..].iter().filter(|p| depth(p) > 0.0).collect();
+    let n = pressed.len() as f64;
+    let lateral_rms = (pressed.iter().map(|p| stroke_distance(flat(p)).powi(2)).sum::<f64>() / n).sqrt();
+    let fit = rigid_fit(&pressed.iter().map(|p| flat(p)).collect::<Vec<_>>());
+    let mean_depth = pressed.iter().map(|p| depth(p)).sum::<f64>() / n;
+    let (mut reached, mut lifted, mut strayed, mut missed) = (0, 0, 0, 0);
+    let samples = target_samples();
+    for &t in samples {
+        let (mut any, mut down) = (f64::INFINITY, f64::INFINITY);
+        for w in tips.windows(2) {
+            let d = segment_distance(t, flat(&w[0]), flat(&w[1]));
+            any = any.min(d);
+            if depth(&w[0]) > 0.0 && depth(&w[1]) > 0.0 {
+                down = down.min(d);
+            }
+        }
+        match () {
+            _ if down <= REACH => reached += 1,
+            _ if any <= REACH => lifted += 1,
+            _ if any <= NEAR => strayed += 1,
+            _ => missed += 1,
+        }
+    }
+    let share = |k: usize| k as f64 / samples.len() as f64;
+    Trace {
+        steps: tips.len() - 1,
+        pressed: n / (tips.len() - 1).max(1) as f64,
+        lateral_rms,
+        lateral_rigid_rms: fit.rms,
+        misplaced_by: fit.shift.norm(),
+        misturned_by: fit.angle.abs(),
+        depth: mean_depth,
+        reached: share(reached),
+        lifted: share(lifted),
+        strayed: share(strayed),
+        missed: share(missed),
+    }
+}
+
+/// A rigid motion of the paper's plane, `p ↦ R(angle) p + shift`, and the RMS
+/// distance (m) to the strokes that it leaves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigidFit {
+    pub angle: f64,
+    pub shift: Vector2<f64>,
+    pub rms: f64,
+}
+
+/// The rigid motion that brings `points` (paper coordinates) nearest the target
+/// strokes: iterative closest points from the identity, each step the 2-D
+/// Procrustes solution for the current nearest points. NaNs for no points.
+pub fn rigid_fit(points: &[Vector2<f64>]) -> RigidFit {
+    let rms = |angle: f64, shift: Vector2<f64>| {
+        let r = nalgebra::Rotation2::new(angle);
+        (points.iter().map(|&p| stroke_distance(r * p + shift).powi(2)).sum::<f64>() / points.len() as f64).sqrt()
+    };
+    if points.is_empty() {
+        return RigidFit { angle: f64::NAN, shift: Vector2::new(f64::NAN, f64::NAN), rms: f64::NAN };
+    }
+    let n = points.len() as f64;
+    let pc = points.iter().sum::<Vector2<f64>>() / n;
+    let (mut angle, mut shift) = (0.0, Vector2::zeros());
+    for _ in 0..200 {
+        let r = nalgebra::Rotation2::new(angle);
+        let targets: Vec<Vector2<f64>> = points.iter().map(|&p| nearest_on_strokes(r * p + shift)).collect();
+        let qc = targets.iter().sum::<Vector2<f64>>() / n;
+        let (mut dot, mut cross) = (0.0, 0.0);
+        for (p, q) in points.iter().zip(&targets) {
+            let (a, b) = (p - pc, q - qc);
+            dot += a.dot(&b);
+            cross += a.x * b.y - a.y * b.x;
+        }
+        let next = cross.atan2(dot);
+        let next_shift = qc - nalgebra::Rotation2::new(next) * pc;
+        let converged = (next - angle).abs() < 1e-9 && (next_shift - shift).norm() < 1e-9;
+        (angle, shift) = (next, next_shift);
+        if converged {
+            break;
+        }
+    }
+    RigidFit { angle, shift, rms: rms(angle, shift) }
+}
+
+/// A policy's error on its own demos' observations, no rollout involved: what it
+/// would do where a demo was, against what the demo did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActionError {
+    /// Windows predicted (one per demo step, as training draws them).
+    pub windows: usize,
+    /// RMS (m) over the executed actions of arm 0's target position: in the paper's
+    /// plane (x, y of the world, which T turns about z only) and in height.
+    pub lateral_rms: f64,
+    pub height_rms: f64,
+}
+
+/// [`ActionError`] of `policy` on `demos`: every training window's executed
+/// actions, predicted from its observations (noise of plan `w` from stream
+/// `(seed, w)`), against the demo's.
+pub fn teacher_forced(policy: &mut dyn Policy, demos: &Demos, seed: u64) -> ActionError {
+    let h = policy.horizons();
+    let windows = Windows::new(&demos.episode_ends, h);
+    let (mut lateral, mut height, mut n) = (0.0, 0.0, 0usize);
+    let all: Vec<i64> = (0..windows.len() as i64).collect();
+    for chunk in all.chunks(64) {
+        let batch = windows.batch(demos, chunk);
+        let mut noise = Noise::new(chunk.iter().map(|&w| sim::seeds::plan_stream(seed, w as usize)).collect());
+        let predicted = policy.act(&batch.obs, &mut noise); // [B, Ta, D]
+        let wanted = batch.action.narrow(1, h.first_exec() as i64, h.exec() as i64);
+        let err = (predicted - wanted).narrow(2, 0, 3); // arm 0's target position, [B, Ta, 3]
+        let sq = |t: Tensor| t.square().sum(tch::Kind::Double).double_value(&[]);
+        lateral += sq(err.narrow(2, 0, 2));
+        height += sq(err.narrow(2, 2, 1));
+        n += (err.size()[0] * err.size()[1]) as usize;
+    }
+    ActionError {
+        windows: windows.len(),
+        lateral_rms: (lateral / n as f64).sqrt(),
+        height_rms: (height / n as f64).sqrt(),
+    }
+}
+
+/// The tip's path of arm 0 of `rollout` in the task frame `frame`.
+pub fn tips(rollout: &Rollout, frame: &Pose) -> Vec<Vector3<f64>> {
+    let inverse = frame.inverse();
+    rollout.ee_trajectory.iter().map(|arms| (inverse * arms[0]).translation.vector).collect()
+}
 
 /// One episode's ink, as the criterion reads it.
 #[derive(Debug, Clone, Copy)]
@@ -44,28 +225,81 @@ impl Thresholds {
 pub struct Level {
     /// Path error, RMS per axis (m).
     pub rms: f64,
+    pub axes: ErrorAxes,
     pub inks: Vec<Ink>,
+    /// The episodes' paths, in the same order.
+    pub traces: Vec<Trace>,
 }
 
 /// Episodes `0 … episodes − 1` of base seed `seed` (T), traced by the expert with
-/// a path error of `rms` metres per axis, each drawn from its episode's seed.
-pub fn level(rms: f64, episodes: usize, seed: u64) -> Level {
-    let inks = (0..episodes)
+/// a path error of `rms` metres on each of `axes`, drawn from its episode's seed.
+pub fn level(rms: f64, axes: ErrorAxes, episodes: usize, seed: u64) -> Level {
+    let (inks, traces) = (0..episodes)
         .into_par_iter()
         .map(|i| {
             let mut ep = Episode::new(Box::new(Calligraphy::new()), Setting::T, eval_seed(seed, i));
-            let mut expert = scripted_demos::experts::calligraphy_expert_with_path_error(rms);
-            rollout(&mut ep, &mut *expert, false, |_, _, _| {});
+            let mut expert = scripted_demos::experts::calligraphy_expert_with_path_error(rms, axes);
+            let r = rollout(&mut ep, &mut *expert, false, |_, _, _| {});
             let c = ep.task.as_any().downcast_ref::<Calligraphy>().expect("a calligraphy episode");
-            Ink { coverage: c.coverage(), chamfer: c.chamfer() }
+            (Ink { coverage: c.coverage(), chamfer: c.chamfer() }, trace(&tips(&r, &ep.world().frame)))
         })
-        .collect();
-    Level { rms, inks }
+        .unzip();
+    Level { rms, axes, inks, traces }
 }
 
-/// The `q`-quantile (0 ≤ q ≤ 1) of `v`, the nearest rank below.
-fn quantile(v: impl Iterator<Item = f64>, q: f64) -> f64 {
+/// The traces of a policy's calligraphy rollouts (`rollouts[i]` of episode seed
+/// `seeds[i]` in `setting`), each in its episode's task frame.
+pub fn policy_traces(rollouts: &[Rollout], setting: Setting, seeds: &[u64]) -> Vec<Trace> {
+    rollouts
+        .iter()
+        .zip(seeds)
+        .map(|(r, &s)| trace(&tips(r, &Episode::new(Box::new(Calligraphy::new()), setting, s).world().frame)))
+        .collect()
+}
+
+/// Medians over episodes of each of a trace's measures, the row `bench calibrate` prints.
+pub fn median_trace(traces: &[Trace]) -> Trace {
+    let m = |f: fn(&Trace) -> f64| quantile(traces.iter().map(f).filter(|v| !v.is_nan()), 0.5);
+    Trace {
+        steps: m(|t| t.steps as f64) as usize,
+        pressed: m(|t| t.pressed),
+        lateral_rms: m(|t| t.lateral_rms),
+        lateral_rigid_rms: m(|t| t.lateral_rigid_rms),
+        misplaced_by: m(|t| t.misplaced_by),
+        misturned_by: m(|t| t.misturned_by),
+        depth: m(|t| t.depth),
+        reached: m(|t| t.reached),
+        lifted: m(|t| t.lifted),
+        strayed: m(|t| t.strayed),
+        missed: m(|t| t.missed),
+    }
+}
+
+impl Trace {
+    /// The measures as JSON, lengths in mm.
+    pub fn to_json(&self) -> serde_json::Value {
+        json!({
+            "steps": self.steps,
+            "pressed": self.pressed,
+            "lateral_rms_mm": 1e3 * self.lateral_rms,
+            "lateral_rigid_rms_mm": 1e3 * self.lateral_rigid_rms,
+            "misplaced_by_mm": 1e3 * self.misplaced_by,
+            "misturned_by_deg": self.misturned_by.to_degrees(),
+            "depth_mm": 1e3 * self.depth,
+            "reached": self.reached,
+            "lifted": self.lifted,
+            "strayed": self.strayed,
+            "missed": self.missed,
+        })
+    }
+}
+
+/// The `q`-quantile (0 ≤ q ≤ 1) of `v`, the nearest rank below; NaN when `v` is empty.
+pub fn quantile(v: impl Iterator<Item = f64>, q: f64) -> f64 {
     let mut v: Vec<f64> = v.collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
     v.sort_by(f64::total_cmp);
     v[((v.len() - 1) as f64 * q).floor() as usize]
 }
@@ -100,6 +334,8 @@ impl Level {
     pub fn to_json(&self, criteria: &[(&str, Thresholds)]) -> serde_json::Value {
         let mut v = json!({
             "rms_mm": 1e3 * self.rms,
+            "axes": self.axes.as_str(),
+            "path": median_trace(&self.traces).to_json(),
             "episodes": self.inks.len(),
             "coverage_p10": self.coverage_quantile(0.1),
             "coverage_median": self.coverage_quantile(0.5),
@@ -125,7 +361,7 @@ mod tests {
     fn the_criterion_passes_the_tolerated_error_and_fails_twice_it() {
         let t = Thresholds::present();
         let passes = |rms: f64| {
-            let l = level(rms, 20, 7);
+            let l = level(rms, ErrorAxes::All, 20, 7);
             l.inks.iter().filter(|i| i.passes(t)).count()
         };
         assert_eq!(passes(0.0), 20);
@@ -135,10 +371,73 @@ mod tests {
         assert!(twice <= 2, "{twice} of 20 at 4 mm");
     }
 
+    /// A path along the first stroke reaches its samples pressed, lifts over them 1 cm
+    /// up, strays from them 5 mm aside, and misses every other stroke's.
+    #[test]
+    fn a_trace_names_where_each_target_sample_went() {
+        let stroke = &tasks::calligraphy::strokes()[0];
+        let share = {
+            let on = target_samples().iter().filter(|&&t| segment_distance(t, stroke[0], stroke[1]) < 1e-9).count();
+            on as f64 / target_samples().len() as f64
+        };
+        let along = (stroke[1] - stroke[0]).normalize();
+        let path = |offset: f64, z: f64| {
+            let side = Vector2::new(-along.y, along.x) * offset;
+            let mut tips = vec![Vector3::new(stroke[0].x, stroke[0].y, 0.1)];
+            tips.extend((0..=20).map(|i| {
+                let p = stroke[0] + (stroke[1] - stroke[0]) * (i as f64 / 20.0) + side;
+                Vector3::new(p.x, p.y, z)
+            }));
+            trace(&tips)
+        };
+        let pressed = path(0.0, PAPER_TOP - 0.003);
+        assert!((pressed.reached - share).abs() < 0.02, "{pressed:?} against {share}");
+        assert_eq!((pressed.steps, pressed.pressed), (21, 1.0));
+        assert!(pressed.lateral_rms < 1e-9 && (pressed.depth - 0.003).abs() < 1e-12);
+        let lifted = path(0.0, PAPER_TOP + 0.01);
+        assert_eq!((lifted.reached, lifted.pressed), (0.0, 0.0));
+        assert!((lifted.lifted - pressed.reached).abs() < 1e-12 && lifted.lateral_rms.is_nan());
+        let aside = path(0.005, PAPER_TOP - 0.003);
+        assert!((aside.lateral_rms - 0.005).abs() < 1e-9, "{aside:?}");
+        assert!(aside.reached < 0.02 && (aside.strayed - pressed.reached).abs() < 0.02, "{aside:?}");
+        for t in [pressed, lifted, aside] {
+            assert!((t.reached + t.lifted + t.strayed + t.missed - 1.0).abs() < 1e-12);
+            assert!(t.missed > 0.5, "the other strokes are missed: {t:?}");
+        }
+    }
+
+    /// Target samples moved by a known rigid motion are put back by the fit: the
+    /// motion found is its inverse and nothing is left.
+    #[test]
+    fn the_rigid_fit_undoes_a_misplaced_character() {
+        let (angle, shift) = (3f64.to_radians(), Vector2::new(0.004, -0.003));
+        let r = nalgebra::Rotation2::new(angle);
+        let moved: Vec<_> = target_samples().iter().map(|&p| r * p + shift).collect();
+        let fit = rigid_fit(&moved);
+        assert!((fit.angle + angle).abs() < 1e-6, "{fit:?}");
+        assert!((fit.shift + r.inverse() * shift).norm() < 1e-6, "{fit:?}");
+        assert!(fit.rms < 1e-6, "{fit:?}");
+        assert!(rigid_fit(&[]).rms.is_nan());
+    }
+
+    /// The exact expert's trace agrees with the task's own coverage.
+    #[test]
+    fn the_exact_expert_reaches_every_sample() {
+        // The episode ends as the criterion passes, so the rest of the last stroke
+        // stays unreached.
+        let l = level(0.0, ErrorAxes::All, 4, 7);
+        for (ink, t) in l.inks.iter().zip(&l.traces) {
+            assert!(ink.passes(Thresholds::present()), "{ink:?}");
+            assert!((t.reached - ink.coverage).abs() < 0.03, "{t:?} against {ink:?}");
+            assert!(t.lateral_rms < 5e-4 && (t.depth - 0.003).abs() < 5e-4, "{t:?}");
+            assert!(t.lateral_rigid_rms <= t.lateral_rms + 1e-9 && t.misplaced_by < 5e-4, "{t:?}");
+        }
+    }
+
     #[test]
     fn thresholds_are_read_off_the_quantiles_and_rounded_outward() {
         let inks = (0..10).map(|i| Ink { coverage: 0.90 + 0.005 * i as f64, chamfer: 0.001 + 1e-4 * i as f64 }).collect();
-        let l = Level { rms: 0.0, inks };
+        let l = Level { rms: 0.0, axes: ErrorAxes::All, inks, traces: Vec::new() };
         let t = l.thresholds(0.9);
         // Coverage's 10th percentile (nearest rank below: the lowest of 10) and chamfer's 90th (the 9th).
         assert_eq!(t.coverage, 0.90);

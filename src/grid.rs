@@ -37,7 +37,7 @@ pub fn default_out(preset: Preset, protocol: Protocol) -> PathBuf {
 pub enum Preset {
     /// `open_door` with the expert, `dp3` and `etseed`, short schedules, 100 rollouts per setting: the CI gate.
     Ci,
-    /// `open_door` with the four methods, `dp3_canon` and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (estimated at about 80 min on two cores; see the README).
+    /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (estimated at about 75 min on two cores; see the README).
     Default,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
     Paper,
@@ -121,12 +121,9 @@ impl Grid {
         let (tasks, mut methods, demos, seeds, rollouts) = match preset {
             Preset::Ci => (vec![door], trained(&[Method::Dp3, Method::Etseed]), vec![25], 1, 100),
             // What two cores can train at the full `small` schedule in the main job's 90
-            // minutes: one task, every method (see the README's "The default preset").
-            Preset::Default => {
-                let mut methods = trained(&Method::ALL);
-                methods.extend(trained(&Method::CONTROLS));
-                (vec![door], methods, vec![25], 1, 50)
-            }
+            // minutes: one task, the paper's four methods (`equibot` alone takes most of
+            // it; `dp3_canon` would add ~20; see the README's "The default preset").
+            Preset::Default => (vec![door], trained(&Method::ALL), vec![25], 1, 50),
             Preset::Paper => (all_tasks(), trained(&Method::ALL), vec![25, 50], 5, 20),
         };
         methods.push(Driver::EXPERT);
@@ -555,7 +552,7 @@ mod tests {
         let g = Grid::preset(Preset::Default);
         assert_eq!(g.tasks, ["open_door".parse::<TaskName>().unwrap()]);
         let methods: Vec<&str> = g.methods.iter().map(|m| m.as_str()).collect();
-        assert_eq!(methods, ["dp3", "dp3_aug", "equibot", "etseed", "dp3_canon", "expert"]);
+        assert_eq!(methods, ["dp3", "dp3_aug", "equibot", "etseed", "expert"]);
         assert_eq!((g.rollouts, g.settings.len()), (50, 3));
         let reference = Path::new("results/reference/small");
         let mut matched = Vec::new();
@@ -575,7 +572,7 @@ mod tests {
             );
             matched.push(key.method);
         }
-        for m in ["dp3", "dp3_canon", "etseed", "expert"] {
+        for &m in &methods {
             assert!(matched.iter().any(|x| x == m), "no committed reference cell of {m}: {matched:?}");
         }
     }

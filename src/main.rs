@@ -11,6 +11,7 @@ use policy::config::{Method, Size};
 use policy::device::{self, DeviceChoice};
 use results::protocol::Protocol;
 use results::table::Format;
+use scripted_demos::experts::ErrorAxes;
 use std::ffi::OsStr;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -265,18 +266,29 @@ struct CalibrateArgs {
     /// Path errors to trace, RMS per axis in mm, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4,6", value_parser = millimetres)]
     errors: Vec<f64>,
+    /// Which axes each error displaces, comma-separated: xyz (the calibration's), xy (the paper's plane), z (the press depth).
+    #[arg(long, value_delimiter = ',', default_value = "xyz")]
+    axes: Vec<ErrorAxes>,
     /// The error the criterion must tolerate (mm, RMS per axis; one of --errors): see `tasks::calligraphy`.
     #[arg(long, default_value_t = 2.0, value_parser = millimetres)]
     tolerance: f64,
     /// The share of the tolerated paths that each threshold passes.
     #[arg(long, default_value_t = 0.9, value_parser = share)]
     share: f64,
-    /// Episodes per error.
+    /// Episodes per error (and of the policy, with --method).
     #[arg(long, default_value_t = 100, value_parser = AtLeastOne)]
     episodes: usize,
-    /// Base seed of the episodes (scenes and errors).
-    #[arg(long, default_value_t = 0, value_parser = BaseSeed)]
-    seed: u64,
+    /// Also trace this trained method's T episodes (the cell's run, see --runs and --run) on the same measures.
+    #[arg(long)]
+    method: Option<Method>,
+    /// With --method: roll the policy out in the scenes of the demos it was trained on
+    /// (the first --episodes of them) instead of new T scenes, which tells failing to
+    /// reproduce a demo from failing to carry it to another scene.
+    #[arg(long, requires = "method")]
+    demo_scenes: bool,
+    /// --seed is the base seed of the episodes (scenes and errors) and, with --method, the cell's.
+    #[command(flatten)]
+    cell: CellArgs,
     /// One JSON object per line per error.
     #[arg(long)]
     json: bool,
@@ -665,30 +677,93 @@ fn check_command(args: &CheckArgs) -> Result<()> {
 
 /// `bench calibrate`: the expert's ink per path error, and the thresholds read off the tolerated one.
 fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
-    use equibench::calibrate::{Thresholds, level};
+    use equibench::calibrate::{Thresholds, Trace, level, median_trace, policy_traces};
     anyhow::ensure!(
         args.errors.contains(&args.tolerance),
         "--tolerance {} mm is not one of --errors ({:?} mm): the thresholds are read off its paths",
         args.tolerance,
         args.errors
     );
-    let levels: Vec<_> = args.errors.iter().map(|&e| level(1e-3 * e, args.episodes, args.seed)).collect();
-    let at = levels.iter().find(|l| l.rms == 1e-3 * args.tolerance).expect("checked above");
+    anyhow::ensure!(
+        args.axes.contains(&ErrorAxes::All),
+        "--axes must include xyz: the thresholds are read off paths with an error on every axis"
+    );
+    let seed = args.cell.seed()?;
+    // Loaded first, so that a missing run fails before the minutes of tracing.
+    let policy = match args.method {
+        Some(method) => {
+            let cell = args.cell.cell(tasks::calligraphy::NAME.parse()?, method)?;
+            let dir = args.cell.run_dir(&cell);
+            Some((training::load_policy(&cell, &dir, tch::Device::Cpu)?, cell, dir))
+        }
+        None => None,
+    };
+    let levels: Vec<_> = args
+        .axes
+        .iter()
+        .flat_map(|&axes| args.errors.iter().map(move |&e| (axes, e)))
+        .map(|(axes, e)| level(1e-3 * e, axes, args.episodes, seed))
+        .collect();
+    let at = levels.iter().find(|l| l.axes == ErrorAxes::All && l.rms == 1e-3 * args.tolerance).expect("checked above");
     let calibrated = at.thresholds(args.share);
     let criteria = [("present", Thresholds::present()), ("calibrated", calibrated)];
+    let traced = policy
+        .map(|(mut p, cell, dir)| -> Result<_> {
+            let dataset = p.meta.provenance["dataset"].as_str().map(PathBuf::from).ok_or_else(|| {
+                anyhow::anyhow!("{}: the checkpoint names no dataset (provenance.dataset)", dir.display())
+            })?;
+            let demos = equibench::demos::load_demos(&dataset, cell.task)?;
+            let forced = equibench::calibrate::teacher_forced(&mut p, &demos, cell.seed);
+            let seeds: Vec<u64> = if args.demo_scenes {
+                let attrs = scripted_demos::dataset::read(&dataset)?.attrs;
+                let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone()).map_err(|e| {
+                    anyhow::anyhow!("{}: .zattrs episode_seeds is not a list of seeds: {e}", dataset.display())
+                })?;
+                seeds.into_iter().take(args.episodes).collect()
+            } else {
+                eval::episode_seeds(cell.seed, args.episodes)
+            };
+            let rollouts = equibench::rollouts::policy_rollouts(&mut p, cell.task, Setting::T, &seeds);
+            let traces = policy_traces(&rollouts, Setting::T, &seeds);
+            let scenes = if args.demo_scenes { "its demos' T scenes" } else { "new T scenes" };
+            Ok((cell.driver, rollouts, traces, dir, scenes, forced))
+        })
+        .transpose()?;
+    let summary = traced.as_ref().map(|(method, rollouts, traces, dir, scenes, forced)| {
+        let progress = || rollouts.iter().map(|r| r.progress);
+        let success = rollouts.iter().filter(|r| r.outcome == tasks::Outcome::Success).count() as f64;
+        serde_json::json!({
+            "method": method.as_str(),
+            "run": dir.display().to_string(),
+            "scenes": scenes,
+            "episodes": rollouts.len(),
+            "success": success / rollouts.len() as f64,
+            "coverage_p10": equibench::calibrate::quantile(progress(), 0.1),
+            "coverage_median": equibench::calibrate::quantile(progress(), 0.5),
+            "path": median_trace(traces).to_json(),
+            "teacher_forced": {
+                "windows": forced.windows,
+                "lateral_rms_mm": 1e3 * forced.lateral_rms,
+                "height_rms_mm": 1e3 * forced.height_rms,
+            },
+        })
+    });
     if args.json {
         for l in &levels {
             println!("{}", l.to_json(&criteria));
+        }
+        if let Some(v) = &summary {
+            println!("{v}");
         }
         return Ok(());
     }
     let t = Thresholds::present();
     println!(
-        "calligraphy, expert with a smooth path error (RMS per axis), {} episodes per error, base seed {}",
-        args.episodes, args.seed
+        "calligraphy, expert with a smooth path error (RMS per axis), {} episodes per error, base seed {seed}",
+        args.episodes
     );
     println!(
-        "thresholds read off the {} mm paths ({:.0}% of them pass each): coverage >= {:.2}, chamfer <= {:.1} mm (present: {:.2}, {:.1} mm)",
+        "thresholds read off the {} mm xyz paths ({:.0}% of them pass each): coverage >= {:.2}, chamfer <= {:.1} mm (present: {:.2}, {:.1} mm)",
         args.tolerance,
         100.0 * args.share,
         calibrated.coverage,
@@ -697,12 +772,13 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
         1e3 * t.chamfer
     );
     println!(
-        "{:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}",
-        "error mm", "cov p10", "cov p50", "chamf p50", "chamf p90", "pass now", "pass calib"
+        "{:>4} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}",
+        "axes", "error mm", "cov p10", "cov p50", "chamf p50", "chamf p90", "pass now", "pass calib"
     );
     for l in &levels {
         println!(
-            "{:>9.1} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>9.0}% {:>10.0}%",
+            "{:>4} {:>9.1} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>9.0}% {:>10.0}%",
+            l.axes.as_str(),
             1e3 * l.rms,
             l.coverage_quantile(0.1),
             l.coverage_quantile(0.5),
@@ -712,10 +788,66 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
             100.0 * l.pass_rate(calibrated)
         );
     }
+    println!(
+        "\nwhere the paths ran (medians over episodes): steps; the share of steps ending pressed; the pressed tips' lateral RMS distance to the strokes, the same after the rigid motion that fits them best, and that motion (shift, turn); their mean depth; shares of the target's samples reached pressed (within {:.0} mm), passed over lifted, strayed from (within {:.0} mm), missed",
+        1e3 * equibench::calibrate::REACH,
+        1e3 * equibench::calibrate::NEAR
+    );
+    println!(
+        "{:<22} {:>5} {:>7} {:>10} {:>8} {:>8} {:>7} {:>8} {:>7} {:>6} {:>7} {:>6}",
+        "path",
+        "steps",
+        "pressed",
+        "lateral mm",
+        "fitted mm",
+        "shift mm",
+        "turn deg",
+        "depth mm",
+        "reached",
+        "lifted",
+        "strayed",
+        "missed"
+    );
+    let print_trace = |name: &str, m: Trace| {
+        println!(
+            "{name:<22} {:>5} {:>7.2} {:>10.2} {:>8.2} {:>8.2} {:>7.2} {:>8.2} {:>7.2} {:>6.2} {:>7.2} {:>6.2}",
+            m.steps,
+            m.pressed,
+            1e3 * m.lateral_rms,
+            1e3 * m.lateral_rigid_rms,
+            1e3 * m.misplaced_by,
+            m.misturned_by.to_degrees(),
+            1e3 * m.depth,
+            m.reached,
+            m.lifted,
+            m.strayed,
+            m.missed
+        )
+    };
+    for l in &levels {
+        print_trace(&format!("expert {} {:.1} mm", l.axes.as_str(), 1e3 * l.rms), median_trace(&l.traces));
+    }
+    if let (Some((method, _, traces, _, _, forced)), Some(v)) = (&traced, &summary) {
+        print_trace(method.as_str(), median_trace(traces));
+        println!(
+            "{method} ({}) in {}: success {:.0}% of {} episodes, coverage p10 {:.3}, p50 {:.3}",
+            v["run"].as_str().unwrap_or_default(),
+            v["scenes"].as_str().unwrap_or_default(),
+            100.0 * v["success"].as_f64().unwrap_or(f64::NAN),
+            v["episodes"],
+            v["coverage_p10"].as_f64().unwrap_or(f64::NAN),
+            v["coverage_median"].as_f64().unwrap_or(f64::NAN)
+        );
+        println!(
+            "{method} on its demos' own observations (teacher-forced, {} windows): executed targets off the demo's by {:.2} mm RMS in the paper's plane, {:.2} mm in height",
+            forced.windows,
+            1e3 * forced.lateral_rms,
+            1e3 * forced.height_rms
+        );
+    }
     Ok(())
 }
 
-/// `bench eval`: a scripted controller's rows, or a trained method's (and its cell files).
 fn eval_command(args: &EvalArgs) -> Result<()> {
     let scripted = match args.method {
         Driver::Trained(method) => return eval_trained(args, method),

@@ -123,6 +123,10 @@ fn bad_arguments_get_one_clear_line() {
         (vec!["calibrate", "--errors", "0,2", "--tolerance", "3"], "--tolerance 3 mm is not one of --errors"),
         (vec!["calibrate", "--share", "1.5"], "must be a share between 0 and 1"),
         (vec!["calibrate", "--errors", "0,-1"], "must be a length in mm, 0 or more, not '-1'"),
+        (vec!["calibrate", "--axes", "xy,z"], "--axes must include xyz"),
+        (vec!["calibrate", "--axes", "xyz,yz"], "unknown error axes 'yz'"),
+        (vec!["calibrate", "--demo-scenes"], "required arguments were not provided"),
+        (vec!["calibrate", "--method", "dp3", "--run", "/nonexistent/run"], "/nonexistent/run"),
         (
             vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
             "/proc/equibench",
@@ -149,6 +153,40 @@ fn calibrate_prints_one_row_per_error_and_the_exact_expert_passes() {
     assert_eq!(rows[0]["pass_calibrated"], 1.0);
     assert_eq!(rows[1]["pass_calibrated"], 0.0);
     assert!(rows[1]["coverage_median"].as_f64().unwrap() < rows[0]["coverage_median"].as_f64().unwrap());
+}
+
+/// A trained policy's paths on the same measures as the expert's: one trained for
+/// two steps passes nothing, runs to the step limit, and still gets its trace.
+#[test]
+fn calibrate_traces_a_trained_policy_in_new_and_in_its_demos_scenes() {
+    let dir = std::env::temp_dir().join(format!("equibench-calibrate-{}", std::process::id()));
+    let run = dir.join("run");
+    let data = dir.join("data");
+    let (run_s, data_s) = (run.to_str().unwrap(), data.to_str().unwrap());
+    let train = ["train", "--task", "calligraphy", "--method", "dp3", "--demos", "2", "--steps", "2"];
+    let (ok, _, err) = bench(&[&train[..], &["--run", run_s, "--data", data_s]].concat());
+    assert!(ok, "{err}");
+    for (scenes, extra) in [("new T scenes", vec![]), ("its demos' T scenes", vec!["--demo-scenes"])] {
+        let args = ["calibrate", "--errors", "0", "--tolerance", "0", "--episodes", "3", "--json"];
+        let more = ["--method", "dp3", "--demos", "2", "--run", run_s];
+        let (ok, out, err) = bench(&[&args[..], &more[..], &extra[..]].concat());
+        assert!(ok, "{err}");
+        let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        assert_eq!(rows.len(), 2, "{out}");
+        let expert = &rows[0]["path"];
+        assert!(expert["reached"].as_f64().unwrap() > 0.9 && expert["lateral_rms_mm"].as_f64().unwrap() < 0.5, "{out}");
+        let policy = &rows[1];
+        assert_eq!((policy["method"].as_str(), policy["scenes"].as_str()), (Some("dp3"), Some(scenes)));
+        // Its demos' scenes are only two.
+        assert_eq!(policy["episodes"], if extra.is_empty() { 3 } else { 2 });
+        assert_eq!(policy["success"], 0.0);
+        let p = &policy["path"];
+        assert_eq!(p["steps"], 150, "it never passes, so it runs to the step limit: {p}");
+        for k in ["pressed", "reached", "lifted", "strayed", "missed"] {
+            assert!((0.0..=1.0).contains(&p[k].as_f64().unwrap()), "{k}: {p}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -67,11 +67,12 @@ impl Method {
     }
 
     /// How heavy a training step is on a CPU, heaviest 0: the grid starts its cells
-    /// in this order, so the last to finish are short.
+    /// in this order, so the last to finish are short. (`small`, one thread, a 2-core
+    /// EPYC: `equibot` 1.4–1.9 steps/s, `etseed` 4.1–4.4, the DP3 family 7.5–8.3.)
     pub fn cost_rank(self) -> u8 {
         match self {
-            Method::Etseed | Method::EtseedNoEqvdiff => 0,
-            Method::Equibot => 1,
+            Method::Equibot => 0,
+            Method::Etseed | Method::EtseedNoEqvdiff => 1,
             Method::Dp3Aug => 2,
             Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 | Method::EtseedNoSe3World => 3,
         }

@@ -73,14 +73,15 @@ fn fnv1a(text: &str) -> u64 {
 /// The hash of everything a dataset's content depends on besides its seeds: the
 /// format, the simulator's physics revision, the task's specification (cameras and
 /// its world's physics settings included), the sensor noise, the default physics
-/// settings, the T/NP samplers and the crate's version (which stands for the
-/// experts' and tasks' code).
+/// settings, the T/NP samplers, the crate's version (which stands for the experts'
+/// and tasks' code) and the task's expert revision.
 pub fn config_hash(task: TaskName) -> u64 {
     let t = task.make();
     let canonical = format!(
-        "format={FORMAT_VERSION};physics={};version={};spec={:?};noise={};world={:?};t=({},{});np={}",
+        "format={FORMAT_VERSION};physics={};version={};expert={};spec={:?};noise={};world={:?};t=({},{});np={}",
         sim::PHYSICS_REVISION,
         env!("CARGO_PKG_VERSION"),
+        crate::experts::revision(task),
         t.spec(),
         tasks::task::DEPTH_NOISE,
         sim::world::WorldConfig::default(),

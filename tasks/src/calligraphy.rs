@@ -98,8 +98,35 @@ pub fn parse_strokes(text: &str) -> Result<Vec<Vec<Vector2<f64>>>, String> {
     Ok(out)
 }
 
-/// The target sampled every 2 mm along each stroke.
-fn target_samples() -> &'static [Vector2<f64>] {
+/// The point of the segment from `a` to `b` nearest to `p` (2-D).
+fn nearest_on_segment(p: Vector2<f64>, a: Vector2<f64>, b: Vector2<f64>) -> Vector2<f64> {
+    let ab = b - a;
+    let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+    a + ab * t
+}
+
+/// The distance from `p` to the segment from `a` to `b` (2-D).
+pub fn segment_distance(p: Vector2<f64>, a: Vector2<f64>, b: Vector2<f64>) -> f64 {
+    (nearest_on_segment(p, a, b) - p).norm()
+}
+
+/// The point of the target strokes nearest to `p` (paper coordinates).
+pub fn nearest_on_strokes(p: Vector2<f64>) -> Vector2<f64> {
+    strokes()
+        .iter()
+        .flat_map(|s| s.windows(2).map(|w| nearest_on_segment(p, w[0], w[1])))
+        .min_by(|a, b| (a - p).norm_squared().total_cmp(&(b - p).norm_squared()))
+        .expect("the character has strokes")
+}
+
+/// The lateral distance (m) from `p` (paper coordinates) to the nearest target stroke.
+pub fn stroke_distance(p: Vector2<f64>) -> f64 {
+    (nearest_on_strokes(p) - p).norm()
+}
+
+/// The target sampled every 2 mm along each stroke (paper coordinates), the points
+/// that coverage and chamfer read.
+pub fn target_samples() -> &'static [Vector2<f64>] {
     static SAMPLES: OnceLock<Vec<Vector2<f64>>> = OnceLock::new();
     SAMPLES.get_or_init(|| {
         let mut out = Vec::new();
@@ -296,6 +323,17 @@ mod tests {
         assert!(parse_strokes("0.1,0.2 1.5,0.3").unwrap_err().contains("outside the unit box"));
         assert!(parse_strokes("0.1,0.2").unwrap_err().contains("at least two points"));
         assert!(parse_strokes("0.1;0.2 0.3,0.4").unwrap_err().contains("is not x,y"));
+    }
+
+    #[test]
+    fn every_target_sample_lies_on_a_stroke_and_a_point_off_them_is_as_far_as_measured() {
+        assert!(target_samples().iter().all(|&t| stroke_distance(t) < 1e-12));
+        // The middle of the first stroke's first segment, moved 7 mm at right angles
+        // to it (no other stroke comes that near).
+        let s = &strokes()[0];
+        let along = (s[1] - s[0]).normalize();
+        let off = s[0] + 0.5 * (s[1] - s[0]) + Vector2::new(-along.y, along.x) * 0.007;
+        assert!((stroke_distance(off) - 0.007).abs() < 1e-12, "{}", stroke_distance(off));
     }
 
     #[test]

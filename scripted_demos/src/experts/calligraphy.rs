@@ -1,5 +1,15 @@
 //! The calligraphy expert: for each stroke in order, travel above its start with
-//! the brush up, descend to the press depth, trace its polyline, lift.
+//! the brush up, descend to the press depth, trace its polyline through points at
+//! most [`TRACE_SPACING`] apart, lift.
+//!
+//! Why the spacing: a demo's actions are the expert's targets, and a target at the
+//! stroke's next corner lies up to 17 cm from the tip (median 39 mm when the
+//! expert aimed at corners). A policy had to learn when each far target changes,
+//! and `dp3` (`small`, dev seed 0), whose training loss had flattened at 0.0017,
+//! drew 11 mm RMS off the strokes, 10.8 mm even in its own demos' scenes
+//! (`bench calibrate --method dp3 --demo-scenes`): it failed to reproduce its
+//! demos, not to carry them to new scenes. Targets 1 cm ahead make each action a
+//! short move along the stroke.
 //!
 //! With a [`PathError`] it traces every stroke displaced by a smooth random error
 //! of known size: the paths that calibrate the task's success criterion
@@ -20,9 +30,10 @@ const PEN_UP: f64 = 0.02;
 const PRESS: f64 = 0.003;
 /// A waypoint counts as reached within this distance (m).
 const REACHED: f64 = 5e-4;
-/// With a path error, the strokes are traced through points at most this far apart
-/// (m), so that the error bends them between their corners.
-const ERROR_SPACING: f64 = 0.01;
+/// The strokes are traced through points at most this far apart (m): each target
+/// is a short move ahead (see the module's doc), and a path error bends the
+/// strokes between their corners.
+pub const TRACE_SPACING: f64 = 0.01;
 /// Wavelengths of the error's cosines along the path (m): from a fifth of the
 /// character's box (bends within a stroke) to its size (a stroke moved whole).
 const ERROR_WAVELENGTHS: std::ops::Range<f64> = 0.04..0.2;
@@ -39,11 +50,53 @@ pub struct CalligraphyExpert {
     waypoint: usize,
 }
 
-/// The expert whose brush path carries a smooth error of `rms` metres per axis
-/// (x, y on the paper and z, the press depth), drawn for each episode from its
-/// seed ([`Purpose::Expert`]).
-pub fn with_path_error(rms: f64) -> Box<dyn Controller> {
-    Typed::boxed(CalligraphyExpert { error: Some(PathError { rms, waves: None }), ..Default::default() })
+/// The expert whose brush path carries a smooth error of `rms` metres on each of
+/// `axes`, drawn for each episode from its seed ([`Purpose::Expert`]).
+pub fn with_path_error(rms: f64, axes: ErrorAxes) -> Box<dyn Controller> {
+    Typed::boxed(CalligraphyExpert { error: Some(PathError { rms, axes, waves: None }), ..Default::default() })
+}
+
+/// Which axes of the brush path an error displaces: the paper's plane (where the
+/// ink lies) and the press depth (whether it lies) fail a character differently.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ErrorAxes {
+    /// x, y on the paper and z, the press depth.
+    #[default]
+    All,
+    /// x and y only.
+    Lateral,
+    /// z only.
+    Depth,
+}
+
+impl ErrorAxes {
+    pub const ALL: [ErrorAxes; 3] = [ErrorAxes::All, ErrorAxes::Lateral, ErrorAxes::Depth];
+
+    fn displaces(self, axis: usize) -> bool {
+        match self {
+            ErrorAxes::All => true,
+            ErrorAxes::Lateral => axis < 2,
+            ErrorAxes::Depth => axis == 2,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorAxes::All => "xyz",
+            ErrorAxes::Lateral => "xy",
+            ErrorAxes::Depth => "z",
+        }
+    }
+}
+
+impl std::str::FromStr for ErrorAxes {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|a| a.as_str() == s)
+            .ok_or_else(|| format!("unknown error axes '{s}' (xyz, xy or z)"))
+    }
 }
 
 /// A smooth random displacement of the brush path as a function of the arc length
@@ -54,17 +107,20 @@ pub fn with_path_error(rms: f64) -> Box<dyn Controller> {
 #[derive(Debug, Clone)]
 pub struct PathError {
     rms: f64,
+    axes: ErrorAxes,
     /// `[axis][wave]` = (λ, φ); drawn at the episode's first step.
     waves: Option<[[(f64, f64); ERROR_WAVES]; 3]>,
 }
 
 impl PathError {
-    /// The error of `rms` metres per axis with its waves drawn from `rng`.
-    pub fn draw(rms: f64, rng: &mut impl Rng) -> Self {
+    /// The error of `rms` metres on each of `axes` with its waves drawn from `rng`
+    /// (all three axes' waves are drawn whichever move, so that the lateral error of
+    /// an episode is the same with and without its depth error).
+    pub fn draw(rms: f64, axes: ErrorAxes, rng: &mut impl Rng) -> Self {
         let waves = std::array::from_fn(|_| {
             std::array::from_fn(|_| (rng.gen_range(ERROR_WAVELENGTHS), rng.gen_range(0.0..std::f64::consts::TAU)))
         });
-        Self { rms, waves: Some(waves) }
+        Self { rms, axes, waves: Some(waves) }
     }
 
     /// The displacement (m) at arc length `s` (m).
@@ -72,25 +128,29 @@ impl PathError {
         let Some(waves) = &self.waves else { return Vector3::zeros() };
         let scale = self.rms * (2.0 / ERROR_WAVES as f64).sqrt();
         Vector3::from_fn(|axis, _| {
+            if !self.axes.displaces(axis) {
+                return 0.0;
+            }
             scale * waves[axis].iter().map(|(l, p)| (std::f64::consts::TAU * s / l + p).cos()).sum::<f64>()
         })
     }
 }
 
 /// The pressed points of stroke `points`, starting at arc length `s0` along the
-/// character: the corners themselves without an error; with one, points at most
-/// [`ERROR_SPACING`] apart, each displaced by the error at its arc length.
+/// character: its corners and points between them at most [`TRACE_SPACING`] apart,
+/// each displaced by the error (if any) at its arc length.
 fn pressed(points: &[Vector2<f64>], s0: f64, error: Option<&PathError>) -> Vec<Vector3<f64>> {
-    let down = |p: Vector2<f64>| Vector3::new(p.x, p.y, PAPER_TOP - PRESS);
-    let Some(error) = error else { return points.iter().map(|&p| down(p)).collect() };
-    let mut out = vec![down(points[0]) + error.at(s0)];
+    let down = |p: Vector2<f64>, s: f64| {
+        Vector3::new(p.x, p.y, PAPER_TOP - PRESS) + error.map_or_else(Vector3::zeros, |e| e.at(s))
+    };
+    let mut out = vec![down(points[0], s0)];
     let mut s = s0;
     for seg in points.windows(2) {
         let length = (seg[1] - seg[0]).norm();
-        let n = (length / ERROR_SPACING).ceil().max(1.0) as usize;
+        let n = (length / TRACE_SPACING).ceil().max(1.0) as usize;
         for i in 1..=n {
             let f = i as f64 / n as f64;
-            out.push(down(seg[0] + (seg[1] - seg[0]) * f) + error.at(s + f * length));
+            out.push(down(seg[0] + (seg[1] - seg[0]) * f, s + f * length));
         }
         s += length;
     }
@@ -119,7 +179,7 @@ impl Expert for CalligraphyExpert {
         if let Some(e) = &mut self.error
             && e.waves.is_none()
         {
-            *e = PathError::draw(e.rms, &mut stream(episode.seed, Purpose::Expert));
+            *e = PathError::draw(e.rms, e.axes, &mut stream(episode.seed, Purpose::Expert));
         }
         let world = episode.world();
         let tip = world.arms[0].local.translation.vector;
@@ -159,7 +219,7 @@ mod tests {
         let mut sq = Vector3::zeros();
         let draws = 4000;
         for seed in 0..draws {
-            let e = PathError::draw(rms, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+            let e = PathError::draw(rms, ErrorAxes::All, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
             sq += e.at(0.137).component_mul(&e.at(0.137));
             // Smooth: 1 mm along the path moves it by at most 2π·1 mm/4 cm of its amplitude.
             let bound = rms * (2.0 * ERROR_WAVES as f64).sqrt() * std::f64::consts::TAU * 0.001 / 0.04;
@@ -171,14 +231,33 @@ mod tests {
     }
 
     #[test]
-    fn without_an_error_the_plan_is_the_strokes_and_with_one_it_follows_them() {
+    fn an_error_moves_only_its_axes_and_the_same_waves_on_them() {
+        let draw = |axes| PathError::draw(0.002, axes, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+        let (all, lateral, depth) = (draw(ErrorAxes::All), draw(ErrorAxes::Lateral), draw(ErrorAxes::Depth));
+        for s in [0.0, 0.05, 0.31] {
+            let (a, l, d) = (all.at(s), lateral.at(s), depth.at(s));
+            assert!(a.x != 0.0 && a.z != 0.0);
+            assert_eq!((l.x, l.y, l.z), (a.x, a.y, 0.0));
+            assert_eq!((d.x, d.y, d.z), (0.0, 0.0, a.z));
+        }
+        assert_eq!("xy".parse::<ErrorAxes>(), Ok(ErrorAxes::Lateral));
+        assert!("yz".parse::<ErrorAxes>().unwrap_err().contains("'yz'"));
+    }
+
+    #[test]
+    fn the_plan_runs_along_the_strokes_in_short_moves_and_a_zero_error_changes_nothing() {
         let stroke = &strokes()[1];
         let exact = pressed(stroke, 0.0, None);
-        assert_eq!(exact.len(), stroke.len());
-        let zero = PathError::draw(0.0, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1));
-        let dense = pressed(stroke, 0.0, Some(&zero));
-        assert!(dense.windows(2).all(|w| (w[1] - w[0]).norm() <= ERROR_SPACING + 1e-12));
-        assert_eq!((dense[0] - exact[0]).norm(), 0.0);
-        assert!((dense.last().unwrap() - exact.last().unwrap()).norm() < 1e-12);
+        assert!(exact.windows(2).all(|w| (w[1] - w[0]).norm() <= TRACE_SPACING + 1e-12));
+        // Every corner is a point of the plan, and every point lies on the stroke.
+        for c in stroke {
+            assert!(exact.iter().any(|p| (Vector2::new(p.x, p.y) - c).norm() < 1e-12));
+        }
+        for p in &exact {
+            assert!(tasks::calligraphy::stroke_distance(Vector2::new(p.x, p.y)) < 1e-12);
+            assert_eq!(p.z, PAPER_TOP - PRESS);
+        }
+        let zero = PathError::draw(0.0, ErrorAxes::All, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        assert_eq!(pressed(stroke, 0.0, Some(&zero)), exact);
     }
 }

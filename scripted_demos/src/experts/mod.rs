@@ -13,7 +13,7 @@ mod rotate_triangle;
 mod stages;
 mod transit;
 
-pub use calligraphy::{PathError, with_path_error as calligraphy_expert_with_path_error};
+pub use calligraphy::{ErrorAxes, PathError, with_path_error as calligraphy_expert_with_path_error};
 use sim::world::ArmCommand;
 use tasks::{Controller, Episode, Observation, Setting, Task, TaskName};
 
@@ -27,6 +27,17 @@ pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
         tasks::fling_garment::NAME => Typed::boxed(fling_garment::FlingExpert::default()),
         tasks::calligraphy::NAME => Typed::boxed(calligraphy::CalligraphyExpert::default()),
         other => unreachable!("task {other} has no expert: add it here"),
+    }
+}
+
+/// The revision of a task's expert, part of its datasets' hash
+/// ([`crate::dataset::config_hash`]): raised when the expert's demos change, so that
+/// datasets recorded by the earlier expert are recorded anew rather than reused.
+pub fn revision(task: TaskName) -> u32 {
+    match task.as_str() {
+        // 2: strokes traced through points 1 cm apart instead of corner to corner.
+        tasks::calligraphy::NAME => 2,
+        _ => 1,
     }
 }
 
