@@ -2,14 +2,15 @@
 //! the brush up, descend to the press depth, trace its polyline through points at
 //! most [`TRACE_SPACING`] apart, lift.
 //!
-//! Why the spacing: a demo's actions are the expert's targets, and a target at the
-//! stroke's next corner lies up to 17 cm from the tip (median 39 mm when the
-//! expert aimed at corners). A policy had to learn when each far target changes,
-//! and `dp3` (`small`, dev seed 0), whose training loss had flattened at 0.0017,
-//! drew 11 mm RMS off the strokes, 10.8 mm even in its own demos' scenes
-//! (`bench calibrate --method dp3 --demo-scenes`): it failed to reproduce its
-//! demos, not to carry them to new scenes. Targets 1 cm ahead make each action a
-//! short move along the stroke.
+//! Why the spacing: a demo's actions are the expert's targets, and one aimed at
+//! the stroke's next corner lay up to 17 cm ahead of the tip (median 39 mm). Traced
+//! through close points, every target is a short move along the stroke, as in a
+//! person's demonstration, and the demos' expert is the calibration's path with no
+//! error. Measured on `dp3` (`small`, dev seed 0, 50 T episodes): it did not make
+//! the task learned (0% with either expert; the pressed tips 11.2 mm RMS off the
+//! strokes with corner targets, 10.3 mm with these, which lift the brush less:
+//! pressed on 60% of the steps, not 36%). The README's "Why `calligraphy` is not
+//! learned at `small`" says why.
 //!
 //! With a [`PathError`] it traces every stroke displaced by a smooth random error
 //! of known size: the paths that calibrate the task's success criterion
