@@ -7,9 +7,11 @@
 //! the perturbed experts and for a trained policy's rollouts put a policy's errors
 //! on the scale of errors of known size and axis.
 
+use crate::cell::Cell;
 use nalgebra::{Vector2, Vector3};
+use policy::config::Method;
 use policy::data::{Demos, Windows};
-use policy::policy::Policy;
+use policy::policy::{DiffusionPolicy, Policy};
 use policy::random::Noise;
 use rayon::prelude::*;
 use scripted_demos::experts::ErrorAxes;
@@ -20,7 +22,8 @@ use tasks::calligraphy::{
     Calligraphy, PAPER_TOP, SUCCESS_CHAMFER, SUCCESS_COVERAGE, nearest_on_strokes, segment_distance, stroke_distance,
     target_samples,
 };
-use tasks::{Episode, Rollout, Setting, eval_seed, rollout};
+use std::path::{Path, PathBuf};
+use tasks::{Episode, Outcome, Rollout, Setting, eval_seed, rollout};
 
 /// A target sample within this lateral distance (m) of the pressed tip's path is
 /// reached: the expert's ink radius at its 3 mm press.
@@ -180,6 +183,79 @@ pub fn teacher_forced(policy: &mut dyn Policy, demos: &Demos, seed: u64) -> Acti
         windows: windows.len(),
         lateral_rms: (lateral / n as f64).sqrt(),
         height_rms: (height / n as f64).sqrt(),
+    }
+}
+
+/// A trained policy's calligraphy paths beside its teacher-forced error.
+#[derive(Debug)]
+pub struct PolicyPaths {
+    pub method: Method,
+    /// Whose scenes the rollouts ran in, for the printout.
+    pub scenes: &'static str,
+    pub rollouts: Vec<Rollout>,
+    /// One per rollout, in order.
+    pub traces: Vec<Trace>,
+    pub forced: ActionError,
+}
+
+/// `episodes` T rollouts of `policy` (the cell's) in new scenes or, with
+/// `demo_scenes`, in the scenes of the demos it was trained on (the dataset its
+/// checkpoint names), their traces, and its teacher-forced error on those demos.
+pub fn policy_paths(
+    policy: &mut DiffusionPolicy,
+    cell: &Cell<Method>,
+    demo_scenes: bool,
+    episodes: usize,
+) -> anyhow::Result<PolicyPaths> {
+    let dataset = policy.meta.provenance["dataset"]
+        .as_str()
+        .map(PathBuf::from)
+        .ok_or_else(|| anyhow::anyhow!("the checkpoint names no dataset (provenance.dataset)"))?;
+    let demos = crate::demos::load_demos(&dataset, cell.task)?;
+    let forced = teacher_forced(policy, &demos, cell.seed);
+    let seeds: Vec<u64> = if demo_scenes {
+        let attrs = scripted_demos::dataset::read(&dataset)?.attrs;
+        let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone()).map_err(|e| {
+            anyhow::anyhow!("{}: .zattrs episode_seeds is not a list of seeds: {e}", dataset.display())
+        })?;
+        seeds.into_iter().take(episodes).collect()
+    } else {
+        crate::eval::episode_seeds(cell.seed, episodes)
+    };
+    let rollouts = crate::rollouts::policy_rollouts(policy, cell.task, Setting::T, &seeds);
+    let traces = policy_traces(&rollouts, Setting::T, &seeds);
+    let scenes = if demo_scenes { "its demos' T scenes" } else { "new T scenes" };
+    Ok(PolicyPaths { method: cell.driver, scenes, rollouts, traces, forced })
+}
+
+impl PolicyPaths {
+    pub fn success(&self) -> f64 {
+        let n = self.rollouts.iter().filter(|r| r.outcome == Outcome::Success).count();
+        n as f64 / self.rollouts.len() as f64
+    }
+
+    /// The `q`-quantile of the episodes' coverage (their progress).
+    pub fn coverage_quantile(&self, q: f64) -> f64 {
+        quantile(self.rollouts.iter().map(|r| r.progress), q)
+    }
+
+    /// The row `bench calibrate --json` prints for the policy of run folder `run`.
+    pub fn to_json(&self, run: &Path) -> serde_json::Value {
+        json!({
+            "method": self.method.as_str(),
+            "run": run.display().to_string(),
+            "scenes": self.scenes,
+            "episodes": self.rollouts.len(),
+            "success": self.success(),
+            "coverage_p10": self.coverage_quantile(0.1),
+            "coverage_median": self.coverage_quantile(0.5),
+            "path": median_trace(&self.traces).to_json(),
+            "teacher_forced": {
+                "windows": self.forced.windows,
+                "lateral_rms_mm": 1e3 * self.forced.lateral_rms,
+                "height_rms_mm": 1e3 * self.forced.height_rms,
+            },
+        })
     }
 }
 

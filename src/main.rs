@@ -677,7 +677,7 @@ fn check_command(args: &CheckArgs) -> Result<()> {
 
 /// `bench calibrate`: the expert's ink per path error, and the thresholds read off the tolerated one.
 fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
-    use equibench::calibrate::{Thresholds, Trace, level, median_trace, policy_traces};
+    use equibench::calibrate::{Thresholds, Trace, level, median_trace};
     anyhow::ensure!(
         args.errors.contains(&args.tolerance),
         "--tolerance {} mm is not one of --errors ({:?} mm): the thresholds are read off its paths",
@@ -707,53 +707,20 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
     let at = levels.iter().find(|l| l.axes == ErrorAxes::All && l.rms == 1e-3 * args.tolerance).expect("checked above");
     let calibrated = at.thresholds(args.share);
     let criteria = [("present", Thresholds::present()), ("calibrated", calibrated)];
-    let traced = policy
-        .map(|(mut p, cell, dir)| -> Result<_> {
-            let dataset = p.meta.provenance["dataset"].as_str().map(PathBuf::from).ok_or_else(|| {
-                anyhow::anyhow!("{}: the checkpoint names no dataset (provenance.dataset)", dir.display())
-            })?;
-            let demos = equibench::demos::load_demos(&dataset, cell.task)?;
-            let forced = equibench::calibrate::teacher_forced(&mut p, &demos, cell.seed);
-            let seeds: Vec<u64> = if args.demo_scenes {
-                let attrs = scripted_demos::dataset::read(&dataset)?.attrs;
-                let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone()).map_err(|e| {
-                    anyhow::anyhow!("{}: .zattrs episode_seeds is not a list of seeds: {e}", dataset.display())
-                })?;
-                seeds.into_iter().take(args.episodes).collect()
-            } else {
-                eval::episode_seeds(cell.seed, args.episodes)
-            };
-            let rollouts = equibench::rollouts::policy_rollouts(&mut p, cell.task, Setting::T, &seeds);
-            let traces = policy_traces(&rollouts, Setting::T, &seeds);
-            let scenes = if args.demo_scenes { "its demos' T scenes" } else { "new T scenes" };
-            Ok((cell.driver, rollouts, traces, dir, scenes, forced))
-        })
-        .transpose()?;
-    let summary = traced.as_ref().map(|(method, rollouts, traces, dir, scenes, forced)| {
-        let progress = || rollouts.iter().map(|r| r.progress);
-        let success = rollouts.iter().filter(|r| r.outcome == tasks::Outcome::Success).count() as f64;
-        serde_json::json!({
-            "method": method.as_str(),
-            "run": dir.display().to_string(),
-            "scenes": scenes,
-            "episodes": rollouts.len(),
-            "success": success / rollouts.len() as f64,
-            "coverage_p10": equibench::calibrate::quantile(progress(), 0.1),
-            "coverage_median": equibench::calibrate::quantile(progress(), 0.5),
-            "path": median_trace(traces).to_json(),
-            "teacher_forced": {
-                "windows": forced.windows,
-                "lateral_rms_mm": 1e3 * forced.lateral_rms,
-                "height_rms_mm": 1e3 * forced.height_rms,
-            },
-        })
-    });
+    let traced = match policy {
+        Some((mut p, cell, dir)) => Some((
+            equibench::calibrate::policy_paths(&mut p, &cell, args.demo_scenes, args.episodes)
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?,
+            dir,
+        )),
+        None => None,
+    };
     if args.json {
         for l in &levels {
             println!("{}", l.to_json(&criteria));
         }
-        if let Some(v) = &summary {
-            println!("{v}");
+        if let Some((paths, dir)) = &traced {
+            println!("{}", paths.to_json(dir));
         }
         return Ok(());
     }
@@ -827,22 +794,23 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
     for l in &levels {
         print_trace(&format!("expert {} {:.1} mm", l.axes.as_str(), 1e3 * l.rms), median_trace(&l.traces));
     }
-    if let (Some((method, _, traces, _, _, forced)), Some(v)) = (&traced, &summary) {
-        print_trace(method.as_str(), median_trace(traces));
+    if let Some((paths, dir)) = &traced {
+        let method = paths.method;
+        print_trace(method.as_str(), median_trace(&paths.traces));
         println!(
             "{method} ({}) in {}: success {:.0}% of {} episodes, coverage p10 {:.3}, p50 {:.3}",
-            v["run"].as_str().unwrap_or_default(),
-            v["scenes"].as_str().unwrap_or_default(),
-            100.0 * v["success"].as_f64().unwrap_or(f64::NAN),
-            v["episodes"],
-            v["coverage_p10"].as_f64().unwrap_or(f64::NAN),
-            v["coverage_median"].as_f64().unwrap_or(f64::NAN)
+            dir.display(),
+            paths.scenes,
+            100.0 * paths.success(),
+            paths.rollouts.len(),
+            paths.coverage_quantile(0.1),
+            paths.coverage_quantile(0.5)
         );
         println!(
             "{method} on its demos' own observations (teacher-forced, {} windows): executed targets off the demo's by {:.2} mm RMS in the paper's plane, {:.2} mm in height",
-            forced.windows,
-            1e3 * forced.lateral_rms,
-            1e3 * forced.height_rms
+            paths.forced.windows,
+            1e3 * paths.forced.lateral_rms,
+            1e3 * paths.forced.height_rms
         );
     }
     Ok(())
