@@ -37,7 +37,7 @@ pub fn default_out(preset: Preset, protocol: Protocol) -> PathBuf {
 pub enum Preset {
     /// `open_door` with the expert, `dp3` and `etseed`, short schedules, 100 rollouts per setting: the CI gate.
     Ci,
-    /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (estimated at about 75 min on two cores; see the README).
+    /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (62 min on a 2-core EPYC; see the README).
     Default,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
     Paper,
