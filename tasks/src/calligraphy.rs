@@ -158,7 +158,7 @@ impl Default for Calligraphy {
 fn cell_of(p: Vector2<f64>) -> Option<(usize, usize)> {
     let i = ((p.x + PAPER_HALF) / CELL).floor();
     let j = ((p.y + PAPER_HALF) / CELL).floor();
-    (i >= 0.0 && j >= 0.0 && (i as usize) < CELLS && (j as usize) < CELLS).then(|| (i as usize, j as usize))
+    (i >= 0.0 && j >= 0.0 && (i as usize) < CELLS && (j as usize) < CELLS).then_some((i as usize, j as usize))
 }
 
 fn cell_centre(i: usize, j: usize) -> Vector2<f64> {
