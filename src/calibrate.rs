@@ -17,13 +17,13 @@ use rayon::prelude::*;
 use scripted_demos::experts::ErrorAxes;
 use serde_json::json;
 use sim::se3::Pose;
-use tch::Tensor;
+use std::path::{Path, PathBuf};
 use tasks::calligraphy::{
     Calligraphy, PAPER_TOP, SUCCESS_CHAMFER, SUCCESS_COVERAGE, nearest_on_strokes, segment_distance, stroke_distance,
     target_samples,
 };
-use std::path::{Path, PathBuf};
 use tasks::{Episode, Outcome, Rollout, Setting, eval_seed, rollout};
+use tch::Tensor;
 
 /// A target sample within this lateral distance (m) of the pressed tip's path is
 /// reached: the expert's ink radius at its 3 mm press.
@@ -215,9 +215,8 @@ pub fn policy_paths(
     let forced = teacher_forced(policy, &demos, cell.seed);
     let seeds: Vec<u64> = if demo_scenes {
         let attrs = scripted_demos::dataset::read(&dataset)?.attrs;
-        let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone()).map_err(|e| {
-            anyhow::anyhow!("{}: .zattrs episode_seeds is not a list of seeds: {e}", dataset.display())
-        })?;
+        let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone())
+            .map_err(|e| anyhow::anyhow!("{}: .zattrs episode_seeds is not a list of seeds: {e}", dataset.display()))?;
         seeds.into_iter().take(episodes).collect()
     } else {
         crate::eval::episode_seeds(cell.seed, episodes)
@@ -512,7 +511,8 @@ mod tests {
 
     #[test]
     fn thresholds_are_read_off_the_quantiles_and_rounded_outward() {
-        let inks = (0..10).map(|i| Ink { coverage: 0.90 + 0.005 * i as f64, chamfer: 0.001 + 1e-4 * i as f64 }).collect();
+        let inks =
+            (0..10).map(|i| Ink { coverage: 0.90 + 0.005 * i as f64, chamfer: 0.001 + 1e-4 * i as f64 }).collect();
         let l = Level { rms: 0.0, axes: ErrorAxes::All, inks, traces: Vec::new() };
         let t = l.thresholds(0.9);
         // Coverage's 10th percentile (nearest rank below: the lowest of 10) and chamfer's 90th (the 9th).

@@ -28,7 +28,10 @@ fn help_lists_only_the_subcommands_that_exist() {
         .take_while(|l| l.starts_with("  "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(commands, ["env", "demos", "train", "eval", "viz", "run", "table", "check", "appendix", "calibrate", "perf", "help"]);
+    assert_eq!(
+        commands,
+        ["env", "demos", "train", "eval", "viz", "run", "table", "check", "appendix", "calibrate", "perf", "help"]
+    );
 }
 
 #[test]
@@ -144,7 +147,8 @@ fn bad_arguments_get_one_clear_line() {
 fn calibrate_prints_one_row_per_error_and_the_exact_expert_passes() {
     let (ok, out, err) = bench(&["calibrate", "--errors", "0,6", "--tolerance", "0", "--episodes", "3", "--json"]);
     assert!(ok, "{err}");
-    let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
+    let rows: Vec<serde_json::Value> =
+        out.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
     assert_eq!(rows.len(), 2);
     assert_eq!(rows[0]["rms_mm"], 0.0);
     assert_eq!(rows[0]["episodes"], 3);
@@ -413,7 +417,9 @@ fn generated_blocks(readme: &str) -> Vec<(Vec<String>, String)> {
         let Some(args) = line.strip_prefix(OPEN).and_then(|rest| rest.strip_suffix(" -->")) else { continue };
         let mut body = String::new();
         loop {
-            let Some((_, l)) = lines.next() else { panic!("README.md:{}: generated block never closed by {CLOSE}", n + 1) };
+            let Some((_, l)) = lines.next() else {
+                panic!("README.md:{}: generated block never closed by {CLOSE}", n + 1)
+            };
             if l == CLOSE {
                 break;
             }

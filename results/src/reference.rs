@@ -151,7 +151,8 @@ mod tests {
         // The run: 4 episodes, 3 T successes; the reference: 10 episodes, 2 T successes
         // among the first 4 (episode seeds 0…), and a second seed with 5 of 10.
         let run = cell("open_door", "dp3", 25, 100, [3, 0], 4);
-        let reference = vec![cell("open_door", "dp3", 25, 100, [2, 1], 10), cell("open_door", "dp3", 25, 101, [5, 0], 10)];
+        let reference =
+            vec![cell("open_door", "dp3", 25, 100, [2, 1], 10), cell("open_door", "dp3", 25, 101, [5, 0], 10)];
         let report = compare(std::slice::from_ref(&run), &reference);
         assert!(report.unmatched.is_empty());
         let t = &report.rows[0];
@@ -167,7 +168,9 @@ mod tests {
         other.config = serde_json::json!({"preset": "test", "run": {"steps": 1}});
         let report = compare(&[other], &reference);
         assert!(report.rows.is_empty());
-        assert!(render(&report, "ref").contains("No reference cell trained the same way in ref: open_door dp3 n25 s100"));
+        assert!(
+            render(&report, "ref").contains("No reference cell trained the same way in ref: open_door dp3 n25 s100")
+        );
 
         // The preset's name and the rollout count do not make another policy.
         let mut renamed = run;
