@@ -211,11 +211,12 @@ pub fn policy_paths(
         .as_str()
         .map(PathBuf::from)
         .ok_or_else(|| anyhow::anyhow!("the checkpoint names no dataset (provenance.dataset)"))?;
-    let demos = crate::demos::load_demos(&dataset, cell.task)?;
+    let ds = scripted_demos::dataset::read(&dataset)?;
+    let demo_seeds = ds.attrs["episode_seeds"].clone();
+    let demos = crate::demos::demos_of(ds, cell.task)?;
     let forced = teacher_forced(policy, &demos, cell.seed);
     let seeds: Vec<u64> = if demo_scenes {
-        let attrs = scripted_demos::dataset::read(&dataset)?.attrs;
-        let seeds: Vec<u64> = serde_json::from_value(attrs["episode_seeds"].clone())
+        let seeds: Vec<u64> = serde_json::from_value(demo_seeds)
             .map_err(|e| anyhow::anyhow!("{}: .zattrs episode_seeds is not a list of seeds: {e}", dataset.display()))?;
         seeds.into_iter().take(episodes).collect()
     } else {

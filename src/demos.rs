@@ -9,7 +9,12 @@ use tasks::TaskName;
 
 /// The demonstrations of a dataset as the policy crate's tensors, checked to be of `task`.
 pub fn load_demos(dir: &Path, task: TaskName) -> Result<Demos> {
-    let ds = dataset::read(dir)?;
+    demos_of(dataset::read(dir)?, task)
+}
+
+/// The demonstrations of dataset `ds`, read from `ds.path`, checked to be of `task`.
+pub fn demos_of(ds: dataset::Dataset, task: TaskName) -> Result<Demos> {
+    let dir = ds.path.as_path();
     if ds.task != task {
         bail!("{}: a dataset of {}, not of {task}", dir.display(), ds.task);
     }
