@@ -163,7 +163,11 @@ impl Grid {
             (Preset::Ci, Method::Dp3 | Method::Dp3Aug | Method::Dp3Canon) => 2000,
             (
                 Preset::Ci,
-                Method::Equibot | Method::EtseedNoSe3 | Method::EtseedNoSe3World | Method::EtseedNoEqvdiff,
+                Method::Equibot
+                | Method::EquibotEtseedInputs
+                | Method::EtseedNoSe3
+                | Method::EtseedNoSe3World
+                | Method::EtseedNoEqvdiff,
             ) => 1500,
         }
     }

@@ -2,6 +2,7 @@
 //! the only crate that sees both `tasks` and `policy`, so the rollout of a trained
 //! policy, the evaluation rows and the throughput figures live here.
 
+pub mod budget;
 pub mod calibrate;
 pub mod cell;
 pub mod demos;

@@ -237,6 +237,7 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
         ("dp3_canon small", Size::Small, RunConfig::preset(Method::Dp3Canon, Size::Small), 20),
         ("equibot small", Size::Small, RunConfig::preset(Method::Equibot, Size::Small), 10),
         ("equibot paper", Size::Paper, RunConfig::preset(Method::Equibot, Size::Paper), 2),
+        ("equibot_etseed_inputs small", Size::Small, RunConfig::preset(Method::EquibotEtseedInputs, Size::Small), 10),
         ("etseed small", Size::Small, RunConfig::preset(Method::Etseed, Size::Small), 10),
         ("etseed paper (training at batch 4)", Size::Paper, etseed_paper, 2),
         ("etseed_no_se3 small", Size::Small, RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),

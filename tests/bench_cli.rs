@@ -344,11 +344,20 @@ fn eval_of_one_setting_gives_that_settings_rows_of_both() {
 }
 
 #[test]
-fn the_equivariant_methods_and_dp3_canon_train_and_evaluate_from_the_command_line() {
+fn the_equivariant_methods_and_the_controls_train_and_evaluate_from_the_command_line() {
     let root = scratch("equivariant");
     let (data, runs) = (root.join("demos"), root.join("runs"));
     let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
-    for method in ["equibot", "etseed", "etseed_no_se3", "etseed_no_se3_world", "etseed_no_eqvdiff", "dp3_canon"] {
+    let methods = [
+        "equibot",
+        "etseed",
+        "etseed_no_se3",
+        "etseed_no_se3_world",
+        "etseed_no_eqvdiff",
+        "dp3_canon",
+        "equibot_etseed_inputs",
+    ];
+    for method in methods {
         let cell = ["--task", "open_door", "--method", method, "--demos", "2", "--seed", "1", "--runs", runs];
         let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
         assert!(ok, "{method}: {err}");
@@ -362,6 +371,9 @@ fn the_equivariant_methods_and_dp3_canon_train_and_evaluate_from_the_command_lin
         let model = &meta["run"]["model"]["etseed"];
         let swapped = match method {
             "dp3_canon" => meta["run"]["model"]["dp3"]["frame"] == "end_effector",
+            "equibot_etseed_inputs" => {
+                meta["run"]["model"]["equibot"]["encoder"]["points"] == 64 && meta["run"]["horizons"]["obs"] == 1
+            }
             "etseed_no_se3" | "etseed_no_se3_world" => {
                 let inputs = if method == "etseed_no_se3" { "end_effector" } else { "world" };
                 model["backbone"]["point_net"]["inputs"] == inputs && model.get("process").is_none()

@@ -56,6 +56,13 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     let expected = csv_table(whole.to_str().unwrap());
     assert_eq!(expected.lines().count(), 1 + 4, "dp3 and expert × T and NP: {expected}");
     assert!(expected.contains("open_door,expert,T,0,100.0000,0.0000,0.000000,0.000000,0.000000,2,2"), "{expected}");
+    // The budget: the trained method only; its 40 steps took under a minute, which
+    // reads as a checkpoint found trained, not as a training time.
+    let (ok, budget, err) = bench(&["table", "--budget", "--out", whole.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert_eq!(budget.lines().count(), 3, "{budget}");
+    assert!(budget.lines().nth(2).unwrap().starts_with("| DP3 | 128 × 2 | "), "{budget}");
+    assert!(budget.contains("| 40 | – |") && !budget.contains("Expert"), "{budget}");
 
     // Killed (SIGKILL) once the first cell is written, then run again.
     let killed = scratch("killed");
@@ -228,6 +235,8 @@ fn bad_grid_arguments_get_one_clear_line() {
         (vec!["run", "--preset", "huge"], "invalid value 'huge'"),
         (vec!["table", "--out", missing], &format!("results folder {missing}: No such file")),
         (vec!["table", "--format", "xls", "--out", missing], "unknown format 'xls'"),
+        (vec!["table", "--budget", "--format", "csv", "--out", missing], "--budget prints Markdown only"),
+        (vec!["table", "--budget", "--paper"], "'--budget' cannot be used with '--paper'"),
         (vec!["check", "--out", missing, "--baseline", "/nonexistent.csv"], "/nonexistent.csv"),
     ] {
         let (ok, _, err) = bench(&args);

@@ -42,6 +42,9 @@ pub enum Method {
     EtseedNoEqvdiff,
     /// A control the paper lacks: DP3 reading and predicting in the end effectors' frame.
     Dp3Canon,
+    /// A control for the paper's C4 (ET-SEED beats EquiBot): EquiBot reading ET-SEED's
+    /// inputs (at `small` 64 points of one frame, not 128 of two).
+    EquibotEtseedInputs,
 }
 
 impl Method {
@@ -51,7 +54,8 @@ impl Method {
     pub const ABLATIONS: [Method; 3] = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
     /// Controls the paper does not have, run by naming them: `dp3_canon` says how much
     /// of a method's NP rate a canonical frame alone buys.
-    pub const CONTROLS: [Method; 1] = [Method::Dp3Canon];
+    /// `equibot_etseed_inputs` compares EquiBot with ET-SEED at matched inputs.
+    pub const CONTROLS: [Method; 2] = [Method::Dp3Canon, Method::EquibotEtseedInputs];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -63,6 +67,7 @@ impl Method {
             Method::EtseedNoSe3World => "etseed_no_se3_world",
             Method::EtseedNoEqvdiff => "etseed_no_eqvdiff",
             Method::Dp3Canon => "dp3_canon",
+            Method::EquibotEtseedInputs => "equibot_etseed_inputs",
         }
     }
 
@@ -72,7 +77,7 @@ impl Method {
     pub fn cost_rank(self) -> u8 {
         match self {
             Method::Equibot => 0,
-            Method::Etseed | Method::EtseedNoEqvdiff => 1,
+            Method::Etseed | Method::EtseedNoEqvdiff | Method::EquibotEtseedInputs => 1,
             Method::Dp3Aug => 2,
             Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 | Method::EtseedNoSe3World => 3,
         }
@@ -86,7 +91,12 @@ impl Method {
     /// predicting in the end effector's frame (each has an exactness test).
     pub fn equivariant(self) -> bool {
         match self {
-            Method::Equibot | Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoEqvdiff | Method::Dp3Canon => true,
+            Method::Equibot
+            | Method::EquibotEtseedInputs
+            | Method::Etseed
+            | Method::EtseedNoSe3
+            | Method::EtseedNoEqvdiff
+            | Method::Dp3Canon => true,
             Method::Dp3 | Method::Dp3Aug | Method::EtseedNoSe3World => false,
         }
     }
@@ -258,6 +268,12 @@ impl RunConfig {
             Method::Dp3Aug => Self::of(method, size, ModelConfig::Dp3, dp3::augmented_preset(size)),
             Method::Dp3Canon => Self::of(method, size, ModelConfig::Dp3, dp3::canonical_preset(size)),
             Method::Equibot => Self::of(method, size, ModelConfig::Equibot, equibot::preset(size)),
+            Method::EquibotEtseedInputs => {
+                let etseed = etseed::preset(size);
+                let reads = equibot::reading_preset(size, etseed.model.points, etseed.horizons.obs())
+                    .expect("ET-SEED's observation horizon is a valid EquiBot one");
+                Self::of(method, size, ModelConfig::Equibot, reads)
+            }
             Method::Etseed => Self::of(method, size, ModelConfig::Etseed, etseed::preset(size)),
             Method::EtseedNoSe3 => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_preset(size)),
             Method::EtseedNoSe3World => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_world_preset(size)),
@@ -276,7 +292,7 @@ impl RunConfig {
                 matches!(self.model, ModelConfig::Dp3(_))
                     && self.model.end_effector_frame() == (self.method == Method::Dp3Canon)
             }
-            Method::Equibot => matches!(self.model, ModelConfig::Equibot(_)),
+            Method::Equibot | Method::EquibotEtseedInputs => matches!(self.model, ModelConfig::Equibot(_)),
             Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoSe3World | Method::EtseedNoEqvdiff => {
                 match &self.model {
                     ModelConfig::Etseed(m) => {
@@ -368,6 +384,35 @@ mod tests {
             assert!(run.check_method().unwrap_err().contains(method.as_str()));
         }
         assert!(canon.check_method().is_ok() && dp3.check_method().is_ok());
+    }
+
+    #[test]
+    fn equibot_etseed_inputs_is_equibot_reading_etseeds_points_and_frames() {
+        for size in Size::ALL {
+            let (equibot, matched, etseed) = (
+                RunConfig::preset(Method::Equibot, size),
+                RunConfig::preset(Method::EquibotEtseedInputs, size),
+                RunConfig::preset(Method::Etseed, size),
+            );
+            assert_eq!(
+                (matched.model.points(), matched.horizons.obs()),
+                (etseed.model.points(), etseed.horizons.obs())
+            );
+            assert_eq!(
+                (matched.horizons.pred(), matched.horizons.exec()),
+                (equibot.horizons.pred(), equibot.horizons.exec())
+            );
+            let (ModelConfig::Equibot(mut m), ModelConfig::Equibot(e)) = (matched.model.clone(), equibot.model.clone())
+            else {
+                panic!("EquiBot networks")
+            };
+            m.encoder.points = e.encoder.points;
+            assert_eq!(m, e, "{size:?}: only the points read differ");
+            assert_eq!(matched.train, equibot.train);
+            assert!(matched.check_method().is_ok());
+            assert!(RunConfig { method: Method::EquibotEtseedInputs, ..etseed }.check_method().is_err());
+        }
+        assert_eq!(RunConfig::preset(Method::EquibotEtseedInputs, Size::Small).model.points(), 64);
     }
 
     #[test]

@@ -76,6 +76,16 @@ pub fn preset(size: Size) -> Preset<EquibotConfig> {
     Preset { horizons, model, train }
 }
 
+/// EquiBot's preset at `size` reading `points` points of each of `obs` frames (its
+/// prediction and execution horizons kept): the control `equibot_etseed_inputs`, which
+/// reads what ET-SEED reads, so that the two compare at matched inputs.
+pub fn reading_preset(size: Size, points: usize, obs: usize) -> Result<Preset<EquibotConfig>, String> {
+    let mut p = preset(size);
+    p.horizons = Horizons::new(obs, p.horizons.pred(), p.horizons.exec()).map_err(|e| e.to_string())?;
+    p.model.encoder.points = points;
+    Ok(p)
+}
+
 /// Checks `config` against the data and the horizons, reads at most the points the
 /// data has, and fits `target_norm` ([`fit_target_norm`]) on the points it reads.
 pub fn resolve(config: &mut EquibotConfig, demos: &Demos, horizons: Horizons) -> Result<Fitted, String> {

@@ -12,11 +12,12 @@ pub const TASK_ORDER: [&str; 6] =
 
 /// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
 /// (`still`, the lower, and the expert, the upper) last.
-pub const METHOD_ORDER: [&str; 10] = [
+pub const METHOD_ORDER: [&str; 11] = [
     "dp3",
     "dp3_aug",
     "dp3_canon",
     "equibot",
+    "equibot_etseed_inputs",
     "etseed",
     "etseed_no_se3",
     "etseed_no_se3_world",
@@ -54,6 +55,7 @@ pub fn method_title(method: &str) -> String {
         "dp3_aug" => "DP3+Aug".into(),
         "dp3_canon" => "DP3 (EE frame)".into(),
         "equibot" => "EquiBot".into(),
+        "equibot_etseed_inputs" => "EquiBot, ET-SEED's inputs".into(),
         "etseed" => "ET-SEED".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
         "etseed_no_se3_world" => "ET-SEED w/o SE(3), world inputs".into(),
