@@ -97,6 +97,7 @@ impl EvalRow {
                 outcome: match &r.outcome {
                     Outcome::Success => "success".to_owned(),
                     Outcome::Timeout => "timeout".to_owned(),
+                    Outcome::Fell(body) => format!("fell: '{body}' fell off the work surface"),
                     Outcome::SimFailure(f) => format!("{}: {f}", results::cell::SIM_FAILURE),
                 },
                 steps: r.steps,

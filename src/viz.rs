@@ -231,6 +231,7 @@ impl Recorder {
         let how = match episode.outcome() {
             Some(Outcome::Success) => "success".to_owned(),
             Some(Outcome::Timeout) => "timeout".to_owned(),
+            Some(Outcome::Fell(body)) => format!("'{body}' fell off the work surface"),
             Some(Outcome::SimFailure(f)) => format!("simulator failure: {f}"),
             None => "stopped".to_owned(),
         };

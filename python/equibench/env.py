@@ -19,8 +19,9 @@ and the gripper command (clamped to [0, 1]). It is read at float64, the precisio
 of ``expert_action()``.
 
 The reward is the step's gain in the task's progress (so an episode's return is its
-final progress minus its first); ``terminated`` on success or a simulator failure,
-``truncated`` at the task's step limit.
+final progress minus its first); ``terminated`` on success, a body fallen off the
+work surface (outcome ``fell``) or a simulator failure, ``truncated`` at the task's
+step limit.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ class EquibenchEnv(gymnasium.Env):
         reward = info["progress"] - self._progress
         self._progress = info["progress"]
         outcome = info["outcome"]
-        terminated = outcome in ("success", "sim_failure")
+        terminated = outcome in ("success", "fell", "sim_failure")
         truncated = outcome == "timeout"
         return self._observation(), reward, terminated, truncated, info
 

@@ -39,6 +39,7 @@ fn outcome_name(outcome: &Outcome) -> &'static str {
     match outcome {
         Outcome::Success => "success",
         Outcome::Timeout => "timeout",
+        Outcome::Fell(_) => "fell",
         Outcome::SimFailure(_) => "sim_failure",
     }
 }

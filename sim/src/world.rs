@@ -77,6 +77,10 @@ impl Default for WorldConfig {
     }
 }
 
+/// How far below the task frame's origin (m) a dynamic body has fallen off the work
+/// surface ([`World::fallen`]): a body falls there in 0.45 s, at 4.4 m/s.
+pub const FALL_DEPTH: f64 = 1.0;
+
 /// The most an end effector moves per second, as norms.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpeedLimits {
@@ -505,6 +509,16 @@ impl World {
         self.watchdog()
     }
 
+    /// The first dynamic body more than [`FALL_DEPTH`] below the task frame's origin:
+    /// it has fallen off the work surface (every task's is at z ≈ 0, gravity is −z), a
+    /// failure of the policy, not of the simulator, caught before it leaves the world.
+    pub fn fallen(&self) -> Option<&str> {
+        self.dynamic
+            .iter()
+            .find(|(handle, _)| (self.physics.bodies[*handle].translation().z as f64) < -FALL_DEPTH)
+            .map(|(_, name)| name.as_str())
+    }
+
     /// Fails when a dynamic body is non-finite, has left the world or moves
     /// implausibly fast: the episode is then a failure of the simulator, not of the policy.
     pub fn watchdog(&self) -> Result<(), SimFailure> {
@@ -589,6 +603,27 @@ mod tests {
         let local = world.body_local_pose(ball).translation.vector;
         let fall = 0.5 * GRAVITY * 0.25; // ½ g t² after 0.5 s
         assert!((local.z + fall).abs() < 0.01 * fall && local.xy().norm() < 1e-4, "{local:?}");
+    }
+
+    #[test]
+    fn a_body_pushed_off_the_table_has_fallen_a_metre_down_before_it_leaves_the_world() {
+        let frame = exp(&Vector6::new(0.1, 0.2, 0.3, 1.0, -0.5, 2.0));
+        let mut world = World::new(frame, WorldConfig::default());
+        world.add_fixed(&Pose::translation(0.0, 0.0, -0.01), ColliderBuilder::cuboid(0.3, 0.3, 0.01));
+        let on =
+            world.add_dynamic("on", &Pose::translation(0.0, 0.0, 0.02), ColliderBuilder::cuboid(0.02, 0.02, 0.02)).0;
+        world.add_dynamic("off", &Pose::translation(0.35, 0.0, 0.02), ColliderBuilder::cuboid(0.02, 0.02, 0.02));
+        let mut fell_at = None;
+        for step in 1..=6 {
+            world.step_control(&[], |_| {}).unwrap();
+            if fell_at.is_none() && world.fallen().is_some() {
+                fell_at = Some(step);
+            }
+        }
+        // 1.02 m of free fall takes 0.456 s: during the fifth control step of 0.1 s.
+        assert_eq!((fell_at, world.fallen()), (Some(5), Some("off")));
+        assert!(world.body_local_pose(on).translation.z > 0.0, "the body on the table stays");
+        assert!(world.watchdog().is_ok(), "a fall is no simulator failure");
     }
 
     #[test]

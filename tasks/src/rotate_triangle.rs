@@ -318,6 +318,22 @@ mod tests {
     }
 
     #[test]
+    fn a_triangle_pushed_off_the_table_ends_the_episode_as_a_fall_not_a_simulator_failure() {
+        use crate::task::{Episode, Outcome};
+        let mut episode = Episode::new(Box::new(RotateTriangle::new()), crate::Setting::T, 5);
+        let world = episode.task.world_mut();
+        let dynamic: Vec<_> = world.physics.bodies.iter().filter(|(_, b)| b.is_dynamic()).map(|(h, _)| h).collect();
+        assert_eq!(dynamic.len(), 1, "the triangle");
+        // Past the table's edge, 5 cm up: it falls 1.05 m in 0.46 s.
+        world.physics.bodies[dynamic[0]].set_translation(sim::rapier3d::math::Vector::new(0.8, 0.0, 0.05), true);
+        let hold: Vec<ArmCommand> = world.arms.iter().map(|a| ArmCommand { target: a.pose, gripper: 0.0 }).collect();
+        for _ in 0..10 {
+            episode.step(&hold);
+        }
+        assert_eq!((episode.outcome(), episode.steps), (Some(Outcome::Fell("triangle".into())), 5));
+    }
+
+    #[test]
     fn iou_closed_forms() {
         let a = Planar { centre: Vector2::zeros(), yaw: 0.3 };
         assert!((iou(&a, &a) - 1.0).abs() < 1e-12);

@@ -94,6 +94,9 @@ pub enum Outcome {
     Success,
     /// The step limit was reached without success.
     Timeout,
+    /// A body fell off the work surface (`sim::world::World::fallen`, by its name): the
+    /// policy's failure, which ends the episode before the body leaves the world.
+    Fell(String),
     /// The simulator's watchdog stopped the episode.
     SimFailure(SimFailure),
 }
@@ -123,6 +126,8 @@ pub struct Episode {
     pub depth_noise: f64,
     sensor: ChaCha8Rng,
     pub failure: Option<SimFailure>,
+    /// The body that fell off the work surface, which ended the episode.
+    pub fell: Option<String>,
     /// The grips that slipped, in order.
     pub slips: Vec<SlipEvent>,
 }
@@ -205,6 +210,7 @@ impl Episode {
             depth_noise: DEPTH_NOISE,
             sensor: stream(seed, Purpose::Sensor),
             failure: None,
+            fell: None,
             slips: Vec::new(),
         }
     }
@@ -250,8 +256,8 @@ impl Episode {
         }
     }
 
-    /// One control step; a simulator failure ends the episode. Grips that slip
-    /// during it are recorded.
+    /// One control step; a simulator failure or a body fallen off the work surface
+    /// ends the episode. Grips that slip during it are recorded.
     pub fn step(&mut self, commands: &[ArmCommand]) {
         if self.outcome().is_some() {
             return;
@@ -260,6 +266,8 @@ impl Episode {
         let before = self.world().slips.len();
         if let Err(e) = self.task.step(commands) {
             self.failure = Some(e);
+        } else {
+            self.fell = self.task.world().fallen().map(str::to_owned);
         }
         let step = self.steps;
         self.slips.extend(self.task.world().slips[before..].iter().map(|&arm| SlipEvent { step, arm }));
@@ -269,6 +277,8 @@ impl Episode {
     pub fn outcome(&self) -> Option<Outcome> {
         if let Some(f) = &self.failure {
             Some(Outcome::SimFailure(f.clone()))
+        } else if let Some(body) = &self.fell {
+            Some(Outcome::Fell(body.clone()))
         } else if self.task.success() {
             Some(Outcome::Success)
         } else if self.steps >= self.step_limit() {
