@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod cell;
 pub mod demos;
 pub mod eval;
+pub mod grasps;
 pub mod grid;
 pub mod perf;
 pub mod rollouts;

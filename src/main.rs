@@ -141,6 +141,13 @@ struct DemosArgs {
     /// Also record the demonstrations into this rerun file (.rrd).
     #[arg(long)]
     viz: Option<PathBuf>,
+    /// Also say whether the first grasps can be read off the first clouds: predicted
+    /// leave-one-out by the other demos' mean and by the nearest first cloud.
+    #[arg(long)]
+    grasps: bool,
+    /// Points of each first cloud that --grasps compares (its first, as the policies read them).
+    #[arg(long, default_value_t = 128, requires = "grasps", value_parser = AtLeastOne)]
+    grasp_points: usize,
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -981,6 +988,10 @@ fn demos_command(args: &DemosArgs) -> Result<()> {
         );
     }
     println!("{}", path.display());
+    if args.grasps {
+        let demos = equibench::demos::load_demos(&path, cfg.task)?;
+        println!("{}", equibench::grasps::grasp_report(&demos, args.grasp_points)?);
+    }
     if let Some(file) = &args.viz {
         record_demos(cfg.task, cfg.setting, &path, file)?;
     }

@@ -230,6 +230,28 @@ fn demos_writes_a_dataset_and_prints_its_path() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+#[test]
+fn demos_grasps_reports_where_the_first_grasps_lie() {
+    let out = scratch("grasps");
+    let args = |task: &'static str| {
+        ["demos", "--task", task, "--setting", "T", "--count", "3", "--grasps", "--grasp-points", "64", "--out"]
+    };
+    let (ok, stdout, err) = bench(&[&args("open_bottle_cap")[..], &[out.to_str().unwrap()]].concat());
+    assert!(ok, "{err}");
+    let report = stdout.lines().nth(1).unwrap_or_default();
+    assert!(
+        report.starts_with("first grasps of 3 demos (1 arm)") && report.contains("(64 points) is nearest"),
+        "{stdout}"
+    );
+    // The triangle's expert pushes it and never closes its gripper.
+    let (ok, _, err) = bench(&[&args("rotate_triangle")[..], &[out.to_str().unwrap()]].concat());
+    assert!(!ok && err.contains("demo 0's arm 0 never closes its gripper"), "{err}");
+    let (ok, _, err) =
+        bench(&["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--grasp-points", "9"]);
+    assert!(!ok && err.contains("--grasps"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 fn scratch(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("equibench-cli-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
