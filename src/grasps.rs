@@ -79,8 +79,10 @@ pub fn grasp_report(demos: &Demos, points: usize) -> Result<GraspReport> {
         mean_error += error(&grasps[i], &mean_of(&mut (0..n).filter(|&j| j != i)));
         let nearest = (0..n)
             .filter(|&j| j != i)
-            .min_by(|&a, &b| chamfer(&clouds[i], &clouds[a]).total_cmp(&chamfer(&clouds[i], &clouds[b])))
-            .expect("other demos");
+            .map(|j| (j, chamfer(&clouds[i], &clouds[j])))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("other demos")
+            .0;
         nearest_error += error(&grasps[i], &grasps[nearest]);
     }
     let rms = |c: &[Vector3<f64>]| (c.iter().map(|p| p.norm_squared()).sum::<f64>() / c.len() as f64).sqrt();
