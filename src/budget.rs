@@ -27,6 +27,8 @@ pub struct Budget {
     /// Seconds each timed cell trained, ascending.
     pub train_seconds: Vec<f64>,
     pub cells: usize,
+    /// The training seeds of its cells, by task.
+    pub seeds: BTreeMap<String, BTreeSet<u64>>,
 }
 
 /// The budget of every trained method in `cells`, in the tables' row order (scripted
@@ -48,8 +50,10 @@ pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
             steps: BTreeSet::new(),
             train_seconds: Vec::new(),
             cells: 0,
+            seeds: BTreeMap::new(),
         });
         b.cells += 1;
+        b.seeds.entry(key.task.clone()).or_default().insert(key.seed);
         b.reads.insert((run.model.points(), run.horizons.obs()));
         b.steps.insert(run.train.steps);
         if !b.parameters.contains_key(&arms) {
@@ -82,7 +86,7 @@ pub fn parameters(run: &RunConfig, arms: usize) -> Result<i64> {
 pub fn render(rows: &[Budget]) -> String {
     let join = |items: Vec<String>| items.join(", ");
     let mut out = String::from(
-        "| method | points × frames read | parameters | training steps | training time per cell, s: median (range, timed cells) |\n|---|---|---|---|---|\n",
+        "| method | points × frames read | parameters | training steps | training time per cell, s: median (range, timed cells) | cells: task (training seeds) |\n|---|---|---|---|---|---|\n",
     );
     for b in rows {
         let reads = join(b.reads.iter().map(|(p, f)| format!("{p} × {f}")).collect());
@@ -104,7 +108,12 @@ pub fn render(rows: &[Budget]) -> String {
             [] => "–".to_string(),
             t => format!("{:.0} ({:.0}–{:.0}, {} of {})", median(t), t[0], t[t.len() - 1], t.len(), b.cells),
         };
-        out.push_str(&format!("| {} | {reads} | {parameters} | {steps} | {time} |\n", method_title(&b.method)));
+        let seeds = |s: &BTreeSet<u64>| s.iter().map(u64::to_string).collect::<Vec<_>>().join(", ");
+        let cells = join(b.seeds.iter().map(|(task, s)| format!("{task} ({})", seeds(s))).collect());
+        out.push_str(&format!(
+            "| {} | {reads} | {parameters} | {steps} | {time} | {cells} |\n",
+            method_title(&b.method)
+        ));
     }
     out
 }
@@ -175,7 +184,10 @@ mod tests {
         let text = render(&rows);
         assert!(text.contains("| EquiBot | 128 × 2 | "), "{text}");
         assert!(text.contains("(1 arm), ") && text.contains("(2 arms)"), "{text}");
-        assert!(text.contains("| 6000 | 3500 (3000–4000, 2 of 3) |"), "{text}");
+        assert!(
+            text.contains("| 6000 | 3500 (3000–4000, 2 of 3) | fold_garment (100), open_door (100, 101) |"),
+            "{text}"
+        );
         assert!(text.contains("| ET-SEED | 64 × 1 | "), "{text}");
     }
 

@@ -62,7 +62,7 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     assert!(ok, "{err}");
     assert_eq!(budget.lines().count(), 3, "{budget}");
     assert!(budget.lines().nth(2).unwrap().starts_with("| DP3 | 128 × 2 | "), "{budget}");
-    assert!(budget.contains("| 40 | – |") && !budget.contains("Expert"), "{budget}");
+    assert!(budget.contains("| 40 | – | open_door (0, 1) |") && !budget.contains("Expert"), "{budget}");
 
     // Killed (SIGKILL) once the first cell is written, then run again.
     let killed = scratch("killed");
