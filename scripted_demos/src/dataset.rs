@@ -115,7 +115,8 @@ pub struct RecordedEpisode {
     pub steps: usize,
 }
 
-/// Runs the expert on one episode, recording every step; `Err` carries the outcome of a failed demo.
+/// Runs the expert on one episode, recording every step; `Err` carries the outcome of a
+/// failed demo, or of one already a success at reset.
 pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<RecordedEpisode, DatasetError> {
     let mut episode = Episode::new(task.make(), setting, seed);
     let mut expert = expert_for(task);
@@ -141,17 +142,14 @@ pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<Rec
             rec.reached.extend(to_quaternion(&p.rotation));
         }
     }
-    match result.outcome {
-        Outcome::Success => Ok(rec),
-        other => Err(DatasetError::ExpertFailing {
-            task: task.to_string(),
-            setting,
-            failed: 1,
-            tried: 1,
-            seed,
-            outcome: format!("{other:?}"),
-        }),
-    }
+    // An episode whose reset already meets the criterion shows nothing to imitate (and
+    // an episode of no step is no episode of the dataset): it is rejected like a failure.
+    let rejected = match result.outcome {
+        Outcome::Success if rec.steps > 0 => return Ok(rec),
+        Outcome::Success => "success at reset, before any step".to_owned(),
+        other => format!("{other:?}"),
+    };
+    Err(DatasetError::ExpertFailing { task: task.to_string(), setting, failed: 1, tried: 1, seed, outcome: rejected })
 }
 
 /// Builds the dataset of `cfg` under `root`, or finds it already built. Returns its

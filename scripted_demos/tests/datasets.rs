@@ -113,3 +113,13 @@ print(json.dumps(out))
     assert!((py["action_sum"].as_f64().unwrap() - ours).abs() < 1e-6 * ours.abs().max(1.0));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn an_episode_already_a_success_at_reset_is_no_demo() {
+    // This fling episode's crumpled shirt already covers the threshold when it settles
+    // (found among `bench eval`'s episodes of base seed 40: `still` succeeds there).
+    let seed = 9_223_372_208_653_467_663;
+    let err = scripted_demos::dataset::record_episode("fling_garment".parse().unwrap(), Setting::T, seed).unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains(&format!("seed {seed}: success at reset, before any step")), "{text}");
+}
