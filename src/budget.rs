@@ -56,8 +56,8 @@ pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
         b.seeds.entry(key.task.clone()).or_default().insert(key.seed);
         b.reads.insert((run.model.points(), run.horizons.obs()));
         b.steps.insert(run.train.steps);
-        if !b.parameters.contains_key(&arms) {
-            b.parameters.insert(arms, parameters(&run, arms).with_context(|| format!("cell {}", name()))?);
+        if let std::collections::btree_map::Entry::Vacant(slot) = b.parameters.entry(arms) {
+            slot.insert(parameters(&run, arms).with_context(|| format!("cell {}", name()))?);
         }
         if let Some(t) = cell.timings.get("train").and_then(|t| t.as_f64()).filter(|&t| t >= UNTIMED_BELOW_S) {
             b.train_seconds.push(t);
