@@ -45,7 +45,8 @@ fn rows_per_episode(t: &tch::Tensor) -> Vec<Vec<Vec<f32>>> {
 /// lockstep: episodes whose action queue is empty are planned for together.
 /// Observations are captured only on the steps that a coming plan reads. Plan `k`
 /// of the episode seeded `s` samples from [`sim::seeds::plan_stream`]`(s, k)`, so
-/// an episode's rollout does not depend on which others run beside it.
+/// an episode's noise does not depend on which others run beside it (its floats do, by
+/// libtorch's rounding at each batch size, which a long contact-rich episode can amplify).
 pub fn policy_rollouts(policy: &mut dyn Policy, task: TaskName, setting: Setting, seeds: &[u64]) -> Vec<Rollout> {
     rollouts_observed(policy, task, setting, seeds, None)
 }
