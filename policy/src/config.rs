@@ -73,7 +73,8 @@ impl Method {
 
     /// How heavy a training step is on a CPU, heaviest 0: the grid starts its cells
     /// in this order, so the last to finish are short. (`small`, one thread, a 2-core
-    /// EPYC: `equibot` 1.4–1.9 steps/s, `etseed` 4.1–4.4, the DP3 family 7.5–8.3.)
+    /// EPYC: `equibot` 1.4–1.9 steps/s, `equibot_etseed_inputs` 3.9, `etseed` 4.1–4.4, the
+    /// DP3 family 7.5–8.3.)
     pub fn cost_rank(self) -> u8 {
         match self {
             Method::Equibot => 0,
