@@ -35,14 +35,22 @@ pub struct Budget {
 /// drivers have none and are left out).
 pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
     let mut by_method: BTreeMap<String, Budget> = BTreeMap::new();
+    // Arms per task, each task built once (a garment task builds its cloth).
+    let mut arms_of: BTreeMap<String, usize> = BTreeMap::new();
     for cell in cells {
         let Some(run) = cell.config.get("run") else { continue };
         let key = &cell.key;
         let name = || format!("{} {} n{} s{}", key.task, key.method, key.demos, key.seed);
         let run: RunConfig =
             serde_json::from_value(run.clone()).with_context(|| format!("cell {}: its config.run", name()))?;
-        let task: tasks::registry::TaskName = key.task.parse().map_err(|e| anyhow::anyhow!("cell {}: {e}", name()))?;
-        let arms = task.make().spec().arms;
+        let arms = match arms_of.get(&key.task) {
+            Some(&arms) => arms,
+            None => {
+                let task: tasks::registry::TaskName =
+                    key.task.parse().map_err(|e| anyhow::anyhow!("cell {}: {e}", name()))?;
+                *arms_of.entry(key.task.clone()).or_insert(task.make().spec().arms)
+            }
+        };
         let b = by_method.entry(key.method.clone()).or_insert_with(|| Budget {
             method: key.method.clone(),
             reads: BTreeSet::new(),

@@ -62,21 +62,18 @@ pub fn grasp_report(demos: &Demos, points: usize) -> Result<GraspReport> {
     let error = |a: &[Vector3<f64>], b: &[Vector3<f64>]| {
         a.iter().zip(b).map(|(x, y)| (x - y).norm()).sum::<f64>() / arms as f64
     };
-    let mean_of = |which: &mut dyn Iterator<Item = usize>| {
-        let mut sum = vec![Vector3::zeros(); arms];
-        let mut count = 0.0;
-        for k in which {
-            for (s, g) in sum.iter_mut().zip(&grasps[k]) {
-                *s += g;
-            }
-            count += 1.0;
+    // The grasps' sum per arm: the mean of all, and of all but one, follow from it.
+    let mut sum = vec![Vector3::zeros(); arms];
+    for g in &grasps {
+        for (s, p) in sum.iter_mut().zip(g) {
+            *s += p;
         }
-        sum.into_iter().map(|s| s / count).collect::<Vec<_>>()
-    };
-    let all = mean_of(&mut (0..n));
+    }
+    let all: Vec<Vector3<f64>> = sum.iter().map(|s| s / n as f64).collect();
+    let all_but = |i: usize| sum.iter().zip(&grasps[i]).map(|(s, g)| (s - g) / (n - 1) as f64).collect::<Vec<_>>();
     let (mut mean_error, mut nearest_error) = (0.0, 0.0);
     for i in 0..n {
-        mean_error += error(&grasps[i], &mean_of(&mut (0..n).filter(|&j| j != i)));
+        mean_error += error(&grasps[i], &all_but(i));
         let nearest = (0..n)
             .filter(|&j| j != i)
             .map(|j| (j, chamfer(&clouds[i], &clouds[j])))
