@@ -274,19 +274,23 @@ struct AppendixArgs {
 
 #[derive(clap::Args, Debug, Clone)]
 struct CalibrateArgs {
-    /// Path errors to trace, RMS per axis in mm, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4,6", value_parser = millimetres)]
-    errors: Vec<f64>,
-    /// Which axes each error displaces, comma-separated: xyz (the calibration's), xy (the paper's plane), z (the press depth).
-    #[arg(long, value_delimiter = ',', default_value = "xyz")]
-    axes: Vec<ErrorAxes>,
-    /// The error the criterion must tolerate (mm, RMS per axis; one of --errors): see `tasks::calligraphy`.
-    #[arg(long, default_value_t = 2.0, value_parser = millimetres)]
-    tolerance: f64,
-    /// The share of the tolerated paths that each threshold passes.
+    /// calligraphy (its chamfer and ink thresholds, from the expert's paths with errors of known size)
+    /// or fling_garment (its coverage threshold, from the expert's and `still`'s episodes).
+    #[arg(long, default_value = "calligraphy")]
+    task: TaskName,
+    /// Calligraphy: path errors to trace, RMS per axis in mm, comma-separated [default: 0,1,2,3,4,6].
+    #[arg(long, value_delimiter = ',', value_parser = millimetres)]
+    errors: Option<Vec<f64>>,
+    /// Calligraphy: which axes each error displaces, comma-separated: xyz (the calibration's), xy (the paper's plane), z (the press depth) [default: xyz].
+    #[arg(long, value_delimiter = ',')]
+    axes: Option<Vec<ErrorAxes>>,
+    /// Calligraphy: the error the criterion must tolerate (mm, RMS per axis; one of --errors): see `tasks::calligraphy` [default: 2].
+    #[arg(long, value_parser = millimetres)]
+    tolerance: Option<f64>,
+    /// The share of the tolerated paths (calligraphy) or of the expert's episodes (fling_garment) that the threshold passes.
     #[arg(long, default_value_t = 0.9, value_parser = share)]
     share: f64,
-    /// Episodes per error (and of the policy, with --method).
+    /// Episodes per error or controller (and of the policy, with --method).
     #[arg(long, default_value_t = 100, value_parser = AtLeastOne)]
     episodes: usize,
     /// Also trace this trained method's T episodes (the cell's run, see --runs and --run) on the same measures.
@@ -695,15 +699,94 @@ fn check_command(args: &CheckArgs) -> Result<()> {
 
 /// `bench calibrate`: the expert's ink per path error, and the thresholds read off the tolerated one.
 fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
+    match args.task.as_str() {
+        tasks::calligraphy::NAME => calibrate_calligraphy(args),
+        tasks::fling_garment::NAME => calibrate_fling(args),
+        other => anyhow::bail!(
+            "--task {other}: bench calibrate sets the thresholds of {} and {}, not of {other}",
+            tasks::calligraphy::NAME,
+            tasks::fling_garment::NAME
+        ),
+    }
+}
+
+/// `bench calibrate --task fling_garment`: the expert's and `still`'s coverage.
+fn calibrate_fling(args: &CalibrateArgs) -> Result<()> {
+    use equibench::coverage::{CONTROLLERS, coverage_runs, threshold};
+    let calligraphy_only = [
+        ("--errors", args.errors.is_some()),
+        ("--axes", args.axes.is_some()),
+        ("--tolerance", args.tolerance.is_some()),
+        ("--method", args.method.is_some()),
+    ];
+    if let Some((flag, _)) = calligraphy_only.iter().find(|(_, given)| *given) {
+        anyhow::bail!("{flag} is calligraphy's; --task fling_garment calibrates on the expert and still alone");
+    }
+    let seed = args.cell.seed()?;
+    let present = tasks::fling_garment::SUCCESS_COVERAGE;
+    let [still, expert] = CONTROLLERS.map(|c| coverage_runs(c, args.episodes, seed));
+    let calibrated = threshold(&expert, &still, args.share);
+    if args.json {
+        for r in [&still, &expert] {
+            println!("{}", r.to_json(present));
+        }
+        println!("{}", serde_json::json!({ "share": args.share, "threshold": calibrated, "present": present }));
+        return Ok(());
+    }
+    println!(
+        "fling_garment: normalised coverage of {} T episodes per controller, base seed {seed}, each run its {} steps past any success",
+        args.episodes,
+        tasks::fling_garment::STEP_LIMIT
+    );
+    let q = |v: &[f64], q: f64| equibench::calibrate::quantile(v.iter().copied(), q);
+    println!(
+        "{:<8} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "", "reset p50", "last p50", "best p05", "best p10", "best p50", "best p95", "best max", "pass now"
+    );
+    for r in [&still, &expert] {
+        println!(
+            "{:<8} {:>10.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>8.0}%",
+            r.controller,
+            q(&r.reset, 0.5),
+            q(&r.last, 0.5),
+            q(&r.best, 0.05),
+            q(&r.best, 0.1),
+            q(&r.best, 0.5),
+            q(&r.best, 0.95),
+            q(&r.best, 1.0),
+            100.0 * r.pass_rate(present)
+        );
+    }
+    match calibrated {
+        Some(t) => println!(
+            "threshold passing {:.0}% of the expert's episodes: coverage >= {t:.2} (expert {:.0}%, still {:.0}%; present: {present:.2})",
+            100.0 * args.share,
+            100.0 * expert.pass_rate(t),
+            100.0 * still.pass_rate(t)
+        ),
+        None => println!(
+            "no threshold passes {:.0}% of the expert's episodes and none of still's: still reaches {:.3}",
+            100.0 * args.share,
+            q(&still.best, 1.0)
+        ),
+    }
+    Ok(())
+}
+
+/// `bench calibrate` (calligraphy): thresholds from the expert's paths with errors.
+fn calibrate_calligraphy(args: &CalibrateArgs) -> Result<()> {
     use equibench::calibrate::{Thresholds, Trace, level, median_trace};
+    let errors = args.errors.clone().unwrap_or_else(|| vec![0.0, 1.0, 2.0, 3.0, 4.0, 6.0]);
+    let axes = args.axes.clone().unwrap_or_else(|| vec![ErrorAxes::All]);
+    let tolerance = args.tolerance.unwrap_or(2.0);
     anyhow::ensure!(
-        args.errors.contains(&args.tolerance),
+        errors.contains(&tolerance),
         "--tolerance {} mm is not one of --errors ({:?} mm): the thresholds are read off its paths",
-        args.tolerance,
-        args.errors
+        tolerance,
+        errors
     );
     anyhow::ensure!(
-        args.axes.contains(&ErrorAxes::All),
+        axes.contains(&ErrorAxes::All),
         "--axes must include xyz: the thresholds are read off paths with an error on every axis"
     );
     let seed = args.cell.seed()?;
@@ -716,13 +799,12 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
         }
         None => None,
     };
-    let levels: Vec<_> = args
-        .axes
+    let levels: Vec<_> = axes
         .iter()
-        .flat_map(|&axes| args.errors.iter().map(move |&e| (axes, e)))
+        .flat_map(|&axes| errors.iter().map(move |&e| (axes, e)))
         .map(|(axes, e)| level(1e-3 * e, axes, args.episodes, seed))
         .collect();
-    let at = levels.iter().find(|l| l.axes == ErrorAxes::All && l.rms == 1e-3 * args.tolerance).expect("checked above");
+    let at = levels.iter().find(|l| l.axes == ErrorAxes::All && l.rms == 1e-3 * tolerance).expect("checked above");
     let calibrated = at.thresholds(args.share);
     let criteria = [("present", Thresholds::present()), ("calibrated", calibrated)];
     let traced = match policy {
@@ -749,7 +831,7 @@ fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
     );
     println!(
         "thresholds read off the {} mm xyz paths ({:.0}% of them pass each): coverage >= {:.2}, chamfer <= {:.1} mm (present: {:.2}, {:.1} mm)",
-        args.tolerance,
+        tolerance,
         100.0 * args.share,
         calibrated.coverage,
         1e3 * calibrated.chamfer,

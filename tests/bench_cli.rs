@@ -131,6 +131,11 @@ fn bad_arguments_get_one_clear_line() {
         (vec!["calibrate", "--demo-scenes"], "required arguments were not provided"),
         (vec!["calibrate", "--method", "dp3", "--run", "/nonexistent/run"], "/nonexistent/run"),
         (
+            vec!["calibrate", "--task", "open_door"],
+            "--task open_door: bench calibrate sets the thresholds of calligraphy and fling_garment, not of open_door",
+        ),
+        (vec!["calibrate", "--task", "fling_garment", "--errors", "0,2"], "--errors is calligraphy's"),
+        (
             vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
             "/proc/equibench",
         ),
@@ -157,6 +162,27 @@ fn calibrate_prints_one_row_per_error_and_the_exact_expert_passes() {
     assert_eq!(rows[0]["pass_calibrated"], 1.0);
     assert_eq!(rows[1]["pass_calibrated"], 0.0);
     assert!(rows[1]["coverage_median"].as_f64().unwrap() < rows[0]["coverage_median"].as_f64().unwrap());
+}
+
+/// The fling's calibration: `still` and the expert on the same wrinkled shirts, the
+/// expert spreading them past where `still` leaves them, and a threshold read off
+/// the expert that `still` does not reach (or none).
+#[test]
+fn calibrate_fling_runs_still_and_the_expert_on_the_same_resets() {
+    let (ok, out, err) = bench(&["calibrate", "--task", "fling_garment", "--episodes", "2", "--json"]);
+    assert!(ok, "{err}");
+    let rows: Vec<serde_json::Value> =
+        out.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
+    assert_eq!(rows.len(), 3);
+    let (still, expert, verdict) = (&rows[0], &rows[1], &rows[2]);
+    assert_eq!((still["controller"].as_str(), expert["controller"].as_str()), (Some("still"), Some("expert")));
+    assert_eq!(still["reset_median"], expert["reset_median"]);
+    assert_eq!(still["pass_present"], 0.0);
+    let best = |r: &serde_json::Value| r["best_median"].as_f64().unwrap();
+    assert!(best(expert) > best(still) + 0.1, "{out}");
+    if let Some(t) = verdict["threshold"].as_f64() {
+        assert!(t > still["best_max"].as_f64().unwrap(), "{out}");
+    }
 }
 
 /// A trained policy's paths on the same measures as the expert's: one trained for

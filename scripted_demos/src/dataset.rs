@@ -23,7 +23,7 @@ use sim::arm_row;
 use sim::se3::to_quaternion;
 use sim::world::ArmCommand;
 use std::path::{Path, PathBuf};
-use tasks::{Episode, Observation, Outcome, Setting, TaskName, demo_seed, rollout};
+use tasks::{Controller, Episode, Observation, Outcome, Setting, TaskName, demo_seed, rollout};
 
 /// Bumped whenever the layout or the meaning of a field changes.
 pub const FORMAT_VERSION: u64 = 1;
@@ -118,8 +118,12 @@ pub struct RecordedEpisode {
 /// Runs the expert on one episode, recording every step; `Err` carries the outcome of a
 /// failed demo, or of one already a success at reset.
 pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<RecordedEpisode, DatasetError> {
-    let mut episode = Episode::new(task.make(), setting, seed);
-    let mut expert = expert_for(task);
+    record(Episode::new(task.make(), setting, seed), &mut *expert_for(task))
+}
+
+/// [`record_episode`] of an episode already reset, driven by `expert`.
+pub fn record(mut episode: Episode, expert: &mut dyn Controller) -> Result<RecordedEpisode, DatasetError> {
+    let (setting, seed) = (episode.setting, episode.seed);
     let mut rec = RecordedEpisode {
         seed,
         clouds: Vec::new(),
@@ -128,7 +132,7 @@ pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<Rec
         reached: Vec::new(),
         steps: 0,
     };
-    let result = rollout(&mut episode, &mut *expert, true, |_, obs, commands| {
+    let result = rollout(&mut episode, expert, true, |_, obs, commands| {
         let obs = obs.expect("observe = true");
         rec.clouds.extend(obs.cloud.iter().flatten());
         rec.states.extend(state_vector(obs));
@@ -149,7 +153,8 @@ pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<Rec
         Outcome::Success => "success at reset, before any step".to_owned(),
         other => format!("{other:?}"),
     };
-    Err(DatasetError::ExpertFailing { task: task.to_string(), setting, failed: 1, tried: 1, seed, outcome: rejected })
+    let task = episode.spec().name.to_owned();
+    Err(DatasetError::ExpertFailing { task, setting, failed: 1, tried: 1, seed, outcome: rejected })
 }
 
 /// Builds the dataset of `cfg` under `root`, or finds it already built. Returns its

@@ -5,8 +5,14 @@
 use scripted_demos::dataset::{DemoConfig, build, read};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use rand_chacha::ChaCha8Rng;
+use sim::camera::Hit;
+use sim::rapier3d::prelude::ColliderHandle;
+use sim::se3::Pose;
+use sim::world::{ArmCommand, SimFailure, World};
+use std::any::Any;
 use std::process::Command;
-use tasks::Setting;
+use tasks::{Episode, Setting, Task, TaskName, TaskSpec};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("equibench-datasets-{}-{name}", std::process::id()));
@@ -114,12 +120,50 @@ print(json.dumps(out))
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// A task that is a success from its reset on: the door, its criterion met at once.
+struct DoneAtReset(Box<dyn Task>);
+
+impl Task for DoneAtReset {
+    fn spec(&self) -> &TaskSpec {
+        self.0.spec()
+    }
+    fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
+        self.0.reset(frame, scene)
+    }
+    fn world(&self) -> &World {
+        self.0.world()
+    }
+    fn world_mut(&mut self) -> &mut World {
+        self.0.world_mut()
+    }
+    fn step(&mut self, commands: &[ArmCommand]) -> Result<(), SimFailure> {
+        self.0.step(commands)
+    }
+    fn progress(&self) -> f64 {
+        1.0
+    }
+    fn success(&self) -> bool {
+        true
+    }
+    fn observed(&self) -> Vec<ColliderHandle> {
+        self.0.observed()
+    }
+    fn colour(&self, collider: ColliderHandle, hit: &Hit) -> [f64; 3] {
+        self.0.colour(collider, hit)
+    }
+    fn as_any(&self) -> &dyn Any {
+        self.0.as_any()
+    }
+}
+
 #[test]
 fn an_episode_already_a_success_at_reset_is_no_demo() {
-    // This fling episode's crumpled shirt already covers the threshold when it settles
-    // (found among `bench eval`'s episodes of base seed 40: `still` succeeds there).
-    let seed = 9_223_372_208_653_467_663;
-    let err = scripted_demos::dataset::record_episode("fling_garment".parse().unwrap(), Setting::T, seed).unwrap_err();
+    let seed = 17;
+    let door: TaskName = "open_door".parse().unwrap();
+    let episode = Episode::new(Box::new(DoneAtReset(door.make())), Setting::T, seed);
+    let err = scripted_demos::dataset::record(episode, &mut *scripted_demos::expert_for(door)).unwrap_err();
     let text = err.to_string();
     assert!(text.contains(&format!("seed {seed}: success at reset, before any step")), "{text}");
+    // The same episode as the task sets it is a demo.
+    assert!(scripted_demos::dataset::record_episode(door, Setting::T, seed).is_ok());
 }
