@@ -2,7 +2,7 @@
 //! failing; the 50- and 100-episode figures come from `bench eval --method expert`.
 //! Rigid-task experts must succeed every time; a garment expert may miss one of
 //! the five local initial states (its grasp can close on a coincident particle of
-//! another layer of the folded cloth; T and NP share local states, so they miss together).
+//! another layer of the pile; T and NP share local states, so they miss together).
 
 use rayon::prelude::*;
 use scripted_demos::expert_for;

@@ -1,10 +1,9 @@
-//! `fling_garment`: a T-shirt (about 1000 particles) wrinkled at reset, as the
-//! paper's wrinkled dress — laid flat, then folded over itself three times, each time
-//! by a random flap of the body or a sleeve (never by a shoulder) — with air drag on
-//! every triangle. Two arms take it by the shoulders, lift it, fling it forward and
-//! back and lay it down. Success: normalised coverage, the area of its top-down
+//! `fling_garment`: a T-shirt (about 1000 particles) crumpled at reset — lifted by
+//! a random point 45 cm above the table, let go and left to settle — with air drag
+//! on every triangle. Two arms take it by the shoulders, lift it, fling it forward
+//! and back and lay it down. Success: normalised coverage, the area of its top-down
 //! silhouette over its flat area, at least [`SUCCESS_COVERAGE`]. Progress: the
-//! coverage's way from its wrinkled value to the threshold.
+//! coverage's way from its crumpled value to the threshold.
 //!
 //! Task frame: the table is z = 0.
 
@@ -22,25 +21,12 @@ use sim::world::{ArmCommand, SimFailure, SpeedLimits, World};
 use std::any::Any;
 
 pub const NAME: &str = "fling_garment";
-/// Calibrated on the expert and `still` alone (`bench calibrate --task fling_garment
-/// --episodes 60 --seed 3 --share 0.95`: 60 T episodes each, run past any success):
-/// the expert's best coverage has its 5th percentile at 0.722 (median 0.859), the
-/// wrinkled shirt under `still` reaches at most 0.706 (median 0.492); the threshold is
-/// the former rounded down, which 97% of the expert's episodes pass and none of still's.
-pub const SUCCESS_COVERAGE: f64 = 0.72;
+/// Calibrated on 60 episodes per controller (evaluation base seed 3, T; `bench
+/// calibrate --task fling_garment --episodes 60 --seed 3`): the expert's best coverage
+/// fell below 0.6 in 3 (5th percentile 0.590, median 0.800), the crumpled shirt under
+/// `still` never reached it (at most 0.560, 95th percentile 0.412).
+pub const SUCCESS_COVERAGE: f64 = 0.6;
 pub const STEP_LIMIT: usize = 100;
-/// Folds that wrinkle the shirt at reset: each takes it by a random particle and
-/// lays that point down across the shirt, towards its centroid and
-/// [`FOLD_REACH`] of the way there.
-pub const RESET_FOLDS: usize = 3;
-/// The share of the way to the centroid a fold carries its particle: drawn uniformly.
-pub const FOLD_REACH: (f64, f64) = (0.8, 1.4);
-/// A fold takes a particle at least this far (m) from the centroid in the plane, so
-/// that it lays a flap of the shirt over the rest rather than tugging at its middle.
-pub const FOLD_FROM: f64 = 0.1;
-/// Nor a particle within this distance (m, at rest) of either shoulder: the folds
-/// take the shirt by its body and sleeves, never by the points the expert grasps.
-pub const FOLD_CLEAR_OF_SHOULDERS: f64 = 0.1;
 /// Arm limits for flinging: 1.2 m/s, 4 rad/s.
 pub const LIMITS: SpeedLimits = SpeedLimits { linear: 1.2, angular: 4.0 };
 
@@ -48,8 +34,6 @@ pub struct FlingGarment {
     spec: TaskSpec,
     pub garment: Garment,
     scene: Option<GarmentScene>,
-    /// The in-plane placement of the flat shirt before the folds: offset and yaw.
-    pub placement: (Vector2<f64>, f64),
     flat_area: f64,
     crumpled: f64,
 }
@@ -72,7 +56,7 @@ impl FlingGarment {
             cameras: default_rig(160.0, 200),
             world: sim::world::WorldConfig::default(),
         };
-        Self { spec, garment: t_shirt(), scene: None, placement: (Vector2::zeros(), 0.0), flat_area: 1.0, crumpled: 0.0 }
+        Self { spec, garment: t_shirt(), scene: None, flat_area: 1.0, crumpled: 0.0 }
     }
 
     pub fn scene(&self) -> &GarmentScene {
@@ -94,68 +78,40 @@ impl Task for FlingGarment {
         &self.spec
     }
 
-    /// Local state: the flat shirt within 3 cm of the origin at a yaw within 10°,
-    /// wrinkled by [`RESET_FOLDS`] folds ([`FOLD_REACH`]), then settled for a second.
+    /// Local state: the flat shirt within 3 cm of the origin at a yaw within 30°,
+    /// picked up by a random particle to 45 cm (clear of the table) over 1 s, let
+    /// go, settled for 1.5 s.
     fn reset(&mut self, frame: Pose, scene: &mut ChaCha8Rng) {
         let placement = (
             Vector2::new(scene.gen_range(-0.03..0.03), scene.gen_range(-0.03..0.03)),
-            scene.gen_range(-10f64..10.0).to_radians(),
+            scene.gen_range(-30f64..30.0).to_radians(),
         );
         let params = ClothParams::default();
         let mesh = self.garment.mesh(DEFAULT_PARTICLES);
-        self.placement = placement;
         let flat: Vec<Vector2<f64>> = mesh.rest.iter().map(|p| place(&placement, *p, 0.0).xy()).collect();
         self.flat_area = silhouette_area(&silhouette(&flat, &mesh.triangles));
+        let lift_at = scene.gen_range(0..mesh.rest.len());
         let cloth = Cloth::new(mesh, params, |p| place(&placement, p, params.thickness));
         let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
-        let hold = pose(Vector3::new(0.25, -0.3, 0.3), down);
+        let start = cloth.x[lift_at];
+        let start = Vector3::new(start.x as f64, start.y as f64, 0.004);
+        // Arm 0 does the crumpling; both then go to their start poses.
+        let arms = [pose(start, down), pose(Vector3::new(0.25, -0.3, 0.3), down)];
+        let mut s = GarmentScene::new(frame, self.spec.world, cloth, &arms, LIMITS);
+        let lifted = pose(start + Vector3::new(scene.gen_range(-0.05..0.05), scene.gen_range(-0.05..0.05), 0.45), down);
+        let hold1 = s.world.to_world(&arms[1]);
+        let cmd = |target: &Pose, g: f64, s: &GarmentScene| {
+            [ArmCommand { target: s.world.to_world(target), gripper: g }, ArmCommand { target: hold1, gripper: 0.0 }]
+        };
         let away = pose(Vector3::new(-0.25, -0.3, 0.3), down);
-        // Arm 0 folds, from above the shirt's middle; both then go to their start poses.
-        let mut s = GarmentScene::new(frame, self.spec.world, cloth, &[pose(Vector3::z() * 0.15, down), hold], LIMITS);
-        let hold = s.world.to_world(&hold);
-        let go = |s: &mut GarmentScene, at: Vector3<f64>, grip: f64, steps: usize| {
-            let c = [ArmCommand { target: s.world.to_world(&pose(at, down)), gripper: grip }, ArmCommand {
-                target: hold,
-                gripper: 0.0,
-            }];
-            for _ in 0..steps {
-                s.setup_step(&c);
-            }
-        };
-        let at = |s: &GarmentScene, i: usize| {
-            let p = s.cloth.x[i];
-            Vector3::new(p.x as f64, p.y as f64, p.z as f64)
-        };
-        for _ in 0..RESET_FOLDS {
-            let n = s.cloth.len();
-            let centre = (0..n).map(|i| at(&s, i)).sum::<Vector3<f64>>() / n as f64;
-            let pick = loop {
-                let i = scene.gen_range(0..n);
-                let rest = s.cloth.mesh.rest[i];
-                let clear = [self.garment.left_shoulder, self.garment.right_shoulder]
-                    .iter()
-                    .all(|sh| (rest - sh).norm() >= FOLD_CLEAR_OF_SHOULDERS);
-                if clear && (at(&s, i) - centre).xy().norm() >= FOLD_FROM {
-                    break i;
-                }
-            };
-            let reach = scene.gen_range(FOLD_REACH.0..FOLD_REACH.1);
-            let from = at(&s, pick);
-            let to = from + (centre - from) * reach;
-            let to = Vector3::new(to.x, to.y, 0.02);
-            go(&mut s, from + Vector3::z() * 0.06, 0.0, 4);
-            // Where the particle is now: the cloth may still be settling from the last fold.
-            let from = at(&s, pick);
-            let from = Vector3::new(from.x, from.y, from.z.max(0.004));
-            go(&mut s, from, 0.0, 1);
-            go(&mut s, from, 1.0, 1);
-            go(&mut s, 0.5 * (from + to) + Vector3::z() * 0.12, 1.0, 3);
-            go(&mut s, to, 1.0, 3);
-            go(&mut s, to, 0.0, 1);
-            go(&mut s, to + Vector3::z() * 0.15, 0.0, 2);
+        let script = std::iter::once((arms[0], 1.0))
+            .chain(std::iter::repeat_n((lifted, 1.0), 12))
+            .chain(std::iter::once((lifted, 0.0)))
+            .chain(std::iter::repeat_n((away, 0.0), 15));
+        for (target, grip) in script {
+            let c = cmd(&target, grip, &s);
+            s.setup_step(&c);
         }
-        go(&mut s, away.translation.vector, 0.0, 10);
-        s.settle(1.0);
         self.scene = Some(s);
         self.crumpled = self.coverage();
     }
@@ -198,27 +154,5 @@ impl Task for FlingGarment {
 
     fn as_any(&self) -> &dyn Any {
         self
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use sim::seeds::{Purpose, stream};
-
-    /// The wrinkled reset lies below the threshold (progress 0), and the
-    /// same seed wrinkles the shirt the same way, particle for particle.
-    #[test]
-    fn the_wrinkled_reset_is_below_the_threshold_and_reproducible() {
-        let reset = |seed: u64| {
-            let mut task = FlingGarment::new();
-            task.reset(Pose::identity(), &mut stream(seed, Purpose::Scene));
-            task
-        };
-        let (task, again) = (reset(1), reset(1));
-        let coverage = task.coverage();
-        assert!(coverage < SUCCESS_COVERAGE, "coverage {coverage:.3} at reset");
-        assert_eq!(task.progress(), 0.0);
-        assert_eq!(task.cloth().x, again.cloth().x);
     }
 }

@@ -31,15 +31,12 @@ pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
 }
 
 /// The revision of a task's expert, part of its datasets' hash
-/// ([`crate::dataset::config_hash`]): raised when the expert's demos change (its own
-/// code, or its task's scenes), so that datasets recorded before are recorded anew
-/// rather than reused.
+/// ([`crate::dataset::config_hash`]): raised when the expert's demos change, so that
+/// datasets recorded by the earlier expert are recorded anew rather than reused.
 pub fn revision(task: TaskName) -> u32 {
     match task.as_str() {
         // 2: strokes traced through points 1 cm apart instead of corner to corner.
         tasks::calligraphy::NAME => 2,
-        // 2: the shirt wrinkled by three folds at reset instead of dropped into a pile.
-        tasks::fling_garment::NAME => 2,
         _ => 1,
     }
 }
