@@ -3,7 +3,8 @@
 //!
 //! Each controller runs T episodes to the task's step limit, past any success, and
 //! records the shirt's normalised coverage at reset, at the end and at its best. An
-//! episode succeeds where its best (reset included) reaches the threshold, so a
+//! episode succeeds where its best (reset included) reaches the threshold (a run that
+//! meets a simulator failure stops there, keeping its best so far), so a
 //! threshold separates the two when the expert's best reaches it in nearly every
 //! episode and `still`'s in none.
 
