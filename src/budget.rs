@@ -8,6 +8,7 @@ use policy::config::RunConfig;
 use policy::data::{Fitted, Normalizer};
 use results::cell::CellResult;
 use results::table::{METHOD_ORDER, method_title};
+use std::collections::btree_map::Entry;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// A recorded training time below this was a run that found its checkpoint already
@@ -43,12 +44,12 @@ pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
         let name = || format!("{} {} n{} s{}", key.task, key.method, key.demos, key.seed);
         let run: RunConfig =
             serde_json::from_value(run.clone()).with_context(|| format!("cell {}: its config.run", name()))?;
-        let arms = match arms_of.get(&key.task) {
-            Some(&arms) => arms,
-            None => {
+        let arms = match arms_of.entry(key.task.clone()) {
+            Entry::Occupied(e) => *e.get(),
+            Entry::Vacant(e) => {
                 let task: tasks::registry::TaskName =
                     key.task.parse().map_err(|e| anyhow::anyhow!("cell {}: {e}", name()))?;
-                *arms_of.entry(key.task.clone()).or_insert(task.make().spec().arms)
+                *e.insert(task.make().spec().arms)
             }
         };
         let b = by_method.entry(key.method.clone()).or_insert_with(|| Budget {

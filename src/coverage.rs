@@ -9,17 +9,18 @@
 //! episode and `still`'s in none.
 
 use crate::calibrate::quantile;
+use crate::cell::Scripted;
 use serde_json::json;
 use tasks::fling_garment::FlingGarment;
-use tasks::{Controller, Episode, Setting, Still, eval_seed};
+use tasks::{Episode, Setting, eval_seed};
 
 /// The controllers a threshold is calibrated on.
-pub const CONTROLLERS: [&str; 2] = ["still", "expert"];
+pub const CONTROLLERS: [Scripted; 2] = [Scripted::Still, Scripted::Expert];
 
 /// One controller's coverage over episodes `0 … n − 1` of a base seed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CoverageRuns {
-    pub controller: &'static str,
+    pub controller: Scripted,
     /// Per episode: coverage at reset, after the last step, and the most over the
     /// episode (reset included).
     pub reset: Vec<f64>,
@@ -27,17 +28,14 @@ pub struct CoverageRuns {
     pub best: Vec<f64>,
 }
 
-/// `controller` (one of [`CONTROLLERS`]) on `episodes` T episodes of base seed `seed`.
-pub fn coverage_runs(controller: &'static str, episodes: usize, seed: u64) -> CoverageRuns {
+/// `controller` on `episodes` T episodes of base seed `seed`.
+pub fn coverage_runs(controller: Scripted, episodes: usize, seed: u64) -> CoverageRuns {
     use rayon::prelude::*;
+    let task = tasks::fling_garment::NAME.parse().expect("a task");
     let runs: Vec<(f64, f64, f64)> = (0..episodes)
         .into_par_iter()
         .map(|i| {
-            let mut driver: Box<dyn Controller> = match controller {
-                "still" => Box::new(Still::default()),
-                "expert" => scripted_demos::experts::expert_for(tasks::fling_garment::NAME.parse().expect("a task")),
-                other => unreachable!("{other} is not one of {CONTROLLERS:?}"),
-            };
+            let mut driver = controller.controller(task);
             let mut ep = Episode::new(Box::new(FlingGarment::new()), Setting::T, eval_seed(seed, i));
             let coverage = |ep: &Episode| ep.task.as_any().downcast_ref::<FlingGarment>().expect("a fling").coverage();
             let reset = coverage(&ep);
@@ -61,6 +59,19 @@ pub fn coverage_runs(controller: &'static str, episodes: usize, seed: u64) -> Co
     }
 }
 
+/// What `bench calibrate --task fling_garment` prints of one controller's runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Summary {
+    pub reset_median: f64,
+    pub last_median: f64,
+    /// The best coverages' 5th, 10th, 50th and 95th percentiles and their maximum.
+    pub best: [f64; 5],
+}
+
+impl Summary {
+    pub const BEST_QUANTILES: [f64; 5] = [0.05, 0.1, 0.5, 0.95, 1.0];
+}
+
 impl CoverageRuns {
     /// The share of episodes whose best coverage reaches `threshold`: the success
     /// rate the threshold gives.
@@ -73,18 +84,26 @@ impl CoverageRuns {
         quantile(self.best.iter().copied(), q)
     }
 
+    pub fn summary(&self) -> Summary {
+        Summary {
+            reset_median: quantile(self.reset.iter().copied(), 0.5),
+            last_median: quantile(self.last.iter().copied(), 0.5),
+            best: Summary::BEST_QUANTILES.map(|q| self.best_quantile(q)),
+        }
+    }
+
     pub fn to_json(&self, present: f64) -> serde_json::Value {
-        let q = |v: &[f64], q: f64| quantile(v.iter().copied(), q);
+        let s = self.summary();
         json!({
-            "controller": self.controller,
+            "controller": self.controller.as_str(),
             "episodes": self.best.len(),
-            "reset_median": q(&self.reset, 0.5),
-            "last_median": q(&self.last, 0.5),
-            "best_p05": q(&self.best, 0.05),
-            "best_p10": q(&self.best, 0.1),
-            "best_median": q(&self.best, 0.5),
-            "best_p95": q(&self.best, 0.95),
-            "best_max": q(&self.best, 1.0),
+            "reset_median": s.reset_median,
+            "last_median": s.last_median,
+            "best_p05": s.best[0],
+            "best_p10": s.best[1],
+            "best_median": s.best[2],
+            "best_p95": s.best[3],
+            "best_max": s.best[4],
             "pass_present": self.pass_rate(present),
         })
     }
@@ -102,7 +121,7 @@ pub fn threshold(expert: &CoverageRuns, still: &CoverageRuns, share: f64) -> Opt
 mod tests {
     use super::*;
 
-    fn runs(controller: &'static str, best: &[f64]) -> CoverageRuns {
+    fn runs(controller: Scripted, best: &[f64]) -> CoverageRuns {
         CoverageRuns { controller, reset: best.to_vec(), last: best.to_vec(), best: best.to_vec() }
     }
 
@@ -110,10 +129,10 @@ mod tests {
     /// refused when `still` would pass it.
     #[test]
     fn the_threshold_passes_the_expert_and_fails_still() {
-        let expert = runs("expert", &(0..20).map(|i| 0.705 + 0.01 * i as f64).collect::<Vec<_>>());
-        let t = threshold(&expert, &runs("still", &[0.4, 0.5, 0.65]), 0.9).expect("separates");
+        let expert = runs(Scripted::Expert, &(0..20).map(|i| 0.705 + 0.01 * i as f64).collect::<Vec<_>>());
+        let t = threshold(&expert, &runs(Scripted::Still, &[0.4, 0.5, 0.65]), 0.9).expect("separates");
         assert_eq!(t, 0.71);
         assert_eq!(expert.pass_rate(t), 0.95);
-        assert_eq!(threshold(&expert, &runs("still", &[0.4, 0.72]), 0.9), None);
+        assert_eq!(threshold(&expert, &runs(Scripted::Still, &[0.4, 0.72]), 0.9), None);
     }
 }

@@ -738,22 +738,18 @@ fn calibrate_fling(args: &CalibrateArgs) -> Result<()> {
         args.episodes,
         tasks::fling_garment::STEP_LIMIT
     );
-    let q = |v: &[f64], q: f64| equibench::calibrate::quantile(v.iter().copied(), q);
     println!(
         "{:<8} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
         "", "reset p50", "last p50", "best p05", "best p10", "best p50", "best p95", "best max", "pass now"
     );
     for r in [&still, &expert] {
+        let s = r.summary();
+        let [p05, p10, p50, p95, max] = s.best;
         println!(
-            "{:<8} {:>10.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>8.0}%",
-            r.controller,
-            q(&r.reset, 0.5),
-            q(&r.last, 0.5),
-            q(&r.best, 0.05),
-            q(&r.best, 0.1),
-            q(&r.best, 0.5),
-            q(&r.best, 0.95),
-            q(&r.best, 1.0),
+            "{:<8} {:>10.3} {:>9.3} {p05:>9.3} {p10:>9.3} {p50:>9.3} {p95:>9.3} {max:>9.3} {:>8.0}%",
+            r.controller.as_str(),
+            s.reset_median,
+            s.last_median,
             100.0 * r.pass_rate(present)
         );
     }
@@ -767,7 +763,7 @@ fn calibrate_fling(args: &CalibrateArgs) -> Result<()> {
         None => println!(
             "no threshold passes {:.0}% of the expert's episodes and none of still's: still reaches {:.3}",
             100.0 * args.share,
-            q(&still.best, 1.0)
+            still.best_quantile(1.0)
         ),
     }
     Ok(())
