@@ -395,6 +395,7 @@ fn run_cell(
             let cell = cell.with_driver(method);
             let train_opts = TrainOptions {
                 steps: Some(grid.steps(method)),
+                points: None,
                 device: opts.device,
                 dataset: None,
                 data_dir: opts.data_dir.clone(),

@@ -5,9 +5,10 @@
 pub mod budget;
 pub mod calibrate;
 pub mod cell;
-pub mod coverage;
 pub mod demos;
 pub mod eval;
+pub mod fold_grasps;
+pub mod garment_threshold;
 pub mod grasps;
 pub mod grid;
 pub mod perf;

@@ -50,7 +50,7 @@ enum Command {
     Check(CheckArgs),
     /// The paper's appendix experiment: P1Net, P2Net and P3Net trained on the same clouds, and the Inv.+Eqv. and Pure Eqv. processes; loss curves as CSV and figures.
     Appendix(AppendixArgs),
-    /// Calligraphy's success criterion against the expert's own paths with smooth errors of known size: coverage, chamfer and pass rates per error, and the thresholds that pass a share of the paths at the tolerated error.
+    /// A task's success threshold from its scripted controllers: calligraphy's criterion against the expert's own paths with smooth errors of known size (pass rates per error, and the thresholds that pass a share of the paths at the tolerated error); the garments' from the expert's and `still`'s episodes, and on the fold the expert's with its grasp and drop points off by errors of known length.
     Calibrate(CalibrateArgs),
     /// Throughput of the simulator (per task, and a fixed reference scene) and of each method's training and planning.
     Perf(PerfArgs),
@@ -161,6 +161,9 @@ struct TrainArgs {
     /// Optimisation steps (default: the size preset's).
     #[arg(long)]
     steps: Option<usize>,
+    /// Points of each observed cloud the network reads (default: the size preset's; at most the task's cloud).
+    #[arg(long, value_parser = AtLeastOne)]
+    points: Option<usize>,
     /// Train on this dataset instead of the cell's (it must hold the cell's task and demo count).
     #[arg(long)]
     dataset: Option<PathBuf>,
@@ -274,11 +277,13 @@ struct AppendixArgs {
 
 #[derive(clap::Args, Debug, Clone)]
 struct CalibrateArgs {
-    /// calligraphy (its chamfer and ink thresholds, from the expert's paths with errors of known size)
-    /// or fling_garment (its coverage threshold, from the expert's and `still`'s episodes).
+    /// calligraphy (its chamfer and ink thresholds, from the expert's paths with errors of known size),
+    /// fling_garment (its coverage threshold, from the expert's and `still`'s episodes) or
+    /// fold_garment (its IoU threshold, the same way, and the expert's folds with its grasp and drop points off by --errors).
     #[arg(long, default_value = "calligraphy")]
     task: TaskName,
     /// Calligraphy: path errors to trace, RMS per axis in mm, comma-separated [default: 0,1,2,3,4,6].
+    /// fold_garment: how far (mm) every grasp and drop point lies off in the table's plane [default: 0,5,10,20,30].
     #[arg(long, value_delimiter = ',', value_parser = millimetres)]
     errors: Option<Vec<f64>>,
     /// Calligraphy: which axes each error displaces, comma-separated: xyz (the calibration's), xy (the paper's plane), z (the press depth) [default: xyz].
@@ -293,7 +298,8 @@ struct CalibrateArgs {
     /// Episodes per error or controller (and of the policy, with --method).
     #[arg(long, default_value_t = 100, value_parser = AtLeastOne)]
     episodes: usize,
-    /// Also trace this trained method's T episodes (the cell's run, see --runs and --run) on the same measures.
+    /// Also trace this trained method's T episodes (the cell's run, see --runs and --run) on the same measures
+    /// (calligraphy: its paths; fold_garment: its grasps and drops).
     #[arg(long)]
     method: Option<Method>,
     /// With --method: roll the policy out in the scenes of the demos it was trained on
@@ -697,65 +703,129 @@ fn check_command(args: &CheckArgs) -> Result<()> {
     Ok(())
 }
 
-/// `bench calibrate`: the expert's ink per path error, and the thresholds read off the tolerated one.
+/// `bench calibrate`: a task's success threshold from its expert (calligraphy: the
+/// ink per path error; the garments: the expert's and `still`'s metric).
 fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
     match args.task.as_str() {
         tasks::calligraphy::NAME => calibrate_calligraphy(args),
-        tasks::fling_garment::NAME => calibrate_fling(args),
+        tasks::fling_garment::NAME | tasks::fold_garment::NAME => calibrate_garment(args),
         other => anyhow::bail!(
-            "--task {other}: bench calibrate sets the thresholds of {} and {}, not of {other}",
+            "--task {other}: bench calibrate sets the thresholds of {}, {} and {}, not of {other}",
             tasks::calligraphy::NAME,
-            tasks::fling_garment::NAME
+            tasks::fling_garment::NAME,
+            tasks::fold_garment::NAME
         ),
     }
 }
 
-/// `bench calibrate --task fling_garment`: the expert's and `still`'s coverage.
-fn calibrate_fling(args: &CalibrateArgs) -> Result<()> {
-    use equibench::coverage::{CONTROLLERS, coverage_runs, threshold};
-    let calligraphy_only = [
-        ("--errors", args.errors.is_some()),
+/// The fold's default `--errors` (mm): up to one and a half pick radii.
+const FOLD_ERRORS_MM: [f64; 5] = [0.0, 5.0, 10.0, 20.0, 30.0];
+
+/// `bench calibrate --task fling_garment|fold_garment`: `still`'s and the expert's
+/// metric (and on the fold, the expert's with its points off by `--errors`).
+fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
+    use equibench::garment_threshold::{CONTROLLERS, Runner, metric_runs, threshold};
+    let task = args.task;
+    let fold = task.as_str() == tasks::fold_garment::NAME;
+    let not_here = [
+        ("--errors", args.errors.is_some() && !fold),
+        ("--method", args.method.is_some() && !fold),
+        ("--demo-scenes", args.demo_scenes),
         ("--axes", args.axes.is_some()),
         ("--tolerance", args.tolerance.is_some()),
-        ("--method", args.method.is_some()),
     ];
-    if let Some((flag, _)) = calligraphy_only.iter().find(|(_, given)| *given) {
-        anyhow::bail!("{flag} is calligraphy's; --task fling_garment calibrates on the expert and still alone");
+    if let Some((flag, _)) = not_here.iter().find(|(_, given)| *given) {
+        let owners = match *flag {
+            "--errors" | "--method" => "calligraphy's and fold_garment's",
+            _ => "calligraphy's",
+        };
+        anyhow::bail!("{flag} is {owners}; --task {task} calibrates on the scripted controllers alone");
     }
     let seed = args.cell.seed()?;
-    let present = tasks::fling_garment::SUCCESS_COVERAGE;
-    let [still, expert] = CONTROLLERS.map(|c| coverage_runs(c, args.episodes, seed));
+    // Loaded first, so that a missing run fails before the minutes of rolling out.
+    let policy = match args.method {
+        Some(method) => {
+            let cell = args.cell.cell(task, method)?;
+            let dir = args.cell.run_dir(&cell);
+            Some((training::load_policy(&cell, &dir, tch::Device::Cpu)?, cell, dir))
+        }
+        None => None,
+    };
+    let (present, metric) = if fold {
+        (tasks::fold_garment::SUCCESS_IOU, "silhouette IoU with the ideal fold")
+    } else {
+        (tasks::fling_garment::SUCCESS_COVERAGE, "normalised coverage")
+    };
+    let [still, expert] = CONTROLLERS.map(|c| metric_runs(task, c, args.episodes, seed));
+    let off: Vec<_> = if fold {
+        let errors = args.errors.clone().unwrap_or(FOLD_ERRORS_MM.to_vec());
+        errors
+            .iter()
+            .filter(|&&mm| mm > 0.0)
+            .map(|&mm| metric_runs(task, Runner::PlaceError(mm / 1e3), args.episodes, seed))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let calibrated = threshold(&expert, &still, args.share);
+    let rows: Vec<_> = [&still, &expert].into_iter().chain(&off).collect();
+    let traced = policy.map(|(mut p, cell, dir)| {
+        let seeds = equibench::eval::episode_seeds(cell.seed, args.episodes);
+        let mut logs = equibench::fold_grasps::GraspLogs::new(seeds.len());
+        let rollouts = equibench::rollouts::rollouts_observed(&mut p, task, tasks::Setting::T, &seeds, Some(&mut logs));
+        let success =
+            rollouts.iter().filter(|r| r.outcome == tasks::Outcome::Success).count() as f64 / seeds.len() as f64;
+        (cell.driver, dir, success, logs.0)
+    });
+    let grasp_rows: Vec<(String, &[equibench::fold_grasps::GraspLog])> = rows
+        .iter()
+        .filter(|r| r.runner != Runner::Scripted(equibench::cell::Scripted::Still))
+        .map(|r| (r.runner.label(), &r.grasps[..]))
+        .chain(traced.iter().map(|(m, _, _, logs)| (m.as_str().to_owned(), &logs[..])))
+        .filter(|(_, logs)| !logs.is_empty())
+        .collect();
     if args.json {
-        for r in [&still, &expert] {
-            println!("{}", r.to_json(present));
+        for r in &rows {
+            let mut j = r.to_json(present);
+            if fold {
+                j["folds"] = equibench::fold_grasps::summarise(&r.grasps).iter().map(|f| f.to_json()).collect();
+            }
+            println!("{j}");
+        }
+        if let Some((method, dir, success, logs)) = &traced {
+            let folds: Vec<_> = equibench::fold_grasps::summarise(logs).iter().map(|f| f.to_json()).collect();
+            println!(
+                "{}",
+                serde_json::json!({ "method": method.as_str(), "run": dir.display().to_string(), "episodes": logs.len(), "success": success, "folds": folds })
+            );
         }
         println!("{}", serde_json::json!({ "share": args.share, "threshold": calibrated, "present": present }));
         return Ok(());
     }
     println!(
-        "fling_garment: normalised coverage of {} T episodes per controller, base seed {seed}, each run its {} steps past any success",
+        "{task}: {metric} of {} T episodes per controller, base seed {seed}, each run its {} steps past any success",
         args.episodes,
-        tasks::fling_garment::STEP_LIMIT
+        task.make().spec().step_limit
     );
     println!(
-        "{:<8} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-        "", "reset p50", "last p50", "best p05", "best p10", "best p50", "best p95", "best max", "pass now"
+        "{:<18} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}",
+        "", "reset p50", "last p50", "best p05", "best p10", "best p50", "best p95", "best max", "pass now", "slipped"
     );
-    for r in [&still, &expert] {
+    for r in &rows {
         let s = r.summary();
         let [p05, p10, p50, p95, max] = s.best;
         println!(
-            "{:<8} {:>10.3} {:>9.3} {p05:>9.3} {p10:>9.3} {p50:>9.3} {p95:>9.3} {max:>9.3} {:>8.0}%",
-            r.controller.as_str(),
+            "{:<18} {:>10.3} {:>9.3} {p05:>9.3} {p10:>9.3} {p50:>9.3} {p95:>9.3} {max:>9.3} {:>8.0}% {:>7.0}%",
+            r.runner.label(),
             s.reset_median,
             s.last_median,
-            100.0 * r.pass_rate(present)
+            100.0 * r.pass_rate(present),
+            100.0 * r.slipped()
         );
     }
     match calibrated {
         Some(t) => println!(
-            "threshold passing {:.0}% of the expert's episodes: coverage >= {t:.2} (expert {:.0}%, still {:.0}%; present: {present:.2})",
+            "threshold passing {:.0}% of the expert's episodes: {t:.2} (expert {:.0}%, still {:.0}%; present: {present:.2})",
             100.0 * args.share,
             100.0 * expert.pass_rate(t),
             100.0 * still.pass_rate(t)
@@ -765,6 +835,43 @@ fn calibrate_fling(args: &CalibrateArgs) -> Result<()> {
             100.0 * args.share,
             still.best_quantile(1.0)
         ),
+    }
+    if let Some((method, dir, success, _)) = &traced {
+        println!("{method} ({}): {:.0}% of {} new T episodes fold", dir.display(), 100.0 * success, args.episodes);
+    }
+    if !grasp_rows.is_empty() {
+        println!(
+            "each arm's first grasp of each fold (a closing, off the fold's grasp point as the cloth lies then) and its first drop after it (a commanded release, off where the ideal fold lays that point), mm; closings: all of them per arm"
+        );
+        println!(
+            "{:<18} {:>4} {:>11} {:>9} {:>9} {:>9} {:>10} {:>7} {:>8} {:>8}",
+            "",
+            "fold",
+            "both close",
+            "closings",
+            "grasp p50",
+            "grasp p90",
+            "height p50",
+            "picked",
+            "drop p50",
+            "drop p90"
+        );
+        for (label, logs) in &grasp_rows {
+            for f in equibench::fold_grasps::summarise(logs) {
+                println!(
+                    "{label:<18} {:>4} {:>10.0}% {:>9.2} {:>9.1} {:>9.1} {:>10.1} {:>6.0}% {:>8.1} {:>8.1}",
+                    f.fold,
+                    100.0 * f.reached,
+                    f.closings,
+                    1e3 * f.grasp_off[0],
+                    1e3 * f.grasp_off[1],
+                    1e3 * f.grasp_height,
+                    100.0 * f.held,
+                    1e3 * f.drop_off[0],
+                    1e3 * f.drop_off[1]
+                );
+            }
+        }
     }
     Ok(())
 }
@@ -961,6 +1068,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     let cell = args.cell.cell(args.task, args.method)?;
     let opts = TrainOptions {
         steps: args.steps,
+        points: args.points,
         device: args.device.resolve()?,
         dataset: args.dataset.clone(),
         data_dir: args.data.clone(),

@@ -21,6 +21,8 @@ pub const DEFAULT_RUNS_DIR: &str = "runs";
 /// What `bench train` reads, besides the cell.
 pub struct TrainOptions {
     pub steps: Option<usize>,
+    /// Points of each cloud the network reads, instead of the preset's.
+    pub points: Option<usize>,
     pub device: tch::Device,
     /// The dataset; by default the cell's T demos, built under `data_dir` if missing.
     pub dataset: Option<PathBuf>,
@@ -36,6 +38,11 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
     let mut run = RunConfig::preset(cell.driver, cell.size);
     if let Some(steps) = opts.steps {
         run.train.steps = steps;
+    }
+    if let Some(points) = opts.points {
+        let cloud = cell.task.make().spec().cloud_points;
+        ensure!(points <= cloud, "--points {points}: {}'s clouds hold {cloud} points", cell.task);
+        run.model.set_points(points);
     }
     let dataset_dir = match &opts.dataset {
         Some(d) => d.clone(),

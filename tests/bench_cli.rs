@@ -132,9 +132,17 @@ fn bad_arguments_get_one_clear_line() {
         (vec!["calibrate", "--method", "dp3", "--run", "/nonexistent/run"], "/nonexistent/run"),
         (
             vec!["calibrate", "--task", "open_door"],
-            "--task open_door: bench calibrate sets the thresholds of calligraphy and fling_garment, not of open_door",
+            "--task open_door: bench calibrate sets the thresholds of calligraphy, fling_garment and fold_garment, not of open_door",
         ),
-        (vec!["calibrate", "--task", "fling_garment", "--errors", "0,2"], "--errors is calligraphy's"),
+        (
+            vec!["calibrate", "--task", "fling_garment", "--errors", "0,2"],
+            "--errors is calligraphy's and fold_garment's",
+        ),
+        (
+            vec!["calibrate", "--task", "fling_garment", "--method", "dp3"],
+            "--method is calligraphy's and fold_garment's",
+        ),
+        (vec!["calibrate", "--task", "fold_garment", "--tolerance", "2"], "--tolerance is calligraphy's"),
         (
             vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
             "/proc/equibench",
@@ -183,6 +191,46 @@ fn calibrate_fling_runs_still_and_the_expert_on_the_same_resets() {
     if let Some(t) = verdict["threshold"].as_f64() {
         assert!(t > still["best_max"].as_f64().unwrap(), "{out}");
     }
+}
+
+/// The fold's calibration: `still` and the expert on the same shirts, the expert
+/// folding every one; the expert with its points off by 20 mm grasps and drops
+/// exactly that far off, the exact expert 0 mm off; and a policy trained for two
+/// steps gets the same measures of its grasps.
+#[test]
+fn calibrate_fold_measures_the_expert_its_placement_errors_and_a_policy() {
+    let root = scratch("calibrate-fold");
+    let (run, data) = (root.join("run"), root.join("data"));
+    let (run, data) = (run.to_str().unwrap(), data.to_str().unwrap());
+    let train = ["train", "--task", "fold_garment", "--method", "dp3", "--demos", "2", "--steps", "2"];
+    let (ok, _, err) = bench(&[&train[..], &["--run", run, "--data", data]].concat());
+    assert!(ok, "{err}");
+    let args = ["calibrate", "--task", "fold_garment", "--episodes", "2", "--errors", "0,20", "--json"];
+    let (ok, out, err) = bench(&[&args[..], &["--method", "dp3", "--demos", "2", "--run", run]].concat());
+    assert!(ok, "{err}");
+    let rows: Vec<serde_json::Value> =
+        out.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
+    assert_eq!(rows.len(), 5, "{out}");
+    let labels: Vec<_> = rows[..3].iter().map(|r| r["controller"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["still", "expert", "expert 20 mm off"]);
+    assert_eq!(rows[0]["reset_median"], rows[1]["reset_median"]);
+    assert_eq!((rows[0]["pass_present"].as_f64(), rows[1]["pass_present"].as_f64()), (Some(0.0), Some(1.0)));
+    for (row, off) in [(&rows[1], 0.0), (&rows[2], 20.0)] {
+        let folds = row["folds"].as_array().unwrap();
+        assert_eq!(folds.len(), 2, "{row}");
+        for f in folds {
+            assert_eq!(f["reached"], 1.0, "{f}");
+            for key in ["grasp_off_p50_mm", "drop_off_p50_mm"] {
+                assert!((f[key].as_f64().unwrap() - off).abs() < 0.5, "{key} {f}");
+            }
+        }
+    }
+    let policy = &rows[3];
+    assert_eq!((policy["method"].as_str(), policy["episodes"].as_u64()), (Some("dp3"), Some(2)), "{policy}");
+    assert_eq!(policy["success"], 0.0);
+    assert_eq!(policy["folds"].as_array().unwrap().len(), 2, "{policy}");
+    assert!(rows[4]["threshold"].as_f64().unwrap() > rows[0]["best_max"].as_f64().unwrap(), "{out}");
+    let _ = std::fs::remove_dir_all(&root);
 }
 
 /// A trained policy's paths on the same measures as the expert's: one trained for
@@ -337,6 +385,28 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
         .concat(),
     );
     assert!(!ok && err.contains("checkpoint.json") && err.contains("trained with seed 5"), "{err}");
+    // The same folder asked to read fewer points: another configuration, refused.
+    let points = |n: &str, run: &std::path::Path| {
+        bench(
+            &[&["train"][..], &cell, &["--steps", "3", "--data", data, "--points", n, "--run", run.to_str().unwrap()]]
+                .concat(),
+        )
+    };
+    let (ok, _, err) = points("64", &run_dir);
+    assert!(!ok && err.contains("checkpoint.json") && err.contains("another configuration"), "{err}");
+    // In a folder of its own it trains a network that reads them, and eval reads as it does.
+    let (ok, out, err) = points("64", &root.join("p64"));
+    assert!(ok, "{err}");
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(std::path::Path::new(out.trim()).join("checkpoint/checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["run"]["model"]["dp3"]["encoder"]["points"], 64, "{meta}");
+    let (ok, _, err) =
+        bench(&["eval", "--task", "open_door", "--method", "dp3", "--run", out.trim(), "--episodes", "1"]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = points("4096", &root.join("p4096"));
+    assert!(!ok && err.contains("--points 4096: open_door's clouds hold"), "{err}");
     // A dataset of another task.
     let (ok, tri, err) =
         bench(&["demos", "--task", "rotate_triangle", "--setting", "T", "--count", "2", "--out", data]);

@@ -147,6 +147,15 @@ impl ModelConfig {
         }
     }
 
+    /// Reads `points` of each cloud instead.
+    pub fn set_points(&mut self, points: usize) {
+        match self {
+            ModelConfig::Dp3(m) => m.encoder.points = points,
+            ModelConfig::Equibot(m) => m.encoder.points = points,
+            ModelConfig::Etseed(m) => m.points = points,
+        }
+    }
+
     pub fn dp3(&self) -> Option<&Dp3Config> {
         match self {
             ModelConfig::Dp3(m) => Some(m),

@@ -59,6 +59,19 @@ pub fn folded(g: &Garment, p: Vector2<f64>) -> Vector2<f64> {
     q
 }
 
+/// The folds, in order.
+pub const FOLDS: usize = 2;
+
+/// The rest points each fold takes the shirt by, (left arm's, right arm's): the
+/// cuffs, laid across the shoulder lines; then the hem's corners, 1 cm in, laid on
+/// the underarm line. [`folded`] maps each to where the ideal fold lays it.
+pub fn grasp_points(g: &Garment) -> [(Vector2<f64>, Vector2<f64>); FOLDS] {
+    [
+        (g.left_cuff, g.right_cuff),
+        (Vector2::new(-g.half_width + 0.01, g.hem + 0.01), Vector2::new(g.half_width - 0.01, g.hem + 0.01)),
+    ]
+}
+
 impl FoldGarment {
     pub fn new() -> Self {
         let spec = TaskSpec {

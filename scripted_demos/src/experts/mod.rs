@@ -14,6 +14,7 @@ mod stages;
 mod transit;
 
 pub use calligraphy::{ErrorAxes, PathError, with_path_error as calligraphy_expert_with_path_error};
+pub use fold_garment::with_place_error as fold_expert_with_place_error;
 use sim::world::ArmCommand;
 use tasks::{Controller, Episode, Observation, Setting, Task, TaskName};
 
