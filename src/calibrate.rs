@@ -186,27 +186,25 @@ pub fn teacher_forced(policy: &mut dyn Policy, demos: &Demos, seed: u64) -> Acti
     }
 }
 
-/// A trained policy's calligraphy paths beside its teacher-forced error.
-#[derive(Debug)]
-pub struct PolicyPaths {
-    pub method: Method,
-    /// Whose scenes the rollouts ran in, for the printout.
+/// Where a trained policy's calibration rollouts run, and its error on its own demos.
+#[derive(Debug, Clone)]
+pub struct PolicyScenes {
+    /// The episode seeds: new T scenes, or its demos' own.
+    pub seeds: Vec<u64>,
+    /// Whose scenes they are, for the printout.
     pub scenes: &'static str,
-    pub rollouts: Vec<Rollout>,
-    /// One per rollout, in order.
-    pub traces: Vec<Trace>,
     pub forced: ActionError,
 }
 
-/// `episodes` T rollouts of `policy` (the cell's) in new scenes or, with
-/// `demo_scenes`, in the scenes of the demos it was trained on (the dataset its
-/// checkpoint names), their traces, and its teacher-forced error on those demos.
-pub fn policy_paths(
+/// `episodes` T scenes for `policy` (the cell's): new ones or, with `demo_scenes`,
+/// those of the demos it was trained on (the dataset its checkpoint names, which
+/// also gives its teacher-forced error).
+pub fn policy_scenes(
     policy: &mut DiffusionPolicy,
     cell: &Cell<Method>,
     demo_scenes: bool,
     episodes: usize,
-) -> anyhow::Result<PolicyPaths> {
+) -> anyhow::Result<PolicyScenes> {
     let dataset = policy.meta.provenance["dataset"]
         .as_str()
         .map(PathBuf::from)
@@ -222,9 +220,33 @@ pub fn policy_paths(
     } else {
         crate::eval::episode_seeds(cell.seed, episodes)
     };
+    let scenes = if demo_scenes { "its demos' T scenes" } else { "new T scenes" };
+    Ok(PolicyScenes { seeds, scenes, forced })
+}
+
+/// A trained policy's calligraphy paths beside its teacher-forced error.
+#[derive(Debug)]
+pub struct PolicyPaths {
+    pub method: Method,
+    /// Whose scenes the rollouts ran in, for the printout.
+    pub scenes: &'static str,
+    pub rollouts: Vec<Rollout>,
+    /// One per rollout, in order.
+    pub traces: Vec<Trace>,
+    pub forced: ActionError,
+}
+
+/// `episodes` T rollouts of `policy` (the cell's) in the scenes of [`policy_scenes`],
+/// and their traces.
+pub fn policy_paths(
+    policy: &mut DiffusionPolicy,
+    cell: &Cell<Method>,
+    demo_scenes: bool,
+    episodes: usize,
+) -> anyhow::Result<PolicyPaths> {
+    let PolicyScenes { seeds, scenes, forced } = policy_scenes(policy, cell, demo_scenes, episodes)?;
     let rollouts = crate::rollouts::policy_rollouts(policy, cell.task, Setting::T, &seeds);
     let traces = policy_traces(&rollouts, Setting::T, &seeds);
-    let scenes = if demo_scenes { "its demos' T scenes" } else { "new T scenes" };
     Ok(PolicyPaths { method: cell.driver, scenes, rollouts, traces, forced })
 }
 

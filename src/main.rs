@@ -730,13 +730,13 @@ fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     let not_here = [
         ("--errors", args.errors.is_some() && !fold),
         ("--method", args.method.is_some() && !fold),
-        ("--demo-scenes", args.demo_scenes),
+        ("--demo-scenes", args.demo_scenes && !fold),
         ("--axes", args.axes.is_some()),
         ("--tolerance", args.tolerance.is_some()),
     ];
     if let Some((flag, _)) = not_here.iter().find(|(_, given)| *given) {
         let owners = match *flag {
-            "--errors" | "--method" => "calligraphy's and fold_garment's",
+            "--errors" | "--method" | "--demo-scenes" => "calligraphy's and fold_garment's",
             _ => "calligraphy's",
         };
         anyhow::bail!("{flag} is {owners}; --task {task} calibrates on the scripted controllers alone");
@@ -769,19 +769,23 @@ fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     };
     let calibrated = threshold(&expert, &still, args.share);
     let rows: Vec<_> = [&still, &expert].into_iter().chain(&off).collect();
-    let traced = policy.map(|(mut p, cell, dir)| {
-        let seeds = equibench::eval::episode_seeds(cell.seed, args.episodes);
-        let mut logs = equibench::fold_grasps::GraspLogs::new(seeds.len());
-        let rollouts = equibench::rollouts::rollouts_observed(&mut p, task, tasks::Setting::T, &seeds, Some(&mut logs));
-        let success =
-            rollouts.iter().filter(|r| r.outcome == tasks::Outcome::Success).count() as f64 / seeds.len() as f64;
-        (cell.driver, dir, success, logs.0)
-    });
+    let traced = match policy {
+        Some((mut p, cell, dir)) => {
+            let at = equibench::calibrate::policy_scenes(&mut p, &cell, args.demo_scenes, args.episodes)
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?;
+            let mut logs = equibench::fold_grasps::GraspLogs::new(at.seeds.len());
+            let rollouts =
+                equibench::rollouts::rollouts_observed(&mut p, task, tasks::Setting::T, &at.seeds, Some(&mut logs));
+            let folded = rollouts.iter().filter(|r| r.outcome == tasks::Outcome::Success).count();
+            Some((cell.driver, dir, folded as f64 / at.seeds.len() as f64, logs.0, at))
+        }
+        None => None,
+    };
     let grasp_rows: Vec<(String, &[equibench::fold_grasps::GraspLog])> = rows
         .iter()
         .filter(|r| r.runner != Runner::Scripted(equibench::cell::Scripted::Still))
         .map(|r| (r.runner.label(), &r.grasps[..]))
-        .chain(traced.iter().map(|(m, _, _, logs)| (m.as_str().to_owned(), &logs[..])))
+        .chain(traced.iter().map(|(m, _, _, logs, _)| (m.as_str().to_owned(), &logs[..])))
         .filter(|(_, logs)| !logs.is_empty())
         .collect();
     if args.json {
@@ -792,11 +796,23 @@ fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
             }
             println!("{j}");
         }
-        if let Some((method, dir, success, logs)) = &traced {
+        if let Some((method, dir, success, logs, at)) = &traced {
             let folds: Vec<_> = equibench::fold_grasps::summarise(logs).iter().map(|f| f.to_json()).collect();
             println!(
                 "{}",
-                serde_json::json!({ "method": method.as_str(), "run": dir.display().to_string(), "episodes": logs.len(), "success": success, "folds": folds })
+                serde_json::json!({
+                    "method": method.as_str(),
+                    "run": dir.display().to_string(),
+                    "scenes": at.scenes,
+                    "episodes": logs.len(),
+                    "success": success,
+                    "folds": folds,
+                    "teacher_forced": {
+                        "windows": at.forced.windows,
+                        "lateral_rms_mm": 1e3 * at.forced.lateral_rms,
+                        "height_rms_mm": 1e3 * at.forced.height_rms,
+                    },
+                })
             );
         }
         println!("{}", serde_json::json!({ "share": args.share, "threshold": calibrated, "present": present }));
@@ -836,8 +852,17 @@ fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
             still.best_quantile(1.0)
         ),
     }
-    if let Some((method, dir, success, _)) = &traced {
-        println!("{method} ({}): {:.0}% of {} new T episodes fold", dir.display(), 100.0 * success, args.episodes);
+    if let Some((method, dir, success, logs, at)) = &traced {
+        println!(
+            "{method} ({}): {:.0}% of {} episodes in {} fold; on its own demos, teacher-forced, arm 0's targets lie {:.1} mm off in the plane and {:.1} mm in height (RMS over {} windows)",
+            dir.display(),
+            100.0 * success,
+            logs.len(),
+            at.scenes,
+            1e3 * at.forced.lateral_rms,
+            1e3 * at.forced.height_rms,
+            at.forced.windows
+        );
     }
     if !grasp_rows.is_empty() {
         println!(

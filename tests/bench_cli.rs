@@ -227,8 +227,9 @@ fn calibrate_fold_measures_the_expert_its_placement_errors_and_a_policy() {
     }
     let policy = &rows[3];
     assert_eq!((policy["method"].as_str(), policy["episodes"].as_u64()), (Some("dp3"), Some(2)), "{policy}");
-    assert_eq!(policy["success"], 0.0);
+    assert_eq!((policy["success"].as_f64(), policy["scenes"].as_str()), (Some(0.0), Some("new T scenes")));
     assert_eq!(policy["folds"].as_array().unwrap().len(), 2, "{policy}");
+    assert!(policy["teacher_forced"]["windows"].as_u64().unwrap() > 0, "{policy}");
     assert!(rows[4]["threshold"].as_f64().unwrap() > rows[0]["best_max"].as_f64().unwrap(), "{out}");
     let _ = std::fs::remove_dir_all(&root);
 }
