@@ -160,6 +160,17 @@ pub struct ActionError {
     pub height_rms: f64,
 }
 
+impl ActionError {
+    /// The `teacher_forced` object of `bench calibrate --json`, lengths in mm.
+    pub fn to_json(&self) -> serde_json::Value {
+        json!({
+            "windows": self.windows,
+            "lateral_rms_mm": 1e3 * self.lateral_rms,
+            "height_rms_mm": 1e3 * self.height_rms,
+        })
+    }
+}
+
 /// [`ActionError`] of `policy` on `demos`: every training window's executed
 /// actions, predicted from its observations (noise of plan `w` from stream
 /// `(seed, w)`), against the demo's.
@@ -272,11 +283,7 @@ impl PolicyPaths {
             "coverage_p10": self.coverage_quantile(0.1),
             "coverage_median": self.coverage_quantile(0.5),
             "path": median_trace(&self.traces).to_json(),
-            "teacher_forced": {
-                "windows": self.forced.windows,
-                "lateral_rms_mm": 1e3 * self.forced.lateral_rms,
-                "height_rms_mm": 1e3 * self.forced.height_rms,
-            },
+            "teacher_forced": self.forced.to_json(),
         })
     }
 }

@@ -8,12 +8,16 @@
 //! the scale of the expert's placement errors of known length
 //! ([`crate::garment_threshold`]); the exact expert's own events are its zero.
 
-use crate::calibrate::quantile;
+use crate::calibrate::{PolicyScenes, policy_scenes, quantile};
+use crate::cell::Cell;
 use crate::rollouts::RolloutObserver;
 use nalgebra::Vector3;
+use policy::config::Method;
+use policy::policy::DiffusionPolicy;
 use serde_json::json;
+use std::path::Path;
 use tasks::fold_garment::{FOLDS, FoldGarment, folded, grasp_points};
-use tasks::{Episode, Observation};
+use tasks::{Episode, Observation, Outcome, Setting};
 
 /// One closing of arm `arm`'s gripper, nearest to fold `fold`'s grasp point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,14 +76,14 @@ impl GraspLog {
             let rest = |fold: usize| if arm == 0 { points[fold].0 } else { points[fold].1 };
             match (self.closed[arm], ee.closed) {
                 (false, true) => {
-                    let off = |fold: usize| {
+                    let offs: [f64; FOLDS] = std::array::from_fn(|fold| {
                         let x = cloth.x[cloth.mesh.nearest(rest(fold))];
                         planar(&at, &Vector3::new(x.x as f64, x.y as f64, x.z as f64))
-                    };
-                    let fold = (0..FOLDS).min_by(|&a, &b| off(a).total_cmp(&off(b))).expect("a fold");
+                    });
+                    let fold = (0..FOLDS).min_by(|&a, &b| offs[a].total_cmp(&offs[b])).expect("a fold");
                     self.last_fold[arm] = Some(fold);
                     let held = task.scene().held(arm) > 0;
-                    self.grasps.push(Grasp { fold, arm, off: off(fold), height: at.z, held });
+                    self.grasps.push(Grasp { fold, arm, off: offs[fold], height: at.z, held });
                 }
                 (true, false) if !slipped.contains(&arm) => {
                     if let Some(fold) = self.last_fold[arm] {
@@ -178,6 +182,52 @@ impl FoldSummary {
             "held": self.held,
             "drop_off_p50_mm": mm(self.drop_off[0]),
             "drop_off_p90_mm": mm(self.drop_off[1]),
+        })
+    }
+}
+
+/// The `folds` array of `bench calibrate --json`: [`summarise`] of `logs`.
+pub fn folds_json(logs: &[GraspLog]) -> serde_json::Value {
+    summarise(logs).iter().map(FoldSummary::to_json).collect()
+}
+
+/// A trained policy's fold rollouts, logged, beside its teacher-forced error.
+#[derive(Debug)]
+pub struct PolicyGrasps {
+    pub method: Method,
+    pub at: PolicyScenes,
+    /// Share of the rollouts that folded.
+    pub success: f64,
+    /// One per rollout, in order.
+    pub logs: Vec<GraspLog>,
+}
+
+/// `episodes` T rollouts of `policy` (the cell's, on the fold) in the scenes of
+/// [`policy_scenes`], each with its [`GraspLog`].
+pub fn policy_grasps(
+    policy: &mut DiffusionPolicy,
+    cell: &Cell<Method>,
+    demo_scenes: bool,
+    episodes: usize,
+) -> anyhow::Result<PolicyGrasps> {
+    let at = policy_scenes(policy, cell, demo_scenes, episodes)?;
+    let mut logs = GraspLogs::new(at.seeds.len());
+    let rollouts = crate::rollouts::rollouts_observed(policy, cell.task, Setting::T, &at.seeds, Some(&mut logs));
+    let folded = rollouts.iter().filter(|r| r.outcome == Outcome::Success).count();
+    Ok(PolicyGrasps { method: cell.driver, success: folded as f64 / at.seeds.len() as f64, logs: logs.0, at })
+}
+
+impl PolicyGrasps {
+    /// The row `bench calibrate --task fold_garment --json` prints for the policy of run folder `run`.
+    pub fn to_json(&self, run: &Path) -> serde_json::Value {
+        json!({
+            "method": self.method.as_str(),
+            "run": run.display().to_string(),
+            "scenes": self.at.scenes,
+            "episodes": self.logs.len(),
+            "success": self.success,
+            "folds": folds_json(&self.logs),
+            "teacher_forced": self.at.forced.to_json(),
         })
     }
 }

@@ -770,50 +770,30 @@ fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     let calibrated = threshold(&expert, &still, args.share);
     let rows: Vec<_> = [&still, &expert].into_iter().chain(&off).collect();
     let traced = match policy {
-        Some((mut p, cell, dir)) => {
-            let at = equibench::calibrate::policy_scenes(&mut p, &cell, args.demo_scenes, args.episodes)
-                .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?;
-            let mut logs = equibench::fold_grasps::GraspLogs::new(at.seeds.len());
-            let rollouts =
-                equibench::rollouts::rollouts_observed(&mut p, task, tasks::Setting::T, &at.seeds, Some(&mut logs));
-            let folded = rollouts.iter().filter(|r| r.outcome == tasks::Outcome::Success).count();
-            Some((cell.driver, dir, folded as f64 / at.seeds.len() as f64, logs.0, at))
-        }
+        Some((mut p, cell, dir)) => Some((
+            equibench::fold_grasps::policy_grasps(&mut p, &cell, args.demo_scenes, args.episodes)
+                .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?,
+            dir,
+        )),
         None => None,
     };
     let grasp_rows: Vec<(String, &[equibench::fold_grasps::GraspLog])> = rows
         .iter()
         .filter(|r| r.runner != Runner::Scripted(equibench::cell::Scripted::Still))
         .map(|r| (r.runner.label(), &r.grasps[..]))
-        .chain(traced.iter().map(|(m, _, _, logs, _)| (m.as_str().to_owned(), &logs[..])))
+        .chain(traced.iter().map(|(p, _)| (p.method.as_str().to_owned(), &p.logs[..])))
         .filter(|(_, logs)| !logs.is_empty())
         .collect();
     if args.json {
         for r in &rows {
             let mut j = r.to_json(present);
             if fold {
-                j["folds"] = equibench::fold_grasps::summarise(&r.grasps).iter().map(|f| f.to_json()).collect();
+                j["folds"] = equibench::fold_grasps::folds_json(&r.grasps);
             }
             println!("{j}");
         }
-        if let Some((method, dir, success, logs, at)) = &traced {
-            let folds: Vec<_> = equibench::fold_grasps::summarise(logs).iter().map(|f| f.to_json()).collect();
-            println!(
-                "{}",
-                serde_json::json!({
-                    "method": method.as_str(),
-                    "run": dir.display().to_string(),
-                    "scenes": at.scenes,
-                    "episodes": logs.len(),
-                    "success": success,
-                    "folds": folds,
-                    "teacher_forced": {
-                        "windows": at.forced.windows,
-                        "lateral_rms_mm": 1e3 * at.forced.lateral_rms,
-                        "height_rms_mm": 1e3 * at.forced.height_rms,
-                    },
-                })
-            );
+        if let Some((p, dir)) = &traced {
+            println!("{}", p.to_json(dir));
         }
         println!("{}", serde_json::json!({ "share": args.share, "threshold": calibrated, "present": present }));
         return Ok(());
@@ -852,16 +832,17 @@ fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
             still.best_quantile(1.0)
         ),
     }
-    if let Some((method, dir, success, logs, at)) = &traced {
+    if let Some((p, dir)) = &traced {
         println!(
-            "{method} ({}): {:.0}% of {} episodes in {} fold; on its own demos, teacher-forced, arm 0's targets lie {:.1} mm off in the plane and {:.1} mm in height (RMS over {} windows)",
+            "{} ({}): {:.0}% of {} episodes in {} fold; on its own demos, teacher-forced, arm 0's targets lie {:.1} mm off in the plane and {:.1} mm in height (RMS over {} windows)",
+            p.method,
             dir.display(),
-            100.0 * success,
-            logs.len(),
-            at.scenes,
-            1e3 * at.forced.lateral_rms,
-            1e3 * at.forced.height_rms,
-            at.forced.windows
+            100.0 * p.success,
+            p.logs.len(),
+            p.at.scenes,
+            1e3 * p.at.forced.lateral_rms,
+            1e3 * p.at.forced.height_rms,
+            p.at.forced.windows
         );
     }
     if !grasp_rows.is_empty() {
