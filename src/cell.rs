@@ -3,7 +3,7 @@
 //! train`, `eval`, `viz` and the grid share. Names are parsed once, at the command
 //! line or from a file; past that, nothing is looked up by string again.
 
-use policy::config::{Method, Size};
+use policy::config::{Method, RunConfig, Size};
 use results::cell::CellKey;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -116,7 +116,28 @@ impl<D> Cell<D> {
     }
 }
 
+/// How many times its `small` schedule a method trains on `task` (at `paper`, the
+/// official schedules hold everywhere). The fold takes twice: at 6000 steps its fit
+/// stops short (the loss flat at 0.0025 through the last 1000 steps of the cosine
+/// schedule; `dp3`, `dev` seed 0: 16% T at 6000 steps, 40% at 12000, with the same
+/// demos, points and threshold; README, "Why the fold is not learned at `small`").
+/// Calligraphy at twice the schedule still scores 0% (its `dp3`, `dev` seed 0), so it
+/// keeps the one every other task has.
+pub fn small_schedule_factor(task: TaskName) -> usize {
+    if task.as_str() == tasks::fold_garment::NAME { 2 } else { 1 }
+}
+
 impl Cell<Method> {
+    /// What the cell trains unless told otherwise: its method's preset at its size,
+    /// the `small` schedule lengthened where the task needs it ([`small_schedule_factor`]).
+    pub fn run_config(&self) -> RunConfig {
+        let mut run = RunConfig::preset(self.driver, self.size);
+        if self.size == Size::Small {
+            run.train.steps *= small_schedule_factor(self.task);
+        }
+        run
+    }
+
     /// `<runs>/<task>/<method>_<size>/n<demos>_s<seed>`.
     pub fn run_dir(&self, runs: &Path) -> PathBuf {
         runs.join(self.task.as_str())

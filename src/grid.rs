@@ -9,7 +9,7 @@ use crate::eval;
 use crate::training::{self, TrainOptions};
 use anyhow::{Context, Result, bail, ensure};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use policy::config::{Method, RunConfig, Size};
+use policy::config::{Method, Size};
 use results::cell::{CellResult, SettingResult};
 use results::protocol::Protocol;
 use scripted_demos::dataset::{self, DemoConfig};
@@ -146,15 +146,15 @@ impl Grid {
         if self.preset == Preset::Paper { Size::Paper } else { Size::Small }
     }
 
-    /// The training steps of `method` in this grid: the preset's schedule (`small`'s
-    /// 6000 steps on `default`, the official one on `paper`), shortened on `ci` so that
-    /// the gate fits CI's time.
-    pub fn steps(&self, method: Method) -> usize {
+    /// The training steps of `cell` in this grid: its schedule ([`Cell::run_config`]:
+    /// `small`'s 6000 steps on `default`, 12000 on the fold, the official ones on
+    /// `paper`), shortened on `ci` so that the gate fits CI's time.
+    pub fn steps(&self, cell: &Cell<Method>) -> usize {
         if let Some(s) = self.steps {
             return s;
         }
-        let full = RunConfig::preset(method, self.size()).train.steps;
-        match (self.preset, method) {
+        let full = cell.run_config().train.steps;
+        match (self.preset, cell.driver) {
             (Preset::Paper | Preset::Default, _) => full,
             // The gate needs a cell that has learned, so that it can fall: on the door (`dev`
             // seed 0, 100 episodes) ET-SEED scores 0% T after 1500 steps, 11% after 3000 and
@@ -217,8 +217,9 @@ impl Grid {
         let mut v =
             json!({"preset": self.preset.as_str(), "protocol": self.protocol.as_str(), "rollouts": self.rollouts});
         if let Driver::Trained(m) = cell.driver {
-            let mut run = RunConfig::preset(m, self.size());
-            run.train.steps = self.steps(m);
+            let cell = cell.with_driver(m);
+            let mut run = cell.run_config();
+            run.train.steps = self.steps(&cell);
             v["size"] = self.size().as_str().into();
             v["demo_seed"] = 0.into();
             v["run"] = serde_json::to_value(&run).expect("a run config serialises");
@@ -394,7 +395,8 @@ fn run_cell(
         Driver::Trained(method) => {
             let cell = cell.with_driver(method);
             let train_opts = TrainOptions {
-                steps: Some(grid.steps(method)),
+                steps: Some(grid.steps(&cell)),
+                extend: false,
                 points: None,
                 device: opts.device,
                 dataset: None,
@@ -498,6 +500,7 @@ fn setting_result(row: &eval::EvalRow, since: Instant) -> SettingResult {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use policy::config::RunConfig;
 
     #[test]
     fn shards_are_disjoint_and_cover_the_grid() {
@@ -547,6 +550,33 @@ mod tests {
         assert_ne!(g.cell_config(&key), a, "another schedule is another result");
         let expert = Cell { driver: Driver::EXPERT, demos: 0, ..key };
         assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "protocol": "dev", "rollouts": 100}));
+    }
+
+    #[test]
+    fn the_fold_trains_twice_the_small_schedule_and_paper_keeps_the_official_one() {
+        let g = Grid::preset(Preset::Default);
+        let cell = |task: &str, m| Cell {
+            task: task.parse().unwrap(),
+            driver: Driver::Trained(m),
+            size: Size::Small,
+            demos: 25,
+            seed: 100,
+        };
+        for m in Method::ALL {
+            let small = RunConfig::preset(m, Size::Small).train.steps;
+            assert_eq!(g.cell_config(&cell("open_door", m))["run"]["train"]["steps"], small);
+            assert_eq!(g.cell_config(&cell("calligraphy", m))["run"]["train"]["steps"], small);
+            assert_eq!(g.cell_config(&cell("fold_garment", m))["run"]["train"]["steps"], 2 * small, "{m}");
+            let fold = cell("fold_garment", m).with_driver(m);
+            assert_eq!(Cell { size: Size::Paper, ..fold }.run_config(), RunConfig::preset(m, Size::Paper));
+        }
+        let mut fixed = Grid::preset(Preset::Default);
+        fixed.steps = Some(6000);
+        assert_eq!(
+            fixed.cell_config(&cell("fold_garment", Method::Dp3))["run"]["train"]["steps"],
+            6000,
+            "--steps sets every task's"
+        );
     }
 
     #[test]

@@ -1074,6 +1074,9 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     let cell = args.cell.cell(args.task, args.method)?;
     let opts = TrainOptions {
         steps: args.steps,
+        // `--steps` past a finished schedule extends it, as asked; without it, a run
+        // folder on another schedule is refused rather than silently trained on.
+        extend: args.steps.is_some(),
         points: args.points,
         device: args.device.resolve()?,
         dataset: args.dataset.clone(),

@@ -6,7 +6,7 @@ use crate::demos::load_demos;
 use anyhow::{Context, Result, bail, ensure};
 use indicatif::{ProgressBar, ProgressStyle};
 use policy::checkpoint;
-use policy::config::{Method, RunConfig};
+use policy::config::Method;
 use policy::policy::DiffusionPolicy;
 use policy::train::Trainer;
 use scripted_demos::dataset::{self, DemoConfig};
@@ -21,6 +21,10 @@ pub const DEFAULT_RUNS_DIR: &str = "runs";
 /// What `bench train` reads, besides the cell.
 pub struct TrainOptions {
     pub steps: Option<usize>,
+    /// Whether a checkpoint scheduled for fewer steps may be trained on to `steps`
+    /// (`bench train`). The grid says no: a schedule extended after its cosine decay
+    /// is not the cell's schedule run from the start.
+    pub extend: bool,
     /// Points of each cloud the network reads, instead of the preset's.
     pub points: Option<usize>,
     pub device: tch::Device,
@@ -35,7 +39,7 @@ pub struct TrainOptions {
 /// showing progress on `bar` (its messages print above it); returns the run folder.
 pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Result<PathBuf> {
     let say = |msg: String| bar.suspend(|| eprintln!("{msg}"));
-    let mut run = RunConfig::preset(cell.driver, cell.size);
+    let mut run = cell.run_config();
     if let Some(steps) = opts.steps {
         run.train.steps = steps;
     }
@@ -73,8 +77,15 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
     let dir = &opts.run_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the run folder", dir.display()))?;
     let mut trainer = if let Some(found) = checkpoint::find(dir) {
-        let t = Trainer::resume(dir, run, demos, opts.device)?;
         let json = found.join("checkpoint.json");
+        let scheduled = checkpoint::read_meta(&found)?.run.train.steps;
+        ensure!(
+            opts.extend || scheduled == run.train.steps,
+            "{}: trained on a schedule of {scheduled} steps, the cell's is {} (a schedule extended after its decay is not the cell's; move the folder away to train it afresh)",
+            json.display(),
+            run.train.steps
+        );
+        let t = Trainer::resume(dir, run, demos, opts.device)?;
         let trained_on = t.meta.provenance["dataset"].as_str().unwrap_or("");
         ensure!(
             t.meta.seed == cell.seed && trained_on == dataset_dir.display().to_string(),

@@ -346,6 +346,12 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     // A second train of a finished cell does nothing and says so.
     let (ok, _, err) = bench(&[&["train"][..], &cell, &["--steps", "3", "--data", data]].concat());
     assert!(ok && err.contains("already trained"), "{err}");
+    // Without `--steps`, the cell's own schedule: the folder's 3 steps are refused, not extended.
+    let (ok, _, err) = bench(&[&["train"][..], &cell, &["--data", data]].concat());
+    assert!(
+        !ok && err.contains("checkpoint.json") && err.contains("a schedule of 3 steps, the cell's is 6000"),
+        "{err}"
+    );
     let (ok, out, err) = bench(&[&["eval"][..], &cell, &["--episodes", "2", "--json"]].concat());
     assert!(ok, "{err}");
     let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -403,6 +409,16 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     )
     .unwrap();
     assert_eq!(meta["run"]["model"]["dp3"]["encoder"]["points"], 64, "{meta}");
+    // `--steps` past the finished schedule extends it, as asked.
+    let p64 = root.join("p64");
+    let (ok, _, err) = bench(
+        &[&["train"][..], &cell, &["--steps", "4", "--data", data, "--points", "64", "--run", p64.to_str().unwrap()]]
+            .concat(),
+    );
+    assert!(ok && err.contains("resuming") && err.contains("trained"), "{err}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(p64.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
+    assert_eq!(meta["step"], 4, "{meta}");
     let (ok, _, err) =
         bench(&["eval", "--task", "open_door", "--method", "dp3", "--run", out.trim(), "--episodes", "1"]);
     assert!(ok, "{err}");

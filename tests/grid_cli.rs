@@ -95,6 +95,19 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     assert_eq!(rows.len(), 4 * 2, "four cells × T and NP: {stdout}");
     assert!(rows.iter().all(|r| r.split(" | ").nth(4) == Some("2/2")), "{stdout}");
 
+    // Another schedule is another cell, recomputed afresh: its run folder's checkpoint,
+    // trained on the old one, is named and refused (extending it would not be the cell),
+    // and the cell files stay as they were.
+    let mut longer = tiny_grid(killed.to_str().unwrap(), data);
+    let steps = longer.iter().position(|&a| a == "40").unwrap();
+    longer[steps] = "41";
+    let (ok, _, err) = bench(&longer);
+    assert!(
+        !ok && err.contains("checkpoint.json") && err.contains("a schedule of 40 steps, the cell's is 41"),
+        "{err}"
+    );
+    assert_eq!(csv_table(killed.to_str().unwrap()), expected);
+
     // Two shards into one folder; the first shard's rerun does nothing.
     let sharded = scratch("sharded");
     for shard in ["2/2", "1/2", "1/2"] {
