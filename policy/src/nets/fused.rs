@@ -14,7 +14,7 @@ unsafe extern "C" {
         spec: *const i64,
         spec_len: i64,
     ) -> *mut C_tensor;
-    fn equibench_vn_relu_mean(xd: *mut C_tensor) -> *mut C_tensor;
+    fn equibench_vn_linear_relu_mean(v: *mut C_tensor, w: *mut C_tensor, d: *mut C_tensor) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
 
@@ -33,25 +33,27 @@ unsafe fn take(y: *mut C_tensor) -> Tensor {
     }
 }
 
-/// EquiBot's edge layer after its linear maps: the vector-neuron ReLU of features
-/// `x` along their learned directions `d`, averaged over the last axis (each
-/// point's neighbours), with `xd [B, 2C, 3, N, K]` = x (channels `0..C`) and d
-/// (`C..2C`): `[B, C, 3, N]`, `mean_k x − u·min(x·u, 0)` with `u = d / max(|d|, 1e-12)`.
+/// EquiBot's edge layer: two bias-free linear maps of the edges `v [B, I, 3, N, K]`,
+/// features `x = W v` and directions `d = D v` (`w`, `d` `[C, I]`), the vector-neuron
+/// ReLU of `x` along `d`, and the mean over the last axis (each point's neighbours):
+/// `[B, C, 3, N]`, `mean_k x − u·min(x·u, 0)` with `u = d / max(|d|, 1e-12)`.
 ///
-/// On a CPU one fused pass with its (first-order) backward; elsewhere
-/// [`vn_relu_mean_with_operators`].
-pub fn vn_relu_mean(xd: &Tensor) -> Tensor {
-    if xd.device() != tch::Device::Cpu {
-        return vn_relu_mean_with_operators(xd);
+/// On a CPU one fused pass with its (first-order) backward, which never materialises
+/// `x` and `d` (`[B, 2C, 3, N, K]`); elsewhere [`vn_linear_relu_mean_with_operators`].
+pub fn vn_linear_relu_mean(v: &Tensor, w: &Tensor, d: &Tensor) -> Tensor {
+    if v.device() != tch::Device::Cpu {
+        return vn_linear_relu_mean_with_operators(v, w, d);
     }
-    // SAFETY: a live tensor for the call; the kernel returns a new tensor or null.
-    unsafe { take(equibench_vn_relu_mean(xd.as_ptr() as *mut _)) }
+    // SAFETY: live tensors for the call; the kernel returns a new tensor or null.
+    unsafe { take(equibench_vn_linear_relu_mean(v.as_ptr() as *mut _, w.as_ptr() as *mut _, d.as_ptr() as *mut _)) }
 }
 
-/// [`vn_relu_mean`] with libtorch's operators ([`super::vn::act_along`], then the mean).
-pub fn vn_relu_mean_with_operators(xd: &Tensor) -> Tensor {
-    let c = xd.size()[1] / 2;
-    super::vn::act_along(&xd.narrow(1, 0, c), &xd.narrow(1, c, c), super::vn::Act::Relu).mean_dim(
+/// [`vn_linear_relu_mean`] with libtorch's operators: both maps as one product, then
+/// [`super::vn::act_along`] and the mean.
+pub fn vn_linear_relu_mean_with_operators(v: &Tensor, w: &Tensor, d: &Tensor) -> Tensor {
+    let (s, c) = (v.size(), w.size()[0]);
+    let both = Tensor::cat(&[w, d], 0).matmul(&v.reshape([s[0], s[1], -1])).reshape([s[0], 2 * c, s[2], s[3], s[4]]);
+    super::vn::act_along(&both.narrow(1, 0, c), &both.narrow(1, c, c), super::vn::Act::Relu).mean_dim(
         -1,
         false,
         None::<tch::Kind>,
@@ -162,27 +164,37 @@ mod tests {
     }
 
     #[test]
-    fn the_fused_vector_relu_and_its_backward_equal_the_operators_in_f64() {
-        let xd = Tensor::randn([2, 10, 3, 7, 4], (Kind::Double, Device::Cpu));
-        // Batch 1's directions of zero length: the clamped branch.
-        let zero = Tensor::zeros([5, 3, 7, 4], (Kind::Double, Device::Cpu));
-        let _ = xd.get(1).narrow(0, 5, 5).copy_(&zero);
-        let xd = xd.set_requires_grad(true);
+    fn the_fused_edge_layer_and_its_backward_equal_the_operators_in_f64() {
+        // Edges laid out as the encoder builds them (components innermost, a permuted view).
+        let v = Tensor::randn([2, 3, 7, 4, 3], (Kind::Double, Device::Cpu))
+            .permute([0, 1, 4, 2, 3])
+            .set_requires_grad(true);
+        let w = Tensor::randn([5, 3], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+        // Channel 4's directions are zero for every edge: the clamped branch.
+        let d = Tensor::randn([5, 3], (Kind::Double, Device::Cpu));
+        let _ = d.get(4).zero_();
+        let d = d.set_requires_grad(true);
         let upstream = Tensor::randn([2, 5, 3, 7], (Kind::Double, Device::Cpu));
-        let run = |f: fn(&Tensor) -> Tensor| {
-            let y = f(&xd);
-            let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&xd], false, false);
-            [y.detach(), g[0].shallow_clone()]
+        let run = |f: fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
+            let y = f(&v, &w, &d);
+            let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&v, &w, &d], false, false);
+            [y.detach(), g[0].shallow_clone(), g[1].shallow_clone(), g[2].shallow_clone()]
         };
-        let (fused, operators) = (run(vn_relu_mean), run(vn_relu_mean_with_operators));
-        for (what, (a, b)) in ["value", "gradient"].iter().zip(fused.iter().zip(&operators)) {
+        let (fused, operators) = (run(vn_linear_relu_mean), run(vn_linear_relu_mean_with_operators));
+        for (what, (a, b)) in
+            ["value", "edges' gradient", "W's gradient", "D's gradient"].iter().zip(fused.iter().zip(&operators))
+        {
             let diff = (a - b).abs().max().double_value(&[]);
             assert!(diff < 1e-10, "{what}: {diff}");
         }
-        let message = std::panic::catch_unwind(|| vn_relu_mean(&xd.narrow(1, 0, 3))).expect_err("odd channels");
+        // Edges that need no gradient (the encoder's: they come from the data) get none.
+        let y = vn_linear_relu_mean(&v.detach(), &w, &d);
+        let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&w], false, false);
+        assert!((&g[0] - &fused[2]).abs().max().double_value(&[]) < 1e-12);
+        let message = std::panic::catch_unwind(|| vn_linear_relu_mean(&v, &w, &d.narrow(1, 0, 2))).expect_err("shapes");
         let message = message.downcast_ref::<String>().expect("a message");
         assert!(
-            message.contains("vn_relu_mean: features and directions must be [B, 2C, 3, N, K], got [2, 3, 3, 7, 4]"),
+            message.contains("vn_linear_relu_mean: the maps must both be [C, 3], got [5, 3] and [5, 2]"),
             "{message}"
         );
     }

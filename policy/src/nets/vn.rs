@@ -168,17 +168,14 @@ impl VecLinearAct {
     /// `forward(v, None)` of a ReLU layer averaged over the last axis of
     /// `v [B, C_in, 3, N, K]`: `[B, C_out, 3, N]`. The same function, computed as
     /// EquiBot's edge layer needs it cheap: both linear maps act on the C_in inputs
-    /// at once (the direction `W_d (W v)` as `(W_d W) v`, so no C_out × C_out product
-    /// runs on the edges), and the activation and the mean are one fused pass
-    /// ([`super::fused::vn_relu_mean`]).
+    /// (the direction `W_d (W v)` as `(W_d W) v`, so no C_out × C_out product runs on
+    /// the edges), in one fused pass with the activation and the mean
+    /// ([`super::fused::vn_linear_relu_mean`]).
     pub fn forward_mean(&self, v: &Tensor) -> Tensor {
         assert!(self.act.act == Act::Relu && self.linear.scalar_to_vec.is_none(), "a ReLU layer without scalars");
         let w = self.linear.weight.as_ref().expect("vector output");
         let wd = self.act.direction.weight.as_ref().expect("vector output");
-        let s = v.size();
-        let stacked = Tensor::cat(&[w.shallow_clone(), wd.matmul(w)], 0); // [2·C_out, C_in]
-        let both = stacked.matmul(&v.reshape([s[0], s[1], -1])); // [B, 2·C_out, 3·N·K]
-        super::fused::vn_relu_mean(&both.reshape([s[0], 2 * w.size()[0], s[2], s[3], s[4]]))
+        super::fused::vn_linear_relu_mean(v, w, &wd.matmul(w))
     }
 }
 
