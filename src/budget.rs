@@ -23,8 +23,8 @@ pub struct Budget {
     pub reads: BTreeSet<(usize, usize)>,
     /// Parameters of its network, by the task's arm count.
     pub parameters: BTreeMap<usize, i64>,
-    /// Training steps per cell.
-    pub steps: BTreeSet<usize>,
+    /// The tasks of its cells, by their training steps (the fold trains longer at `small`).
+    pub steps: BTreeMap<usize, BTreeSet<String>>,
     /// Seconds each timed cell trained, ascending.
     pub train_seconds: Vec<f64>,
     pub cells: usize,
@@ -56,7 +56,7 @@ pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
             method: key.method.clone(),
             reads: BTreeSet::new(),
             parameters: BTreeMap::new(),
-            steps: BTreeSet::new(),
+            steps: BTreeMap::new(),
             train_seconds: Vec::new(),
             cells: 0,
             seeds: BTreeMap::new(),
@@ -64,7 +64,7 @@ pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
         b.cells += 1;
         b.seeds.entry(key.task.clone()).or_default().insert(key.seed);
         b.reads.insert((run.model.points(), run.horizons.obs()));
-        b.steps.insert(run.train.steps);
+        b.steps.entry(run.train.steps).or_default().insert(key.task.clone());
         if let std::collections::btree_map::Entry::Vacant(slot) = b.parameters.entry(arms) {
             slot.insert(parameters(&run, arms).with_context(|| format!("cell {}", name()))?);
         }
@@ -112,7 +112,7 @@ pub fn render(rows: &[Budget]) -> String {
                 })
                 .collect(),
         );
-        let steps = join(b.steps.iter().map(|s| s.to_string()).collect());
+        let steps = render_steps(&b.steps);
         let time = match b.train_seconds.as_slice() {
             [] => "–".to_string(),
             t => format!("{:.0} ({:.0}–{:.0}, {} of {})", median(t), t[0], t[t.len() - 1], t.len(), b.cells),
@@ -125,6 +125,24 @@ pub fn render(rows: &[Budget]) -> String {
         ));
     }
     out
+}
+
+/// `6000`, or with several schedules each one's tasks, the most common last as
+/// "elsewhere": `12000 on fold_garment, 6000 elsewhere`.
+fn render_steps(steps: &BTreeMap<usize, BTreeSet<String>>) -> String {
+    let mut by_share: Vec<(&usize, &BTreeSet<String>)> = steps.iter().collect();
+    by_share.sort_by_key(|(s, tasks)| (std::cmp::Reverse(tasks.len()), **s));
+    match by_share.split_first() {
+        None => "–".into(),
+        Some(((only, _), [])) => only.to_string(),
+        Some(((common, _), rest)) => {
+            let others: Vec<String> = rest
+                .iter()
+                .map(|(s, tasks)| format!("{s} on {}", tasks.iter().cloned().collect::<Vec<_>>().join(", ")))
+                .collect();
+            format!("{}, {common} elsewhere", others.join(", "))
+        }
+    }
 }
 
 /// The median of ascending `sorted` (not empty).
@@ -181,7 +199,10 @@ mod tests {
         assert_eq!(equibot.reads, BTreeSet::from([(128, 2)]));
         assert_eq!(etseed.reads, BTreeSet::from([(64, 1)]));
         assert_eq!((equibot.cells, equibot.train_seconds.as_slice()), (3, &[3000.0, 4000.0][..]));
-        assert_eq!(equibot.steps, BTreeSet::from([6000]));
+        assert_eq!(
+            equibot.steps,
+            BTreeMap::from([(6000, BTreeSet::from(["fold_garment".into(), "open_door".into()]))])
+        );
         // The count is the network's own: one arm's, and a larger one for two arms.
         let run = RunConfig::preset(Method::Equibot, Size::Small);
         let ModelConfig::Equibot(config) = &run.model else { panic!("an EquiBot network") };
@@ -198,6 +219,15 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("| ET-SEED | 64 × 1 | "), "{text}");
+    }
+
+    #[test]
+    fn a_method_on_two_schedules_names_the_tasks_of_the_rarer() {
+        let mut fold = cell("fold_garment", "dp3", 100, 2000.0);
+        fold.config["run"]["train"]["steps"] = 12000.into();
+        let cells = [cell("open_door", "dp3", 100, 900.0), cell("rotate_triangle", "dp3", 100, 900.0), fold];
+        let text = render(&budgets(&cells).unwrap());
+        assert!(text.contains("| 12000 on fold_garment, 6000 elsewhere | "), "{text}");
     }
 
     #[test]
