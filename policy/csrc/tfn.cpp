@@ -8,11 +8,13 @@
 // and components b; q = (pair's first row) + j m_k + b. Written with libtorch's
 // operators the same contraction stores the weighted inputs, concatenates them and
 // calls E tiny matrix products whose backward reduces over 1 to 7 elements; here
-// every edge reads its inputs once and writes its message once.
+// every edge reads its inputs once and writes its message once. At 8 channels (the
+// networks') a vector form with the channels in SIMD lanes does it (`forward_lanes`).
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/csrc/autograd/custom_function.h>
 #include "ffi.h"
+#include <cstring>
 #include <vector>
 
 namespace {
@@ -144,6 +146,147 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
     }
 }
 
+// The networks' case, C = 8 channels and A = 2l + 1 ≤ 7 known at compile time: the
+// channels of one edge fill one vector (GCC's vector extension: one AVX2 register for
+// f32, two for f64) and the A accumulators of the message live in registers, where the
+// loops above keep them in memory and every update waits on the one before it.
+constexpr int64_t kLanes = 8;
+// The most columns (Σ 2k+1) and paths (Σ n) of one output degree up to degree 3.
+constexpr int64_t kMaxColumns = 16, kMaxPaths = 16;
+
+// (An attribute on a dependent type is ignored: one typedef per element type.)
+typedef float Lanes32 __attribute__((vector_size(kLanes * sizeof(float))));
+typedef double Lanes64 __attribute__((vector_size(kLanes * sizeof(double))));
+template <typename T>
+struct LanesOf;
+template <>
+struct LanesOf<float> {
+  using type = Lanes32;
+};
+template <>
+struct LanesOf<double> {
+  using type = Lanes64;
+};
+template <typename T>
+using Lanes = typename LanesOf<T>::type;
+
+// Column b of an edge's block [8, M] (channel-major) as one vector (through an array:
+// GCC does not subscript a vector type that depends on a template parameter).
+template <typename T>
+__attribute__((always_inline)) inline Lanes<T> column(const T* src, int64_t M, int64_t b) {
+  T lanes[kLanes];
+  for (int64_t c = 0; c < kLanes; ++c) lanes[c] = src[c * M + b];
+  Lanes<T> v;
+  std::memcpy(&v, lanes, sizeof v);
+  return v;
+}
+
+// Vector v as column b of an edge's block [8, M].
+template <typename T>
+__attribute__((always_inline)) inline void set_column(T* dst, int64_t M, int64_t b, const Lanes<T>& v) {
+  T lanes[kLanes];
+  std::memcpy(lanes, &v, sizeof v);
+  for (int64_t c = 0; c < kLanes; ++c) dst[c * M + b] = lanes[c];
+}
+
+// One edge's inputs and radial weights as vectors over the channels: xt [M], wt [P].
+template <typename T>
+__attribute__((always_inline)) inline void lanes_of_edge(const Layout& lay, const T* x, const T* w, Lanes<T>* xt,
+                                                         Lanes<T>* wt) {
+  for (int64_t b = 0; b < lay.columns; ++b) xt[b] = column(x, lay.columns, b);
+  int64_t path = 0;
+  for (const Pair& p : lay.pairs) {
+    for (int64_t j = 0; j < p.n; ++j) wt[path + j] = column(w, p.n, j);
+    w += kLanes * p.n;
+    path += p.n;
+  }
+}
+
+template <typename T, int64_t A>
+__attribute__((always_inline)) inline void forward_lanes(const Layout& lay, const T* x, const T* w, const T* basis,
+                                                         T* y, int64_t begin, int64_t end) {
+  const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
+  Lanes<T> xt[kMaxColumns], wt[kMaxPaths];
+  for (int64_t e = begin; e < end; ++e) {
+    const T* br = basis + e * Q * A;
+    lanes_of_edge(lay, x + e * kLanes * M, w + e * kLanes * P, xt, wt);
+    Lanes<T> acc[A] = {};
+    int64_t col = 0, path = 0;
+    for (const Pair& p : lay.pairs) {
+      for (int64_t j = 0; j < p.n; ++j)
+        for (int64_t b = 0; b < p.m; ++b, br += A) {
+          const Lanes<T> v = wt[path + j] * xt[col + b];
+          for (int64_t a = 0; a < A; ++a) acc[a] += br[a] * v;
+        }
+      col += p.m;
+      path += p.n;
+    }
+    for (int64_t a = 0; a < A; ++a) set_column(y + e * kLanes * A, A, a, acc[a]);
+  }
+}
+
+template <typename T, int64_t A>
+__attribute__((always_inline)) inline void backward_lanes(const Layout& lay, const T* x, const T* w, const T* basis,
+                                                          const T* g, T* gx, T* gw, int64_t begin, int64_t end) {
+  const int64_t M = lay.columns, Q = lay.rows, P = lay.paths;
+  Lanes<T> xt[kMaxColumns], wt[kMaxPaths], gxt[kMaxColumns], gt[A];
+  for (int64_t e = begin; e < end; ++e) {
+    const T* br = basis + e * Q * A;
+    lanes_of_edge(lay, x + e * kLanes * M, w + e * kLanes * P, xt, wt);
+    for (int64_t a = 0; a < A; ++a) gt[a] = column(g + e * kLanes * A, A, a);
+    for (int64_t b = 0; b < M; ++b) gxt[b] = Lanes<T>{};
+    T* gwe = gw + e * kLanes * P;
+    int64_t col = 0, path = 0;
+    for (const Pair& p : lay.pairs) {
+      for (int64_t j = 0; j < p.n; ++j) {
+        Lanes<T> gwj = {};
+        for (int64_t b = 0; b < p.m; ++b, br += A) {
+          Lanes<T> h = br[0] * gt[0];
+          for (int64_t a = 1; a < A; ++a) h += br[a] * gt[a];
+          gxt[col + b] += wt[path + j] * h;
+          gwj += xt[col + b] * h;
+        }
+        set_column(gwe, p.n, j, gwj);
+      }
+      gwe += kLanes * p.n;
+      col += p.m;
+      path += p.n;
+    }
+    for (int64_t b = 0; b < M; ++b) set_column(gx + e * kLanes * M, M, b, gxt[b]);
+  }
+}
+
+// Whether the vector kernels take a contraction: 8 channels, degrees up to 3.
+bool lanes_fit(const Layout& lay, int64_t C, int64_t A) {
+  return C == kLanes && lay.columns <= kMaxColumns && lay.paths <= kMaxPaths && A <= 7 && A % 2 == 1;
+}
+
+// The kernels on edges [begin, end): the vector ones where they fit, else the loops.
+template <typename T>
+__attribute__((always_inline)) inline void forward_any(const Layout& l, const T* x, const T* w, const T* b, T* y,
+                                                       int64_t begin, int64_t end, int64_t c, int64_t a) {
+  if (!lanes_fit(l, c, a)) return forward_kernel<T>(l, x, w, b, y, begin, end, c, a);
+  switch (a) {
+    case 1: return forward_lanes<T, 1>(l, x, w, b, y, begin, end);
+    case 3: return forward_lanes<T, 3>(l, x, w, b, y, begin, end);
+    case 5: return forward_lanes<T, 5>(l, x, w, b, y, begin, end);
+    default: return forward_lanes<T, 7>(l, x, w, b, y, begin, end);
+  }
+}
+
+template <typename T>
+__attribute__((always_inline)) inline void backward_any(const Layout& l, const T* x, const T* w, const T* b,
+                                                        const T* g, T* gx, T* gw, int64_t begin, int64_t end,
+                                                        int64_t c, int64_t a) {
+  if (!lanes_fit(l, c, a)) return backward_kernel<T>(l, x, w, b, g, gx, gw, begin, end, c, a);
+  switch (a) {
+    case 1: return backward_lanes<T, 1>(l, x, w, b, g, gx, gw, begin, end);
+    case 3: return backward_lanes<T, 3>(l, x, w, b, g, gx, gw, begin, end);
+    case 5: return backward_lanes<T, 5>(l, x, w, b, g, gx, gw, begin, end);
+    default: return backward_lanes<T, 7>(l, x, w, b, g, gx, gw, begin, end);
+  }
+}
+
 // Edges [begin, end) of each kernel, built for AVX2 and the baseline (a lambda
 // handed to at::parallel_for would be compiled for the baseline only, so the
 // parallel loop calls these).
@@ -151,20 +294,20 @@ __attribute__((always_inline)) inline void backward_kernel(const Layout& lay, co
 
 EQUIBENCH_CLONES void forward_f32(const Layout& l, const float* x, const float* w, const float* b, float* y,
                                   int64_t begin, int64_t end, int64_t c, int64_t a) {
-  forward_kernel<float>(l, x, w, b, y, begin, end, c, a);
+  forward_any<float>(l, x, w, b, y, begin, end, c, a);
 }
 EQUIBENCH_CLONES void forward_f64(const Layout& l, const double* x, const double* w, const double* b, double* y,
                                   int64_t begin, int64_t end, int64_t c, int64_t a) {
-  forward_kernel<double>(l, x, w, b, y, begin, end, c, a);
+  forward_any<double>(l, x, w, b, y, begin, end, c, a);
 }
 EQUIBENCH_CLONES void backward_f32(const Layout& l, const float* x, const float* w, const float* b, const float* g,
                                    float* gx, float* gw, int64_t begin, int64_t end, int64_t c, int64_t a) {
-  backward_kernel<float>(l, x, w, b, g, gx, gw, begin, end, c, a);
+  backward_any<float>(l, x, w, b, g, gx, gw, begin, end, c, a);
 }
 EQUIBENCH_CLONES void backward_f64(const Layout& l, const double* x, const double* w, const double* b,
                                    const double* g, double* gx, double* gw, int64_t begin, int64_t end, int64_t c,
                                    int64_t a) {
-  backward_kernel<double>(l, x, w, b, g, gx, gw, begin, end, c, a);
+  backward_any<double>(l, x, w, b, g, gx, gw, begin, end, c, a);
 }
 
 // Runs `range(begin, end)` over the edges, in parallel where libtorch has threads.

@@ -116,14 +116,18 @@ mod tests {
 
     /// Random inputs of a contraction with input degrees 0, 1, 2 to output degree 2.
     fn inputs(kind: Kind) -> (Tensor, Tensor, Tensor, Vec<(i64, i64)>) {
-        let pairs = vec![(1, 1), (3, 3), (5, 5)];
-        let (e, c) = (37, 4);
+        inputs_of(kind, 4, vec![(1, 1), (3, 3), (5, 5)], 5)
+    }
+
+    /// Random inputs `x [37, c, Σ m]`, `w [37, c·Σ n]`, bases `[37, Σ m·n, a]` of `pairs`.
+    fn inputs_of(kind: Kind, c: i64, pairs: Vec<(i64, i64)>, a: i64) -> (Tensor, Tensor, Tensor, Vec<(i64, i64)>) {
+        let e = 37;
         let m: i64 = pairs.iter().map(|p| p.0).sum();
         let n: i64 = pairs.iter().map(|p| p.1).sum();
         let q: i64 = pairs.iter().map(|p| p.0 * p.1).sum();
         let x = Tensor::randn([e, c, m], (kind, Device::Cpu)).set_requires_grad(true);
         let w = Tensor::randn([e, c * n], (kind, Device::Cpu)).set_requires_grad(true);
-        (x, w, Tensor::randn([e, q, 5], (kind, Device::Cpu)), pairs)
+        (x, w, Tensor::randn([e, q, a], (kind, Device::Cpu)), pairs)
     }
 
     fn value_and_gradients(
@@ -136,15 +140,35 @@ mod tests {
         [y.detach(), grads[0].shallow_clone(), grads[1].shallow_clone()]
     }
 
+    /// The largest difference of value and gradients between the kernel and the operators.
+    fn fused_against_operators(inputs: &(Tensor, Tensor, Tensor, Vec<(i64, i64)>)) -> [f64; 3] {
+        let s = inputs.0.size();
+        let upstream = Tensor::randn([s[0], s[1], inputs.2.size()[2]], (inputs.0.kind(), Device::Cpu));
+        let fused = value_and_gradients(fused_contract, inputs, &upstream);
+        let operators = value_and_gradients(contract_with_operators, inputs, &upstream);
+        [0, 1, 2].map(|i| (&fused[i] - &operators[i]).abs().max().double_value(&[]))
+    }
+
     #[test]
     fn the_fused_kernel_and_its_backward_equal_the_operators_in_f64() {
-        let inputs = inputs(Kind::Double);
-        let upstream = Tensor::randn([37, 4, 5], (Kind::Double, Device::Cpu));
-        let fused = value_and_gradients(fused_contract, &inputs, &upstream);
-        let operators = value_and_gradients(contract_with_operators, &inputs, &upstream);
-        for (what, (a, b)) in ["value", "x's gradient", "w's gradient"].iter().zip(fused.iter().zip(&operators)) {
-            let diff = (a - b).abs().max().double_value(&[]);
+        let diffs = fused_against_operators(&inputs(Kind::Double));
+        for (what, diff) in ["value", "x's gradient", "w's gradient"].iter().zip(diffs) {
             assert!(diff < 1e-12, "{what}: {diff}");
+        }
+    }
+
+    /// The networks' 8 channels take the vector kernels (one per output degree 0–3):
+    /// every output degree from the input degrees 0–3, in f64 and f32.
+    #[test]
+    fn the_vector_kernels_of_eight_channels_equal_the_operators() {
+        for l in 0..=3i64 {
+            let pairs: Vec<(i64, i64)> = (0..=3i64).map(|k| (2 * k + 1, 2 * k.min(l) + 1)).collect();
+            for (kind, tolerance) in [(Kind::Double, 1e-12), (Kind::Float, 1e-4)] {
+                let diffs = fused_against_operators(&inputs_of(kind, 8, pairs.clone(), 2 * l + 1));
+                for (what, diff) in ["value", "x's gradient", "w's gradient"].iter().zip(diffs) {
+                    assert!(diff < tolerance, "degree {l}, {kind:?}, {what}: {diff}");
+                }
+            }
         }
     }
 

@@ -527,11 +527,19 @@ mod tests {
         (xyz.shallow_clone(), xyz.matmul(&rt) + shift)
     }
 
+    /// At 4 hidden channels (the kernel's loops) and at the networks' 8 (its vector
+    /// kernels, `csrc/tfn.cpp`).
     #[test]
     fn every_layer_is_equivariant_in_f64() {
+        for width in [4, 8] {
+            layers_are_equivariant(width);
+        }
+    }
+
+    fn layers_are_equivariant(width: usize) {
         let mut vs = nn::VarStore::new(Device::Cpu);
         let fin: Fibre = vec![5, 3];
-        let hidden: Fibre = vec![4, 4, 4, 4];
+        let hidden: Fibre = vec![width; 4];
         let conv = Conv::new(vs.root() / "conv", &fin, &hidden, 16);
         let si = SelfInteraction::new(vs.root() / "si", &hidden, &fin);
         let norm = NormNonlinearity::new(vs.root() / "norm", &hidden);
@@ -547,13 +555,16 @@ mod tests {
             let fr = turn(&f, &r);
             let h = features(80, &hidden);
             let e = max_diff(&turn(&conv.forward(&g, &f), &r), &conv.forward(&gr, &fr));
-            assert!(e < 1e-9, "conv {e}");
-            assert!(max_diff(&turn(&si.forward(&h), &r), &si.forward(&turn(&h, &r))) < 1e-9, "self-interaction");
-            assert!(max_diff(&turn(&norm.forward(&h), &r), &norm.forward(&turn(&h, &r))) < 1e-9, "norm");
+            assert!(e < 1e-9, "conv, width {width}: {e}");
+            assert!(
+                max_diff(&turn(&si.forward(&h), &r), &si.forward(&turn(&h, &r))) < 1e-9,
+                "self-interaction, width {width}"
+            );
+            assert!(max_diff(&turn(&norm.forward(&h), &r), &norm.forward(&turn(&h, &r))) < 1e-9, "norm, width {width}");
             let e = max_diff(&turn(&block.forward(&g, &f), &r), &block.forward(&gr, &fr));
-            assert!(e < 1e-9, "attention {e}");
+            assert!(e < 1e-9, "attention, width {width}: {e}");
             let e = max_diff(&turn(&net.forward(&g, &f), &r), &net.forward(&gr, &fr));
-            assert!(e < 1e-9, "transformer {e}");
+            assert!(e < 1e-9, "transformer, width {width}: {e}");
         }
     }
 
