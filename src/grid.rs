@@ -404,10 +404,13 @@ fn run_cell(
                 demo_seed: 0,
                 run_dir: cell.run_dir(&opts.out.join("runs")),
             };
-            let t = Instant::now();
-            let dir = training::train(&cell, &train_opts, bar)?;
-            timings.insert("train".into(), t.elapsed().as_secs_f64().into());
-            let mut policy = training::load_policy(&cell, &dir, opts.device)?;
+            // The run's own training time, whichever processes trained it; untimed
+            // where a checkpoint from before that was recorded was resumed.
+            let trained = training::train(&cell, &train_opts, bar)?;
+            if let Some(seconds) = trained.seconds {
+                timings.insert("train".into(), seconds.into());
+            }
+            let mut policy = training::load_policy(&cell, &trained.dir, opts.device)?;
             for &s in settings {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
                 let t = Instant::now();

@@ -1085,7 +1085,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         run_dir: args.cell.run_dir(&cell),
     };
     let bar = indicatif::ProgressBar::new(0);
-    let dir = training::train(&cell, &opts, &bar)?;
+    let dir = training::train(&cell, &opts, &bar)?.dir;
     bar.finish_and_clear();
     println!("{}", dir.display());
     Ok(())

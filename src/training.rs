@@ -35,9 +35,21 @@ pub struct TrainOptions {
     pub run_dir: PathBuf,
 }
 
+/// The key in a checkpoint's provenance of the seconds its optimisation steps took,
+/// summed over every process that trained the run up to that checkpoint (steps done
+/// after the last checkpoint of a killed process are done again and counted once).
+/// Absent where a run began before the field was recorded.
+pub const TRAIN_SECONDS: &str = "train_seconds";
+
+/// A trained run: its folder and, where its checkpoint records it, [`TRAIN_SECONDS`].
+pub struct Trained {
+    pub dir: PathBuf,
+    pub seconds: Option<f64>,
+}
+
 /// Trains `cell` to the end of its schedule, resuming from its last checkpoint,
-/// showing progress on `bar` (its messages print above it); returns the run folder.
-pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Result<PathBuf> {
+/// showing progress on `bar` (its messages print above it).
+pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Result<Trained> {
     let say = |msg: String| bar.suspend(|| eprintln!("{msg}"));
     let mut run = cell.run_config();
     if let Some(steps) = opts.steps {
@@ -103,6 +115,7 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
             "demos": cell.demos,
             "dataset": dataset_dir.display().to_string(),
             "git_revision": env!("EQUIBENCH_GIT_REVISION"),
+            TRAIN_SECONDS: 0.0,
         });
         Trainer::new(run, demos, cell.seed, opts.device, provenance)?
     };
@@ -118,17 +131,24 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
     bar.set_prefix(format!("train {cell}"));
     let start = Instant::now();
     let first = trainer.step_count();
+    let before = trainer.meta.provenance.get(TRAIN_SECONDS).and_then(|s| s.as_f64());
+    let save = |trainer: &mut Trainer| {
+        if let Some(before) = before {
+            trainer.meta.provenance[TRAIN_SECONDS] = json!(before + start.elapsed().as_secs_f64());
+        }
+        trainer.save(dir)
+    };
     while !trainer.done() {
         let loss = trainer.step()?;
         bar.set_position(trainer.step_count() as u64);
         bar.set_message(format!("{loss:.4}"));
         if trainer.checkpoint_due() {
-            trainer.save(dir)?;
+            save(&mut trainer)?;
         }
     }
     // A schedule of zero steps still leaves a (freshly initialised) policy to evaluate.
     if checkpoint::find(dir).is_none() {
-        trainer.save(dir)?;
+        save(&mut trainer)?;
     }
     let done = trainer.step_count() - first;
     let secs = start.elapsed().as_secs_f64();
@@ -141,7 +161,8 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
     } else {
         say(format!("already trained ({total} steps): {}", dir.display()));
     }
-    Ok(dir.clone())
+    let seconds = trainer.meta.provenance.get(TRAIN_SECONDS).and_then(|s| s.as_f64());
+    Ok(Trained { dir: dir.clone(), seconds })
 }
 
 /// Loads the cell's policy from `dir` (EMA weights), checking that the checkpoint is

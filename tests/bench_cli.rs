@@ -416,9 +416,12 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
             .concat(),
     );
     assert!(ok && err.contains("resuming") && err.contains("trained"), "{err}");
-    let meta: serde_json::Value =
+    let extended: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(p64.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
-    assert_eq!(meta["step"], 4, "{meta}");
+    assert_eq!(extended["step"], 4, "{extended}");
+    // The run's training time adds the extension's to the first process's.
+    let seconds = |m: &serde_json::Value| m["provenance"]["train_seconds"].as_f64().unwrap_or(f64::NAN);
+    assert!(seconds(&meta) > 0.0 && seconds(&extended) > seconds(&meta), "{meta}\n{extended}");
     let (ok, _, err) =
         bench(&["eval", "--task", "open_door", "--method", "dp3", "--run", out.trim(), "--episodes", "1"]);
     assert!(ok, "{err}");

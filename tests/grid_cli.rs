@@ -37,6 +37,21 @@ fn cell_files(out: &Path) -> usize {
     ["dp3", "expert"].iter().filter_map(|m| std::fs::read_dir(dir.join(m)).ok()).map(|d| d.count()).sum()
 }
 
+/// Each trained cell's training time is its run's, as the run's checkpoint records it
+/// (summed over the processes that trained it, so a resumed run is timed whole).
+fn assert_cells_timed_by_their_runs(out: &Path) {
+    let json = |p: PathBuf| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+    };
+    for seed in 0..2 {
+        let cell = json(out.join(format!("cells/open_door/dp3/n2_s{seed}.json")));
+        let meta = json(out.join(format!("runs/open_door/dp3_small/n2_s{seed}/checkpoint/checkpoint.json")));
+        let seconds = meta["provenance"]["train_seconds"].as_f64();
+        assert!(seconds.is_some_and(|s| s > 0.0), "{meta}");
+        assert_eq!(cell["timings"]["train"].as_f64(), seconds, "{cell}");
+    }
+}
+
 #[test]
 fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     let data = scratch("data");
@@ -63,6 +78,7 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     assert_eq!(budget.lines().count(), 3, "{budget}");
     assert!(budget.lines().nth(2).unwrap().starts_with("| DP3 | 128 × 2 | "), "{budget}");
     assert!(budget.contains("| 40 | – | open_door (0, 1) |") && !budget.contains("Expert"), "{budget}");
+    assert_cells_timed_by_their_runs(&whole);
 
     // Killed (SIGKILL) once the first cell is written, then run again.
     let killed = scratch("killed");
@@ -84,6 +100,7 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     assert!(ok, "{err}");
     assert!(err.contains(&format!("{before} already done")), "{err}");
     assert_eq!(csv_table(killed.to_str().unwrap()), expected);
+    assert_cells_timed_by_their_runs(&killed);
 
     // Set beside the uninterrupted grid as its reference, every episode ends alike (one machine).
     let mut args = tiny_grid(killed.to_str().unwrap(), data);
