@@ -179,6 +179,7 @@ mod tests {
             key: CellKey { task: task.into(), method: method.into(), demos: 25, seed },
             config: run.map_or(json!({}), |r| json!({ "run": r })),
             git_revision: "test".into(),
+            trained_by: Vec::new(),
             timings: [("train".to_string(), json!(train_s))].into_iter().collect(),
             settings: Vec::new(),
         }

@@ -376,6 +376,7 @@ fn run_cell(
 ) -> Result<CellResult> {
     let start = Instant::now();
     let mut timings = serde_json::Map::new();
+    let mut trained_by = Vec::new();
     let stage = |msg: String| {
         bar.set_style(ProgressStyle::with_template("{prefix} {msg} ({elapsed})").expect("valid template"));
         bar.set_prefix(cell.to_string());
@@ -410,6 +411,7 @@ fn run_cell(
             if let Some(seconds) = trained.seconds {
                 timings.insert("train".into(), seconds.into());
             }
+            trained_by = trained.builds;
             let mut policy = training::load_policy(&cell, &trained.dir, opts.device)?;
             for &s in settings {
                 stage(format!("eval {s} ({} rollouts)", grid.rollouts));
@@ -425,6 +427,7 @@ fn run_cell(
         key: cell.key(),
         config: grid.cell_config(cell),
         git_revision: env!("EQUIBENCH_GIT_REVISION").into(),
+        trained_by,
         timings,
         settings: results,
     };

@@ -41,10 +41,29 @@ pub struct TrainOptions {
 /// Absent where a run began before the field was recorded.
 pub const TRAIN_SECONDS: &str = "train_seconds";
 
-/// A trained run: its folder and, where its checkpoint records it, [`TRAIN_SECONDS`].
+/// The key in a checkpoint's provenance of the git revisions of the builds that
+/// resumed the run, other than its `git_revision` (the build that began it), in the
+/// order they first did; absent while only that build trained it.
+pub const RESUMED_BY: &str = "resumed_by";
+
+/// Names `revision` in `provenance`'s [`RESUMED_BY`] unless it began the run or is named.
+fn record_resumer(provenance: &mut serde_json::Value, revision: &str) {
+    let Some(fields) = provenance.as_object_mut() else { return };
+    if fields.get("git_revision").and_then(|r| r.as_str()) == Some(revision) {
+        return;
+    }
+    let list = fields.entry(RESUMED_BY).or_insert_with(|| json!([]));
+    if let Some(list) = list.as_array_mut().filter(|l| !l.iter().any(|r| r.as_str() == Some(revision))) {
+        list.push(json!(revision));
+    }
+}
+
+/// A trained run: its folder, where its checkpoint records it [`TRAIN_SECONDS`], and
+/// the builds that trained it (its `git_revision`, then [`RESUMED_BY`]).
 pub struct Trained {
     pub dir: PathBuf,
     pub seconds: Option<f64>,
+    pub builds: Vec<String>,
 }
 
 /// Trains `cell` to the end of its schedule, resuming from its last checkpoint,
@@ -97,7 +116,7 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
             json.display(),
             run.train.steps
         );
-        let t = Trainer::resume(dir, run, demos, opts.device)?;
+        let mut t = Trainer::resume(dir, run, demos, opts.device)?;
         let trained_on = t.meta.provenance["dataset"].as_str().unwrap_or("");
         ensure!(
             t.meta.seed == cell.seed && trained_on == dataset_dir.display().to_string(),
@@ -108,6 +127,7 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
             dataset_dir.display()
         );
         say(format!("resuming {} at step {} of {}", dir.display(), t.step_count(), t.meta.run.train.steps));
+        record_resumer(&mut t.meta.provenance, env!("EQUIBENCH_GIT_REVISION"));
         t
     } else {
         let provenance = json!({
@@ -161,8 +181,13 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
     } else {
         say(format!("already trained ({total} steps): {}", dir.display()));
     }
-    let seconds = trainer.meta.provenance.get(TRAIN_SECONDS).and_then(|s| s.as_f64());
-    Ok(Trained { dir: dir.clone(), seconds })
+    let provenance = &trainer.meta.provenance;
+    let seconds = provenance.get(TRAIN_SECONDS).and_then(|s| s.as_f64());
+    let builds = std::iter::once(&provenance["git_revision"])
+        .chain(provenance[RESUMED_BY].as_array().into_iter().flatten())
+        .filter_map(|r| r.as_str().map(String::from))
+        .collect();
+    Ok(Trained { dir: dir.clone(), seconds, builds })
 }
 
 /// Loads the cell's policy from `dir` (EMA weights), checking that the checkpoint is
@@ -186,4 +211,20 @@ pub fn load_policy(cell: &Cell<Method>, dir: &Path, device: tch::Device) -> Resu
         bail!("{}: a checkpoint of {task}, not of {}", json.display(), cell.task);
     }
     Ok(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_names_each_build_that_resumed_it_once_in_order() {
+        let mut p = json!({"git_revision": "a"});
+        record_resumer(&mut p, "a");
+        assert_eq!(p, json!({"git_revision": "a"}), "the build that began it is not a resumer");
+        for r in ["b", "c", "b", "a"] {
+            record_resumer(&mut p, r);
+        }
+        assert_eq!(p[RESUMED_BY], json!(["b", "c"]));
+    }
 }

@@ -409,8 +409,14 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     )
     .unwrap();
     assert_eq!(meta["run"]["model"]["dp3"]["encoder"]["points"], 64, "{meta}");
-    // `--steps` past the finished schedule extends it, as asked.
+    // `--steps` past the finished schedule extends it, as asked; the checkpoint names
+    // the build that resumed it where another began it (here, as if an older one had).
     let p64 = root.join("p64");
+    let json_path = p64.join("checkpoint/checkpoint.json");
+    let mut began: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json_path).unwrap()).unwrap();
+    assert!(began["provenance"].get("resumed_by").is_none(), "{began}");
+    began["provenance"]["git_revision"] = "an-older-build".into();
+    std::fs::write(&json_path, serde_json::to_string_pretty(&began).unwrap()).unwrap();
     let (ok, _, err) = bench(
         &[&["train"][..], &cell, &["--steps", "4", "--data", data, "--points", "64", "--run", p64.to_str().unwrap()]]
             .concat(),
@@ -422,6 +428,9 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     // The run's training time adds the extension's to the first process's.
     let seconds = |m: &serde_json::Value| m["provenance"]["train_seconds"].as_f64().unwrap_or(f64::NAN);
     assert!(seconds(&meta) > 0.0 && seconds(&extended) > seconds(&meta), "{meta}\n{extended}");
+    let (_, version, _) = bench(&["--version"]);
+    let revision = version.trim().trim_end_matches(')').rsplit("git ").next().unwrap().to_string();
+    assert_eq!(extended["provenance"]["resumed_by"], serde_json::json!([revision]), "{version}\n{extended}");
     let (ok, _, err) =
         bench(&["eval", "--task", "open_door", "--method", "dp3", "--run", out.trim(), "--episodes", "1"]);
     assert!(ok, "{err}");

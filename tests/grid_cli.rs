@@ -38,7 +38,8 @@ fn cell_files(out: &Path) -> usize {
 }
 
 /// Each trained cell's training time is its run's, as the run's checkpoint records it
-/// (summed over the processes that trained it, so a resumed run is timed whole).
+/// (summed over the processes that trained it, so a resumed run is timed whole), and
+/// it names the build that trained it (one here, however many processes).
 fn assert_cells_timed_by_their_runs(out: &Path) {
     let json = |p: PathBuf| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
@@ -49,6 +50,8 @@ fn assert_cells_timed_by_their_runs(out: &Path) {
         let seconds = meta["provenance"]["train_seconds"].as_f64();
         assert!(seconds.is_some_and(|s| s > 0.0), "{meta}");
         assert_eq!(cell["timings"]["train"].as_f64(), seconds, "{cell}");
+        assert_eq!(cell["trained_by"], serde_json::json!([cell["git_revision"]]), "{cell}");
+        assert_eq!(meta["provenance"]["git_revision"], cell["git_revision"], "{meta}");
     }
 }
 

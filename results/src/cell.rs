@@ -81,7 +81,12 @@ pub struct CellResult {
     /// What produced the numbers besides the key: the preset, the resolved training
     /// configuration, the rollout count. A rerun whose configuration differs recomputes the cell.
     pub config: serde_json::Value,
+    /// The build that evaluated the cell (and wrote this file).
     pub git_revision: String,
+    /// The builds that trained its policy: the one that began the run, then any that
+    /// resumed it, in order. Empty for the expert and in files from before it was recorded.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trained_by: Vec<String>,
     /// Wall-clock seconds per stage (`demos`, `train`, `eval`, `total`).
     pub timings: serde_json::Map<String, serde_json::Value>,
     pub settings: Vec<SettingResult>,
@@ -237,6 +242,7 @@ pub(crate) mod tests {
             key: CellKey { task: task.into(), method: method.into(), demos, seed },
             config: serde_json::json!({"preset": "test"}),
             git_revision: "test".into(),
+            trained_by: Vec::new(),
             timings: Default::default(),
             settings,
         }
