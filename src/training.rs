@@ -127,7 +127,10 @@ pub fn train(cell: &Cell<Method>, opts: &TrainOptions, bar: &ProgressBar) -> Res
             dataset_dir.display()
         );
         say(format!("resuming {} at step {} of {}", dir.display(), t.step_count(), t.meta.run.train.steps));
-        record_resumer(&mut t.meta.provenance, env!("EQUIBENCH_GIT_REVISION"));
+        // A build that only loads a finished run trains none of it.
+        if !t.done() {
+            record_resumer(&mut t.meta.provenance, env!("EQUIBENCH_GIT_REVISION"));
+        }
         t
     } else {
         let provenance = json!({

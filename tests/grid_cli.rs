@@ -82,6 +82,18 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     assert!(budget.lines().nth(2).unwrap().starts_with("| DP3 | 128 × 2 | "), "{budget}");
     assert!(budget.contains("| 40 | – | open_door (0, 1) |") && !budget.contains("Expert"), "{budget}");
     assert_cells_timed_by_their_runs(&whole);
+    // A cell evaluated anew from a finished run names the builds that trained it, not
+    // the one that only loaded it (here, as if an older build had trained the run).
+    let cell_path = whole.join("cells/open_door/dp3/n2_s0.json");
+    let meta_path = whole.join("runs/open_door/dp3_small/n2_s0/checkpoint/checkpoint.json");
+    let read = |p: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
+    let mut meta = read(&meta_path);
+    meta["provenance"]["git_revision"] = "an-older-build".into();
+    std::fs::write(&meta_path, serde_json::to_string_pretty(&meta).unwrap()).unwrap();
+    std::fs::remove_file(&cell_path).unwrap();
+    let (ok, _, err) = bench(&tiny_grid(whole.to_str().unwrap(), data));
+    assert!(ok && err.contains("3 already done"), "{err}");
+    assert_eq!(read(&cell_path)["trained_by"], serde_json::json!(["an-older-build"]));
 
     // Killed (SIGKILL) once the first cell is written, then run again.
     let killed = scratch("killed");
