@@ -365,8 +365,7 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
         assert!(row["geodesic_mean"].as_f64().unwrap() > 0.0, "{row}");
         assert_eq!(row["episodes"], 2);
     }
-    let result: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("eval.json")).unwrap()).unwrap();
+    let result = read_json(&run_dir.join("eval.json"));
     assert_eq!(result["settings"][1]["rollouts"].as_array().unwrap().len(), 2);
     assert_eq!(result["checkpoint_step"], 3);
 
@@ -404,16 +403,13 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     // In a folder of its own it trains a network that reads them, and eval reads as it does.
     let (ok, out, err) = points("64", &root.join("p64"));
     assert!(ok, "{err}");
-    let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(std::path::Path::new(out.trim()).join("checkpoint/checkpoint.json")).unwrap(),
-    )
-    .unwrap();
+    let meta = read_json(&std::path::Path::new(out.trim()).join("checkpoint/checkpoint.json"));
     assert_eq!(meta["run"]["model"]["dp3"]["encoder"]["points"], 64, "{meta}");
     // `--steps` past the finished schedule extends it, as asked; the checkpoint names
     // the build that resumed it where another began it (here, as if an older one had).
     let p64 = root.join("p64");
     let json_path = p64.join("checkpoint/checkpoint.json");
-    let mut began: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json_path).unwrap()).unwrap();
+    let mut began = read_json(&json_path);
     assert!(began["provenance"].get("resumed_by").is_none(), "{began}");
     began["provenance"]["git_revision"] = "an-older-build".into();
     std::fs::write(&json_path, serde_json::to_string_pretty(&began).unwrap()).unwrap();
@@ -422,8 +418,7 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
             .concat(),
     );
     assert!(ok && err.contains("resuming") && err.contains("trained"), "{err}");
-    let extended: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(p64.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
+    let extended = read_json(&json_path);
     assert_eq!(extended["step"], 4, "{extended}");
     // The run's training time adds the extension's to the first process's.
     let seconds = |m: &serde_json::Value| m["provenance"]["train_seconds"].as_f64().unwrap_or(f64::NAN);
@@ -457,10 +452,14 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// The JSON file at `p`, named in the panic if it cannot be read.
+fn read_json(p: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
 /// The rollout records of each setting in `<run>/eval.json`.
 fn records(run_dir: &std::path::Path) -> Vec<(String, Vec<serde_json::Value>)> {
-    let result: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("eval.json")).unwrap()).unwrap();
+    let result = read_json(&run_dir.join("eval.json"));
     let settings = result["settings"].as_array().unwrap();
     settings
         .iter()
@@ -509,9 +508,7 @@ fn the_equivariant_methods_and_the_controls_train_and_evaluate_from_the_command_
         let (ok, out, err) = bench(&[&["train"][..], &cell, &["--steps", "2", "--data", data]].concat());
         assert!(ok, "{method}: {err}");
         let run_dir = std::path::PathBuf::from(out.trim());
-        let meta: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint/checkpoint.json")).unwrap())
-                .unwrap();
+        let meta = read_json(&run_dir.join("checkpoint/checkpoint.json"));
         assert_eq!(meta["run"]["method"], method);
         // Each ablation is ET-SEED with one part swapped (the main method writes neither
         // field); the control is DP3 in another frame.

@@ -37,16 +37,18 @@ fn cell_files(out: &Path) -> usize {
     ["dp3", "expert"].iter().filter_map(|m| std::fs::read_dir(dir.join(m)).ok()).map(|d| d.count()).sum()
 }
 
+/// The JSON file at `p`, named in the panic if it cannot be read.
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
 /// Each trained cell's training time is its run's, as the run's checkpoint records it
 /// (summed over the processes that trained it, so a resumed run is timed whole), and
 /// it names the build that trained it (one here, however many processes).
 fn assert_cells_timed_by_their_runs(out: &Path) {
-    let json = |p: PathBuf| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
-    };
     for seed in 0..2 {
-        let cell = json(out.join(format!("cells/open_door/dp3/n2_s{seed}.json")));
-        let meta = json(out.join(format!("runs/open_door/dp3_small/n2_s{seed}/checkpoint/checkpoint.json")));
+        let cell = read_json(&out.join(format!("cells/open_door/dp3/n2_s{seed}.json")));
+        let meta = read_json(&out.join(format!("runs/open_door/dp3_small/n2_s{seed}/checkpoint/checkpoint.json")));
         let seconds = meta["provenance"]["train_seconds"].as_f64();
         assert!(seconds.is_some_and(|s| s > 0.0), "{meta}");
         assert_eq!(cell["timings"]["train"].as_f64(), seconds, "{cell}");
@@ -86,14 +88,13 @@ fn a_killed_grid_and_a_sharded_grid_give_the_uninterrupted_table() {
     // the one that only loaded it (here, as if an older build had trained the run).
     let cell_path = whole.join("cells/open_door/dp3/n2_s0.json");
     let meta_path = whole.join("runs/open_door/dp3_small/n2_s0/checkpoint/checkpoint.json");
-    let read = |p: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
-    let mut meta = read(&meta_path);
+    let mut meta = read_json(&meta_path);
     meta["provenance"]["git_revision"] = "an-older-build".into();
     std::fs::write(&meta_path, serde_json::to_string_pretty(&meta).unwrap()).unwrap();
     std::fs::remove_file(&cell_path).unwrap();
     let (ok, _, err) = bench(&tiny_grid(whole.to_str().unwrap(), data));
     assert!(ok && err.contains("3 already done"), "{err}");
-    assert_eq!(read(&cell_path)["trained_by"], serde_json::json!(["an-older-build"]));
+    assert_eq!(read_json(&cell_path)["trained_by"], serde_json::json!(["an-older-build"]));
 
     // Killed (SIGKILL) once the first cell is written, then run again.
     let killed = scratch("killed");
@@ -207,7 +208,7 @@ fn check_names_an_injected_regression_and_passes_an_unchanged_grid() {
     // rose to 100% is a gap that grew.
     for entry in std::fs::read_dir(Path::new(out).join("cells/open_door/expert")).unwrap() {
         let path = entry.unwrap().path();
-        let mut cell: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let mut cell = read_json(&path);
         for setting in cell["settings"].as_array_mut().unwrap() {
             if setting["setting"] == "NP" {
                 for r in setting["rollouts"].as_array_mut().unwrap() {
