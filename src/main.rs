@@ -538,16 +538,19 @@ impl SettingChoice {
     }
 }
 
-/// Keeps freed memory in the process: glibc hands every allocation above its mmap
-/// threshold (at most 32 MiB) a fresh mapping and unmaps it on free, so each
-/// training step of a large network paid page faults for its activations again
-/// (a third of the time in `sys`). With mmap off and trimming off, the heap keeps
-/// and reuses what it has; peak memory is unchanged.
+/// Keeps freed memory in the process: glibc's mmap threshold starts at 128 KiB and
+/// grows only as mapped blocks are freed, so each training step paid page faults for
+/// its activations again (a third of the time in `sys`). The threshold is fixed at
+/// its largest, 32 MiB, and trimming is off: the heap keeps and reuses every block
+/// below it. Blocks of 32 MiB and more (per-edge tensors of paper-sized graphs, none
+/// at `small`) are still mapped and unmapped: kept in the heap too (mmap off, as
+/// before), they fragmented it, and one training step of ET-SEED's paper network at
+/// batch 16 passed 22.6 GB of resident memory where glibc's defaults need about 11.
 fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator parameters; called before any thread starts.
     unsafe {
-        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
 }

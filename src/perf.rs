@@ -165,11 +165,13 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
         dim,
         (1..=episodes).map(|e| e * len).collect(),
     )?;
-    run.train.steps = timed_steps + 2;
+    // Two warm-up steps, one where a step takes minutes (ET-SEED's paper network).
+    let warm_up_steps = if timed_steps >= 2 { 2 } else { 1 };
+    run.train.steps = timed_steps + warm_up_steps;
     let batch = run.train.batch;
     let mut trainer = Trainer::new(run, demos, 0, device, json!({}))?;
     let parameters = trainer.net.parameter_count();
-    for _ in 0..2 {
+    for _ in 0..warm_up_steps {
         trainer.step()?;
     }
     let start = Instant::now();
@@ -225,10 +227,11 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
     simple.train.batch = 32;
-    // At its batch of 32 (524 k edges a step), ET-SEED's paper network does not fit
-    // in 24 GiB for training (killed by the OOM killer); batch 4 is timed instead.
+    // At its batch of 32 (524 288 edges) one training step of ET-SEED's paper network
+    // peaks near 22 GB (README, "Fused kernels"): too close to this machine's 24 GiB
+    // for a benchmark; batch 16, one timed step of minutes, is timed instead.
     let mut etseed_paper = RunConfig::preset(Method::Etseed, Size::Paper);
-    etseed_paper.train.batch = 4;
+    etseed_paper.train.batch = 16;
     vec![
         ("dp3 small", Size::Small, RunConfig::preset(Method::Dp3, Size::Small), 20),
         ("dp3 simple (UNet 128/256/384, batch 32)", Size::Paper, simple, 5),
@@ -239,7 +242,7 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
         ("equibot paper", Size::Paper, RunConfig::preset(Method::Equibot, Size::Paper), 2),
         ("equibot_etseed_inputs small", Size::Small, RunConfig::preset(Method::EquibotEtseedInputs, Size::Small), 10),
         ("etseed small", Size::Small, RunConfig::preset(Method::Etseed, Size::Small), 10),
-        ("etseed paper (training at batch 4)", Size::Paper, etseed_paper, 2),
+        ("etseed paper (training at batch 16)", Size::Paper, etseed_paper, 1),
         ("etseed_no_se3 small", Size::Small, RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
         ("etseed_no_se3_world small", Size::Small, RunConfig::preset(Method::EtseedNoSe3World, Size::Small), 10),
         ("etseed_no_eqvdiff small", Size::Small, RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),

@@ -9,11 +9,13 @@ use torch_sys::C_tensor;
 unsafe extern "C" {
     fn equibench_tfn_contract(
         x: *mut C_tensor,
+        src: *mut C_tensor,
         w: *mut C_tensor,
         bases: *mut C_tensor,
         spec: *const i64,
         spec_len: i64,
     ) -> *mut C_tensor;
+    fn equibench_recomputed_radial(length: *mut C_tensor, p: *const *mut C_tensor, count: i64) -> *mut C_tensor;
     fn equibench_vn_linear_relu_mean(v: *mut C_tensor, w: *mut C_tensor, d: *mut C_tensor) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
@@ -60,29 +62,34 @@ pub fn vn_linear_relu_mean_with_operators(v: &Tensor, w: &Tensor, d: &Tensor) ->
     )
 }
 
-/// The tensor-field contraction of one output degree of a convolution:
-/// `y[e, c, a] = Σ_i Σ_j Σ_b w[e, o_i + c·n_i + j] · x[e, c, col_i + b] · B[e, row_i + j·m_i + b, a]`
+/// The tensor-field contraction of one output degree of a convolution, on the edges
+/// `s → d` of a graph:
+/// `y[e, c, a] = Σ_i Σ_j Σ_b w[e, o_i + c·n_i + j] · x[src[e], c, col_i + b] · B[e, row_i + j·m_i + b, a]`
 /// for the input degrees `i` of `pairs` = `[(m_i = 2k_i + 1, n_i paths), …]` in order.
 ///
-/// `x [E, C, Σ m_i]` (inputs on the edges), `w [E, C·Σ n_i]` (radial weights, pair-major),
-/// `bases [E, Σ n_i·m_i, A]` (no gradient) → `[E, C, A]`.
+/// `x [N, C, Σ m_i]` (inputs on the nodes), `src [E]` (each edge's source node),
+/// `w [E, C·Σ n_i]` (radial weights, pair-major), `bases [E, Σ n_i·m_i, A]` (no
+/// gradient; a view of the first rows of wider bases is read in place) → `[E, C, A]`.
 ///
-/// On a CPU, the fused kernel with its (first-order) backward; elsewhere
+/// On a CPU, the fused kernel with its (first-order) backward, which gathers the
+/// inputs as it reads them (nothing `[E, C, Σ m_i]` is kept for backward); elsewhere
 /// [`contract_with_operators`].
-pub fn contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+pub fn contract(x: &Tensor, src: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
     if x.device() == tch::Device::Cpu {
-        fused_contract(x, w, bases, pairs)
+        fused_contract(x, src, w, bases, pairs)
     } else {
-        contract_with_operators(x, w, bases, pairs)
+        contract_with_operators(x, src, w, bases, pairs)
     }
 }
 
-/// [`contract`] with libtorch's operators: each pair's inputs scaled by their weights
-/// per path, `[E, C, n_i·m_i]`, concatenated and multiplied by the bases in one `bmm`.
-/// It stores the weighted inputs and runs E tiny matrix products, whose backward
-/// reduces over dimensions of 1 to 7 elements: on a CPU the fused kernel costs
-/// a fraction of it (`bench perf`, README).
-pub fn contract_with_operators(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+/// [`contract`] with libtorch's operators: the inputs gathered onto the edges, each
+/// pair's scaled by its weights per path, `[E, C, n_i·m_i]`, concatenated and
+/// multiplied by the bases in one `bmm`. It stores the gathered and the weighted
+/// inputs and runs E tiny matrix products, whose backward reduces over dimensions of
+/// 1 to 7 elements: on a CPU the fused kernel costs a fraction of it (`bench perf`,
+/// README).
+pub fn contract_with_operators(x: &Tensor, src: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+    let x = x.index_select(0, src);
     let s = x.size();
     let (e, c) = (s[0], s[1]);
     let (mut column, mut weight) = (0, 0);
@@ -99,14 +106,25 @@ pub fn contract_with_operators(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[
     Tensor::cat(&weighted, 2).bmm(bases)
 }
 
-fn fused_contract(x: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
+fn fused_contract(x: &Tensor, src: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
     let spec: Vec<i64> = pairs.iter().flat_map(|&(m, n)| [m, n]).collect();
     // SAFETY: live tensors for the call; the kernel copies what it keeps and returns
     // a new tensor or null.
     unsafe {
-        let (x, w, b) = (x.as_ptr() as *mut _, w.as_ptr() as *mut _, bases.as_ptr() as *mut _);
-        take(equibench_tfn_contract(x, w, b, spec.as_ptr(), spec.len() as i64))
+        let (x, s) = (x.as_ptr() as *mut _, src.as_ptr() as *mut _);
+        let (w, b) = (w.as_ptr() as *mut _, bases.as_ptr() as *mut _);
+        take(equibench_tfn_contract(x, s, w, b, spec.as_ptr(), spec.len() as i64))
     }
+}
+
+/// A convolution's radial network `Linear LN ReLU Linear LN ReLU Linear` on edge
+/// lengths `[E, 1]` → `[E, out]`, the same numbers as its layers give, that keeps only
+/// its input and its parameters for backward and runs again there (`csrc/radial.cpp`):
+/// `parameters` = each layer's weight and bias, in order. Any device.
+pub fn recomputed_radial(length: &Tensor, parameters: [&Tensor; 10]) -> Tensor {
+    let p: Vec<*mut C_tensor> = parameters.iter().map(|t| t.as_ptr() as *mut _).collect();
+    // SAFETY: live tensors for the call; the function returns a new tensor or null.
+    unsafe { take(equibench_recomputed_radial(length.as_ptr() as *mut _, p.as_ptr(), p.len() as i64)) }
 }
 
 #[cfg(test)]
@@ -114,36 +132,46 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// A contraction's operands: node inputs, edges' sources, weights, bases, pairs.
+    struct Inputs {
+        x: Tensor,
+        src: Tensor,
+        w: Tensor,
+        bases: Tensor,
+        pairs: Vec<(i64, i64)>,
+    }
+
     /// Random inputs of a contraction with input degrees 0, 1, 2 to output degree 2.
-    fn inputs(kind: Kind) -> (Tensor, Tensor, Tensor, Vec<(i64, i64)>) {
+    fn inputs(kind: Kind) -> Inputs {
         inputs_of(kind, 4, vec![(1, 1), (3, 3), (5, 5)], 5)
     }
 
-    /// Random inputs `x [37, c, Σ m]`, `w [37, c·Σ n]`, bases `[37, Σ m·n, a]` of `pairs`.
-    fn inputs_of(kind: Kind, c: i64, pairs: Vec<(i64, i64)>, a: i64) -> (Tensor, Tensor, Tensor, Vec<(i64, i64)>) {
-        let e = 37;
+    /// Random inputs `x [11, c, Σ m]` on 11 nodes, 37 edges from random sources (most
+    /// nodes the source of several, some of none), `w [37, c·Σ n]`, bases
+    /// `[37, Σ m·n, a]` of `pairs`.
+    fn inputs_of(kind: Kind, c: i64, pairs: Vec<(i64, i64)>, a: i64) -> Inputs {
+        let (nodes, e) = (11, 37);
         let m: i64 = pairs.iter().map(|p| p.0).sum();
         let n: i64 = pairs.iter().map(|p| p.1).sum();
         let q: i64 = pairs.iter().map(|p| p.0 * p.1).sum();
-        let x = Tensor::randn([e, c, m], (kind, Device::Cpu)).set_requires_grad(true);
+        let x = Tensor::randn([nodes, c, m], (kind, Device::Cpu)).set_requires_grad(true);
+        let src = Tensor::randint(nodes - 2, [e], (Kind::Int64, Device::Cpu));
         let w = Tensor::randn([e, c * n], (kind, Device::Cpu)).set_requires_grad(true);
-        (x, w, Tensor::randn([e, q, a], (kind, Device::Cpu)), pairs)
+        Inputs { x, src, w, bases: Tensor::randn([e, q, a], (kind, Device::Cpu)), pairs }
     }
 
-    fn value_and_gradients(
-        f: fn(&Tensor, &Tensor, &Tensor, &[(i64, i64)]) -> Tensor,
-        (x, w, b, pairs): &(Tensor, Tensor, Tensor, Vec<(i64, i64)>),
-        upstream: &Tensor,
-    ) -> [Tensor; 3] {
-        let y = f(x, w, b, pairs);
-        let grads = Tensor::run_backward(&[(&y * upstream).sum(Kind::Double)], &[x, w], false, false);
+    type Contraction = fn(&Tensor, &Tensor, &Tensor, &Tensor, &[(i64, i64)]) -> Tensor;
+
+    fn value_and_gradients(f: Contraction, i: &Inputs, upstream: &Tensor) -> [Tensor; 3] {
+        let y = f(&i.x, &i.src, &i.w, &i.bases, &i.pairs);
+        let grads = Tensor::run_backward(&[(&y * upstream).sum(Kind::Double)], &[&i.x, &i.w], false, false);
         [y.detach(), grads[0].shallow_clone(), grads[1].shallow_clone()]
     }
 
     /// The largest difference of value and gradients between the kernel and the operators.
-    fn fused_against_operators(inputs: &(Tensor, Tensor, Tensor, Vec<(i64, i64)>)) -> [f64; 3] {
-        let s = inputs.0.size();
-        let upstream = Tensor::randn([s[0], s[1], inputs.2.size()[2]], (inputs.0.kind(), Device::Cpu));
+    fn fused_against_operators(inputs: &Inputs) -> [f64; 3] {
+        let s = inputs.w.size();
+        let upstream = Tensor::randn([s[0], inputs.x.size()[1], inputs.bases.size()[2]], (inputs.x.kind(), Device::Cpu));
         let fused = value_and_gradients(fused_contract, inputs, &upstream);
         let operators = value_and_gradients(contract_with_operators, inputs, &upstream);
         [0, 1, 2].map(|i| (&fused[i] - &operators[i]).abs().max().double_value(&[]))
@@ -152,6 +180,26 @@ mod tests {
     #[test]
     fn the_fused_kernel_and_its_backward_equal_the_operators_in_f64() {
         let diffs = fused_against_operators(&inputs(Kind::Double));
+        for (what, diff) in ["value", "x's gradient", "w's gradient"].iter().zip(diffs) {
+            assert!(diff < 1e-12, "{what}: {diff}");
+        }
+    }
+
+    /// Views read in place, as a convolution hands them over: the bases of degrees 0–1
+    /// as the first rows of those of 0–2 (a graph's), the weights as some columns of
+    /// all of a convolution's; the same value and gradients as copies of them give.
+    #[test]
+    fn the_fused_kernel_reads_views_of_wider_weights_and_bases() {
+        let i = inputs(Kind::Double);
+        let views = Inputs {
+            x: i.x.narrow(2, 0, 4).detach().set_requires_grad(true),
+            w: i.w.narrow(1, 0, 4 * 4).detach().set_requires_grad(true),
+            bases: i.bases.narrow(1, 0, 1 + 9),
+            pairs: vec![(1, 1), (3, 3)],
+            ..i
+        };
+        assert!(!views.w.is_contiguous() && !views.bases.is_contiguous());
+        let diffs = fused_against_operators(&views);
         for (what, diff) in ["value", "x's gradient", "w's gradient"].iter().zip(diffs) {
             assert!(diff < 1e-12, "{what}: {diff}");
         }
@@ -174,17 +222,21 @@ mod tests {
 
     #[test]
     fn the_fused_kernel_accepts_non_contiguous_inputs_and_names_bad_shapes() {
-        let (x, w, b, pairs) = inputs(Kind::Float);
+        let Inputs { x, src, w, bases: b, pairs } = inputs(Kind::Float);
         let wt = w.transpose(0, 1).contiguous().transpose(0, 1); // same values, other strides
-        let diff = (fused_contract(&x, &wt, &b, &pairs) - contract_with_operators(&x, &w, &b, &pairs))
+        let diff = (fused_contract(&x, &src, &wt, &b, &pairs) - contract_with_operators(&x, &src, &w, &b, &pairs))
             .abs()
             .max()
             .double_value(&[]);
         assert!(diff < 1e-4, "{diff}");
-        let message = std::panic::catch_unwind(|| fused_contract(&x, &w.narrow(1, 0, 5), &b, &pairs))
-            .expect_err("a short w is refused");
-        let message = message.downcast_ref::<String>().expect("a message");
+        let refused = |f: &dyn Fn() -> Tensor| {
+            let message = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).expect_err("refused");
+            message.downcast_ref::<String>().expect("a message").clone()
+        };
+        let message = refused(&|| fused_contract(&x, &src, &w.narrow(1, 0, 5), &b, &pairs));
         assert!(message.contains("tfn_contract: w is [37, 5], expected [37, 36]"), "{message}");
+        let message = refused(&|| fused_contract(&x, &(&src + 10), &w, &b, &pairs));
+        assert!(message.contains("tfn_contract: src holds nodes outside [0, 11)"), "{message}");
     }
 
     #[test]

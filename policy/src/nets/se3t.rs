@@ -33,6 +33,12 @@ pub fn from_harmonic_order(v: &Tensor) -> Tensor {
     Tensor::stack(&[v.select(-1, 2), v.select(-1, 0), v.select(-1, 1)], -1)
 }
 
+/// Graphs of at least this many edges recompute their radial networks in backward
+/// ([`super::fused::recomputed_radial`]): ET-SEED's `paper` network at its batch of 32
+/// (524 288 edges) would otherwise keep about 7 GB of radial activations a training
+/// step; below it they fit, and running each radial network twice would cost time.
+pub const RECOMPUTE_RADIAL_FROM_EDGES: i64 = 1 << 18;
+
 /// A directed graph over a batch of clouds with what the kernels need of it.
 #[derive(Debug)]
 pub struct Graph {
@@ -42,11 +48,13 @@ pub struct Graph {
     /// `[E, 1]` edge lengths.
     pub length: Tensor,
     pub nodes: i64,
-    /// `(l, k)` → the kernel bases `[E, n_J·(2k + 1), 2l + 1]`, rows (J ascending, m_k).
-    bases: HashMap<(usize, usize), Tensor>,
-    /// `(l, [k, …])` → those pairs' bases stacked along the rows, as a convolution
-    /// with inputs of degrees `[k, …]` contracts them (built on first use).
-    stacked: RefCell<HashMap<(usize, Vec<usize>), Tensor>>,
+    /// Per output degree `l`, the kernel bases of every input degree `k = 0 ..= lmax`
+    /// stacked along the rows, `[E, Σ_k n_J·(2k + 1), 2l + 1]`, rows (k, J ascending,
+    /// m_k): a convolution reads the rows of its input degrees in place.
+    bases: Vec<Tensor>,
+    /// Whether the convolutions' radial networks keep only their inputs for backward
+    /// and run again there ([`RECOMPUTE_RADIAL_FROM_EDGES`]).
+    pub recompute_radial: bool,
     /// Each convolution's radial weights on these edges, by the convolution's id:
     /// they depend on the edge lengths only, so the K denoising steps of a plan
     /// compute them once. A graph must therefore not outlive a change of weights
@@ -76,42 +84,35 @@ impl Graph {
     pub fn from_edges(src: Tensor, dst: Tensor, rel: &Tensor, nodes: i64, lmax: usize) -> Self {
         let length = rel.square().sum_dim_intlist(-1, true, None::<Kind>).sqrt();
         let harmonics = spherical_harmonics_up_to(2 * lmax, rel);
-        let mut bases = HashMap::new();
-        for l in 0..=lmax {
-            for k in 0..=lmax {
-                let per_j: Vec<Tensor> = kernel_basis(l, k)
-                    .into_iter()
+        let bases = (0..=lmax)
+            .map(|l| {
+                let per_kj: Vec<Tensor> = (0..=lmax)
+                    .flat_map(|k| kernel_basis(l, k))
                     .map(|(j, q)| {
                         let q = q.to_kind(rel.kind()).to_device(rel.device());
                         // [E, 2k+1, 2l+1]: W_J(x)[a, b] = Σ_m Q[a, b, m] Y_J^m(x̂), transposed.
                         Tensor::einsum("abm,em->eba", &[&q, &harmonics[j]], None::<i64>)
                     })
                     .collect();
-                bases.insert((l, k), Tensor::cat(&per_j, 1).contiguous());
-            }
-        }
-        Self {
-            src,
-            dst,
-            length,
-            nodes,
-            bases,
-            stacked: RefCell::new(HashMap::new()),
-            radial: RefCell::new(HashMap::new()),
-        }
+                Tensor::cat(&per_kj, 1)
+            })
+            .collect();
+        let recompute_radial = src.size()[0] >= RECOMPUTE_RADIAL_FROM_EDGES;
+        Self { src, dst, length, nodes, bases, recompute_radial, radial: RefCell::new(HashMap::new()) }
     }
 
-    /// The bases of the pairs `(l, k)` for `k` in `ks`, stacked along the rows:
-    /// `[E, Σ_k n_J·(2k + 1), 2l + 1]`.
-    fn stacked_bases(&self, l: usize, ks: &[usize]) -> Tensor {
-        let key = (l, ks.to_vec());
-        if let Some(b) = self.stacked.borrow().get(&key) {
-            return b.shallow_clone();
+    /// The bases of the pairs `(l, k)` for `k` in `ks` (ascending), stacked along the
+    /// rows: `[E, Σ_k n_J·(2k + 1), 2l + 1]`, a view of the graph's when the degrees
+    /// are consecutive (a convolution's usually are), a copy otherwise.
+    fn bases_of(&self, l: usize, ks: &[usize]) -> Tensor {
+        let first_row = |k: usize| (0..k).map(|k| Self::paths(l, k) * (2 * k + 1)).sum::<usize>() as i64;
+        let rows = |k: usize| (Self::paths(l, k) * (2 * k + 1)) as i64;
+        let run = |ks: &[usize]| self.bases[l].narrow(1, first_row(ks[0]), ks.iter().map(|&k| rows(k)).sum());
+        if ks.windows(2).all(|w| w[1] == w[0] + 1) {
+            run(ks)
+        } else {
+            Tensor::cat(&ks.iter().map(|&k| run(&[k])).collect::<Vec<_>>(), 1)
         }
-        let parts: Vec<&Tensor> = ks.iter().map(|&k| &self.bases[&(l, k)]).collect();
-        let b = if parts.len() == 1 { parts[0].shallow_clone() } else { Tensor::cat(&parts, 1) };
-        self.stacked.borrow_mut().insert(key, b.shallow_clone());
-        b
     }
 
     /// Edge values `x [E, …]` summed onto their destination nodes: `[nodes, …]`.
@@ -161,9 +162,24 @@ impl Radial {
         }
     }
 
-    /// `[E, 1]` → `[E, out]`.
-    fn forward(&self, length: &Tensor) -> Tensor {
+    /// `[E, 1]` → `[E, out]`; `recompute`: keep only `length` for backward
+    /// ([`super::fused::recomputed_radial`], the same numbers).
+    fn forward(&self, length: &Tensor, recompute: bool) -> Tensor {
         let (a, na, b, nb, c) = &self.layers;
+        if recompute {
+            fn affine(n: &nn::LayerNorm) -> [&Tensor; 2] {
+                [n.ws.as_ref().expect("an affine norm"), n.bs.as_ref().expect("an affine norm")]
+            }
+            fn linear(l: &nn::Linear) -> [&Tensor; 2] {
+                [&l.ws, l.bs.as_ref().expect("a bias")]
+            }
+            let [p0, p1] = linear(a);
+            let [p2, p3] = affine(na);
+            let [p4, p5] = linear(b);
+            let [p6, p7] = affine(nb);
+            let [p8, p9] = linear(c);
+            return super::fused::recomputed_radial(length, [p0, p1, p2, p3, p4, p5, p6, p7, p8, p9]);
+        }
         c.forward(&nb.forward(&b.forward(&na.forward(&a.forward(length)).relu())).relu())
     }
 }
@@ -245,13 +261,13 @@ impl Conv {
 
     /// Messages per output degree, `[E, C_l, 2l+1]`.
     ///
-    /// Per output degree, the inputs mixed on the nodes are gathered onto the edges
-    /// once, and one contraction ([`super::fused::contract`]) weights each pair's
-    /// `[E, C_l, 2k+1]` by its radial weights per path and sums it against the
+    /// Per output degree, the inputs are mixed on the nodes, and one contraction
+    /// ([`super::fused::contract`]) gathers each pair's `[C_l, 2k+1]` from the edge's
+    /// source, weights it by its radial weights per path and sums it against the
     /// stacked bases `[E, Σ n_J·(2k+1), 2l+1]` over k, J and m_k at once: on a CPU in
     /// one fused pass over the edges, elsewhere with libtorch's operators.
     pub fn forward(&self, graph: &Graph, f: &Features) -> Features {
-        let weights = graph.radial_weights(self.id, || self.radial.forward(&graph.length));
+        let weights = graph.radial_weights(self.id, || self.radial.forward(&graph.length, graph.recompute_radial));
         (0..self.fibre_out.len())
             .map(|l| {
                 let pairs: Vec<(usize, usize, &Tensor, &Tensor)> = self
@@ -265,7 +281,7 @@ impl Conv {
                     return None;
                 }
                 let mixed: Vec<Tensor> = pairs.iter().map(|(_, _, mix, x)| mix.matmul(x)).collect();
-                let gathered = Tensor::cat(&mixed, 2).index_select(0, &graph.src); // [E, C_l, Σ (2k+1)]
+                let mixed = Tensor::cat(&mixed, 2); // [nodes, C_l, Σ (2k+1)]
                 let ks: Vec<usize> = pairs.iter().map(|p| p.1).collect();
                 // The radial weights of these pairs, [E, C_l·Σ n_J] pair-major (a view
                 // when, as usual, every input degree is present and they are adjacent).
@@ -278,7 +294,7 @@ impl Conv {
                 };
                 let shape: Vec<(i64, i64)> =
                     ks.iter().map(|&k| ((2 * k + 1) as i64, Graph::paths(l, k) as i64)).collect();
-                Some(super::fused::contract(&gathered, &w, &graph.stacked_bases(l, &ks), &shape))
+                Some(super::fused::contract(&mixed, &graph.src, &w, &graph.bases_of(l, &ks), &shape))
             })
             .collect()
     }
@@ -469,7 +485,7 @@ mod tests {
     fn conv_by_definition(conv: &Conv, g: &Graph, rel: &Tensor, f: &Features) -> Features {
         use crate::so3::{kernel_basis, spherical_harmonics_up_to};
         let harmonics = spherical_harmonics_up_to(6, rel);
-        let w = conv.radial.forward(&g.length); // [E, Σ C·n_J]
+        let w = conv.radial.forward(&g.length, false); // [E, Σ C·n_J]
         let src = Vec::<i64>::try_from(&g.src).unwrap();
         let mut out: Features = conv.fibre_out.iter().map(|_| None).collect();
         for (i, (l, k, mix)) in conv.pairs.iter().enumerate() {
@@ -497,19 +513,22 @@ mod tests {
         out
     }
 
+    /// Inputs of every degree, and of degrees 0 and 2 (bases not a view of the graph's).
     #[test]
     fn the_convolution_computes_its_definition() {
-        let mut vs = nn::VarStore::new(Device::Cpu);
-        let (fin, fout): (Fibre, Fibre) = (vec![3, 2, 2], vec![2, 3, 2]);
-        let conv = Conv::new(vs.root(), &fin, &fout, 8);
-        vs.double();
-        let xyz = Tensor::randn([1, 12, 3], F64);
-        let g = Graph::knn(&xyz, 3, 2);
-        let flat = xyz.reshape([12, 3]);
-        let rel = flat.index_select(0, &g.dst) - flat.index_select(0, &g.src);
-        let f = features(12, &fin);
-        let e = tch::no_grad(|| max_diff(&conv.forward(&g, &f), &conv_by_definition(&conv, &g, &rel, &f)));
-        assert!(e < 1e-12, "{e}");
+        for fin in [vec![3, 2, 2], vec![3, 0, 2]] {
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let fout: Fibre = vec![2, 3, 2];
+            let conv = Conv::new(vs.root(), &fin, &fout, 8);
+            vs.double();
+            let xyz = Tensor::randn([1, 12, 3], F64);
+            let g = Graph::knn(&xyz, 3, 2);
+            let flat = xyz.reshape([12, 3]);
+            let rel = flat.index_select(0, &g.dst) - flat.index_select(0, &g.src);
+            let f = features(12, &fin);
+            let e = tch::no_grad(|| max_diff(&conv.forward(&g, &f), &conv_by_definition(&conv, &g, &rel, &f)));
+            assert!(e < 1e-12, "inputs {fin:?}: {e}");
+        }
     }
 
     fn features(n: i64, fibre: &Fibre) -> Features {
@@ -582,6 +601,43 @@ mod tests {
             assert_eq!(max_diff(&a, &b), 0.0);
         }
         assert_eq!(reused.radial.borrow().len(), 2 * 2 + 1, "key and value of two blocks, the output");
+    }
+
+    /// A transformer's value and every parameter's gradient are the same whether its
+    /// radial networks keep their activations or run again in backward (f64).
+    #[test]
+    fn recomputing_the_radial_networks_changes_no_number() {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let fin: Fibre = vec![3, 2];
+        let net = Se3Transformer::new(vs.root(), &fin, &vec![4, 4, 4], 2, &vec![2, 1], 8);
+        vs.double();
+        let xyz = Tensor::randn([2, 30, 3], F64);
+        let f = features(60, &fin);
+        let run = |recompute: bool| {
+            let mut g = Graph::knn(&xyz, 6, 2);
+            assert!(!g.recompute_radial, "a small graph keeps its activations");
+            g.recompute_radial = recompute;
+            let out = net.forward(&g, &f);
+            let loss = out.iter().flatten().map(|t| (t * t).sum(Kind::Double)).fold(Tensor::zeros([], F64), |a, b| a + b);
+            let params = vs.trainable_variables();
+            let grads = Tensor::run_backward(&[loss.shallow_clone()], &params, false, false);
+            (loss.double_value(&[]), grads)
+        };
+        let ((kept, g_kept), (again, g_again)) = (run(false), run(true));
+        assert_eq!(kept, again);
+        assert_eq!(g_kept.len(), g_again.len());
+        let mut compared = 0;
+        for (a, b) in g_kept.iter().zip(&g_again) {
+            // (A parameter the loss does not reach, as the last block's queries of
+            // degrees the output lacks, has no gradient either way.)
+            assert_eq!(a.defined(), b.defined());
+            if a.defined() {
+                let diff = (a - b).abs().max().double_value(&[]);
+                assert!(diff < 1e-12, "{diff}");
+                compared += 1;
+            }
+        }
+        assert!(compared > 5 * 10, "{compared}: the five radial networks' parameters among them");
     }
 
     #[test]
