@@ -6,7 +6,7 @@ mod libtorch_link;
 
 fn main() {
     libtorch_link::emit();
-    let sources = ["csrc/ffi.cpp", "csrc/radial.cpp", "csrc/tfn.cpp", "csrc/vn.cpp"];
+    let sources = ["csrc/ffi.cpp", "csrc/radial.cpp", "csrc/tfn.cpp", "csrc/vn.cpp", "csrc/vn_act.cpp"];
     for source in sources.iter().chain(&["csrc/ffi.h"]) {
         println!("cargo:rerun-if-changed={source}");
     }

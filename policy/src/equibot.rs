@@ -440,4 +440,45 @@ mod tests {
         let canonical = (p - c.unsqueeze(1)).norm_scalaropt_dim(2.0, [-1], false) / (radius / n).unsqueeze(1);
         assert!((canonical.max().double_value(&[]) - 1.0).abs() < 1e-9);
     }
+
+    /// The encoder and the noise head compute the function (values and every weight's
+    /// gradient) that the code of 5bced1e computed, on its weights and inputs (the
+    /// fixture it wrote: `policy/tests/data/`), to 1e-5 relative in f32: the layers
+    /// have since been rewritten (channels last, convolutions as matrix products),
+    /// the committed EquiBot cells were trained on the earlier code.
+    #[test]
+    fn the_networks_compute_the_function_they_computed_at_5bced1e() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/equibot_nets_5bced1e.safetensors");
+        let fixture: std::collections::HashMap<String, Tensor> =
+            Tensor::read_safetensors(path).expect("the fixture reads").into_iter().collect();
+        let get = |name: &str| fixture.get(name).unwrap_or_else(|| panic!("{path} has no {name}"));
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = VecEncoderConfig { points: 32, knn: 8, hidden: 4, layers: 4, latent: 4, use_color: true };
+        let encoder = VecPointNet::new(vs.root() / "encoder", &cfg);
+        let unet_cfg = VecUnetConfig { down_dims: vec![4, 8, 12], kernel: 3 };
+        let unet = VecConditionalUnet1d::new(vs.root() / "unet", 3, 1, 5, 2, 10, &unet_cfg);
+        let variables = vs.variables();
+        assert_eq!(2 * variables.len() + 10, fixture.len(), "the fixture's tensors are this network's");
+        tch::no_grad(|| {
+            for (name, var) in &variables {
+                var.shallow_clone().copy_(get(&format!("var.{name}")));
+            }
+        });
+        let z = encoder.forward(get("in.xyz"), get("in.rgb"));
+        let (v, s) = unet.forward(get("in.x"), get("in.s"), get("in.t"), get("in.cv"), get("in.cs"));
+        let loss = z.square().sum(Kind::Float) + v.square().sum(Kind::Float) + s.square().sum(Kind::Float);
+        loss.backward();
+        let close = |name: &str, value: &Tensor| {
+            let reference = get(name);
+            let error = (value - reference).abs().max().double_value(&[]);
+            let scale = reference.abs().max().double_value(&[]).max(1.0);
+            assert!(error <= 1e-5 * scale, "{name}: {error:e} off (scale {scale})");
+        };
+        close("out.latent", &z);
+        close("out.vectors", &v);
+        close("out.scalars", &s);
+        for (name, var) in &variables {
+            close(&format!("grad.{name}"), &var.grad());
+        }
+    }
 }

@@ -3,6 +3,7 @@
 //! dimensions of 1 to 7 elements costs more in memory traffic and loop overhead
 //! than in arithmetic.
 
+use super::vn::Act;
 use tch::Tensor;
 use torch_sys::C_tensor;
 
@@ -17,6 +18,7 @@ unsafe extern "C" {
     ) -> *mut C_tensor;
     fn equibench_recomputed_radial(length: *mut C_tensor, p: *const *mut C_tensor, count: i64) -> *mut C_tensor;
     fn equibench_vn_linear_relu_mean(v: *mut C_tensor, w: *mut C_tensor, d: *mut C_tensor) -> *mut C_tensor;
+    fn equibench_vn_act_along(x: *mut C_tensor, k: *mut C_tensor, mish: i64) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
 
@@ -55,11 +57,24 @@ pub fn vn_linear_relu_mean(v: &Tensor, w: &Tensor, d: &Tensor) -> Tensor {
 pub fn vn_linear_relu_mean_with_operators(v: &Tensor, w: &Tensor, d: &Tensor) -> Tensor {
     let (s, c) = (v.size(), w.size()[0]);
     let both = Tensor::cat(&[w, d], 0).matmul(&v.reshape([s[0], s[1], -1])).reshape([s[0], 2 * c, s[2], s[3], s[4]]);
-    super::vn::act_along(&both.narrow(1, 0, c), &both.narrow(1, c, c), super::vn::Act::Relu).mean_dim(
+    super::vn::act_along(&both.narrow(1, 0, c), &both.narrow(1, c, c), 2, super::vn::Act::Relu).mean_dim(
         -1,
         false,
         None::<tch::Kind>,
     )
+}
+
+/// The vector-neuron activation of `x [B, 3, …]` along directions `k` (same shape,
+/// vectors on axis 1): [`super::vn::act_along`]. On a CPU one pass forward and one
+/// backward that keep only `x` and `k` ([`super::vn::act_along`]'s operators make a
+/// dozen passes forward and keep their intermediates); elsewhere the operators.
+pub fn vn_act_along(x: &Tensor, k: &Tensor, act: Act) -> Tensor {
+    if x.device() != tch::Device::Cpu {
+        return super::vn::act_along(x, k, 1, act);
+    }
+    let mish = i64::from(act == Act::Mish);
+    // SAFETY: live tensors for the call; the kernel returns a new tensor or null.
+    unsafe { take(equibench_vn_act_along(x.as_ptr() as *mut _, k.as_ptr() as *mut _, mish)) }
 }
 
 /// The tensor-field contraction of one output degree of a convolution, on the edges
@@ -171,7 +186,8 @@ mod tests {
     /// The largest difference of value and gradients between the kernel and the operators.
     fn fused_against_operators(inputs: &Inputs) -> [f64; 3] {
         let s = inputs.w.size();
-        let upstream = Tensor::randn([s[0], inputs.x.size()[1], inputs.bases.size()[2]], (inputs.x.kind(), Device::Cpu));
+        let upstream =
+            Tensor::randn([s[0], inputs.x.size()[1], inputs.bases.size()[2]], (inputs.x.kind(), Device::Cpu));
         let fused = value_and_gradients(fused_contract, inputs, &upstream);
         let operators = value_and_gradients(contract_with_operators, inputs, &upstream);
         [0, 1, 2].map(|i| (&fused[i] - &operators[i]).abs().max().double_value(&[]))
@@ -273,5 +289,38 @@ mod tests {
             message.contains("vn_linear_relu_mean: the maps must both be [C, 3], got [5, 3] and [5, 2]"),
             "{message}"
         );
+    }
+
+    #[test]
+    fn the_fused_activation_and_its_backward_equal_the_operators_in_f64() {
+        for act in [Act::Relu, Act::Mish] {
+            let x = Tensor::randn([3, 3, 5, 7], (Kind::Double, Device::Cpu)) * 3.0;
+            // Some directions zero (the clamped branch), some along ±x (a = ±|x|).
+            let k = Tensor::randn([3, 3, 5, 7], (Kind::Double, Device::Cpu));
+            let _ = k.get(0).narrow(1, 0, 1).zero_();
+            let _ = k.get(1).narrow(1, 0, 1).copy_(&x.get(1).narrow(1, 0, 1));
+            let _ = k.get(2).narrow(1, 0, 1).copy_(&-x.get(2).narrow(1, 0, 1));
+            let (x, k) = (x.set_requires_grad(true), k.set_requires_grad(true));
+            let upstream = Tensor::randn([3, 3, 5, 7], (Kind::Double, Device::Cpu));
+            let run = |f: &dyn Fn(&Tensor, &Tensor) -> Tensor| {
+                let y = f(&x, &k);
+                let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&x, &k], false, false);
+                [y.detach(), g[0].shallow_clone(), g[1].shallow_clone()]
+            };
+            let fused = run(&|x, k| vn_act_along(x, k, act));
+            let operators = run(&|x, k| super::super::vn::act_along(x, k, 1, act));
+            for (what, (a, b)) in ["value", "x's gradient", "k's gradient"].iter().zip(fused.iter().zip(&operators)) {
+                let diff = (a - b).abs().max().double_value(&[]);
+                assert!(diff < 1e-12, "{act:?} {what}: {diff}");
+            }
+        }
+        // Non-contiguous inputs are read as their values; a shape mismatch is named.
+        let x = Tensor::randn([2, 4, 3], (Kind::Float, Device::Cpu)).transpose(1, 2);
+        let k = Tensor::randn([2, 3, 4], (Kind::Float, Device::Cpu));
+        let diff = (vn_act_along(&x, &k, Act::Mish) - super::super::vn::act_along(&x, &k, 1, Act::Mish)).abs().max();
+        assert!(diff.double_value(&[]) < 1e-6);
+        let message = std::panic::catch_unwind(|| vn_act_along(&x, &k.narrow(2, 0, 2), Act::Relu)).expect_err("shapes");
+        let message = message.downcast_ref::<String>().expect("a message");
+        assert!(message.contains("vn_act_along: the directions must be [2, 3, 4], got [2, 3, 2]"), "{message}");
     }
 }

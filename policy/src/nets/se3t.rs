@@ -618,7 +618,8 @@ mod tests {
             assert!(!g.recompute_radial, "a small graph keeps its activations");
             g.recompute_radial = recompute;
             let out = net.forward(&g, &f);
-            let loss = out.iter().flatten().map(|t| (t * t).sum(Kind::Double)).fold(Tensor::zeros([], F64), |a, b| a + b);
+            let loss =
+                out.iter().flatten().map(|t| (t * t).sum(Kind::Double)).fold(Tensor::zeros([], F64), |a, b| a + b);
             let params = vs.trainable_variables();
             let grads = Tensor::run_backward(&[loss.shallow_clone()], &params, false, false);
             (loss.double_value(&[]), grads)

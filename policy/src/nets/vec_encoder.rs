@@ -66,18 +66,19 @@ impl VecPointNet {
         let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
         // [B, 3 channels, 3, N, K]
         let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], 1).permute([0, 1, 4, 2, 3]);
+        // [B, 3, N, C] from here on (the layers' layout).
         let mut y = self.input.forward_mean(&edges);
-        // [B, 3, N]: per-point colour, read by the first layer (gating on the
+        // [B, N, 3]: per-point colour, read by the first layer (gating on the
         // edges instead cost as much as the rest of the encoder).
-        let colour = self.use_color.then(|| rgb.transpose(1, 2));
+        let colour = self.use_color.then_some(rgb);
         let mut features = Vec::with_capacity(self.layers.len());
         for (i, (local, global)) in self.layers.iter().enumerate() {
-            let h = local.forward(&y, if i == 0 { colour.as_ref() } else { None });
-            let pooled = h.mean_dim(-1, true, None::<Kind>).expand_as(&h);
-            y = global.forward(&Tensor::cat(&[h, pooled], 1), None);
+            let h = local.forward(&y, if i == 0 { colour } else { None });
+            let pooled = h.mean_dim(2, true, None::<Kind>).expand_as(&h);
+            y = global.forward(&Tensor::cat(&[h, pooled], -1), None);
             features.push(y.shallow_clone());
         }
-        self.output.vectors(&Tensor::cat(&features, 1), None).mean_dim(-1, false, None::<Kind>)
+        self.output.vectors(&Tensor::cat(&features, -1), None).mean_dim(2, false, None::<Kind>).transpose(1, 2)
     }
 }
 

@@ -46,12 +46,12 @@ impl VecConvBlock {
     }
 }
 
-/// The condition both FiLM terms are computed from.
-struct Condition<'a> {
-    /// `[B, C_v, 3]`
-    vectors: &'a Tensor,
-    /// `[B, C_s]`: the step embedding and the scalar observations.
-    scalars: &'a Tensor,
+/// The condition both FiLM terms are computed from, in the layers' layout.
+struct Condition {
+    /// `[B, 3, 1, C_v]`
+    vectors: Tensor,
+    /// `[B, 1, C_s]`: the step embedding and the scalar observations.
+    scalars: Tensor,
 }
 
 #[derive(Debug)]
@@ -75,12 +75,12 @@ impl VecResBlock {
         }
     }
 
-    /// `[B, C_in, 3, L]` → `[B, C_out, 3, L]`.
+    /// `[B, 3, L, C_in]` → `[B, 3, L, C_out]`.
     fn forward(&self, x: &Tensor, cond: &Condition) -> Tensor {
         let h = self.first.forward(x);
-        let hidden = self.film_hidden.forward(&cond.vectors.unsqueeze(-1), Some(&cond.scalars.unsqueeze(-1)));
+        let hidden = self.film_hidden.forward(&cond.vectors, Some(&cond.scalars));
         let (bias, scale) = self.film.forward(&hidden, None);
-        let (bias, scale) = (bias.unwrap(), scale.unwrap().unsqueeze(-1));
+        let (bias, scale) = (bias.unwrap(), scale.unwrap().unsqueeze(1));
         let h = self.second.forward(&(h * scale + bias));
         h + match &self.residual {
             Some(r) => r.forward(x),
@@ -169,9 +169,12 @@ impl VecConditionalUnet1d {
     pub fn forward(&self, x: &Tensor, s: &Tensor, t: &Tensor, cond_v: &Tensor, cond_s: &Tensor) -> (Tensor, Tensor) {
         let emb = sinusoidal_embedding(t, self.step_dim).to_kind(x.kind());
         let emb = self.step_mlp.1.forward(&self.step_mlp.0.forward(&emb).mish());
-        let scalars = Tensor::cat(&[emb, cond_s.shallow_clone()], 1);
-        let cond = Condition { vectors: cond_v, scalars: &scalars };
-        let mut h = self.fuse_scalars.forward(x, Some(s));
+        let cond = Condition {
+            vectors: cond_v.transpose(1, 2).unsqueeze(2),
+            scalars: Tensor::cat(&[emb, cond_s.shallow_clone()], 1).unsqueeze(1),
+        };
+        // The layers' layout: vectors `[B, 3, L, C]`, scalars `[B, L, S]`.
+        let mut h = self.fuse_scalars.forward(&x.permute([0, 2, 3, 1]), Some(&s.transpose(1, 2)));
         let mut skips = Vec::with_capacity(self.down.len());
         for (a, b, down) in &self.down {
             h = b.forward(&a.forward(&h, &cond), &cond);
@@ -185,13 +188,14 @@ impl VecConditionalUnet1d {
         }
         for (a, b, up) in &self.up {
             let skip = skips.pop().expect("one skip per level");
-            h = b.forward(&a.forward(&Tensor::cat(&[h, skip], 1), &cond), &cond);
+            h = b.forward(&a.forward(&Tensor::cat(&[h, skip], -1), &cond), &cond);
             if let Some(u) = up {
                 h = u.forward(&h);
             }
         }
-        let scalars_out = self.final_scalars.forward(&h, None).1.expect("scalar output");
-        (self.final_vectors.forward(&self.final_block.forward(&h)), scalars_out)
+        let scalars = self.final_scalars.forward(&h, None).1.expect("scalar output");
+        let vectors = self.final_vectors.forward(&self.final_block.forward(&h));
+        (vectors.permute([0, 3, 1, 2]), scalars.transpose(1, 2))
     }
 }
 

@@ -1,8 +1,10 @@
 //! Vector-neuron layers (Deng et al., 2021) as EquiBot builds them. A feature is
-//! a list of 3-D vectors `[B, C, 3, …]` that turns with the input: linear maps mix
+//! a list of 3-D vectors `[B, 3, …, C]` that turns with the input: linear maps mix
 //! channels only (no bias), the non-linearity acts on each vector's component
-//! along a learned direction, and invariant scalars `[B, S, …]` enter by scaling
-//! vector channels and leave as normalised dot products. Every layer here is
+//! along a learned direction, and invariant scalars `[B, …, S]` enter by scaling
+//! vector channels and leave as normalised dot products. Channels are last (the
+//! vector axis is 1), so that every channel map is one matrix product over all
+//! vectors and positions. Every layer here is
 //! therefore exactly SO(3)-equivariant; translation and scale are removed before
 //! (EquiBot's canonicalisation), so the layers need not be scale-equivariant.
 
@@ -45,14 +47,9 @@ fn uniform(fan_in: i64) -> nn::Init {
     nn::Init::Uniform { lo: -b, up: b }
 }
 
-/// `linear` applied to the channel axis 1 of `s [B, S, …]`.
-fn channel_linear(linear: &nn::Linear, s: &Tensor) -> Tensor {
-    linear.forward(&s.movedim(1, -1)).movedim(-1, 1)
-}
-
-/// A hybrid vector/scalar linear map: vectors `[B, V_in, 3, …]` (and optional
-/// invariant scalars `[B, S_in, …]`) → vectors `[B, V_out, 3, …]` and/or scalars
-/// `[B, S_out, …]`.
+/// A hybrid vector/scalar linear map: vectors `[B, 3, …, V_in]` (and optional
+/// invariant scalars `[B, …, S_in]`) → vectors `[B, 3, …, V_out]` and/or scalars
+/// `[B, …, S_out]`.
 /// - vector path: `W v`, each output channel scaled by `normalize(Linear(s))`
 ///   when scalars come in;
 /// - scalar path: the dot products of `v` with learned unit directions `Ŵ' v`,
@@ -89,28 +86,18 @@ impl VecLinear {
     /// `(vectors, scalars)`, each present when configured.
     pub fn forward(&self, v: &Tensor, s: Option<&Tensor>) -> (Option<Tensor>, Option<Tensor>) {
         let vectors = self.weight.as_ref().map(|w| {
-            let size = v.size();
-            let mixed = Tensor::einsum("oc,bcm->bom", &[w, &v.reshape([size[0], size[1], -1])], None::<i64>);
-            let mut out_size = size.clone();
-            out_size[1] = w.size()[0];
-            let out = mixed.reshape(out_size);
+            let out = v.matmul(&w.tr());
             match (&self.scalar_to_vec, s) {
-                (Some(l), Some(s)) => {
-                    // Normalised in channel-last layout, then laid out as `out` is:
-                    // broadcasting a strided view over the vectors is slow.
-                    let gain = normalize(&l.forward(&s.movedim(1, -1)), -1).movedim(-1, 1).unsqueeze(2).contiguous();
-                    out * gain
-                }
+                (Some(l), Some(s)) => out * normalize(&l.forward(s), -1).unsqueeze(1),
                 (Some(_), None) => panic!("this VecLinear needs its scalar input"),
                 _ => out,
             }
         });
         let scalars = self.vec_to_scalar.as_ref().map(|(dir, l)| {
-            let d = normalize(&dir.vectors(v, None), 2);
-            let dots = normalize(&(v * d).sum_dim_intlist(2, false, None::<Kind>), 1);
-            let out = channel_linear(l, &dots);
+            let d = normalize(&dir.vectors(v, None), 1);
+            let out = l.forward(&normalize(&(v * d).sum_dim_intlist(1, false, None::<Kind>), -1));
             match (&self.scalar_to_scalar, s) {
-                (Some(ss), Some(s)) => out + channel_linear(ss, s),
+                (Some(ss), Some(s)) => out + ss.forward(s),
                 _ => out,
             }
         });
@@ -120,7 +107,7 @@ impl VecLinear {
 
 /// The vector-neuron non-linearity: with a learned direction `k̂ = normalize(W x)`
 /// per channel, the component of `x` along `k̂` goes through `act`, the orthogonal
-/// part passes unchanged. `[B, C, 3, …]` → same.
+/// part passes unchanged. `[B, 3, …, C]` → same.
 #[derive(Debug)]
 pub struct VecActivation {
     direction: VecLinear,
@@ -133,16 +120,17 @@ impl VecActivation {
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        act_along(x, &self.direction.vectors(x, None), self.act)
+        super::fused::vn_act_along(x, &self.direction.vectors(x, None), self.act)
     }
 }
 
-/// The activation of `x [B, C, 3, …]` along directions `k` (same shape), per channel:
-/// `x + k̂·(act(a) − a)` with `a = x·k̂`, `k̂ = k / max(|k|, 1e-12)`, written so that
-/// only four operations touch full-size tensors (this layer dominates the encoder's cost).
-pub fn act_along(x: &Tensor, k: &Tensor, act: Act) -> Tensor {
-    let inv_norm = (k * k).sum_dim_intlist(2, true, None::<Kind>).clamp_min(1e-24).rsqrt();
-    let along = (x * k).sum_dim_intlist(2, true, None::<Kind>) * &inv_norm;
+/// The activation of `x` along directions `k` (same shape, vectors on axis `dim`), per
+/// channel: `x + k̂·(act(a) − a)` with `a = x·k̂`, `k̂ = k / max(|k|, 1e-12)`, in
+/// libtorch's operators (on a CPU the layers run it as one kernel,
+/// [`super::fused::vn_act_along`]).
+pub fn act_along(x: &Tensor, k: &Tensor, dim: i64, act: Act) -> Tensor {
+    let inv_norm = (k * k).sum_dim_intlist(dim, true, None::<Kind>).clamp_min(1e-24).rsqrt();
+    let along = (x * k).sum_dim_intlist(dim, true, None::<Kind>) * &inv_norm;
     x + k * ((act.apply(&along) - &along) * inv_norm)
 }
 
@@ -165,55 +153,88 @@ impl VecLinearAct {
         self.act.forward(&self.linear.vectors(v, s))
     }
 
-    /// `forward(v, None)` of a ReLU layer averaged over the last axis of
-    /// `v [B, C_in, 3, N, K]`: `[B, C_out, 3, N]`. The same function, computed as
-    /// EquiBot's edge layer needs it cheap: both linear maps act on the C_in inputs
-    /// (the direction `W_d (W v)` as `(W_d W) v`, so no C_out × C_out product runs on
-    /// the edges), in one fused pass with the activation and the mean
-    /// ([`super::fused::vn_linear_relu_mean`]).
+    /// `forward(v, None)` of a ReLU layer on EquiBot's edges, averaged over each
+    /// point's neighbours: edges `v [B, C_in, 3, N, K]` (the edge kernel's layout) →
+    /// `[B, 3, N, C_out]`. The same function, computed as EquiBot's edge layer needs
+    /// it cheap: both linear maps act on the C_in inputs (the direction `W_d (W v)` as
+    /// `(W_d W) v`, so no C_out × C_out product runs on the edges), in one fused pass
+    /// with the activation and the mean ([`super::fused::vn_linear_relu_mean`]).
     pub fn forward_mean(&self, v: &Tensor) -> Tensor {
         assert!(self.act.act == Act::Relu && self.linear.scalar_to_vec.is_none(), "a ReLU layer without scalars");
         let w = self.linear.weight.as_ref().expect("vector output");
         let wd = self.act.direction.weight.as_ref().expect("vector output");
-        super::fused::vn_linear_relu_mean(v, w, &wd.matmul(w))
+        super::fused::vn_linear_relu_mean(v, w, &wd.matmul(w)).permute([0, 2, 3, 1]).contiguous()
     }
 }
 
-/// A temporal convolution of vector sequences `[B, C_in, 3, L]` → `[B, C_out, 3, L']`:
-/// the same bias-free `Conv1d` (or transposed, for up-sampling) on each coordinate,
-/// which commutes with any rotation of the coordinates.
+/// How a [`VecConv1d`] runs along the sequence.
+#[derive(Debug, Clone, Copy)]
+enum Stride {
+    /// `Conv1d(stride, padding)`.
+    Down { stride: i64, padding: i64 },
+    /// `ConvTranspose1d(kernel 4, stride 2, padding 1)`: `L → 2L`.
+    Up,
+}
+
+/// A temporal convolution of vector sequences `[B, 3, L, C_in]` → `[B, 3, L', C_out]`:
+/// PyTorch's bias-free `Conv1d` (or `ConvTranspose1d`, for up-sampling) on each
+/// coordinate, which commutes with any rotation of the coordinates. Computed as one
+/// matrix product of the kernel's shifted inputs (channels last) with the weight over
+/// all coordinates and batch rows at once: at these lengths (4 to 16) libtorch's
+/// convolution of the `[B·3, C, L]` rows cost 2–3× as much in training.
 #[derive(Debug)]
 pub struct VecConv1d {
-    /// `[C_out, C_in, K]`, or `[C_in, C_out, K]` when transposed.
+    /// `[C_out, C_in, K]`, or `[C_in, C_out, 4]` when up-sampling (PyTorch's layouts).
     weight: Tensor,
-    stride: i64,
-    padding: i64,
-    transposed: bool,
+    stride: Stride,
 }
 
 impl VecConv1d {
     pub fn new(p: nn::Path, c_in: i64, c_out: i64, kernel: i64, stride: i64, padding: i64) -> Self {
         let weight = p.var("weight", &[c_out, c_in, kernel], uniform(c_in * kernel));
-        Self { weight, stride, padding, transposed: false }
+        Self { weight, stride: Stride::Down { stride, padding } }
     }
 
     /// The up-sampling of Diffusion Policy: `ConvTranspose1d(c, c, 4, stride 2, padding 1)`, `L → 2L`.
     pub fn upsample(p: nn::Path, c: i64) -> Self {
         let weight = p.var("weight", &[c, c, 4], uniform(c * 4));
-        Self { weight, stride: 2, padding: 1, transposed: true }
+        Self { weight, stride: Stride::Up }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let s = x.size();
-        let (b, c, l) = (s[0], s[1], s[3]);
-        let flat = x.transpose(1, 2).reshape([b * 3, c, l]);
-        let out = if self.transposed {
-            flat.conv_transpose1d(&self.weight, None::<Tensor>, [self.stride], [self.padding], [0], 1, [1])
-        } else {
-            flat.conv1d(&self.weight, None::<Tensor>, [self.stride], [self.padding], [1], 1)
+        let (b, l, c) = (s[0], s[2], s[3]);
+        let rows = x.reshape([b * 3, l, c]);
+        // The weight is read in place (a view), never copied: at batch 1 (a plan) a copy
+        // of it per call would cost more than the product.
+        let out = match self.stride {
+            Stride::Down { stride, padding } => {
+                let (c_out, k) = (self.weight.size()[0], self.weight.size()[2]);
+                let padded = rows.constant_pad_nd([0, 0, padding, padding]);
+                let l_out = (l + 2 * padding - k) / stride + 1;
+                let tap = |j: i64| padded.slice(1, j, j + stride * (l_out - 1) + 1, stride);
+                // [B·3, L', C_in·K], columns (channel, tap) as the weight's `[C_out, C_in·K]`.
+                let inputs = if k == 1 {
+                    tap(0)
+                } else {
+                    Tensor::stack(&(0..k).map(tap).collect::<Vec<_>>(), -1).reshape([b * 3, l_out, -1])
+                };
+                inputs.matmul(&self.weight.reshape([c_out, -1]).tr())
+            }
+            Stride::Up => {
+                // Every tap of every (zero-padded) input at once, `[B·3, L + 2, C_out, 4]`
+                // (row j holds input j − 1); output 2i sums taps 1 of input i and 3 of
+                // input i − 1, output 2i + 1 taps 0 of input i + 1 and 2 of input i.
+                let c_out = self.weight.size()[1];
+                let padded = rows.constant_pad_nd([0, 0, 1, 1]);
+                let taps = padded.matmul(&self.weight.reshape([c, -1])).reshape([b * 3, l + 2, c_out, 4]);
+                let tap = |row: i64, j: i64| taps.narrow(1, row, l).select(3, j);
+                let (even, odd) = (tap(1, 1) + tap(0, 3), tap(2, 0) + tap(1, 2));
+                Tensor::stack(&[even, odd], 2).reshape([b * 3, 2 * l, c_out])
+            }
         };
         let o = out.size();
-        out.reshape([b, 3, o[1], o[2]]).transpose(1, 2)
+        out.reshape([b, 3, o[1], o[2]])
     }
 }
 
@@ -228,9 +249,14 @@ pub(crate) mod tests {
         crate::lie::quaternion_to_matrix(&Tensor::randn([4], (Kind::Double, Device::Cpu))).to_kind(Kind::Float)
     }
 
-    /// `R` applied to the vector axis 2 of `[B, C, 3, …]`.
+    /// `R` applied to the vector axis `dim` of `x`.
+    pub fn rotate_along(x: &Tensor, r: &Tensor, dim: i64) -> Tensor {
+        x.movedim(dim, -1).matmul(&r.tr()).movedim(-1, dim)
+    }
+
+    /// `R` applied to the vector axis 2 of `[B, C, 3, …]` (the networks' interfaces).
     pub fn rotate(x: &Tensor, r: &Tensor) -> Tensor {
-        x.movedim(2, -1).matmul(&r.tr()).movedim(-1, 2)
+        rotate_along(x, r, 2)
     }
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
@@ -245,21 +271,44 @@ pub(crate) mod tests {
         let act = VecActivation::new(&p / "act", 5, Act::Mish);
         let conv = VecConv1d::new(&p / "conv", 5, 6, 3, 2, 1);
         let up = VecConv1d::upsample(&p / "up", 5);
+        let turn = |x: &Tensor, r: &Tensor| rotate_along(x, r, 1);
         for seed in 0..20 {
             let r = rotation(seed);
-            let v = Tensor::randn([2, 5, 3, 8], (Kind::Float, Device::Cpu));
-            let s = Tensor::randn([2, 3, 8], (Kind::Float, Device::Cpu));
-            let rv = rotate(&v, &r);
+            let v = Tensor::randn([2, 3, 8, 5], (Kind::Float, Device::Cpu));
+            let s = Tensor::randn([2, 8, 3], (Kind::Float, Device::Cpu));
+            let rv = turn(&v, &r);
             let (a, sa) = lin.forward(&v, Some(&s));
             let (b, sb) = lin.forward(&rv, Some(&s));
-            assert!(max_diff(&rotate(&a.unwrap(), &r), &b.unwrap()) < 1e-5);
+            assert!(max_diff(&turn(&a.unwrap(), &r), &b.unwrap()) < 1e-5);
             assert!(max_diff(&sa.unwrap(), &sb.unwrap()) < 1e-5, "scalars are invariant");
-            assert!(max_diff(&rotate(&act.forward(&v), &r), &act.forward(&rv)) < 1e-5);
-            assert!(max_diff(&rotate(&conv.forward(&v), &r), &conv.forward(&rv)) < 1e-5);
-            assert!(max_diff(&rotate(&up.forward(&v), &r), &up.forward(&rv)) < 1e-5);
+            assert!(max_diff(&turn(&act.forward(&v), &r), &act.forward(&rv)) < 1e-5);
+            assert!(max_diff(&turn(&conv.forward(&v), &r), &conv.forward(&rv)) < 1e-5);
+            assert!(max_diff(&turn(&up.forward(&v), &r), &up.forward(&rv)) < 1e-5);
         }
-        assert_eq!(conv.forward(&Tensor::zeros([2, 5, 3, 8], (Kind::Float, Device::Cpu))).size(), [2, 6, 3, 4]);
-        assert_eq!(up.forward(&Tensor::zeros([2, 5, 3, 8], (Kind::Float, Device::Cpu))).size(), [2, 5, 3, 16]);
+        assert_eq!(conv.forward(&Tensor::zeros([2, 3, 8, 5], (Kind::Float, Device::Cpu))).size(), [2, 3, 4, 6]);
+        assert_eq!(up.forward(&Tensor::zeros([2, 3, 8, 5], (Kind::Float, Device::Cpu))).size(), [2, 3, 16, 5]);
+    }
+
+    /// The convolutions are PyTorch's, on each coordinate: `conv1d` and
+    /// `conv_transpose1d` of the `[B·3, C, L]` rows with the same weight, in f64.
+    #[test]
+    fn the_convolutions_are_pytorchs_on_each_coordinate() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root();
+        let x = Tensor::randn([2, 3, 8, 5], (Kind::Double, Device::Cpu));
+        let rows = x.reshape([6, 8, 5]).transpose(1, 2);
+        let back = |y: Tensor| y.transpose(1, 2).reshape([2, 3, -1, y.size()[1]]);
+        let double = |c: VecConv1d| VecConv1d { weight: c.weight.to_kind(Kind::Double), stride: c.stride };
+        for (kernel, stride, padding) in [(3, 1, 1), (3, 2, 1), (1, 1, 0), (5, 1, 2)] {
+            let conv = double(VecConv1d::new(&p / format!("c{kernel}{stride}"), 5, 4, kernel, stride, padding));
+            let reference = rows.conv1d(&conv.weight, None::<Tensor>, [stride], [padding], [1], 1);
+            let e = max_diff(&conv.forward(&x), &back(reference));
+            assert!(e < 1e-12, "kernel {kernel}, stride {stride}: {e}");
+        }
+        let up = double(VecConv1d::upsample(&p / "up", 5));
+        let reference = rows.conv_transpose1d(&up.weight, None::<Tensor>, [2], [1], [0], 1, [1]);
+        let e = max_diff(&up.forward(&x), &back(reference));
+        assert!(e < 1e-12, "up-sampling: {e}");
     }
 
     #[test]
@@ -267,14 +316,15 @@ pub(crate) mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let layer = VecLinearAct::new(vs.root(), 3, 16, 0, Act::Relu);
         let v = Tensor::randn([4, 3, 3, 32, 8], (Kind::Float, Device::Cpu));
-        let reference = layer.forward(&v, None).mean_dim(-1, false, None::<Kind>);
-        let fused = layer.forward_mean(&v);
+        // The layer on the edges in the layers' layout `[B, 3, N, K, C_in]`, averaged over K.
+        let by_layer = || layer.forward(&v.permute([0, 2, 3, 4, 1]), None).mean_dim(-2, false, None::<Kind>);
+        let (reference, fused) = (by_layer(), layer.forward_mean(&v));
         assert!(max_diff(&fused, &reference) < 1e-5, "{}", max_diff(&fused, &reference));
         let grad = |y: Tensor| {
             let g = Tensor::run_backward(&[y.square().sum(Kind::Float)], &vs.trainable_variables(), false, false);
             Tensor::cat(&g.iter().map(|t| t.reshape([-1])).collect::<Vec<_>>(), 0)
         };
-        let (a, b) = (grad(layer.forward_mean(&v)), grad(layer.forward(&v, None).mean_dim(-1, false, None::<Kind>)));
+        let (a, b) = (grad(layer.forward_mean(&v)), grad(by_layer()));
         assert!(max_diff(&a, &b) < 1e-4 * b.abs().max().double_value(&[]), "gradients {}", max_diff(&a, &b));
     }
 
@@ -285,7 +335,7 @@ pub(crate) mod tests {
         // With W = 1, the direction is x itself: ReLU of |x| ≥ 0 keeps x.
         let mut w = act.direction.weight.as_ref().unwrap().shallow_clone();
         let _ = tch::no_grad(|| w.fill_(1.0));
-        let x = Tensor::from_slice(&[0.3f32, -0.4, 1.2]).reshape([1, 1, 3]);
+        let x = Tensor::from_slice(&[0.3f32, -0.4, 1.2]).reshape([1, 3, 1]);
         assert!(max_diff(&act.forward(&x), &x) < 1e-6);
         // With W = −1, the component along −x̂ is −|x| < 0: ReLU removes all of x.
         let _ = tch::no_grad(|| w.fill_(-1.0));
