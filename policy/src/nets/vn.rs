@@ -2,11 +2,11 @@
 //! a list of 3-D vectors `[B, 3, …, C]` that turns with the input: linear maps mix
 //! channels only (no bias), the non-linearity acts on each vector's component
 //! along a learned direction, and invariant scalars `[B, …, S]` enter by scaling
-//! vector channels and leave as normalised dot products. Channels are last (the
-//! vector axis is 1), so that every channel map is one matrix product over all
-//! vectors and positions. Every layer here is
+//! vector channels and leave as normalised dot products. Every layer here is
 //! therefore exactly SO(3)-equivariant; translation and scale are removed before
 //! (EquiBot's canonicalisation), so the layers need not be scale-equivariant.
+//! Channels are last (the vector axis is 1), so that every channel map is one
+//! matrix product over all vectors and positions.
 
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
