@@ -147,6 +147,12 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// The message of the panic `f` raises (a kernel refusing its inputs).
+    fn refused(f: &dyn Fn() -> Tensor) -> String {
+        let message = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).expect_err("refused");
+        message.downcast_ref::<String>().expect("a message").clone()
+    }
+
     /// A contraction's operands: node inputs, edges' sources, weights, bases, pairs.
     struct Inputs {
         x: Tensor,
@@ -245,10 +251,6 @@ mod tests {
             .max()
             .double_value(&[]);
         assert!(diff < 1e-4, "{diff}");
-        let refused = |f: &dyn Fn() -> Tensor| {
-            let message = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).expect_err("refused");
-            message.downcast_ref::<String>().expect("a message").clone()
-        };
         let message = refused(&|| fused_contract(&x, &src, &w.narrow(1, 0, 5), &b, &pairs));
         assert!(message.contains("tfn_contract: w is [37, 5], expected [37, 36]"), "{message}");
         let message = refused(&|| fused_contract(&x, &(&src + 10), &w, &b, &pairs));
@@ -283,8 +285,7 @@ mod tests {
         let y = vn_linear_relu_mean(&v.detach(), &w, &d);
         let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&w], false, false);
         assert!((&g[0] - &fused[2]).abs().max().double_value(&[]) < 1e-12);
-        let message = std::panic::catch_unwind(|| vn_linear_relu_mean(&v, &w, &d.narrow(1, 0, 2))).expect_err("shapes");
-        let message = message.downcast_ref::<String>().expect("a message");
+        let message = refused(&|| vn_linear_relu_mean(&v, &w, &d.narrow(1, 0, 2)));
         assert!(
             message.contains("vn_linear_relu_mean: the maps must both be [C, 3], got [5, 3] and [5, 2]"),
             "{message}"
@@ -319,8 +320,7 @@ mod tests {
         let k = Tensor::randn([2, 3, 4], (Kind::Float, Device::Cpu));
         let diff = (vn_act_along(&x, &k, Act::Mish) - super::super::vn::act_along(&x, &k, 1, Act::Mish)).abs().max();
         assert!(diff.double_value(&[]) < 1e-6);
-        let message = std::panic::catch_unwind(|| vn_act_along(&x, &k.narrow(2, 0, 2), Act::Relu)).expect_err("shapes");
-        let message = message.downcast_ref::<String>().expect("a message");
+        let message = refused(&|| vn_act_along(&x, &k.narrow(2, 0, 2), Act::Relu));
         assert!(message.contains("vn_act_along: the directions must be [2, 3, 4], got [2, 3, 2]"), "{message}");
     }
 }
