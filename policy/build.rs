@@ -20,6 +20,8 @@ fn main() {
         .flag("-std=c++17")
         .flag("-D_GLIBCXX_USE_CXX11_ABI=1")
         .flag("-w")
+        .flag("-fno-math-errno")
+        .flag("-fno-trapping-math")
         .opt_level(3)
         .compile("equibench_kernels");
 }

@@ -14,18 +14,49 @@
 #include <torch/csrc/autograd/custom_function.h>
 #include "ffi.h"
 #include <cmath>
+#include <cstring>
 
 namespace {
 
 using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
+// e^a for a ≤ 20: libm's in f64 (the tests' reference precision); in f32 Cephes' expf
+// (2^k times a degree-6 polynomial of the remainder, relative error about 1e-7, as
+// libm's within rounding), written without a library call so that the Mish loops
+// vectorise. Below −87 it returns e^−87 (1.6e-38), which leaves Mish's t at 0 to f32.
+template <typename T>
+__attribute__((always_inline)) inline T exp_upto20(T a);
+template <>
+__attribute__((always_inline)) inline double exp_upto20(double a) {
+  return std::exp(a);
+}
+template <>
+__attribute__((always_inline)) inline float exp_upto20(float a) {
+  const float x = a < -87.0f ? -87.0f : a;
+  const float l = x * 1.44269504088896341f;
+  const int k = static_cast<int>(l < 0.0f ? l - 0.5f : l + 0.5f);
+  const float kf = static_cast<float>(k);
+  const float r = (x - kf * 0.693359375f) + kf * 2.12194440e-4f;
+  float p = 1.9875691500e-4f;
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * (r * r) + r + 1.0f;
+  const int bits = (k + 127) << 23;
+  float scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return p * scale;
+}
+
 // h(a) = act(a) − a and h'(a), ReLU's derivative 0 at 0 as libtorch's. Mish's
 // tanh(softplus(a)) is n(n + 2) / (n(n + 2) + 2) with n = e^a (1 in f64 past a = 20).
 template <typename T, bool Mish>
 __attribute__((always_inline)) inline void h_of(T a, T& h, T& dh) {
   if (Mish) {
-    const T n = std::exp(a < T(20) ? a : T(20));
+    const T n = exp_upto20(a < T(20) ? a : T(20));
     const T nn = n * (n + T(2));
     const T t = nn / (nn + T(2));
     h = a * t - a;
@@ -43,6 +74,7 @@ __attribute__((always_inline)) inline void forward_rows(const T* x, const T* k, 
     const int64_t o = r * 3 * M;
     const T *x0 = x + o, *x1 = x0 + M, *x2 = x1 + M, *k0 = k + o, *k1 = k0 + M, *k2 = k1 + M;
     T *y0 = y + o, *y1 = y0 + M, *y2 = y1 + M;
+#pragma GCC ivdep
     for (int64_t m = 0; m < M; ++m) {
       const T s = k0[m] * k0[m] + k1[m] * k1[m] + k2[m] * k2[m];
       const T inv = T(1) / std::sqrt(s < T(1e-24) ? T(1e-24) : s);
@@ -68,6 +100,7 @@ __attribute__((always_inline)) inline void backward_rows(const T* x, const T* k,
     const T *x0 = x + o, *x1 = x0 + M, *x2 = x1 + M, *k0 = k + o, *k1 = k0 + M, *k2 = k1 + M;
     const T *g0 = g + o, *g1 = g0 + M, *g2 = g1 + M;
     T *gx0 = gx + o, *gx1 = gx0 + M, *gx2 = gx1 + M, *gk0 = gk + o, *gk1 = gk0 + M, *gk2 = gk1 + M;
+#pragma GCC ivdep
     for (int64_t m = 0; m < M; ++m) {
       const T s = k0[m] * k0[m] + k1[m] * k1[m] + k2[m] * k2[m];
       const bool clamped = s < T(1e-24);

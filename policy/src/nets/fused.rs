@@ -323,4 +323,37 @@ mod tests {
         let message = refused(&|| vn_act_along(&x, &k.narrow(2, 0, 2), Act::Relu));
         assert!(message.contains("vn_act_along: the directions must be [2, 3, 4], got [2, 3, 2]"), "{message}");
     }
+
+    /// In f32 the kernel computes Mish's e^a by its own polynomial (so that its loops
+    /// vectorise): its value and gradients stay as close to the f64 truth as libtorch's
+    /// f32 operators are, on inputs along their directions (`x = a k̂`, so `y = k̂ mish(a)`)
+    /// with a in [−3, 10], where e^a matters and `x + k̂ (mish(a) − a)` cancels little,
+    /// and on one row past the clamps (a = −120 and 30).
+    #[test]
+    fn the_fused_mish_in_f32_is_as_exact_as_the_operators() {
+        tch::manual_seed(7);
+        let shape = [4, 3, 64, 16];
+        let k = Tensor::randn(shape, (Kind::Double, Device::Cpu));
+        let a = Tensor::rand([4, 1, 64, 16], (Kind::Double, Device::Cpu)) * 13.0 - 3.0;
+        let _ = a.get(3).copy_(&Tensor::from_slice(&[-120.0, 30.0]).repeat([512]).reshape([1, 64, 16]));
+        // Inputs that f32 holds exactly, so that the errors are the arithmetic's.
+        let exact = |t: Tensor| t.to_kind(Kind::Float).to_kind(Kind::Double);
+        let x = exact(super::super::vn::normalize(&k, 1) * a);
+        let (k, upstream) = (exact(k), exact(Tensor::randn(shape, (Kind::Double, Device::Cpu))));
+        let run = |f: &dyn Fn(&Tensor, &Tensor) -> Tensor, kind: Kind| {
+            let (x, k) = (x.to_kind(kind).set_requires_grad(true), k.to_kind(kind).set_requires_grad(true));
+            let y = f(&x, &k);
+            let g = Tensor::run_backward(&[(&y * upstream.to_kind(kind)).sum(kind)], &[&x, &k], false, false);
+            [y.detach(), g[0].shallow_clone(), g[1].shallow_clone()].map(|t| t.to_kind(Kind::Double))
+        };
+        let operators = |x: &Tensor, k: &Tensor| super::super::vn::act_along(x, k, 1, Act::Mish);
+        let truth = run(&operators, Kind::Double);
+        let fused = run(&|x, k| vn_act_along(x, k, Act::Mish), Kind::Float);
+        let libtorch = run(&operators, Kind::Float);
+        let error = |a: &Tensor, b: &Tensor| ((a - b).abs() / b.abs().clamp_min(1.0)).max().double_value(&[]);
+        for (i, what) in ["value", "x's gradient", "k's gradient"].iter().enumerate() {
+            let (ours, theirs) = (error(&fused[i], &truth[i]), error(&libtorch[i], &truth[i]));
+            assert!(ours <= 2.0 * theirs.max(1e-7), "{what}: {ours:e} against the operators' {theirs:e}");
+        }
+    }
 }

@@ -7,7 +7,7 @@
 //! layers (EquiBot: they would break equivariance).
 
 use super::unet::sinusoidal_embedding;
-use super::vn::{Act, VecActivation, VecConv1d, VecLinear, VecLinearAct};
+use super::vn::{Act, VecActivation, VecConv1d, VecLinear, VecLinearAct, stacked_vec_linear};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 use tch::nn::{self, Module};
@@ -75,18 +75,50 @@ impl VecResBlock {
         }
     }
 
-    /// `[B, 3, L, C_in]` → `[B, 3, L, C_out]`.
-    fn forward(&self, x: &Tensor, cond: &Condition) -> Tensor {
+    /// Output channels.
+    fn width(&self) -> i64 {
+        self.second.conv.out_channels()
+    }
+
+    /// `[B, 3, L, C_in]` → `[B, 3, L, C_out]`, with this block's FiLM terms ([`film_terms`]).
+    fn forward(&self, x: &Tensor, film: &Film) -> Tensor {
         let h = self.first.forward(x);
-        let hidden = self.film_hidden.forward(&cond.vectors, Some(&cond.scalars));
-        let (bias, scale) = self.film.forward(&hidden, None);
-        let (bias, scale) = (bias.unwrap(), scale.unwrap().unsqueeze(1));
-        let h = self.second.forward(&(h * scale + bias));
+        let h = self.second.forward(&(h * &film.scale + &film.bias));
         h + match &self.residual {
             Some(r) => r.forward(x),
             None => x.shallow_clone(),
         }
     }
+}
+
+/// A residual block's FiLM terms: a vector bias `[B, 3, 1, C]` and a scalar scale `[B, 1, 1, C]`.
+struct Film {
+    bias: Tensor,
+    scale: Tensor,
+}
+
+/// The FiLM terms of every block of `blocks`. They depend on the condition alone, so the
+/// blocks of one width (four each at three widths in the presets) compute theirs at once,
+/// as stacked layers ([`VecLinearAct::forward_stacked`]): the same function in a quarter of
+/// the operators.
+fn film_terms(blocks: &[&VecResBlock], cond: &Condition) -> Vec<Film> {
+    let mut films: Vec<Option<Film>> = blocks.iter().map(|_| None).collect();
+    let mut widths: Vec<i64> = blocks.iter().map(|b| b.width()).collect();
+    widths.sort_unstable();
+    widths.dedup();
+    for width in widths {
+        let group: Vec<usize> = (0..blocks.len()).filter(|&i| blocks[i].width() == width).collect();
+        let hidden: Vec<&VecLinearAct> = group.iter().map(|&i| &blocks[i].film_hidden).collect();
+        let film: Vec<&VecLinear> = group.iter().map(|&i| &blocks[i].film).collect();
+        // [G, B, 3, 1, 2C] from the shared condition, then bias [G, B, 3, 1, C], scale [G, B, 1, C].
+        let h = VecLinearAct::forward_stacked(&hidden, &cond.vectors.unsqueeze(0), Some(&cond.scalars.unsqueeze(0)));
+        let (bias, scale) = stacked_vec_linear(&film, &h, None);
+        let (bias, scale) = (bias.expect("vector output"), scale.expect("scalar output").unsqueeze(2));
+        for (j, &i) in group.iter().enumerate() {
+            films[i] = Some(Film { bias: bias.select(0, j as i64), scale: scale.select(0, j as i64) });
+        }
+    }
+    films.into_iter().map(|f| f.expect("every block has a width")).collect()
 }
 
 type Level = (VecResBlock, VecResBlock, Option<VecConv1d>);
@@ -175,20 +207,29 @@ impl VecConditionalUnet1d {
         };
         // The layers' layout: vectors `[B, 3, L, C]`, scalars `[B, L, S]`.
         let mut h = self.fuse_scalars.forward(&x.permute([0, 2, 3, 1]), Some(&s.transpose(1, 2)));
+        // Every block in the order they run, so that their FiLM terms come in that order.
+        fn pairs(levels: &[Level]) -> impl Iterator<Item = &VecResBlock> {
+            levels.iter().flat_map(|(a, b, _)| [a, b])
+        }
+        let blocks: Vec<&VecResBlock> = pairs(&self.down).chain(&self.mid).chain(pairs(&self.up)).collect();
+        let mut films = film_terms(&blocks, &cond).into_iter();
+        let mut film = || films.next().expect("one FiLM per block");
         let mut skips = Vec::with_capacity(self.down.len());
         for (a, b, down) in &self.down {
-            h = b.forward(&a.forward(&h, &cond), &cond);
+            let (fa, fb) = (film(), film());
+            h = b.forward(&a.forward(&h, &fa), &fb);
             skips.push(h.shallow_clone());
             if let Some(d) = down {
                 h = d.forward(&h);
             }
         }
         for m in &self.mid {
-            h = m.forward(&h, &cond);
+            h = m.forward(&h, &film());
         }
         for (a, b, up) in &self.up {
             let skip = skips.pop().expect("one skip per level");
-            h = b.forward(&a.forward(&Tensor::cat(&[h, skip], -1), &cond), &cond);
+            let (fa, fb) = (film(), film());
+            h = b.forward(&a.forward(&Tensor::cat(&[h, skip], -1), &fa), &fb);
             if let Some(u) = up {
                 h = u.forward(&h);
             }

@@ -105,6 +105,79 @@ impl VecLinear {
     }
 }
 
+/// `x [G | 1, …, I]` by `G` matrices `w [G, O, I]`: `[G, …, O]`, row `g` by `w[g]`
+/// (an input of leading size 1 is shared by all `G`). One batched product.
+fn stacked_matmul(x: &Tensor, w: &Tensor) -> Tensor {
+    let (g, o, i) = (w.size()[0], w.size()[1], w.size()[2]);
+    let mut shape = x.size();
+    shape[0] = g;
+    let out = x.expand(&shape, false).reshape([g, -1, i]).bmm(&w.transpose(1, 2));
+    *shape.last_mut().expect("a channel axis") = o;
+    out.reshape(shape)
+}
+
+/// `G` linear layers of one shape on `x [G | 1, B, …, I]` at once: `[G, B, …, O]`.
+fn stacked_linear(layers: &[&nn::Linear], x: &Tensor) -> Tensor {
+    let w = Tensor::stack(&layers.iter().map(|l| &l.ws).collect::<Vec<_>>(), 0);
+    let out = stacked_matmul(x, &w);
+    match layers.iter().map(|l| l.bs.as_ref()).collect::<Option<Vec<_>>>() {
+        Some(b) => {
+            let mut shape = vec![1; out.dim()];
+            shape[0] = layers.len() as i64;
+            shape[out.dim() - 1] = -1;
+            out + Tensor::stack(&b, 0).reshape(shape)
+        }
+        None => out,
+    }
+}
+
+/// The `G` layers' map (each `Some`) stacked `[G, …]`.
+fn stacked<'a>(maps: impl Iterator<Item = Option<&'a Tensor>>) -> Tensor {
+    let maps: Vec<&Tensor> = maps.map(|m| m.expect("stacked layers of one shape")).collect();
+    Tensor::stack(&maps, 0)
+}
+
+/// Every layer of `layers` (all of one shape) on the vectors `v [G | 1, B, 3, …, V_in]`
+/// (and scalars `s [G | 1, B, …, S_in]`) at once, layer `g` on row `g` (a row of size 1
+/// is every layer's input): [`VecLinear::forward`] with a leading axis of `G`, in a few
+/// batched products instead of a dozen operators per layer. The noise head computes the
+/// FiLM terms of its residual blocks this way (they depend on the condition only).
+pub fn stacked_vec_linear(layers: &[&VecLinear], v: &Tensor, s: Option<&Tensor>) -> (Option<Tensor>, Option<Tensor>) {
+    let first = layers[0];
+    let vectors = first.weight.as_ref().map(|_| {
+        let out = stacked_matmul(v, &stacked(layers.iter().map(|l| l.weight.as_ref())));
+        match (&first.scalar_to_vec, s) {
+            (Some(_), Some(s)) => {
+                let maps: Vec<&nn::Linear> =
+                    layers.iter().map(|l| l.scalar_to_vec.as_ref().expect("one shape")).collect();
+                out * normalize(&stacked_linear(&maps, s), -1).unsqueeze(2)
+            }
+            (Some(_), None) => panic!("this VecLinear needs its scalar input"),
+            _ => out,
+        }
+    });
+    let scalars = first.vec_to_scalar.as_ref().map(|_| {
+        let (dirs, maps): (Vec<&VecLinear>, Vec<&nn::Linear>) = layers
+            .iter()
+            .map(|l| {
+                let (dir, map) = l.vec_to_scalar.as_ref().expect("one shape");
+                (&**dir, map)
+            })
+            .unzip();
+        let d = normalize(&stacked_vec_linear(&dirs, v, None).0.expect("vector output"), 2);
+        let out = stacked_linear(&maps, &normalize(&(v * d).sum_dim_intlist(2, false, None::<Kind>), -1));
+        match (&first.scalar_to_scalar, s) {
+            (Some(_), Some(s)) => {
+                let maps: Vec<&nn::Linear> =
+                    layers.iter().map(|l| l.scalar_to_scalar.as_ref().expect("one shape")).collect();
+                out + stacked_linear(&maps, s)
+            }
+            _ => out,
+        }
+    });
+    (vectors, scalars)
+}
+
 /// The vector-neuron non-linearity: with a learned direction `k̂ = normalize(W x)`
 /// per channel, the component of `x` along `k̂` goes through `act`, the orthogonal
 /// part passes unchanged. `[B, 3, …, C]` → same.
@@ -153,6 +226,20 @@ impl VecLinearAct {
         self.act.forward(&self.linear.vectors(v, s))
     }
 
+    /// [`stacked_vec_linear`] for [`VecLinearAct`]s: `[G | 1, B, 3, …]` → `[G, B, 3, …, V_out]`.
+    pub fn forward_stacked(layers: &[&VecLinearAct], v: &Tensor, s: Option<&Tensor>) -> Tensor {
+        let act = layers[0].act.act;
+        assert!(layers.iter().all(|l| l.act.act == act), "stacked layers of one activation");
+        let linears: Vec<&VecLinear> = layers.iter().map(|l| &l.linear).collect();
+        let x = stacked_vec_linear(&linears, v, s).0.expect("vector output");
+        let directions: Vec<&VecLinear> = layers.iter().map(|l| &l.act.direction).collect();
+        let k = stacked_vec_linear(&directions, &x, None).0.expect("vector output");
+        // The kernel's rows are [R, 3, …]: the layers' axis joins the batch's.
+        let shape = x.size();
+        let rows = |t: &Tensor| t.reshape([shape[0] * shape[1], 3, -1]);
+        super::fused::vn_act_along(&rows(&x), &rows(&k), act).reshape(shape)
+    }
+
     /// `forward(v, None)` of a ReLU layer on EquiBot's edges, averaged over each
     /// point's neighbours: edges `v [B, C_in, 3, N, K]` (the edge kernel's layout) →
     /// `[B, 3, N, C_out]`. The same function, computed as EquiBot's edge layer needs
@@ -199,6 +286,14 @@ impl VecConv1d {
     pub fn upsample(p: nn::Path, c: i64) -> Self {
         let weight = p.var("weight", &[c, c, 4], uniform(c * 4));
         Self { weight, stride: Stride::Up }
+    }
+
+    /// `C_out`.
+    pub fn out_channels(&self) -> i64 {
+        match self.stride {
+            Stride::Down { .. } => self.weight.size()[0],
+            Stride::Up => self.weight.size()[1],
+        }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -309,6 +404,40 @@ pub(crate) mod tests {
         let reference = rows.conv_transpose1d(&up.weight, None::<Tensor>, [2], [1], [0], 1, [1]);
         let e = max_diff(&up.forward(&x), &back(reference));
         assert!(e < 1e-12, "up-sampling: {e}");
+    }
+
+    /// Stacked layers compute each layer's function on its row, from a shared input and
+    /// from one input per layer.
+    #[test]
+    fn stacked_layers_are_the_layers_side_by_side() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let p = vs.root();
+        let linears: Vec<VecLinear> = (0..3).map(|i| VecLinear::new(&p / format!("l{i}"), 5, 4, 3, 2)).collect();
+        let acts: Vec<VecLinearAct> =
+            (0..3).map(|i| VecLinearAct::new(&p / format!("a{i}"), 5, 4, 3, Act::Mish)).collect();
+        let (linears, acts): (Vec<&VecLinear>, Vec<&VecLinearAct>) = (linears.iter().collect(), acts.iter().collect());
+        let shared = (
+            Tensor::randn([1, 2, 3, 6, 5], (Kind::Float, Device::Cpu)),
+            Tensor::randn([1, 2, 6, 3], (Kind::Float, Device::Cpu)),
+        );
+        let own = (
+            Tensor::randn([3, 2, 3, 6, 5], (Kind::Float, Device::Cpu)),
+            Tensor::randn([3, 2, 6, 3], (Kind::Float, Device::Cpu)),
+        );
+        for (v, s) in [shared, own] {
+            let row = |t: &Tensor, g: i64| t.select(0, if t.size()[0] == 1 { 0 } else { g });
+            let (vectors, scalars) = stacked_vec_linear(&linears, &v, Some(&s));
+            let (vectors, scalars) = (vectors.unwrap(), scalars.unwrap());
+            let activated = VecLinearAct::forward_stacked(&acts, &v, Some(&s));
+            assert_eq!((vectors.size(), scalars.size()), (vec![3, 2, 3, 6, 4], vec![3, 2, 6, 2]));
+            for g in 0..3 {
+                let (a, b) = linears[g as usize].forward(&row(&v, g), Some(&row(&s, g)));
+                assert!(max_diff(&vectors.select(0, g), &a.unwrap()) < 1e-6);
+                assert!(max_diff(&scalars.select(0, g), &b.unwrap()) < 1e-6);
+                let a = acts[g as usize].forward(&row(&v, g), Some(&row(&s, g)));
+                assert!(max_diff(&activated.select(0, g), &a) < 1e-6);
+            }
+        }
     }
 
     #[test]
