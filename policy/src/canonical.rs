@@ -91,7 +91,11 @@ pub fn in_end_effector_frame(obs: &ObsBatch) -> ObsBatch {
 /// arm's actions in its own.
 pub fn to_end_effector(batch: &Batch) -> Batch {
     let frames = Frames::of(&batch.obs.state);
-    Batch { obs: frames.observation(&batch.obs), action: frames.to_arms(&batch.action) }
+    Batch {
+        obs: frames.observation(&batch.obs),
+        action: frames.to_arms(&batch.action),
+        frames: batch.frames.as_ref().map(Tensor::shallow_clone),
+    }
 }
 
 /// The normaliser of what a model in the end-effector frame reads: fitted on every
@@ -178,12 +182,12 @@ mod tests {
             let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
             m.loss(&batch, &mut rng).double_value(&[])
         };
-        let l0 = loss(Batch { obs: obs.to_device(Device::Cpu), action: action.shallow_clone() });
+        let l0 = loss(Batch { obs: obs.to_device(Device::Cpu), action: action.shallow_clone(), frames: None });
         for seed in 0..3 {
             let (r, t) = motion(seed);
             let err = (sample(&moved(&obs, &r, &t)) - moved_rows(&a0, &r, &t)).abs().max().double_value(&[]);
             assert!(err < 1e-9, "rows moved by motion {seed}: {err}");
-            let l1 = loss(Batch { obs: moved(&obs, &r, &t), action: moved_rows(&action, &r, &t) });
+            let l1 = loss(Batch { obs: moved(&obs, &r, &t), action: moved_rows(&action, &r, &t), frames: None });
             assert!((l1 - l0).abs() < 1e-9, "loss {l0} against {l1}");
         }
         // DP3 itself is not equivariant: the same motion moves its chunk otherwise.

@@ -131,11 +131,19 @@ pub struct Batch {
     pub obs: ObsBatch,
     /// `[B, Tp, D]`
     pub action: Tensor,
+    /// `[B, To]` i64: the dataset steps the observations were read at, for what a model
+    /// precomputed per step ([`crate::model::Model::prepare`]); `None` for a batch not
+    /// read from the training data.
+    pub frames: Option<Tensor>,
 }
 
 impl Batch {
     pub fn to_device(&self, device: Device) -> Self {
-        Self { obs: self.obs.to_device(device), action: self.action.to_device(device) }
+        Self {
+            obs: self.obs.to_device(device),
+            action: self.action.to_device(device),
+            frames: self.frames.as_ref().map(Tensor::shallow_clone),
+        }
     }
 }
 
@@ -184,7 +192,8 @@ impl Windows {
         let obs_rows = rows.narrow(1, 0, to).reshape([-1]);
         let n = demos.points() as i64;
         let (state, action) = self.states_and_actions_of(demos, &rows);
-        Batch { obs: ObsBatch { cloud: demos.cloud.index_select(0, &obs_rows).reshape([b, to, n, 6]), state }, action }
+        let cloud = demos.cloud.index_select(0, &obs_rows).reshape([b, to, n, 6]);
+        Batch { obs: ObsBatch { cloud, state }, action, frames: Some(obs_rows.reshape([b, to])) }
     }
 
     /// The observed states `[W, To, D]` and action chunks `[W, Tp, D]` of every

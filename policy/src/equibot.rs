@@ -120,6 +120,10 @@ pub struct Equibot {
     horizons: Horizons,
     arms: usize,
     device: Device,
+    /// Every training step's kNN graph `[T, N, k]` (indices within the cloud), found
+    /// once before training ([`Model::prepare`]) instead of every step (cdist and
+    /// top-k of 64 clouds cost ~8% of a `small` training step).
+    neighbours: Option<Tensor>,
 }
 
 /// The SIM(3) frame that canonicalises an observation: the last frame's cloud
@@ -171,6 +175,7 @@ impl Equibot {
             horizons,
             arms,
             device: p.device(),
+            neighbours: None,
         }
     }
 
@@ -206,6 +211,12 @@ impl Equibot {
 
     /// The condition of `obs` (on the model's device).
     pub fn condition(&self, obs: &ObsBatch) -> Condition {
+        self.condition_on(obs, None)
+    }
+
+    /// The condition of `obs`, whose clouds' kNN graphs are `neighbours [B, To, N, k]`
+    /// when known (found on the world clouds: the canonical ones have the same).
+    fn condition_on(&self, obs: &ObsBatch, neighbours: Option<Tensor>) -> Condition {
         let obs = obs.to_device(self.device);
         let cloud = obs.cloud.narrow(2, 0, self.config.encoder.points as i64);
         let s = cloud.size();
@@ -213,7 +224,12 @@ impl Equibot {
         let (xyz, rgb) = (cloud.narrow(3, 0, 3), cloud.narrow(3, 3, 3));
         let (centres, scales) = self.centroid_and_scale(&xyz);
         let canonical = (xyz - centres.unsqueeze(2)) / scales.reshape([b, to, 1, 1]);
-        let latent = self.encoder.forward(&canonical.reshape([b * to, n, 3]), &rgb.reshape([b * to, n, 3]));
+        let (canonical, rgb) = (canonical.reshape([b * to, n, 3]), rgb.reshape([b * to, n, 3]));
+        let neighbours = match neighbours {
+            Some(known) => known.to_device(self.device).flatten(0, 1),
+            None => self.encoder.neighbours(&canonical),
+        };
+        let latent = self.encoder.forward_with_neighbours(&canonical, &rgb, &neighbours);
         let latent = latent.reshape([b, -1, 3]);
         let frame = Frame { centre: centres.select(1, to - 1), scale: scales.select(1, to - 1) };
         let state = self.to_canonical(&obs.state, &frame);
@@ -245,7 +261,14 @@ impl Equibot {
 impl Model for Equibot {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
         let b = batch.obs.batch_size();
-        let cond = self.condition(&batch.obs);
+        let neighbours = match (&self.neighbours, &batch.frames) {
+            (Some(table), Some(frames)) => {
+                let s = frames.size();
+                Some(table.index_select(0, &frames.reshape([-1])).unflatten(0, [s[0], s[1]]))
+            }
+            _ => None,
+        };
+        let cond = self.condition_on(&batch.obs, neighbours);
         let x0 = self.to_canonical(&batch.action.to_device(self.device), &cond.frame);
         let noise = Chunk { vectors: self.noise_like(rng, &x0.vectors), scalars: self.noise_like(rng, &x0.scalars) };
         let t = self.diffusion.timesteps_from_uniform(&uniform(rng, b)).to_device(self.device);
@@ -257,6 +280,18 @@ impl Model for Equibot {
         let squared = (out.vectors - noise.vectors).square().sum(Kind::Float)
             + (out.scalars - noise.scalars).square().sum(Kind::Float);
         squared / (x0.vectors.numel() + x0.scalars.numel()) as f64
+    }
+
+    /// Finds the kNN graph of every step's cloud of `demos`, 256 clouds at a time.
+    fn prepare(&mut self, demos: &Demos) {
+        let points = self.config.encoder.points as i64;
+        let xyz = demos.cloud.narrow(1, 0, points).narrow(2, 0, 3);
+        let chunks: Vec<Tensor> = xyz
+            .split(256, 0)
+            .iter()
+            .map(|c| self.encoder.neighbours(&c.to_device(self.device)).to_device(Device::Cpu))
+            .collect();
+        self.neighbours = Some(Tensor::cat(&chunks, 0));
     }
 
     fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
@@ -308,6 +343,8 @@ fn centroid_and_radius(xyz: &Tensor) -> (Tensor, Tensor) {
 mod tests {
     use super::*;
     use crate::nets::vn::tests::{rotate, rotation};
+    use rand::SeedableRng;
+    use std::path::Path;
 
     fn model(vs: &nn::VarStore) -> Equibot {
         let mut cfg = preset(Size::Small).model;
@@ -362,6 +399,44 @@ mod tests {
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
         (a - b).abs().max().double_value(&[])
+    }
+
+    /// The loss on a training batch reads each step's kNN graph found before training
+    /// (on the world clouds), and equals the loss that finds it on the canonical clouds.
+    #[test]
+    fn the_prepared_neighbours_are_the_canonical_clouds_own() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut m = model(&vs);
+        let (steps, points) = (12usize, 60usize);
+        let f = |n: usize| Vec::<f32>::try_from(Tensor::randn([n as i64], (Kind::Float, Device::Cpu)) * 0.3).unwrap();
+        let state = Vec::<f32>::try_from(rows(1, steps as i64).reshape([-1])).unwrap();
+        let demos =
+            Demos::new(Path::new("synthetic"), f(steps * points * 6), points, state.clone(), state, 20, vec![5, 12])
+                .unwrap();
+        m.prepare(&demos);
+        assert_eq!(m.neighbours.as_ref().unwrap().size(), [12, 48, 8]);
+        let windows = crate::data::Windows::new(&demos.episode_ends, m.horizons);
+        let last = windows.len() as i64 - 1;
+        let batch = windows.batch(&demos, &[0, 1, last / 2, last]);
+        assert!(batch.frames.is_some());
+        let loss = |m: &Equibot, prepared: bool| {
+            let frames = if prepared { batch.frames.as_ref().map(Tensor::shallow_clone) } else { None };
+            let b = crate::data::Batch { frames, ..batch.to_device(Device::Cpu) };
+            m.loss(&b, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4)).double_value(&[])
+        };
+        let (prepared, found) = (loss(&m, true), loss(&m, false));
+        assert!((prepared - found).abs() <= 1e-6 * found.abs(), "{prepared} against {found}");
+        // The condition itself, and another step's graph (each cloud read with its
+        // neighbour's), which changes both: the checks can fail.
+        let frames = batch.frames.as_ref().unwrap();
+        let table =
+            |m: &Equibot| m.neighbours.as_ref().unwrap().index_select(0, &frames.reshape([-1])).reshape([4, 2, 48, 8]);
+        let condition = |m: &Equibot, known: bool| m.condition_on(&batch.obs, known.then(|| table(m))).vectors;
+        assert!(max_diff(&condition(&m, true), &condition(&m, false)) < 1e-6);
+        m.neighbours = Some(m.neighbours.as_ref().unwrap().roll([1], [0]));
+        assert!(max_diff(&condition(&m, true), &condition(&m, false)) > 1e-4);
+        let (wrong, found) = (loss(&m, true), loss(&m, false));
+        assert!(wrong != found, "{wrong} against {found}");
     }
 
     #[test]

@@ -904,7 +904,7 @@ mod tests {
         let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
         let loss = |obs: ObsBatch, action: Tensor| {
             let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
-            m.loss(&Batch { obs, action }, &mut rng).double_value(&[])
+            m.loss(&Batch { obs, action, frames: None }, &mut rng).double_value(&[])
         };
         let l0 = loss(obs.to_device(Device::Cpu), action.shallow_clone());
         for seed in 0..3 {
@@ -1000,7 +1000,7 @@ mod tests {
             let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
             vs.double();
             let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
-            let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows(&m) }, &mut rng);
+            let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows(&m), frames: None }, &mut rng);
             assert!(loss.double_value(&[]).is_finite());
             loss.backward();
             let net = if equivariant_probability == 0.0 { "invariant" } else { "equivariant" };
@@ -1055,7 +1055,8 @@ mod tests {
         );
         let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
         for _ in 0..4 {
-            let loss = m.loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows.shallow_clone() }, &mut rng);
+            let loss = m
+                .loss(&Batch { obs: obs.to_device(Device::Cpu), action: rows.shallow_clone(), frames: None }, &mut rng);
             assert!(loss.double_value(&[]).is_finite());
             loss.backward();
         }

@@ -3,7 +3,7 @@
 //! action chunks; a [`Network`] is a model with the `VarStore` that owns its
 //! weights (built from a run's configuration by `config::RunConfig::network`).
 
-use crate::data::{Batch, ObsBatch};
+use crate::data::{Batch, Demos, ObsBatch};
 use crate::random::Noise;
 use rand_chacha::ChaCha8Rng;
 use tch::{Tensor, nn};
@@ -14,6 +14,10 @@ pub trait Model {
     /// The scalar training loss of `batch` (on the CPU or the model's device),
     /// drawing the diffusion noise and timesteps from `rng`.
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor;
+    /// Precomputes what the loss would otherwise compute from the training data alone,
+    /// every step again (EquiBot: each step's kNN graph); called once, before training
+    /// on `demos`, and read back through [`Batch::frames`].
+    fn prepare(&mut self, _demos: &Demos) {}
     /// A predicted chunk `[B, Tp, D]` (world units, on the model's device) for `obs`,
     /// batch row `b`'s sampling noise drawn from `noise`'s stream `b` alone.
     fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor;

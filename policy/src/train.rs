@@ -121,7 +121,8 @@ impl Trainer {
             losses: Vec::new(),
             provenance,
         };
-        let net = network(&meta, device, mix(seed))?;
+        let mut net = network(&meta, device, mix(seed))?;
+        net.model.prepare(&demos);
         let ema = match &meta.run.train.ema {
             Some(_) => {
                 let mut e = network(&meta, device, mix(seed))?;
@@ -165,7 +166,8 @@ impl Trainer {
             .into());
         }
         meta.run.train.steps = wanted.train.steps;
-        let net = network(&meta, device, 0)?;
+        let mut net = network(&meta, device, 0)?;
+        net.model.prepare(&demos);
         checkpoint::load_into(&dir.join("model.safetensors"), net.parameters())?;
         let ema = match &meta.run.train.ema {
             Some(_) => {
@@ -206,6 +208,7 @@ impl Trainer {
                         state: transform_poses(&batch.obs.state, &r, &t),
                     },
                     action: transform_poses(&batch.action, &r, &t),
+                    frames: batch.frames,
                 }
             }
         }

@@ -55,10 +55,21 @@ impl Mlp {
 /// Distances are computed directly rather than by |x|² + |y|² − 2x·y, whose rounding
 /// could reorder near neighbours between a cloud and its rotated copy.
 pub fn knn_flat(xyz: &Tensor, k: i64) -> Tensor {
-    let s = xyz.size();
-    let (b, n) = (s[0], s[1]);
-    let (_, idx) = tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k.min(n), -1, false, true));
-    idx + Tensor::arange(b, (Kind::Int64, xyz.device())).reshape([b, 1, 1]) * n
+    flat(&knn(xyz, k), xyz.size()[1])
+}
+
+/// [`knn_flat`]'s neighbours as indices within each cloud, `[B, N, k]`.
+pub fn knn(xyz: &Tensor, k: i64) -> Tensor {
+    let n = xyz.size()[1];
+    tch::no_grad(|| Tensor::cdist(xyz, xyz, 2.0, 2).topk(k.min(n), -1, false, true).1)
+}
+
+/// Indices within each of the clouds of `n` points, `[B, …]`, made flat over the batch (`b·n + j`).
+pub fn flat(idx: &Tensor, n: i64) -> Tensor {
+    let b = idx.size()[0];
+    let mut shape = vec![1; idx.dim()];
+    shape[0] = b;
+    idx + Tensor::arange(b, (Kind::Int64, idx.device())).reshape(shape) * n
 }
 pub use unet::{ConditionalUnet1d, UnetConfig};
 pub use vec_encoder::{VecEncoderConfig, VecPointNet};

@@ -56,10 +56,22 @@ impl VecPointNet {
 
     /// `xyz [B, N, 3]` (canonical: centred, scaled), `rgb [B, N, 3]` → latent `[B, latent, 3]`.
     pub fn forward(&self, xyz: &Tensor, rgb: &Tensor) -> Tensor {
+        self.forward_with_neighbours(xyz, rgb, &self.neighbours(xyz))
+    }
+
+    /// Each point's neighbours in `xyz [B, N, 3]`, nearest first, `[B, N, k]` (indices
+    /// within its cloud). Translation and uniform scale keep them, so they can be found
+    /// before canonicalisation.
+    pub fn neighbours(&self, xyz: &Tensor) -> Tensor {
+        super::knn(xyz, self.knn.min(xyz.size()[1]))
+    }
+
+    /// [`Self::forward`] on the graph `neighbours [B, N, k]` ([`Self::neighbours`] of
+    /// `xyz` or of any translated and uniformly scaled copy of it).
+    pub fn forward_with_neighbours(&self, xyz: &Tensor, rgb: &Tensor, neighbours: &Tensor) -> Tensor {
         let s = xyz.size();
-        let (b, n) = (s[0], s[1]);
-        let k = self.knn.min(n);
-        let flat = super::knn_flat(xyz, k).reshape([-1]);
+        let (b, n, k) = (s[0], s[1], neighbours.size()[2]);
+        let flat = super::flat(neighbours, n).reshape([-1]);
         let gather = |x: &Tensor| x.reshape([b * n, -1]).index_select(0, &flat).reshape([b, n, k, -1]);
         let neighbours = gather(xyz);
         let centre = xyz.unsqueeze(2).expand_as(&neighbours);
