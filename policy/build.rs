@@ -20,6 +20,9 @@ fn main() {
         .flag("-std=c++17")
         .flag("-D_GLIBCXX_USE_CXX11_ABI=1")
         .flag("-w")
+        // So that the kernels' loops vectorise: with errno, `sqrt` is a library call;
+        // with trapping floats, GCC does not turn the clamps' branches into selects.
+        // Neither changes a value (no reassociation, no contraction).
         .flag("-fno-math-errno")
         .flag("-fno-trapping-math")
         .opt_level(3)

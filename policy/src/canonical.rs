@@ -139,6 +139,12 @@ impl Model for InEndEffectorFrame {
         self.inner.loss(&to_end_effector(batch), rng)
     }
 
+    /// The inner model's: a rigid motion of the clouds keeps what it precomputes from
+    /// them (their kNN graphs).
+    fn prepare(&mut self, demos: &Demos) {
+        self.inner.prepare(demos)
+    }
+
     fn sample(&self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         Self::map_back(obs, vec![self.inner.sample(&in_end_effector_frame(obs), noise)]).remove(0)
     }
