@@ -259,33 +259,40 @@ mod tests {
 
     #[test]
     fn the_fused_edge_layer_and_its_backward_equal_the_operators_in_f64() {
-        // Edges laid out as the encoder builds them (components innermost, a permuted view).
-        let v = Tensor::randn([2, 3, 7, 4, 3], (Kind::Double, Device::Cpu))
-            .permute([0, 1, 4, 2, 3])
-            .set_requires_grad(true);
-        let w = Tensor::randn([5, 3], (Kind::Double, Device::Cpu)).set_requires_grad(true);
-        // Channel 4's directions are zero for every edge: the clamped branch.
-        let d = Tensor::randn([5, 3], (Kind::Double, Device::Cpu));
-        let _ = d.get(4).zero_();
-        let d = d.set_requires_grad(true);
-        let upstream = Tensor::randn([2, 5, 3, 7], (Kind::Double, Device::Cpu));
-        let run = |f: fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
-            let y = f(&v, &w, &d);
-            let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&v, &w, &d], false, false);
-            [y.detach(), g[0].shallow_clone(), g[1].shallow_clone(), g[2].shallow_clone()]
-        };
-        let (fused, operators) = (run(vn_linear_relu_mean), run(vn_linear_relu_mean_with_operators));
-        for (what, (a, b)) in
-            ["value", "edges' gradient", "W's gradient", "D's gradient"].iter().zip(fused.iter().zip(&operators))
-        {
-            let diff = (a - b).abs().max().double_value(&[]);
-            assert!(diff < 1e-10, "{what}: {diff}");
+        // 5 channels, and EquiBot's 16 (`small`) and 32 (`paper`).
+        for c in [5, 16, 32] {
+            // Edges laid out as the encoder builds them (components innermost, a permuted view).
+            let v = Tensor::randn([2, 3, 7, 4, 3], (Kind::Double, Device::Cpu))
+                .permute([0, 1, 4, 2, 3])
+                .set_requires_grad(true);
+            let w = Tensor::randn([c, 3], (Kind::Double, Device::Cpu)).set_requires_grad(true);
+            // Channel 4's directions are zero for every edge: the clamped branch.
+            let d = Tensor::randn([c, 3], (Kind::Double, Device::Cpu));
+            let _ = d.get(4).zero_();
+            let d = d.set_requires_grad(true);
+            let upstream = Tensor::randn([2, c, 3, 7], (Kind::Double, Device::Cpu));
+            let run = |f: fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
+                let y = f(&v, &w, &d);
+                let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&v, &w, &d], false, false);
+                [y.detach(), g[0].shallow_clone(), g[1].shallow_clone(), g[2].shallow_clone()]
+            };
+            let (fused, operators) = (run(vn_linear_relu_mean), run(vn_linear_relu_mean_with_operators));
+            for (what, (a, b)) in
+                ["value", "edges' gradient", "W's gradient", "D's gradient"].iter().zip(fused.iter().zip(&operators))
+            {
+                let diff = (a - b).abs().max().double_value(&[]);
+                assert!(diff < 1e-10, "{c} channels, {what}: {diff}");
+            }
+            // Edges that need no gradient (the encoder's: they come from the data) get none.
+            let y = vn_linear_relu_mean(&v.detach(), &w, &d);
+            let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&w], false, false);
+            assert!((&g[0] - &fused[2]).abs().max().double_value(&[]) < 1e-12);
         }
-        // Edges that need no gradient (the encoder's: they come from the data) get none.
-        let y = vn_linear_relu_mean(&v.detach(), &w, &d);
-        let g = Tensor::run_backward(&[(&y * &upstream).sum(Kind::Double)], &[&w], false, false);
-        assert!((&g[0] - &fused[2]).abs().max().double_value(&[]) < 1e-12);
-        let message = refused(&|| vn_linear_relu_mean(&v, &w, &d.narrow(1, 0, 2)));
+        let (v, w) = (
+            Tensor::randn([2, 3, 3, 7, 4], (Kind::Double, Device::Cpu)),
+            Tensor::randn([5, 3], (Kind::Double, Device::Cpu)),
+        );
+        let message = refused(&|| vn_linear_relu_mean(&v, &w, &w.narrow(1, 0, 2)));
         assert!(
             message.contains("vn_linear_relu_mean: the maps must both be [C, 3], got [5, 3] and [5, 2]"),
             "{message}"

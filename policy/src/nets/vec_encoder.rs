@@ -66,12 +66,12 @@ impl VecPointNet {
         super::knn(xyz, self.knn.min(xyz.size()[1]))
     }
 
-    /// [`Self::forward`] on the graph `neighbours [B, N, k]` ([`Self::neighbours`] of
-    /// `xyz` or of any translated and uniformly scaled copy of it).
-    pub fn forward_with_neighbours(&self, xyz: &Tensor, rgb: &Tensor, neighbours: &Tensor) -> Tensor {
+    /// [`Self::forward`] on the graph `graph [B, N, k]` ([`Self::neighbours`] of `xyz` or
+    /// of any translated and uniformly scaled copy of it).
+    pub fn forward_with_neighbours(&self, xyz: &Tensor, rgb: &Tensor, graph: &Tensor) -> Tensor {
         let s = xyz.size();
-        let (b, n, k) = (s[0], s[1], neighbours.size()[2]);
-        let flat = super::flat(neighbours, n).reshape([-1]);
+        let (b, n, k) = (s[0], s[1], graph.size()[2]);
+        let flat = super::flat(graph, n).reshape([-1]);
         let gather = |x: &Tensor| x.reshape([b * n, -1]).index_select(0, &flat).reshape([b, n, k, -1]);
         let neighbours = gather(xyz);
         let centre = xyz.unsqueeze(2).expand_as(&neighbours);
