@@ -74,6 +74,8 @@ __attribute__((always_inline)) inline void forward_rows(const T* x, const T* k, 
     const int64_t o = r * 3 * M;
     const T *x0 = x + o, *x1 = x0 + M, *x2 = x1 + M, *k0 = k + o, *k1 = k0 + M, *k2 = k1 + M;
     T *y0 = y + o, *y1 = y0 + M, *y2 = y1 + M;
+    // The components never alias; without this GCC gives up on checking the nine (in
+    // backward fifteen) pointers at run time and leaves the loop scalar.
 #pragma GCC ivdep
     for (int64_t m = 0; m < M; ++m) {
       const T s = k0[m] * k0[m] + k1[m] * k1[m] + k2[m] * k2[m];
@@ -100,6 +102,7 @@ __attribute__((always_inline)) inline void backward_rows(const T* x, const T* k,
     const T *x0 = x + o, *x1 = x0 + M, *x2 = x1 + M, *k0 = k + o, *k1 = k0 + M, *k2 = k1 + M;
     const T *g0 = g + o, *g1 = g0 + M, *g2 = g1 + M;
     T *gx0 = gx + o, *gx1 = gx0 + M, *gx2 = gx1 + M, *gk0 = gk + o, *gk1 = gk0 + M, *gk2 = gk1 + M;
+    // As forward's: no aliasing, so that the loop vectorises.
 #pragma GCC ivdep
     for (int64_t m = 0; m < M; ++m) {
       const T s = k0[m] * k0[m] + k1[m] * k1[m] + k2[m] * k2[m];

@@ -214,7 +214,7 @@ impl Equibot {
         self.condition_on(obs, None)
     }
 
-    /// The condition of `obs`, whose clouds' kNN graphs are `neighbours [B, To, N, k]`
+    /// The condition of `obs`, whose clouds' kNN graphs are `neighbours [B·To, N, k]`
     /// when known (found on the world clouds: the canonical ones have the same).
     fn condition_on(&self, obs: &ObsBatch, neighbours: Option<Tensor>) -> Condition {
         let obs = obs.to_device(self.device);
@@ -226,7 +226,7 @@ impl Equibot {
         let canonical = (xyz - centres.unsqueeze(2)) / scales.reshape([b, to, 1, 1]);
         let (canonical, rgb) = (canonical.reshape([b * to, n, 3]), rgb.reshape([b * to, n, 3]));
         let neighbours = match neighbours {
-            Some(known) => known.to_device(self.device).flatten(0, 1),
+            Some(known) => known.to_device(self.device),
             None => self.encoder.neighbours(&canonical),
         };
         let latent = self.encoder.forward_with_neighbours(&canonical, &rgb, &neighbours);
@@ -262,10 +262,7 @@ impl Model for Equibot {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
         let b = batch.obs.batch_size();
         let neighbours = match (&self.neighbours, &batch.frames) {
-            (Some(table), Some(frames)) => {
-                let s = frames.size();
-                Some(table.index_select(0, &frames.reshape([-1])).unflatten(0, [s[0], s[1]]))
-            }
+            (Some(table), Some(frames)) => Some(table.index_select(0, &frames.reshape([-1]))),
             _ => None,
         };
         let cond = self.condition_on(&batch.obs, neighbours);
@@ -429,8 +426,7 @@ mod tests {
         // The condition itself, and another step's graph (each cloud read with its
         // neighbour's), which changes both: the checks can fail.
         let frames = batch.frames.as_ref().unwrap();
-        let table =
-            |m: &Equibot| m.neighbours.as_ref().unwrap().index_select(0, &frames.reshape([-1])).reshape([4, 2, 48, 8]);
+        let table = |m: &Equibot| m.neighbours.as_ref().unwrap().index_select(0, &frames.reshape([-1]));
         let condition = |m: &Equibot, known: bool| m.condition_on(&batch.obs, known.then(|| table(m))).vectors;
         assert!(max_diff(&condition(&m, true), &condition(&m, false)) < 1e-6);
         m.neighbours = Some(m.neighbours.as_ref().unwrap().roll([1], [0]));

@@ -116,6 +116,11 @@ fn stacked_matmul(x: &Tensor, w: &Tensor) -> Tensor {
     out.reshape(shape)
 }
 
+/// The part `part` of every one of `layers`, which have it, being of one shape.
+fn each<'a, T>(layers: &[&'a VecLinear], part: impl Fn(&'a VecLinear) -> Option<&'a T>) -> Vec<&'a T> {
+    layers.iter().map(|&l| part(l).expect("stacked layers of one shape")).collect()
+}
+
 /// `G` linear layers of one shape on `x [G | 1, B, …, I]` at once: `[G, B, …, O]`.
 fn stacked_linear(layers: &[&nn::Linear], x: &Tensor) -> Tensor {
     let w = Tensor::stack(&layers.iter().map(|l| &l.ws).collect::<Vec<_>>(), 0);
@@ -131,12 +136,6 @@ fn stacked_linear(layers: &[&nn::Linear], x: &Tensor) -> Tensor {
     }
 }
 
-/// The `G` layers' map (each `Some`) stacked `[G, …]`.
-fn stacked<'a>(maps: impl Iterator<Item = Option<&'a Tensor>>) -> Tensor {
-    let maps: Vec<&Tensor> = maps.map(|m| m.expect("stacked layers of one shape")).collect();
-    Tensor::stack(&maps, 0)
-}
-
 /// Every layer of `layers` (all of one shape) on the vectors `v [G | 1, B, 3, …, V_in]`
 /// (and scalars `s [G | 1, B, …, S_in]`) at once, layer `g` on row `g` (a row of size 1
 /// is every layer's input): [`VecLinear::forward`] with a leading axis of `G`, in a few
@@ -145,33 +144,22 @@ fn stacked<'a>(maps: impl Iterator<Item = Option<&'a Tensor>>) -> Tensor {
 pub fn stacked_vec_linear(layers: &[&VecLinear], v: &Tensor, s: Option<&Tensor>) -> (Option<Tensor>, Option<Tensor>) {
     let first = layers[0];
     let vectors = first.weight.as_ref().map(|_| {
-        let out = stacked_matmul(v, &stacked(layers.iter().map(|l| l.weight.as_ref())));
+        let out = stacked_matmul(v, &Tensor::stack(&each(layers, |l| l.weight.as_ref()), 0));
         match (&first.scalar_to_vec, s) {
             (Some(_), Some(s)) => {
-                let maps: Vec<&nn::Linear> =
-                    layers.iter().map(|l| l.scalar_to_vec.as_ref().expect("one shape")).collect();
-                out * normalize(&stacked_linear(&maps, s), -1).unsqueeze(2)
+                out * normalize(&stacked_linear(&each(layers, |l| l.scalar_to_vec.as_ref()), s), -1).unsqueeze(2)
             }
             (Some(_), None) => panic!("this VecLinear needs its scalar input"),
             _ => out,
         }
     });
     let scalars = first.vec_to_scalar.as_ref().map(|_| {
-        let (dirs, maps): (Vec<&VecLinear>, Vec<&nn::Linear>) = layers
-            .iter()
-            .map(|l| {
-                let (dir, map) = l.vec_to_scalar.as_ref().expect("one shape");
-                (&**dir, map)
-            })
-            .unzip();
+        let dirs: Vec<&VecLinear> = each(layers, |l| l.vec_to_scalar.as_ref().map(|(dir, _)| &**dir));
+        let maps = each(layers, |l| l.vec_to_scalar.as_ref().map(|(_, map)| map));
         let d = normalize(&stacked_vec_linear(&dirs, v, None).0.expect("vector output"), 2);
         let out = stacked_linear(&maps, &normalize(&(v * d).sum_dim_intlist(2, false, None::<Kind>), -1));
         match (&first.scalar_to_scalar, s) {
-            (Some(_), Some(s)) => {
-                let maps: Vec<&nn::Linear> =
-                    layers.iter().map(|l| l.scalar_to_scalar.as_ref().expect("one shape")).collect();
-                out + stacked_linear(&maps, s)
-            }
+            (Some(_), Some(s)) => out + stacked_linear(&each(layers, |l| l.scalar_to_scalar.as_ref()), s),
             _ => out,
         }
     });
