@@ -6,7 +6,8 @@ mod libtorch_link;
 
 fn main() {
     libtorch_link::emit();
-    let sources = ["csrc/ffi.cpp", "csrc/radial.cpp", "csrc/tfn.cpp", "csrc/vn.cpp", "csrc/vn_act.cpp"];
+    let sources =
+        ["csrc/adamw.cpp", "csrc/ffi.cpp", "csrc/radial.cpp", "csrc/tfn.cpp", "csrc/vn.cpp", "csrc/vn_act.cpp"];
     for source in sources.iter().chain(&["csrc/ffi.h"]) {
         println!("cargo:rerun-if-changed={source}");
     }
@@ -22,9 +23,12 @@ fn main() {
         .flag("-w")
         // So that the kernels' loops vectorise: with errno, `sqrt` is a library call;
         // with trapping floats, GCC does not turn the clamps' branches into selects.
-        // Neither changes a value (no reassociation, no contraction).
+        // Neither changes a value (no reassociation).
         .flag("-fno-math-errno")
         .flag("-fno-trapping-math")
+        // Each multiplication and addition rounded apart, as libtorch's operators
+        // round them, also in code compiled for a target with fused multiply-add.
+        .flag("-ffp-contract=off")
         .opt_level(3)
         .compile("equibench_kernels");
 }

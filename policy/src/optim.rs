@@ -4,6 +4,7 @@
 
 use crate::schedule::{EmaConfig, TrainConfig};
 use tch::Tensor;
+use torch_sys::C_tensor;
 
 /// Decoupled weight decay Adam (Loshchilov & Hutter), PyTorch's `AdamW` update.
 #[derive(Debug)]
@@ -41,12 +42,42 @@ impl AdamW {
             .collect()
     }
 
-    /// One update of `params` from their gradients at learning rate `lr`.
+    /// One update of `params` from their gradients at learning rate `lr`: on a CPU one
+    /// pass per tensor (`csrc/adamw.cpp`), the same bits as
+    /// [`AdamW::update_with_operators`], which runs elsewhere.
     pub fn update(&mut self, params: &[(String, Tensor)], lr: f64) {
+        if params.iter().any(|(_, p)| p.device() != tch::Device::Cpu) {
+            return self.update_with_operators(params, lr);
+        }
         self.step += 1;
-        let (b1, b2) = self.betas;
-        let bc1 = 1.0 - b1.powi(self.step as i32);
-        let bc2 = 1.0 - b2.powi(self.step as i32);
+        let c = self.coefficients(lr);
+        let (p, m, v) = (raw(params.iter().map(|(_, p)| p)), raw(&self.m), raw(&self.v));
+        assert!(p.len() == m.len() && p.len() == v.len(), "AdamW: {} parameters, {} moments", p.len(), m.len());
+        // SAFETY: live tensors for the call, which writes them in place and keeps none.
+        let status = unsafe {
+            equibench_adamw(
+                p.as_ptr(),
+                m.as_ptr(),
+                v.as_ptr(),
+                p.len() as i64,
+                c.decay,
+                c.weight,
+                c.beta2,
+                c.one_minus_beta2,
+                c.correction2,
+                EPS,
+                c.step,
+            )
+        };
+        if status != 0 {
+            panic!("{}", crate::nets::fused::last_error());
+        }
+    }
+
+    /// [`AdamW::update`] with libtorch's operators (about twenty passes per tensor).
+    pub fn update_with_operators(&mut self, params: &[(String, Tensor)], lr: f64) {
+        self.step += 1;
+        let c = self.coefficients(lr);
         tch::no_grad(|| {
             for (i, (_, p)) in params.iter().enumerate() {
                 let g = p.grad();
@@ -54,15 +85,61 @@ impl AdamW {
                     continue;
                 }
                 let mut p = p.shallow_clone();
-                let _ = p.g_mul_scalar_(1.0 - lr * self.weight_decay);
-                let _ = self.m[i].lerp_(&g, 1.0 - b1);
-                let _ = self.v[i].g_mul_scalar_(b2);
-                let _ = self.v[i].g_add_(&(&g * &g * (1.0 - b2)));
-                let denom = (&self.v[i] / bc2).sqrt() + EPS;
-                let _ = p.g_sub_(&(&self.m[i] / denom * (lr / bc1)));
+                let _ = p.g_mul_scalar_(c.decay);
+                let _ = self.m[i].lerp_(&g, c.weight);
+                let _ = self.v[i].g_mul_scalar_(c.beta2);
+                let _ = self.v[i].g_add_(&(&g * &g * c.one_minus_beta2));
+                let denom = (&self.v[i] / c.correction2).sqrt() + EPS;
+                let _ = p.g_sub_(&(&self.m[i] / denom * c.step));
             }
         });
     }
+
+    /// The scalars of the update just counted in `self.step`, computed in f64 (the
+    /// operators and the kernel cast them to the tensors' kind alike).
+    fn coefficients(&self, lr: f64) -> Coefficients {
+        let (b1, b2) = self.betas;
+        Coefficients {
+            decay: 1.0 - lr * self.weight_decay,
+            weight: 1.0 - b1,
+            beta2: b2,
+            one_minus_beta2: 1.0 - b2,
+            correction2: 1.0 - b2.powi(self.step as i32),
+            step: lr / (1.0 - b1.powi(self.step as i32)),
+        }
+    }
+}
+
+/// One AdamW update's scalars: `p ← p·decay`, `m ← lerp(m, g, weight)`,
+/// `v ← v·beta2 + g²·one_minus_beta2`, `p ← p − m / (sqrt(v / correction2) + ε) · step`.
+struct Coefficients {
+    decay: f64,
+    weight: f64,
+    beta2: f64,
+    one_minus_beta2: f64,
+    correction2: f64,
+    step: f64,
+}
+
+unsafe extern "C" {
+    fn equibench_adamw(
+        params: *const *mut C_tensor,
+        m: *const *mut C_tensor,
+        v: *const *mut C_tensor,
+        count: i64,
+        decay: f64,
+        weight: f64,
+        beta2: f64,
+        one_minus_beta2: f64,
+        correction2: f64,
+        eps: f64,
+        step: f64,
+    ) -> i64;
+}
+
+/// The tensors' handles, for a kernel's call.
+fn raw<'a>(tensors: impl IntoIterator<Item = &'a Tensor>) -> Vec<*mut C_tensor> {
+    tensors.into_iter().map(|t| t.as_ptr() as *mut C_tensor).collect()
 }
 
 /// Scales the gradients of `params` so that their global L2 norm is at most
@@ -136,6 +213,72 @@ mod tests {
         for (g, w) in got.iter().zip(want) {
             assert!((g - w).abs() < 1e-12, "{got:?} vs {want:?}");
         }
+    }
+
+    /// Parameters of many sizes (lengths not multiples of a vector register, so that
+    /// loop tails run too) and, for the last, no gradient; each with gradients drawn
+    /// anew per step.
+    fn parameters(kind: Kind) -> Vec<(String, Tensor)> {
+        [1i64, 3, 7, 8, 9, 16, 17, 31, 33, 100, 1027, 40_000]
+            .iter()
+            .map(|&n| (format!("p{n}"), Tensor::randn([n], (kind, tch::Device::Cpu)).set_requires_grad(true)))
+            .collect()
+    }
+
+    fn set_gradients(params: &[(String, Tensor)], seed: i64) {
+        tch::manual_seed(seed);
+        for (_, p) in &params[..params.len() - 1] {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+            (p * Tensor::randn_like(p) * 3.0).sum(p.kind()).backward();
+        }
+    }
+
+    #[test]
+    fn the_kernel_updates_to_the_operators_bits() {
+        for (kind, b1) in [(Kind::Float, 0.95), (Kind::Float, 0.3), (Kind::Double, 0.9)] {
+            let mut cfg = RunConfig::preset(Method::Dp3, Size::Small).train;
+            (cfg.weight_decay, cfg.betas.0) = (0.1, b1);
+            tch::manual_seed(7);
+            let fused = parameters(kind);
+            let operators: Vec<(String, Tensor)> =
+                fused.iter().map(|(n, p)| (n.clone(), p.detach().copy().set_requires_grad(true))).collect();
+            let (mut a, mut b) = (AdamW::new(&fused, &cfg), AdamW::new(&operators, &cfg));
+            let initial = fused[1].1.detach().copy();
+            for step in 0..4 {
+                set_gradients(&fused, step);
+                set_gradients(&operators, step);
+                let lr = 1e-3 * (step + 1) as f64;
+                a.update(&fused, lr);
+                b.update_with_operators(&operators, lr);
+            }
+            assert!(!fused.last().unwrap().1.grad().defined(), "the last parameter has no gradient");
+            for (i, ((n, p), (_, q))) in fused.iter().zip(&operators).enumerate() {
+                for (x, y, what) in [(p, q, "value"), (&a.m[i], &b.m[i], "m"), (&a.v[i], &b.v[i], "v")] {
+                    assert!(x.equal(y), "{kind:?} β1 {b1}: {n}'s {what} differs by {}", (x - y).abs().max());
+                }
+            }
+            assert!(!fused[1].1.equal(&initial), "the updates moved the parameters");
+        }
+    }
+
+    #[test]
+    fn the_kernel_refuses_a_moment_of_another_shape() {
+        let cfg = RunConfig::preset(Method::Dp3, Size::Small).train;
+        let params = parameters(Kind::Float);
+        set_gradients(&params, 0);
+        let mut opt = AdamW::new(&params, &cfg);
+        opt.m[2] = Tensor::zeros([5], (Kind::Float, tch::Device::Cpu));
+        let before = params[0].1.detach().copy();
+        let message = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| opt.update(&params, 1e-3)))
+            .expect_err("refused")
+            .downcast_ref::<String>()
+            .cloned()
+            .expect("a message");
+        assert!(message.contains("parameter 2's first moment"), "{message}");
+        assert!(params[0].1.equal(&before), "nothing written before the refusal");
     }
 
     #[test]

@@ -22,6 +22,12 @@ unsafe extern "C" {
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
 
+/// The message the last kernel that failed on this thread left.
+pub(crate) fn last_error() -> String {
+    // SAFETY: the accessor returns this thread's message, alive until the next failure.
+    unsafe { std::ffi::CStr::from_ptr(equibench_last_error()) }.to_string_lossy().into_owned()
+}
+
 /// A kernel's new tensor, or a panic with the message the kernel left (a shape or
 /// kind the caller got wrong, as libtorch's own operators panic in tch).
 ///
@@ -31,7 +37,7 @@ unsafe extern "C" {
 unsafe fn take(y: *mut C_tensor) -> Tensor {
     unsafe {
         if y.is_null() {
-            panic!("{}", std::ffi::CStr::from_ptr(equibench_last_error()).to_string_lossy());
+            panic!("{}", last_error());
         }
         Tensor::from_ptr(y)
     }
