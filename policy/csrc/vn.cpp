@@ -122,19 +122,26 @@ __attribute__((always_inline)) inline void backward_batches(const T* v, const T*
         e.compute(Wt, Dt, in.data(), I);
         const T *a = e.along.data(), *X = e.x.data(), *U = e.u.data(), *iv = e.inv.data(), *cl = e.clamped.data();
         for (int64_t c = 0; c < C; ++c) ou[c] = o[c] * U[c] + o[C + c] * U[C + c] + o[2 * C + c] * U[2 * C + c];
-        // w = (o·u) x + a o, and w·u (0 when clamped).
-        for (int64_t c = 0; c < C; ++c) {
-          T s = 0;
-          for (int m = 0; m < 3; ++m) s += (ou[c] * X[m * C + c] + a[c] * o[m * C + c]) * U[m * C + c];
-          wu[c] = cl[c] > T(0) ? T(0) : s;
-        }
+        // w = (o·u) x + a o, and w·u (0 when clamped), summed over m in order. Loops
+        // over the channels innermost and both sides of each select computed, so that
+        // they vectorise (a branch's loads GCC will not speculate; ivdep: the arrays
+        // are distinct).
+        std::fill(wu.begin(), wu.end(), T(0));
         for (int m = 0; m < 3; ++m)
+#pragma GCC ivdep
+          for (int64_t c = 0; c < C; ++c) wu[c] += (ou[c] * X[m * C + c] + a[c] * o[m * C + c]) * U[m * C + c];
+#pragma GCC ivdep
+        for (int64_t c = 0; c < C; ++c) wu[c] = cl[c] > T(0) ? T(0) : wu[c];
+        for (int m = 0; m < 3; ++m)
+#pragma GCC ivdep
           for (int64_t c = 0; c < C; ++c) {
             const int64_t j = m * C + c;
             const bool pos = a[c] > T(0);
             const T w = ou[c] * X[j] + a[c] * o[j];
-            gx[j] = pos ? o[j] : o[j] - ou[c] * U[j];
-            gd[j] = pos ? T(0) : -iv[c] * (w - wu[c] * U[j]);
+            const T gx_negative = o[j] - ou[c] * U[j];
+            const T gd_negative = -iv[c] * (w - wu[c] * U[j]);
+            gx[j] = pos ? o[j] : gx_negative;
+            gd[j] = pos ? T(0) : gd_negative;
           }
         for (int64_t i = 0; i < I; ++i)
           for (int m = 0; m < 3; ++m) {
