@@ -1,4 +1,4 @@
-// One AdamW update of every parameter in one pass per tensor (`policy::optim::AdamW`).
+// One AdamW update of every parameter in one call (`policy::optim::AdamW::update`).
 //
 // The operator sequence it replaces, per parameter p with gradient g and moments m, v
 // (all scalars cast to the tensor's kind first, as libtorch casts them):
@@ -85,8 +85,8 @@ void step_portable(T* p, const T* m, const T* root, int64_t begin, int64_t end, 
   step(p, m, root, begin, end, c);
 }
 
-// `root` is a scratch tensor of p's kind and at least p's size, its storage's start
-// (aligned as a new tensor's, as the operators' `v / bc2` is).
+// `scratch`: a tensor of p's kind with at least p's elements, whose first ones hold
+// `root` (aligned as a new tensor is, as the operators' `v / bc2` is).
 template <typename T>
 void update_tensor(at::Tensor& p, const at::Tensor& g, at::Tensor& m, at::Tensor& v, at::Tensor& scratch,
                    const Coefficients& k) {
