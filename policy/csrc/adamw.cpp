@@ -22,6 +22,7 @@
 
 namespace {
 
+// `policy::optim::Coefficients`, field for field.
 struct Coefficients {
   double decay, weight, beta2, one_minus_beta2, correction2, eps, step;
 };
@@ -121,9 +122,8 @@ void check(const at::Tensor& t, const at::Tensor& p, const char* what, int64_t i
 // left alone): 0, or −1 with the message for `equibench_last_error`, before any
 // tensor is written. Every tensor is a contiguous CPU f32 or f64 tensor.
 extern "C" int64_t equibench_adamw(at::Tensor** params, at::Tensor** m, at::Tensor** v, int64_t count,
-                                   double decay, double weight, double beta2, double one_minus_beta2,
-                                   double correction2, double eps, double step) {
-  const Coefficients k{decay, weight, beta2, one_minus_beta2, correction2, eps, step};
+                                   const Coefficients* coefficients) {
+  const Coefficients& k = *coefficients;
   try {
     std::vector<at::Tensor> grads(count);
     int64_t largest = 0;

@@ -43,32 +43,18 @@ impl AdamW {
     }
 
     /// One update of `params` from their gradients at learning rate `lr`: on a CPU one
-    /// pass per tensor (`csrc/adamw.cpp`), the same bits as
+    /// call (`csrc/adamw.cpp`, two passes per tensor), the same bits as
     /// [`AdamW::update_with_operators`], which runs elsewhere.
     pub fn update(&mut self, params: &[(String, Tensor)], lr: f64) {
         if params.iter().any(|(_, p)| p.device() != tch::Device::Cpu) {
             return self.update_with_operators(params, lr);
         }
         self.step += 1;
-        let c = self.coefficients(lr);
+        let c = self.coefficients(lr, self.step);
         let (p, m, v) = (raw(params.iter().map(|(_, p)| p)), raw(&self.m), raw(&self.v));
         assert!(p.len() == m.len() && p.len() == v.len(), "AdamW: {} parameters, {} moments", p.len(), m.len());
         // SAFETY: live tensors for the call, which writes them in place and keeps none.
-        let status = unsafe {
-            equibench_adamw(
-                p.as_ptr(),
-                m.as_ptr(),
-                v.as_ptr(),
-                p.len() as i64,
-                c.decay,
-                c.weight,
-                c.beta2,
-                c.one_minus_beta2,
-                c.correction2,
-                EPS,
-                c.step,
-            )
-        };
+        let status = unsafe { equibench_adamw(p.as_ptr(), m.as_ptr(), v.as_ptr(), p.len() as i64, &c) };
         if status != 0 {
             panic!("{}", crate::nets::fused::last_error());
         }
@@ -77,7 +63,7 @@ impl AdamW {
     /// [`AdamW::update`] with libtorch's operators (about twenty passes per tensor).
     pub fn update_with_operators(&mut self, params: &[(String, Tensor)], lr: f64) {
         self.step += 1;
-        let c = self.coefficients(lr);
+        let c = self.coefficients(lr, self.step);
         tch::no_grad(|| {
             for (i, (_, p)) in params.iter().enumerate() {
                 let g = p.grad();
@@ -89,35 +75,39 @@ impl AdamW {
                 let _ = self.m[i].lerp_(&g, c.weight);
                 let _ = self.v[i].g_mul_scalar_(c.beta2);
                 let _ = self.v[i].g_add_(&(&g * &g * c.one_minus_beta2));
-                let denom = (&self.v[i] / c.correction2).sqrt() + EPS;
+                let denom = (&self.v[i] / c.correction2).sqrt() + c.eps;
                 let _ = p.g_sub_(&(&self.m[i] / denom * c.step));
             }
         });
     }
 
-    /// The scalars of the update just counted in `self.step`, computed in f64 (the
-    /// operators and the kernel cast them to the tensors' kind alike).
-    fn coefficients(&self, lr: f64) -> Coefficients {
+    /// The scalars of update number `step` (1-based), computed in f64 (the operators
+    /// and the kernel cast them to the tensors' kind alike).
+    fn coefficients(&self, lr: f64, step: usize) -> Coefficients {
         let (b1, b2) = self.betas;
         Coefficients {
             decay: 1.0 - lr * self.weight_decay,
             weight: 1.0 - b1,
             beta2: b2,
             one_minus_beta2: 1.0 - b2,
-            correction2: 1.0 - b2.powi(self.step as i32),
-            step: lr / (1.0 - b1.powi(self.step as i32)),
+            correction2: 1.0 - b2.powi(step as i32),
+            eps: EPS,
+            step: lr / (1.0 - b1.powi(step as i32)),
         }
     }
 }
 
 /// One AdamW update's scalars: `p ← p·decay`, `m ← lerp(m, g, weight)`,
-/// `v ← v·beta2 + g²·one_minus_beta2`, `p ← p − m / (sqrt(v / correction2) + ε) · step`.
+/// `v ← v·beta2 + g²·one_minus_beta2`, `p ← p − m / (sqrt(v / correction2) + eps) · step`;
+/// the kernel reads them as its `Coefficients`.
+#[repr(C)]
 struct Coefficients {
     decay: f64,
     weight: f64,
     beta2: f64,
     one_minus_beta2: f64,
     correction2: f64,
+    eps: f64,
     step: f64,
 }
 
@@ -127,13 +117,7 @@ unsafe extern "C" {
         m: *const *mut C_tensor,
         v: *const *mut C_tensor,
         count: i64,
-        decay: f64,
-        weight: f64,
-        beta2: f64,
-        one_minus_beta2: f64,
-        correction2: f64,
-        eps: f64,
-        step: f64,
+        coefficients: *const Coefficients,
     ) -> i64;
 }
 
