@@ -44,13 +44,13 @@ impl AdamW {
 
     /// One update of `params` from their gradients at learning rate `lr`: on a CPU one
     /// call (`csrc/adamw.cpp`, two passes per tensor), the same bits as
-    /// [`AdamW::update_with_operators`], which runs elsewhere.
+    /// [`AdamW::update_with_operators`], which runs elsewhere. A refused update (a
+    /// moment of another shape) panics with nothing written, the step count included.
     pub fn update(&mut self, params: &[(String, Tensor)], lr: f64) {
         if params.iter().any(|(_, p)| p.device() != tch::Device::Cpu) {
             return self.update_with_operators(params, lr);
         }
-        self.step += 1;
-        let c = self.coefficients(lr, self.step);
+        let c = self.coefficients(lr, self.step + 1);
         let (p, m, v) = (raw(params.iter().map(|(_, p)| p)), raw(&self.m), raw(&self.v));
         assert!(p.len() == m.len() && p.len() == v.len(), "AdamW: {} parameters, {} moments", p.len(), m.len());
         // SAFETY: live tensors for the call, which writes them in place and keeps none.
@@ -58,6 +58,7 @@ impl AdamW {
         if status != 0 {
             panic!("{}", crate::nets::fused::last_error());
         }
+        self.step += 1;
     }
 
     /// [`AdamW::update`] with libtorch's operators (about twenty passes per tensor).
@@ -263,6 +264,7 @@ mod tests {
             .expect("a message");
         assert!(message.contains("parameter 2's first moment"), "{message}");
         assert!(params[0].1.equal(&before), "nothing written before the refusal");
+        assert_eq!(opt.step, 0, "a refused update is not counted");
     }
 
     #[test]
