@@ -201,8 +201,7 @@ mod tests {
     }
 
     /// Parameters of many sizes (lengths not multiples of a vector register, so that
-    /// loop tails run too) and, for the last, no gradient; each with gradients drawn
-    /// anew per step.
+    /// loop tails run too); [`set_gradients`] leaves the last without a gradient.
     fn parameters(kind: Kind) -> Vec<(String, Tensor)> {
         [1i64, 3, 7, 8, 9, 16, 17, 31, 33, 100, 1027, 40_000]
             .iter()
@@ -210,14 +209,20 @@ mod tests {
             .collect()
     }
 
-    fn set_gradients(params: &[(String, Tensor)], seed: i64) {
-        tch::manual_seed(seed);
-        for (_, p) in &params[..params.len() - 1] {
-            let mut g = p.grad();
-            if g.defined() {
-                let _ = g.zero_();
+    /// The same fresh random gradient for parameter i of every set (each set a copy of
+    /// one network's parameters), the last parameter left without one. One draw for all
+    /// sets: other tests draw from libtorch's global generator on other threads.
+    fn set_gradients(sets: &[&[(String, Tensor)]]) {
+        for i in 0..sets[0].len() - 1 {
+            let g = Tensor::randn_like(&sets[0][i].1) * 3.0;
+            for set in sets {
+                let p = &set[i].1;
+                let mut old = p.grad();
+                if old.defined() {
+                    let _ = old.zero_();
+                }
+                (p * &g).sum(p.kind()).backward();
             }
-            (p * Tensor::randn_like(p) * 3.0).sum(p.kind()).backward();
         }
     }
 
@@ -226,15 +231,13 @@ mod tests {
         for (kind, b1) in [(Kind::Float, 0.95), (Kind::Float, 0.3), (Kind::Double, 0.9)] {
             let mut cfg = RunConfig::preset(Method::Dp3, Size::Small).train;
             (cfg.weight_decay, cfg.betas.0) = (0.1, b1);
-            tch::manual_seed(7);
             let fused = parameters(kind);
             let operators: Vec<(String, Tensor)> =
                 fused.iter().map(|(n, p)| (n.clone(), p.detach().copy().set_requires_grad(true))).collect();
             let (mut a, mut b) = (AdamW::new(&fused, &cfg), AdamW::new(&operators, &cfg));
             let initial = fused[1].1.detach().copy();
             for step in 0..4 {
-                set_gradients(&fused, step);
-                set_gradients(&operators, step);
+                set_gradients(&[&fused, &operators]);
                 let lr = 1e-3 * (step + 1) as f64;
                 a.update(&fused, lr);
                 b.update_with_operators(&operators, lr);
@@ -253,7 +256,7 @@ mod tests {
     fn the_kernel_refuses_a_moment_of_another_shape() {
         let cfg = RunConfig::preset(Method::Dp3, Size::Small).train;
         let params = parameters(Kind::Float);
-        set_gradients(&params, 0);
+        set_gradients(&[&params]);
         let mut opt = AdamW::new(&params, &cfg);
         opt.m[2] = Tensor::zeros([5], (Kind::Float, tch::Device::Cpu));
         let before = params[0].1.detach().copy();
