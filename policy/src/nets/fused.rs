@@ -265,7 +265,7 @@ mod tests {
 
     #[test]
     fn the_fused_edge_layer_and_its_backward_equal_the_operators_in_f64() {
-        // 5 channels, and EquiBot's 16 (`small`) and 32 (`paper`).
+        // 5 channels (the kernel for any width), and EquiBot's 16 (`small`) and 32 (`paper`), each compiled apart.
         for c in [5, 16, 32] {
             // Edges laid out as the encoder builds them (components innermost, a permuted view).
             let v = Tensor::randn([2, 3, 7, 4, 3], (Kind::Double, Device::Cpu))
