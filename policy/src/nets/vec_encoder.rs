@@ -83,14 +83,18 @@ impl VecPointNet {
         // [B, N, 3]: per-point colour, read by the first layer (gating on the
         // edges instead cost as much as the rest of the encoder).
         let colour = self.use_color.then_some(rgb);
-        let mut features = Vec::with_capacity(self.layers.len());
+        // Each layer's output averaged over the points, [B, 3, C]: the output map is
+        // linear, so the mean of its image is its image of the mean, and it runs on B·3
+        // rows instead of B·3·N.
+        let mut means = Vec::with_capacity(self.layers.len());
         for (i, (local, global)) in self.layers.iter().enumerate() {
             let h = local.forward(&y, if i == 0 { colour } else { None });
-            let pooled = h.mean_dim(2, true, None::<Kind>).expand_as(&h);
-            y = global.forward(&Tensor::cat(&[h, pooled], -1), None);
-            features.push(y.shallow_clone());
+            // The point and its cloud's mean, [h, mean h] channel by channel, without a
+            // copy of the mean per point.
+            y = global.forward_cat(&[&h, &h.mean_dim(2, true, None::<Kind>)]);
+            means.push(y.mean_dim(2, false, None::<Kind>));
         }
-        self.output.vectors(&Tensor::cat(&features, -1), None).mean_dim(2, false, None::<Kind>).transpose(1, 2)
+        self.output.vectors(&Tensor::cat(&means, -1), None).transpose(1, 2)
     }
 }
 
@@ -99,6 +103,60 @@ mod tests {
     use super::*;
     use crate::nets::vn::tests::{rotate, rotation};
     use tch::Device;
+
+    /// The encoder as EquiBot writes it, layer by layer on materialised tensors: each
+    /// layer on the edges then averaged over the neighbours, the cloud's mean copied to
+    /// every point and concatenated, the output map on every point then averaged.
+    fn plain_forward(enc: &VecPointNet, xyz: &Tensor, rgb: &Tensor) -> Tensor {
+        let (b, n) = (xyz.size()[0], xyz.size()[1]);
+        let graph = enc.neighbours(xyz);
+        let k = graph.size()[2];
+        let neighbours = xyz.reshape([b * n, 3]).index_select(0, &crate::nets::flat(&graph, n).reshape([-1]));
+        let neighbours = neighbours.reshape([b, n, k, 3]);
+        let centre = xyz.unsqueeze(2).expand_as(&neighbours);
+        let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
+        // [B, 3, N, K, 3 channels]
+        let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], -1).permute([0, 3, 1, 2, 4]);
+        let mut y = enc.input.forward(&edges, None).mean_dim(3, false, None::<Kind>);
+        let mut features = Vec::new();
+        for (i, (local, global)) in enc.layers.iter().enumerate() {
+            let h = local.forward(&y, if i == 0 && enc.use_color { Some(rgb) } else { None });
+            let pooled = h.mean_dim(2, true, None::<Kind>).expand_as(&h);
+            y = global.forward(&Tensor::cat(&[h, pooled], -1), None);
+            features.push(y.shallow_clone());
+        }
+        enc.output.vectors(&Tensor::cat(&features, -1), None).mean_dim(2, false, None::<Kind>).transpose(1, 2)
+    }
+
+    /// The encoder computes EquiBot's function on the same weights: in f32 its latent to
+    /// 1e-5 of the latent's size (what issue 20 asks of a cheaper encoder); in f64 the
+    /// latent and the weights' gradients to 1e-10 (in f32 a ReLU whose input is within
+    /// rounding of 0 may take the other side, and a gradient with it).
+    #[test]
+    fn the_encoder_is_equibots_layer_by_layer() {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let cfg = VecEncoderConfig { points: 64, knn: 8, hidden: 16, layers: 4, latent: 16, use_color: true };
+        let enc = VecPointNet::new(vs.root(), &cfg);
+        let relative = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]) / b.abs().max().double_value(&[]);
+        for kind in [Kind::Float, Kind::Double] {
+            vs.set_kind(kind);
+            let xyz = Tensor::randn([3, 64, 3], (kind, Device::Cpu));
+            let rgb = Tensor::rand([3, 64, 3], (kind, Device::Cpu));
+            let (fast, plain) = (enc.forward(&xyz, &rgb), plain_forward(&enc, &xyz, &rgb));
+            assert_eq!(fast.size(), [3, 16, 3]);
+            let tolerance = if kind == Kind::Float { 1e-5 } else { 1e-10 };
+            let diff = relative(&fast, &plain);
+            assert!(diff < tolerance, "{kind:?} latent: {diff} of its largest");
+            if kind == Kind::Double {
+                let grad = |y: Tensor| {
+                    let g = Tensor::run_backward(&[y.square().sum(kind)], &vs.trainable_variables(), false, false);
+                    Tensor::cat(&g.iter().map(|t| t.reshape([-1])).collect::<Vec<_>>(), 0)
+                };
+                let diff = relative(&grad(fast), &grad(plain));
+                assert!(diff < 1e-10, "gradients: {diff} of the largest");
+            }
+        }
+    }
 
     #[test]
     fn the_latent_turns_with_the_cloud() {

@@ -83,6 +83,27 @@ impl VecLinear {
         self.forward(v, s).0.expect("this VecLinear outputs vectors")
     }
 
+    /// The vector output on the channel concatenation of `parts` (`[B, 3, …, C_j]`, any
+    /// of whose axes but the channels' may be 1, broadcast as `cat` of their expansions
+    /// would be) without building it: `Σ_j parts_j W_jᵀ` with `W_j` part j's columns of
+    /// the weight. The same function (to rounding); a part of one position (EquiBot's
+    /// pooled cloud) costs one row instead of a copy per point. Vector input only.
+    pub fn vectors_of_cat(&self, parts: &[&Tensor]) -> Tensor {
+        assert!(self.scalar_to_vec.is_none(), "vectors_of_cat takes no scalar input");
+        let w = self.weight.as_ref().expect("this VecLinear outputs vectors");
+        let mut start = 0;
+        let mut terms = parts.iter().map(|part| {
+            let width = *part.size().last().expect("a channel axis");
+            let term = part.matmul(&w.narrow(1, start, width).tr());
+            start += width;
+            term
+        });
+        let first = terms.next().expect("at least one part");
+        let sum = terms.fold(first, |sum, term| sum + term);
+        assert_eq!(start, w.size()[1], "the parts' channels must add up to the layer's input");
+        sum
+    }
+
     /// `(vectors, scalars)`, each present when configured.
     pub fn forward(&self, v: &Tensor, s: Option<&Tensor>) -> (Option<Tensor>, Option<Tensor>) {
         let vectors = self.weight.as_ref().map(|w| {
@@ -212,6 +233,11 @@ impl VecLinearAct {
 
     pub fn forward(&self, v: &Tensor, s: Option<&Tensor>) -> Tensor {
         self.act.forward(&self.linear.vectors(v, s))
+    }
+
+    /// `forward` of the channel concatenation of `parts` ([`VecLinear::vectors_of_cat`]).
+    pub fn forward_cat(&self, parts: &[&Tensor]) -> Tensor {
+        self.act.forward(&self.linear.vectors_of_cat(parts))
     }
 
     /// [`stacked_vec_linear`] for [`VecLinearAct`]s: `[G | 1, B, 3, …]` → `[G, B, 3, …, V_out]`.
@@ -426,6 +452,27 @@ pub(crate) mod tests {
                 assert!(max_diff(&activated.select(0, g), &a) < 1e-6);
             }
         }
+    }
+
+    /// A layer on parts, one of them broadcast along the points, is the layer on their
+    /// concatenation: value and the weights' gradients.
+    #[test]
+    fn a_layer_on_parts_is_the_layer_on_their_concatenation() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let layer = VecLinearAct::new(vs.root(), 7, 4, 0, Act::Relu);
+        let h = Tensor::randn([2, 3, 6, 5], (Kind::Float, Device::Cpu));
+        let pooled = h.mean_dim(2, true, None::<Kind>).narrow(3, 0, 2);
+        let (by_parts, by_cat) = (
+            layer.forward_cat(&[&h, &pooled]),
+            layer.forward(&Tensor::cat(&[h.shallow_clone(), pooled.expand([2, 3, 6, 2], false)], -1), None),
+        );
+        assert_eq!(by_parts.size(), [2, 3, 6, 4]);
+        assert!(max_diff(&by_parts, &by_cat) < 1e-6, "{}", max_diff(&by_parts, &by_cat));
+        let grad = |y: Tensor| {
+            let g = Tensor::run_backward(&[y.square().sum(Kind::Float)], &vs.trainable_variables(), false, false);
+            Tensor::cat(&g.iter().map(|t| t.reshape([-1])).collect::<Vec<_>>(), 0)
+        };
+        assert!(max_diff(&grad(by_parts), &grad(by_cat)) < 1e-5);
     }
 
     #[test]
