@@ -6,8 +6,15 @@ mod libtorch_link;
 
 fn main() {
     libtorch_link::emit();
-    let sources =
-        ["csrc/adamw.cpp", "csrc/ffi.cpp", "csrc/radial.cpp", "csrc/tfn.cpp", "csrc/vn.cpp", "csrc/vn_act.cpp"];
+    let sources = [
+        "csrc/adamw.cpp",
+        "csrc/conv_taps.cpp",
+        "csrc/ffi.cpp",
+        "csrc/radial.cpp",
+        "csrc/tfn.cpp",
+        "csrc/vn.cpp",
+        "csrc/vn_act.cpp",
+    ];
     for source in sources.iter().chain(&["csrc/ffi.h"]) {
         println!("cargo:rerun-if-changed={source}");
     }

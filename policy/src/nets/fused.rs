@@ -19,6 +19,7 @@ unsafe extern "C" {
     fn equibench_recomputed_radial(length: *mut C_tensor, p: *const *mut C_tensor, count: i64) -> *mut C_tensor;
     fn equibench_vn_linear_relu_mean(v: *mut C_tensor, w: *mut C_tensor, d: *mut C_tensor) -> *mut C_tensor;
     fn equibench_vn_act_along(x: *mut C_tensor, k: *mut C_tensor, mish: i64) -> *mut C_tensor;
+    fn equibench_conv_taps(x: *mut C_tensor, k: i64, stride: i64, padding: i64) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
 
@@ -81,6 +82,30 @@ pub fn vn_act_along(x: &Tensor, k: &Tensor, act: Act) -> Tensor {
     let mish = i64::from(act == Act::Mish);
     // SAFETY: live tensors for the call; the kernel returns a new tensor or null.
     unsafe { take(equibench_vn_act_along(x.as_ptr() as *mut _, k.as_ptr() as *mut _, mish)) }
+}
+
+/// The shifted inputs of a temporal convolution of `x [R, L, C]` (channels last) with a
+/// kernel of `k` taps, `stride` and zero `padding`: `[R, L', C·K]`, columns (channel,
+/// tap) as PyTorch's weight `[C_out, C, K]` flattens, row `o` holding inputs
+/// `o·stride − padding …` (zero outside the sequence). On a CPU one pass each way (the
+/// gradient the operators' bit for bit); elsewhere [`conv_taps_with_operators`].
+pub fn conv_taps(x: &Tensor, k: i64, stride: i64, padding: i64) -> Tensor {
+    if x.device() != tch::Device::Cpu {
+        return conv_taps_with_operators(x, k, stride, padding);
+    }
+    let (r, l) = (x.size()[0], x.size()[1]);
+    // SAFETY: a live tensor for the call; the kernel returns a new tensor or null.
+    let cols = unsafe { take(equibench_conv_taps(x.as_ptr() as *mut _, k, stride, padding)) };
+    cols.reshape([r, (l + 2 * padding - k) / stride + 1, -1])
+}
+
+/// [`conv_taps`] with libtorch's operators: the padded rows, `k` strided slices stacked.
+pub fn conv_taps_with_operators(x: &Tensor, k: i64, stride: i64, padding: i64) -> Tensor {
+    let (r, l) = (x.size()[0], x.size()[1]);
+    let padded = x.constant_pad_nd([0, 0, padding, padding]);
+    let l_out = (l + 2 * padding - k) / stride + 1;
+    let tap = |j: i64| padded.slice(1, j, j + stride * (l_out - 1) + 1, stride);
+    Tensor::stack(&(0..k).map(tap).collect::<Vec<_>>(), -1).reshape([r, l_out, -1])
 }
 
 /// The tensor-field contraction of one output degree of a convolution, on the edges
@@ -261,6 +286,33 @@ mod tests {
         assert!(message.contains("tfn_contract: w is [37, 5], expected [37, 36]"), "{message}");
         let message = refused(&|| fused_contract(&x, &(&src + 10), &w, &b, &pairs));
         assert!(message.contains("tfn_contract: src holds nodes outside [0, 11)"), "{message}");
+    }
+
+    /// The taps and their gradient are the operators' bit for bit, in f32 and f64, at the
+    /// UNet's shapes (kernel 3, stride 1 or 2) and others; bad sizes are named.
+    #[test]
+    fn the_convolution_taps_and_their_gradient_are_the_operators_bit_for_bit() {
+        for kind in [Kind::Float, Kind::Double] {
+            for (l, k, stride, padding) in
+                [(16, 3, 1, 1), (8, 3, 2, 1), (7, 3, 2, 1), (4, 5, 1, 2), (6, 1, 1, 1), (9, 4, 3, 0)]
+            {
+                let x = Tensor::randn([5, l, 6], (kind, Device::Cpu)).set_requires_grad(true);
+                let upstream = Tensor::randn([5, (l + 2 * padding - k) / stride + 1, 6 * k], (kind, Device::Cpu));
+                let run = |f: fn(&Tensor, i64, i64, i64) -> Tensor| {
+                    let y = f(&x, k, stride, padding);
+                    let g = Tensor::run_backward(&[(&y * &upstream).sum(kind)], &[&x], false, false);
+                    (y.detach(), g[0].shallow_clone())
+                };
+                let ((y, g), (y_ops, g_ops)) = (run(conv_taps), run(conv_taps_with_operators));
+                let case = format!("{kind:?}, length {l}, kernel {k}, stride {stride}, padding {padding}");
+                assert_eq!(y.size(), y_ops.size(), "{case}");
+                assert!(y.equal(&y_ops), "{case}: taps");
+                assert!(g.equal(&g_ops), "{case}: gradient {}", (&g - &g_ops).abs().max().double_value(&[]));
+            }
+        }
+        let x = Tensor::randn([2, 2, 3], (Kind::Float, Device::Cpu));
+        let message = refused(&|| conv_taps(&x, 5, 1, 1));
+        assert!(message.contains("conv_taps: kernel 5, stride 1 and padding 1 do not fit length 2"), "{message}");
     }
 
     #[test]

@@ -319,14 +319,12 @@ impl VecConv1d {
         let out = match self.stride {
             Stride::Down { stride, padding } => {
                 let (c_out, k) = (self.weight.size()[0], self.weight.size()[2]);
-                let padded = rows.constant_pad_nd([0, 0, padding, padding]);
-                let l_out = (l + 2 * padding - k) / stride + 1;
-                let tap = |j: i64| padded.slice(1, j, j + stride * (l_out - 1) + 1, stride);
-                // [B·3, L', C_in·K], columns (channel, tap) as the weight's `[C_out, C_in·K]`.
-                let inputs = if k == 1 {
-                    tap(0)
+                // [B·3, L', C_in·K], columns (channel, tap) as the weight's `[C_out, C_in·K]`;
+                // one tap without padding is a view of the input.
+                let inputs = if k == 1 && padding == 0 {
+                    rows.slice(1, 0, l, stride)
                 } else {
-                    Tensor::stack(&(0..k).map(tap).collect::<Vec<_>>(), -1).reshape([b * 3, l_out, -1])
+                    super::fused::conv_taps(&rows, k, stride, padding)
                 };
                 inputs.matmul(&self.weight.reshape([c_out, -1]).tr())
             }
