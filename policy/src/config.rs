@@ -73,8 +73,8 @@ impl Method {
 
     /// How heavy a training step is on a CPU, heaviest 0: the grid starts its cells
     /// in this order, so the last to finish are short. (`small`, two side by side at one
-    /// thread each on a 2-core EPYC: `equibot` 7.5–7.9 steps/s, `etseed` 9.5–10.5, `dp3`
-    /// and `dp3_aug` 13.3–14.3; `equibot_etseed_inputs` 3.9 when `equibot` gave 1.4–1.9.)
+    /// thread each on a 2-core EPYC: `equibot` median 9.4 steps/s, `etseed` 10.0, `dp3`
+    /// and `dp3_aug` 12.6–14.3; `equibot_etseed_inputs` 3.9 when `equibot` gave 1.4–1.9.)
     pub fn cost_rank(self) -> u8 {
         match self {
             Method::Equibot => 0,
