@@ -87,8 +87,8 @@ pub fn vn_act_along(x: &Tensor, k: &Tensor, act: Act) -> Tensor {
 /// The shifted inputs of a temporal convolution of `x [R, L, C]` (channels last) with a
 /// kernel of `k` taps, `stride` and zero `padding`: `[R, L', C·K]`, columns (channel,
 /// tap) as PyTorch's weight `[C_out, C, K]` flattens, row `o` holding inputs
-/// `o·stride − padding …` (zero outside the sequence). On a CPU one pass each way (the
-/// gradient the operators' bit for bit); elsewhere [`conv_taps_with_operators`].
+/// `o·stride − padding …` (zero outside the sequence). On a CPU one pass each way, the
+/// value and gradient the operators' bit for bit; elsewhere [`conv_taps_with_operators`].
 pub fn conv_taps(x: &Tensor, k: i64, stride: i64, padding: i64) -> Tensor {
     if x.device() != tch::Device::Cpu {
         return conv_taps_with_operators(x, k, stride, padding);
