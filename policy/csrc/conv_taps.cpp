@@ -15,7 +15,6 @@
 #include <torch/csrc/autograd/custom_function.h>
 #include "ffi.h"
 #include <algorithm>
-#include <vector>
 
 namespace {
 
@@ -46,23 +45,22 @@ void forward_rows(const T* x, T* cols, int64_t r0, int64_t r1, const Taps& t) {
 }
 
 // Rows [r0, r1) of gx [R, L, C] from contiguous g [R, L', C, K]: per input position, the
-// windows that read it in increasing o, each sum from 0 in `sum` [C].
+// windows that read it in increasing o, summed from 0 in place.
 template <typename T>
 void backward_rows(const T* g, T* gx, int64_t r0, int64_t r1, const Taps& t) {
   const int64_t C = t.C, K = t.K;
-  std::vector<T> sum(C);
   for (int64_t r = r0; r < r1; ++r)
     for (int64_t l = 0; l < t.L; ++l) {
-      std::fill(sum.begin(), sum.end(), T(0));
+      T* out = gx + (r * t.L + l) * C;
+      std::fill(out, out + C, T(0));
       // Windows o with 0 ≤ l + padding − o·stride < K.
       const int64_t p = l + t.padding;
       const int64_t first = p - K + 1 <= 0 ? 0 : (p - K + 1 + t.stride - 1) / t.stride;
       const int64_t last = std::min(p / t.stride, t.L_out - 1);
       for (int64_t o = first; o <= last; ++o) {
         const T* in = g + (r * t.L_out + o) * C * K + (p - o * t.stride);
-        for (int64_t c = 0; c < C; ++c) sum[c] += in[c * K];
+        for (int64_t c = 0; c < C; ++c) out[c] += in[c * K];
       }
-      std::copy(sum.begin(), sum.end(), gx + (r * t.L + l) * C);
     }
 }
 

@@ -93,10 +93,10 @@ pub fn conv_taps(x: &Tensor, k: i64, stride: i64, padding: i64) -> Tensor {
     if x.device() != tch::Device::Cpu {
         return conv_taps_with_operators(x, k, stride, padding);
     }
-    let (r, l) = (x.size()[0], x.size()[1]);
     // SAFETY: a live tensor for the call; the kernel returns a new tensor or null.
     let cols = unsafe { take(equibench_conv_taps(x.as_ptr() as *mut _, k, stride, padding)) };
-    cols.reshape([r, (l + 2 * padding - k) / stride + 1, -1])
+    // [R, L', C, K] → [R, L', C·K]
+    cols.flatten(2, 3)
 }
 
 /// [`conv_taps`] with libtorch's operators: the padded rows, `k` strided slices stacked.

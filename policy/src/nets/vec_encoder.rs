@@ -69,15 +69,8 @@ impl VecPointNet {
     /// [`Self::forward`] on the graph `graph [B, N, k]` ([`Self::neighbours`] of `xyz` or
     /// of any translated and uniformly scaled copy of it).
     pub fn forward_with_neighbours(&self, xyz: &Tensor, rgb: &Tensor, graph: &Tensor) -> Tensor {
-        let s = xyz.size();
-        let (b, n, k) = (s[0], s[1], graph.size()[2]);
-        let flat = super::flat(graph, n).reshape([-1]);
-        let gather = |x: &Tensor| x.reshape([b * n, -1]).index_select(0, &flat).reshape([b, n, k, -1]);
-        let neighbours = gather(xyz);
-        let centre = xyz.unsqueeze(2).expand_as(&neighbours);
-        let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
         // [B, 3 channels, 3, N, K]
-        let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], 1).permute([0, 1, 4, 2, 3]);
+        let edges = edge_vectors(xyz, graph).permute([0, 1, 4, 2, 3]);
         // [B, 3, N, C] from here on (the layers' layout).
         let mut y = self.input.forward_mean(&edges);
         // [B, N, 3]: per-point colour, read by the first layer (gating on the
@@ -98,6 +91,18 @@ impl VecPointNet {
     }
 }
 
+/// EquiBot's three input vectors of each edge of `graph [B, N, K]` on `xyz [B, N, 3]`:
+/// `normalize(centre) × neighbour`, `neighbour − centre` and `centre`, as
+/// `[B, 3 channels, N, K, 3]`.
+fn edge_vectors(xyz: &Tensor, graph: &Tensor) -> Tensor {
+    let (b, n, k) = (xyz.size()[0], xyz.size()[1], graph.size()[2]);
+    let flat = super::flat(graph, n).reshape([-1]);
+    let neighbours = xyz.reshape([b * n, 3]).index_select(0, &flat).reshape([b, n, k, 3]);
+    let centre = xyz.unsqueeze(2).expand_as(&neighbours);
+    let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
+    Tensor::stack(&[cross, &neighbours - &centre, centre], 1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -108,15 +113,8 @@ mod tests {
     /// layer on the edges then averaged over the neighbours, the cloud's mean copied to
     /// every point and concatenated, the output map on every point then averaged.
     fn plain_forward(enc: &VecPointNet, xyz: &Tensor, rgb: &Tensor) -> Tensor {
-        let (b, n) = (xyz.size()[0], xyz.size()[1]);
-        let graph = enc.neighbours(xyz);
-        let k = graph.size()[2];
-        let neighbours = xyz.reshape([b * n, 3]).index_select(0, &crate::nets::flat(&graph, n).reshape([-1]));
-        let neighbours = neighbours.reshape([b, n, k, 3]);
-        let centre = xyz.unsqueeze(2).expand_as(&neighbours);
-        let cross = normalize(&centre, -1).linalg_cross(&neighbours, -1);
         // [B, 3, N, K, 3 channels]
-        let edges = Tensor::stack(&[cross, &neighbours - &centre, centre], -1).permute([0, 3, 1, 2, 4]);
+        let edges = edge_vectors(xyz, &enc.neighbours(xyz)).permute([0, 4, 2, 3, 1]);
         let mut y = enc.input.forward(&edges, None).mean_dim(3, false, None::<Kind>);
         let mut features = Vec::new();
         for (i, (local, global)) in enc.layers.iter().enumerate() {
