@@ -21,6 +21,12 @@ pub struct TaskPerf {
     pub control_steps_per_s: f64,
     /// Mean capture + farthest point sampling to 1024 points (ms).
     pub capture_ms: f64,
+    /// Of a capture: the raw hits, and farthest point sampling of them to 1024 points by
+    /// [`sim::camera::farthest_point_sampling`] and by its plain one-point-at-a-time
+    /// definition [`sim::camera::fps_reference`] (ms, the same points).
+    pub raw_points: usize,
+    pub fps_ms: f64,
+    pub fps_reference_ms: f64,
     pub cameras: usize,
     /// Mean expert episode without / with observations (s).
     pub expert_episode_s: f64,
@@ -55,11 +61,24 @@ pub fn task_perf(task: TaskName, episodes: usize) -> TaskPerf {
         ep.observe_points(1024);
     }
     let capture_ms = start.elapsed().as_secs_f64() * 1e3 / captures as f64;
+    let raw = ep.capture_raw();
+    let time_fps = |fps: fn(&[sim::camera::ColouredPoint], usize) -> Vec<sim::camera::ColouredPoint>| {
+        let start = Instant::now();
+        for _ in 0..captures {
+            std::hint::black_box(fps(std::hint::black_box(&raw), 1024));
+        }
+        start.elapsed().as_secs_f64() * 1e3 / captures as f64
+    };
+    let (fps_ms, fps_reference_ms) =
+        (time_fps(sim::camera::farthest_point_sampling), time_fps(sim::camera::fps_reference));
     TaskPerf {
         task,
         physics_steps_per_s: (control_steps * substeps) as f64 / seconds,
         control_steps_per_s: control_steps as f64 / seconds,
         capture_ms,
+        raw_points: raw.len(),
+        fps_ms,
+        fps_reference_ms,
         cameras: ep.spec().cameras.len(),
         expert_episode_s: seconds / episodes as f64,
         demo_episode_s: demo_s / episodes as f64,
@@ -454,8 +473,8 @@ fn se3t_perf(device: tch::Device, as_json: bool) {
 pub fn run(tasks: &[TaskName], episodes: usize, as_json: bool) -> Result<()> {
     if !as_json {
         println!(
-            "{:<18} {:>12} {:>12} {:>16} {:>12} {:>12}",
-            "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep"
+            "{:<18} {:>12} {:>12} {:>16} {:>12} {:>12} {:>12} {:>22}",
+            "task", "physics/s", "control/s", "capture 1024", "expert ep", "demo ep", "raw points", "fps (plain fps)"
         );
     }
     for &task in tasks {
@@ -466,18 +485,22 @@ pub fn run(tasks: &[TaskName], episodes: usize, as_json: bool) -> Result<()> {
                 json!({
                     "task": p.task.as_str(), "physics_steps_per_s": p.physics_steps_per_s, "control_steps_per_s": p.control_steps_per_s,
                     "capture_ms_1024": p.capture_ms, "cameras": p.cameras, "expert_episode_s": p.expert_episode_s, "demo_episode_s": p.demo_episode_s,
+                    "raw_points": p.raw_points, "fps_ms_1024": p.fps_ms, "fps_reference_ms_1024": p.fps_reference_ms,
                 })
             );
         } else {
             println!(
-                "{:<18} {:>12.0} {:>12.0} {:>10.2} ms ×{} {:>10.3} s {:>10.3} s",
+                "{:<18} {:>12.0} {:>12.0} {:>10.2} ms ×{} {:>10.3} s {:>10.3} s {:>12} {:>7.2} ({:.2}) ms",
                 p.task,
                 p.physics_steps_per_s,
                 p.control_steps_per_s,
                 p.capture_ms,
                 p.cameras,
                 p.expert_episode_s,
-                p.demo_episode_s
+                p.demo_episode_s,
+                p.raw_points,
+                p.fps_ms,
+                p.fps_reference_ms
             );
         }
     }

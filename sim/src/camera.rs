@@ -171,10 +171,108 @@ fn pixel_window(
     (u0 < u1 && v0 < v1).then_some((u0, u1, v0, v1))
 }
 
-/// Farthest point sampling to exactly `n` points, starting from the first point.
+/// Farthest point sampling to exactly `n` points, starting from the first point: each
+/// next point is the first of those farthest from the points chosen so far.
 /// Fewer than `n` points are repeated in order to fill the cloud; none gives `n`
 /// zero points (the caller's observation then reports zero visible points).
+///
+/// The positions are read as three coordinate arrays and each pass over them runs in
+/// lanes of [`LANES`] points, so that it vectorises; every distance is the same sum of
+/// the same squares in the same order as [`fps_reference`]'s, so the choice is its bit
+/// for bit (tested), and an episode's observations are what they were.
 pub fn farthest_point_sampling(points: &[ColouredPoint], n: usize) -> Vec<ColouredPoint> {
+    if points.is_empty() {
+        return vec![[0.0; 6]; n];
+    }
+    if points.len() <= n {
+        return points.iter().cycle().take(n).copied().collect();
+    }
+    // Padded to whole lanes with copies of the first point: at distance 0 from a chosen
+    // point, a copy is never the strictly farthest one while a real point is farther.
+    let len = points.len().div_ceil(LANES) * LANES;
+    let coordinate =
+        |k: usize| -> Vec<f64> { (0..len).map(|i| points[if i < points.len() { i } else { 0 }][k]).collect() };
+    let (xs, ys, zs) = (coordinate(0), coordinate(1), coordinate(2));
+    let mut nearest = vec![f64::INFINITY; len];
+    let mut chosen = Vec::with_capacity(n);
+    let mut current = 0;
+    for _ in 0..n {
+        chosen.push(points[current]);
+        current = fps_pass(&xs, &ys, &zs, &mut nearest, current);
+    }
+    chosen
+}
+
+/// One pass of [`farthest_point_sampling`]: lowers each point's squared distance to
+/// the chosen ones (`nearest`) by its distance to point `centre` and returns the first
+/// point farthest from them. On x86-64 CPUs with AVX-512 eight lanes at a time, with
+/// AVX2 four, else two (checked per call); the same numbers either way.
+fn fps_pass(xs: &[f64], ys: &[f64], zs: &[f64], nearest: &mut [f64], centre: usize) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F, the only feature the function is compiled for.
+        return unsafe { fps_pass_avx512(xs, ys, zs, nearest, centre) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, the only feature the function is compiled for.
+        return unsafe { fps_pass_avx2(xs, ys, zs, nearest, centre) };
+    }
+    fps_pass_lanes(xs, ys, zs, nearest, centre)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn fps_pass_avx512(xs: &[f64], ys: &[f64], zs: &[f64], nearest: &mut [f64], centre: usize) -> usize {
+    fps_pass_lanes(xs, ys, zs, nearest, centre)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fps_pass_avx2(xs: &[f64], ys: &[f64], zs: &[f64], nearest: &mut [f64], centre: usize) -> usize {
+    fps_pass_lanes(xs, ys, zs, nearest, centre)
+}
+
+/// [`fps_pass`] in [`LANES`] lanes: each keeps its largest distance and the first point
+/// at it, and of the lanes' the largest wins, the first point among equals (the plain
+/// loop's strict `>` from the first point on).
+#[inline(always)]
+fn fps_pass_lanes(xs: &[f64], ys: &[f64], zs: &[f64], nearest: &mut [f64], centre: usize) -> usize {
+    let (cx, cy, cz) = (xs[centre], ys[centre], zs[centre]);
+    let mut far = [f64::NEG_INFINITY; LANES];
+    let mut at = [0u64; LANES];
+    for (chunk, (((near, x), y), z)) in nearest
+        .chunks_exact_mut(LANES)
+        .zip(xs.chunks_exact(LANES))
+        .zip(ys.chunks_exact(LANES))
+        .zip(zs.chunks_exact(LANES))
+        .enumerate()
+    {
+        for k in 0..LANES {
+            // `f64::min` of the two, NaN included (a NaN distance keeps `near`), in one compare.
+            let d = (x[k] - cx).powi(2) + (y[k] - cy).powi(2) + (z[k] - cz).powi(2);
+            let d = if d < near[k] { d } else { near[k] };
+            near[k] = d;
+            let farther = d > far[k];
+            far[k] = if farther { d } else { far[k] };
+            at[k] = if farther { (chunk * LANES + k) as u64 } else { at[k] };
+        }
+    }
+    let mut best = 0;
+    for k in 1..LANES {
+        if far[k] > far[best] || (far[k] == far[best] && at[k] < at[best]) {
+            best = k;
+        }
+    }
+    at[best] as usize
+}
+
+/// Points per lane of [`farthest_point_sampling`]'s passes (AVX-512 holds 8 f64).
+const LANES: usize = 8;
+
+/// [`farthest_point_sampling`] as written plainly, one point at a time: the
+/// definition its tests hold it to.
+pub fn fps_reference(points: &[ColouredPoint], n: usize) -> Vec<ColouredPoint> {
     if points.is_empty() {
         return vec![[0.0; 6]; n];
     }
@@ -238,6 +336,27 @@ mod tests {
             })
             .fold(f64::MAX, f64::min);
         assert!(min_gap > 0.004, "closest pair {min_gap}");
+    }
+
+    #[test]
+    fn fps_chooses_the_reference_points_bit_for_bit() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // Sizes on and off the lanes, a cloud on a grid (many equal distances, so ties
+        // decide) and one with repeated points.
+        for &(len, n) in &[(9, 8), (1000, 256), (1003, 1024), (5001, 1024), (4096, 1024)] {
+            let mut cloud: Vec<ColouredPoint> = (0..len)
+                .map(|_| [rng.r#gen(), rng.r#gen(), rng.r#gen(), rng.r#gen(), rng.r#gen(), rng.r#gen()])
+                .collect();
+            assert_eq!(farthest_point_sampling(&cloud, n), fps_reference(&cloud, n), "{len} random points");
+            for (i, p) in cloud.iter_mut().enumerate() {
+                let (a, b) = ((i % 17) as f64 * 0.01, (i / 17 % 13) as f64 * 0.01);
+                *p = [a, b, if i % 5 == 0 { 0.0 } else { 0.02 }, p[3], p[4], p[5]];
+            }
+            assert_eq!(farthest_point_sampling(&cloud, n), fps_reference(&cloud, n), "{len} points on a grid");
+        }
+        let same = vec![[0.5, 0.5, 0.5, 1.0, 0.0, 0.0]; 20];
+        assert_eq!(farthest_point_sampling(&same, 10), fps_reference(&same, 10), "one point repeated");
     }
 
     #[test]

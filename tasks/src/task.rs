@@ -235,25 +235,31 @@ impl Episode {
 
     /// [`observe`](Self::observe) with `n` points in the cloud.
     pub fn observe_points(&mut self, n: usize) -> Observation {
-        self.task.prepare_observation();
-        let spec = self.task.spec();
-        let task = &*self.task;
-        let raw = capture(
-            task.world(),
-            &spec.cameras,
-            &task.observed(),
-            &|c, p| task.colour(c, p),
-            self.depth_noise,
-            &mut self.sensor,
-        );
+        let raw = self.capture_raw();
         let cloud = farthest_point_sampling(&raw, n).iter().map(|p| p.map(|x| x as f32)).collect();
-        let world = task.world();
+        let world = self.task.world();
         Observation {
             cloud,
             visible_points: raw.len(),
             ee_poses: world.arms.iter().map(|a| a.pose).collect(),
             grippers: world.arms.iter().map(|a| if a.closed { 1.0 } else { 0.0 }).collect(),
         }
+    }
+
+    /// Every camera's hits on the observed bodies, coloured, with depth noise: the
+    /// cloud before farthest point sampling (it draws the sensor's noise).
+    pub fn capture_raw(&mut self) -> Vec<sim::camera::ColouredPoint> {
+        self.task.prepare_observation();
+        let spec = self.task.spec();
+        let task = &*self.task;
+        capture(
+            task.world(),
+            &spec.cameras,
+            &task.observed(),
+            &|c, p| task.colour(c, p),
+            self.depth_noise,
+            &mut self.sensor,
+        )
     }
 
     /// One control step; a simulator failure or a body fallen off the work surface
