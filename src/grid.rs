@@ -39,6 +39,8 @@ pub enum Preset {
     Ci,
     /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (62 min on a 2-core EPYC; see the README).
     Default,
+    /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos, report seeds 100 and 101, all three settings; per task its methods and rollouts (see `Grid::preset`).
+    Reference,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
     Paper,
 }
@@ -48,6 +50,7 @@ impl Preset {
         match self {
             Self::Ci => "ci",
             Self::Default => "default",
+            Self::Reference => "reference",
             Self::Paper => "paper",
         }
     }
@@ -57,7 +60,17 @@ impl Preset {
     pub fn protocol(self) -> Protocol {
         match self {
             Self::Ci => Protocol::Dev,
-            Self::Default | Self::Paper => Protocol::Report,
+            Self::Default | Self::Reference | Self::Paper => Protocol::Report,
+        }
+    }
+
+    /// The preset whose schedule a cell trains on and whose name its file records: the
+    /// reference set's cells are `default`'s (they were computed by it, with other
+    /// tasks, methods, seeds and rollouts), so either preset resumes the other's.
+    pub fn schedule(self) -> Preset {
+        match self {
+            Self::Reference => Self::Default,
+            p => p,
         }
     }
 }
@@ -95,19 +108,28 @@ impl std::str::FromStr for Shard {
     }
 }
 
+/// Tasks × methods evaluated with one rollout count: a grid is one part or several.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Part {
+    pub tasks: Vec<TaskName>,
+    pub methods: Vec<Driver>,
+    /// Rollouts per setting and seed.
+    pub rollouts: usize,
+}
+
 /// A resolved grid: the preset with the command line's overrides applied.
 #[derive(Debug, Clone)]
 pub struct Grid {
     pub preset: Preset,
-    pub tasks: Vec<TaskName>,
-    pub methods: Vec<Driver>,
+    /// The task × method products of the grid (one but for `reference`), each cell in
+    /// the first that holds it.
+    pub parts: Vec<Part>,
     pub demos: Vec<usize>,
     /// How many training seeds, and from which protocol's range.
     pub seeds: usize,
     pub protocol: Protocol,
     /// The settings every cell evaluates, in table order.
     pub settings: Vec<Setting>,
-    pub rollouts: usize,
     /// Training steps of every trained method; `None`: the preset's.
     pub steps: Option<usize>,
     pub shard: Shard,
@@ -115,25 +137,80 @@ pub struct Grid {
 
 impl Grid {
     pub fn preset(preset: Preset) -> Self {
-        let all_tasks = || TaskName::all().collect();
+        let all_tasks = || TaskName::all().collect::<Vec<_>>();
         let trained = |ms: &[Method]| ms.iter().map(|&m| Driver::Trained(m)).collect::<Vec<_>>();
-        let door = tasks::open_door::NAME.parse().expect("a task");
-        let (tasks, mut methods, demos, seeds, rollouts) = match preset {
-            Preset::Ci => (vec![door], trained(&[Method::Dp3, Method::Etseed]), vec![25], 1, 100),
+        let with_expert = |mut ms: Vec<Driver>| {
+            ms.push(Driver::EXPERT);
+            ms
+        };
+        let task = |name: &str| name.parse::<TaskName>().expect("a task");
+        let door = task(tasks::open_door::NAME);
+        let part = |tasks: Vec<TaskName>, methods: Vec<Driver>, rollouts: usize| Part { tasks, methods, rollouts };
+        let (parts, demos, seeds) = match preset {
+            Preset::Ci => {
+                (vec![part(vec![door], with_expert(trained(&[Method::Dp3, Method::Etseed])), 100)], vec![25], 1)
+            }
             // What two cores can train at the full `small` schedule in the main job's 90
             // minutes: one task, the paper's four methods (`equibot` alone takes most of
             // it; `dp3_canon` would add ~20; see the README's "The default preset").
-            Preset::Default => (vec![door], trained(&Method::ALL), vec![25], 1, 50),
-            Preset::Paper => (all_tasks(), trained(&Method::ALL), vec![25, 50], 5, 20),
+            Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), 50)], vec![25], 1),
+            // The door and the triangle at 100 rollouts with the controls; the door's
+            // ablations and the other four tasks at 50.
+            Preset::Reference => {
+                let mut main = Method::ALL.to_vec();
+                main.push(Method::Dp3Canon);
+                let mut controls = main.clone();
+                controls.push(Method::EquibotEtseedInputs);
+                let ablations = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
+                let rest = ["open_bottle_cap", "calligraphy", "fold_garment", "fling_garment"].map(task).to_vec();
+                let parts = vec![
+                    part(vec![door, task("rotate_triangle")], with_expert(trained(&controls)), 100),
+                    part(vec![door], trained(&ablations), 50),
+                    part(rest, with_expert(trained(&main)), 50),
+                ];
+                (parts, vec![25], 2)
+            }
+            Preset::Paper => (vec![part(all_tasks(), with_expert(trained(&Method::ALL)), 20)], vec![25, 50], 5),
         };
-        methods.push(Driver::EXPERT);
         let protocol = preset.protocol();
         // The CI gate keeps to T and NP (its time is the limit); the study adds NPO.
         let settings = match preset {
             Preset::Ci => vec![Setting::T, Setting::NP],
-            Preset::Default | Preset::Paper => Setting::ALL.to_vec(),
+            Preset::Default | Preset::Reference | Preset::Paper => Setting::ALL.to_vec(),
         };
-        Self { preset, tasks, methods, demos, seeds, protocol, settings, rollouts, steps: None, shard: Shard::ALL }
+        Self { preset, parts, demos, seeds, protocol, settings, steps: None, shard: Shard::ALL }
+    }
+
+    /// `--tasks`: a grid of one part trains these instead of its own; one of several
+    /// keeps only its cells of these tasks.
+    pub fn set_tasks(&mut self, tasks: &[TaskName]) {
+        if let [part] = self.parts.as_mut_slice() {
+            part.tasks = tasks.to_vec();
+        } else {
+            self.parts.iter_mut().for_each(|p| p.tasks.retain(|t| tasks.contains(t)));
+        }
+    }
+
+    /// `--methods`: as [`Self::set_tasks`], for the methods.
+    pub fn set_methods(&mut self, methods: &[Driver]) {
+        if let [part] = self.parts.as_mut_slice() {
+            part.methods = methods.to_vec();
+        } else {
+            self.parts.iter_mut().for_each(|p| p.methods.retain(|m| methods.contains(m)));
+        }
+    }
+
+    /// `--rollouts`: every part's.
+    pub fn set_rollouts(&mut self, rollouts: usize) {
+        self.parts.iter_mut().for_each(|p| p.rollouts = rollouts);
+    }
+
+    /// The rollouts per setting of `cell`: its part's (the first that holds it).
+    pub fn rollouts(&self, cell: &Cell) -> usize {
+        self.parts
+            .iter()
+            .find(|p| p.tasks.contains(&cell.task) && p.methods.contains(&cell.driver))
+            .map_or(0, |p| p.rollouts)
     }
 
     /// The settings' names, as cell files hold them.
@@ -155,7 +232,7 @@ impl Grid {
         }
         let full = cell.run_config().train.steps;
         match (self.preset, cell.driver) {
-            (Preset::Paper | Preset::Default, _) => full,
+            (Preset::Paper | Preset::Default | Preset::Reference, _) => full,
             // The gate needs a cell that has learned, so that it can fall: on the door (`dev`
             // seed 0, 100 episodes) ET-SEED scores 0% T after 1500 steps, 11% after 3000 and
             // 32% (28% NP) after 4500.
@@ -174,23 +251,27 @@ impl Grid {
 
     /// Checks the lists and counts (names were checked when parsed); every error names the flag.
     pub fn validate(&self) -> Result<()> {
-        ensure!(!self.tasks.is_empty(), "--tasks: no task given");
-        ensure!(!self.methods.is_empty(), "--methods: no method given");
+        ensure!(self.parts.iter().any(|p| !p.tasks.is_empty()), "--tasks: no task of the preset given");
+        ensure!(self.parts.iter().any(|p| !p.methods.is_empty()), "--methods: no method of the preset given");
+        ensure!(
+            !self.cells().is_empty(),
+            "--tasks, --methods: the preset has no cell of those tasks with those methods"
+        );
         ensure!(self.demos.iter().all(|&d| d > 0), "--demos: every count must be at least 1");
         ensure!(!self.demos.is_empty(), "--demos: no count given");
         ensure!(self.seeds > 0, "--seeds must be at least 1");
-        ensure!(self.rollouts > 0, "--rollouts must be at least 1");
+        ensure!(self.parts.iter().all(|p| p.rollouts > 0), "--rollouts must be at least 1");
         ensure!(!self.settings.is_empty(), "--settings: no setting given");
         Ok(())
     }
 
-    /// Every cell of the grid in a fixed order (task, method, demos, seed), each once
-    /// however often the command line names it; a scripted driver has one cell per
+    /// Every cell of the grid in a fixed order (part, task, method, demos, seed), each
+    /// once however often the command line names it; a scripted driver has one cell per
     /// task and seed (demos 0).
     pub fn cells(&self) -> Vec<Cell> {
         let mut cells: Vec<Cell> = Vec::new();
-        for &task in &self.tasks {
-            for &driver in &self.methods {
+        for part in &self.parts {
+            for (&task, &driver) in part.tasks.iter().flat_map(|t| part.methods.iter().map(move |m| (t, m))) {
                 let demos = if matches!(driver, Driver::Scripted(_)) { vec![0] } else { self.demos.clone() };
                 for d in demos {
                     for seed in self.protocol.seeds(self.seeds) {
@@ -214,8 +295,8 @@ impl Grid {
 
     /// What a cell's result depends on besides its key; a file with another config is recomputed.
     pub fn cell_config(&self, cell: &Cell) -> serde_json::Value {
-        let mut v =
-            json!({"preset": self.preset.as_str(), "protocol": self.protocol.as_str(), "rollouts": self.rollouts});
+        let (preset, rollouts) = (self.preset.schedule().as_str(), self.rollouts(cell));
+        let mut v = json!({"preset": preset, "protocol": self.protocol.as_str(), "rollouts": rollouts});
         if let Driver::Trained(m) = cell.driver {
             let cell = cell.with_driver(m);
             let mut run = cell.run_config();
@@ -262,7 +343,9 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         }
         let config = grid.cell_config(cell);
         match CellResult::read(&path, &opts.out) {
-            Ok(c) if c.answers(&cell.key(), &config, &grid.setting_names(), grid.rollouts) => summary.skipped += 1,
+            Ok(c) if c.answers(&cell.key(), &config, &grid.setting_names(), grid.rollouts(cell)) => {
+                summary.skipped += 1
+            }
             Ok(c) if c.config == config => {
                 let held: Vec<Setting> = c.settings.iter().filter_map(|r| r.setting.parse().ok()).collect();
                 let settings: Vec<Setting> =
@@ -271,7 +354,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                 eprintln!(
                     "{}: does not hold {} rollouts of each of {}; recomputing it in {}",
                     path.display(),
-                    grid.rollouts,
+                    grid.rollouts(cell),
                     grid.setting_names().join(", "),
                     names.join(", ")
                 );
@@ -375,6 +458,7 @@ fn run_cell(
     bar: &ProgressBar,
 ) -> Result<CellResult> {
     let start = Instant::now();
+    let rollouts = grid.rollouts(cell);
     let mut timings = serde_json::Map::new();
     let mut trained_by = Vec::new();
     let stage = |msg: String| {
@@ -387,9 +471,9 @@ fn run_cell(
     match cell.driver {
         Driver::Scripted(scripted) => {
             for &s in settings {
-                stage(format!("eval {s} ({} rollouts)", grid.rollouts));
+                stage(format!("eval {s} ({rollouts} rollouts)"));
                 let t = Instant::now();
-                let row = eval::evaluate(cell.task, scripted, s, grid.rollouts, cell.seed);
+                let row = eval::evaluate(cell.task, scripted, s, rollouts, cell.seed);
                 results.push(setting_result(&row, t));
             }
         }
@@ -414,9 +498,9 @@ fn run_cell(
             trained_by = trained.builds;
             let mut policy = training::load_policy(&cell, &trained.dir, opts.device)?;
             for &s in settings {
-                stage(format!("eval {s} ({} rollouts)", grid.rollouts));
+                stage(format!("eval {s} ({rollouts} rollouts)"));
                 let t = Instant::now();
-                let row = eval::evaluate_policy(&mut policy, &cell, s, grid.rollouts);
+                let row = eval::evaluate_policy(&mut policy, &cell, s, rollouts);
                 results.push(setting_result(&row, t));
             }
         }
@@ -528,8 +612,8 @@ mod tests {
     fn a_cell_named_twice_runs_once() {
         let mut g = Grid::preset(Preset::Ci);
         let door: TaskName = "open_door".parse().unwrap();
-        g.tasks = vec![door, door];
-        g.methods = vec![Driver::EXPERT, Driver::Trained(Method::Dp3), Driver::EXPERT];
+        g.set_tasks(&[door, door]);
+        g.set_methods(&[Driver::EXPERT, Driver::Trained(Method::Dp3), Driver::EXPERT]);
         g.demos = vec![25, 25];
         assert_eq!(g.cells().len(), 2);
     }
@@ -588,10 +672,11 @@ mod tests {
     #[test]
     fn the_default_preset_reruns_the_reference_cells_of_its_seed() {
         let g = Grid::preset(Preset::Default);
-        assert_eq!(g.tasks, ["open_door".parse::<TaskName>().unwrap()]);
-        let methods: Vec<&str> = g.methods.iter().map(|m| m.as_str()).collect();
+        let [part] = g.parts.as_slice() else { panic!("one part") };
+        assert_eq!(part.tasks, ["open_door".parse::<TaskName>().unwrap()]);
+        let methods: Vec<&str> = part.methods.iter().map(|m| m.as_str()).collect();
         assert_eq!(methods, ["dp3", "dp3_aug", "equibot", "etseed", "expert"]);
-        assert_eq!((g.rollouts, g.settings.len()), (50, 3));
+        assert_eq!((part.rollouts, g.settings.len()), (50, 3));
         let reference = Path::new("results/reference/small");
         let mut matched = Vec::new();
         for cell in g.cells() {
@@ -613,6 +698,34 @@ mod tests {
         for &m in &methods {
             assert!(matched.iter().any(|x| x == m), "no committed reference cell of {m}: {matched:?}");
         }
+    }
+
+    #[test]
+    fn the_reference_preset_is_the_committed_reference_set() {
+        let g = Grid::preset(Preset::Reference);
+        let reference = Path::new("results/reference/small");
+        let (committed, bad) = results::cell::read_all(reference).unwrap();
+        assert!(bad.is_empty(), "unreadable reference cells: {bad:?}");
+        let cells = g.cells();
+        let keys: BTreeSet<String> = cells.iter().map(|c| c.key().to_string()).collect();
+        let on_file: BTreeSet<String> = committed.iter().map(|c| c.key.to_string()).collect();
+        assert_eq!(keys, on_file, "the preset's cells and the committed ones");
+        for cell in &cells {
+            let key = cell.key();
+            let file = CellResult::read(&key.path(reference), reference).unwrap();
+            assert_eq!(file.config, g.cell_config(cell), "{key}: the preset computes it otherwise");
+            assert!(
+                file.answers(&key, &g.cell_config(cell), &g.setting_names(), g.rollouts(cell)),
+                "{key}: a run of the preset into the reference set would recompute it"
+            );
+        }
+        // Filters keep the reference's own counts.
+        let mut door = Grid::preset(Preset::Reference);
+        door.set_tasks(&["open_door".parse().unwrap()]);
+        door.set_methods(&[Driver::Trained(Method::EtseedNoSe3), Driver::EXPERT]);
+        let kept: Vec<(String, usize)> = door.cells().iter().map(|c| (c.key().to_string(), door.rollouts(c))).collect();
+        assert_eq!(kept.len(), 4, "{kept:?}");
+        assert!(kept.iter().all(|(k, r)| if k.contains("expert") { *r == 100 } else { *r == 50 }), "{kept:?}");
     }
 
     #[test]

@@ -12,6 +12,7 @@ pub mod garment_threshold;
 pub mod grasps;
 pub mod grid;
 pub mod perf;
+pub mod plan;
 pub mod rollouts;
 pub mod training;
 #[cfg(feature = "viz")]

@@ -433,15 +433,15 @@ impl ResultsArgs {
 /// `bench run`: a preset and what overrides it.
 #[derive(clap::Args, Debug, Clone)]
 struct RunArgs {
-    /// ci (minutes, the CI gate), default (the main job: every method on the door at the full small schedule, on a CPU) or paper (the paper's protocol and sizes).
+    /// ci (minutes, the CI gate), default (the main job: every method on the door at the full small schedule, on a CPU), reference (every cell of the committed reference set, as its files record them) or paper (the paper's protocol and sizes).
     #[arg(long, default_value = "default")]
     preset: Preset,
     /// The results folder: cell files, training runs, tables, figure (default: results/out/<preset>).
     #[arg(long)]
     out: Option<PathBuf>,
-    #[arg(long, value_delimiter = ',', help = tasks_help("Tasks, comma-separated (default: the preset's)"))]
+    #[arg(long, value_delimiter = ',', help = tasks_help("Tasks, comma-separated (default: the preset's; with reference, keeps its cells of these)"))]
     tasks: Vec<TaskName>,
-    #[arg(long, value_delimiter = ',', help = format!("Methods, comma-separated (default: the preset's): {}", Driver::names()))]
+    #[arg(long, value_delimiter = ',', help = format!("Methods, comma-separated (default: the preset's; with reference, keeps its cells of these): {}", Driver::names()))]
     methods: Vec<Driver>,
     /// Demo counts, comma-separated (default: the preset's).
     #[arg(long, value_delimiter = ',', value_parser = AtLeastOne)]
@@ -478,6 +478,11 @@ struct RunArgs {
     /// The reference set the run's cells are set beside, episode for episode, after its tables.
     #[arg(long, default_value = REFERENCE_DIR)]
     reference: PathBuf,
+    /// List this shard's cells, whether the results folder holds each, and an estimate of
+    /// the time of the rest (training from results/speeds.json, evaluation from the
+    /// reference cells' recorded times); run nothing.
+    #[arg(long)]
+    plan: bool,
 }
 
 /// The committed reference set (cell files only; see the README's "Results").
@@ -487,17 +492,19 @@ impl RunArgs {
     fn grid(&self) -> Grid {
         let mut g = Grid::preset(self.preset);
         if !self.tasks.is_empty() {
-            g.tasks = self.tasks.clone();
+            g.set_tasks(&self.tasks);
         }
         if !self.methods.is_empty() {
-            g.methods = self.methods.clone();
+            g.set_methods(&self.methods);
         }
         if !self.demos.is_empty() {
             g.demos = self.demos.clone();
         }
         g.seeds = self.seeds.unwrap_or(g.seeds);
         g.protocol = self.protocol.unwrap_or(g.protocol);
-        g.rollouts = self.rollouts.unwrap_or(g.rollouts);
+        if let Some(r) = self.rollouts {
+            g.set_rollouts(r);
+        }
         if let Some(s) = &self.settings {
             g.settings = s.settings();
         }
@@ -629,6 +636,14 @@ fn run_command(args: &RunArgs, threads: usize) -> Result<()> {
     }
     let grid = args.grid();
     let out = args.out();
+    if args.plan {
+        grid.validate()?;
+        let speeds = equibench::plan::Speeds::load(std::path::Path::new(equibench::plan::SPEEDS))?;
+        let recorded = if args.reference.is_dir() { grid::read_cells(&args.reference)? } else { Vec::new() };
+        let planned = equibench::plan::plan(&grid, &out, &speeds, &recorded);
+        print!("{}", equibench::plan::render(&planned, workers, &speeds, &args.reference));
+        return Ok(());
+    }
     let opts = RunOptions { out: out.clone(), data_dir: args.data.clone(), device: args.device.resolve()?, workers };
     let start = Instant::now();
     let done = grid::run(&grid, &opts)?;

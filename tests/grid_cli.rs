@@ -333,3 +333,39 @@ fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun_kee
     assert!(ok, "{err}");
     assert!(md.contains("| method | Open Door T | Open Door NP | Open Door NPO |"), "{md}");
 }
+
+/// `bench run --preset reference --plan` lists every committed reference cell: as done
+/// when the results folder is the reference set, with a time estimate for each of them
+/// (training and evaluation) when it is empty; it runs nothing.
+#[test]
+fn the_reference_plan_lists_every_committed_cell() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let committed = walk_json(&root.join("results/reference/small/cells"));
+    assert!(committed > 50, "only {committed} committed cells");
+    let plan = |out: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_bench"))
+            .current_dir(root)
+            .args(["run", "--preset", "reference", "--plan", "--workers", "1", "--out", out])
+            .output()
+            .expect("bench runs");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let done = plan("results/reference/small");
+    assert!(done.contains(&format!("{committed} cells, {committed} done, 0 to run")), "{done}");
+    let empty = scratch("reference-plan");
+    let todo = plan(empty.to_str().unwrap());
+    assert!(todo.contains(&format!("{committed} cells, 0 done, {committed} to run")), "{todo}");
+    let rows: Vec<&str> = todo.lines().filter(|l| l.contains("| to run |")).collect();
+    assert_eq!(rows.len(), committed, "{todo}");
+    assert!(rows.iter().all(|r| !r.contains('?')), "a cell without an estimate: {todo}");
+    assert!(!empty.exists(), "a plan writes nothing");
+}
+
+fn walk_json(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .map(|p| if p.is_dir() { walk_json(&p) } else { usize::from(p.extension().is_some_and(|x| x == "json")) })
+        .sum()
+}

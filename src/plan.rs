@@ -1,0 +1,174 @@
+//! `bench run --plan`: a grid's cells, what its results folder already holds of each,
+//! and an estimate of the time of the rest: training from the steps per second
+//! measured for each method (`results/speeds.json`, with its machine and date),
+//! evaluation from the seconds per episode the committed reference cells recorded.
+
+use crate::cell::{Cell, Driver};
+use crate::grid::Grid;
+use anyhow::{Context, Result};
+use results::cell::CellResult;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::Path;
+
+/// Where the measured training speeds are committed.
+pub const SPEEDS: &str = "results/speeds.json";
+
+/// Training speeds measured on one machine (`results/speeds.json`).
+#[derive(Debug, Clone)]
+pub struct Speeds {
+    /// Steps per second by method name, at `small`.
+    pub train_steps_per_s: BTreeMap<String, f64>,
+    pub machine: String,
+    pub date: String,
+    pub command: String,
+}
+
+impl Speeds {
+    pub fn load(path: &Path) -> Result<Self> {
+        let name = path.display();
+        let text = std::fs::read_to_string(path).with_context(|| format!("{name}: cannot read the speeds"))?;
+        let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{name}: not JSON"))?;
+        let field = |f: &str| {
+            v.get(f).and_then(|x| x.as_str()).map(str::to_owned).with_context(|| format!("{name}: no text field {f}"))
+        };
+        let speeds = v
+            .get("train_steps_per_s")
+            .and_then(|x| x.as_object())
+            .with_context(|| format!("{name}: no object train_steps_per_s"))?;
+        let mut train_steps_per_s = BTreeMap::new();
+        for (method, speed) in speeds {
+            match speed.as_f64() {
+                Some(s) if s.is_finite() && s > 0.0 => train_steps_per_s.insert(method.clone(), s),
+                _ => anyhow::bail!("{name}: train_steps_per_s.{method} is {speed}, not a positive speed"),
+            };
+        }
+        Ok(Self { train_steps_per_s, machine: field("machine")?, date: field("date")?, command: field("command")? })
+    }
+}
+
+/// One cell of the plan.
+#[derive(Debug, Clone)]
+pub struct Planned {
+    pub cell: Cell,
+    /// Training steps (none for a scripted driver).
+    pub steps: Option<usize>,
+    /// Evaluation episodes: settings × rollouts.
+    pub episodes: usize,
+    /// The results folder holds it as the grid would compute it.
+    pub done: bool,
+    /// Estimated seconds, where there is a measurement to estimate from.
+    pub train_s: Option<f64>,
+    pub eval_s: Option<f64>,
+}
+
+/// Seconds per evaluation episode that `cells` recorded, by (task, method, key): the
+/// cell's own where it is there, else the mean of its task and method's.
+fn seconds_per_episode(cells: &[CellResult], cell: &Cell) -> Option<f64> {
+    let key = cell.key();
+    let rate = |c: &CellResult| {
+        let episodes: usize = c.settings.iter().map(|s| s.rollouts.len()).sum();
+        (episodes > 0).then(|| c.settings.iter().map(|s| s.seconds).sum::<f64>() / episodes as f64)
+    };
+    if let Some(own) = cells.iter().find(|c| c.key == key).and_then(rate) {
+        return Some(own);
+    }
+    let alike: Vec<f64> =
+        cells.iter().filter(|c| c.key.task == key.task && c.key.method == key.method).filter_map(rate).collect();
+    (!alike.is_empty()).then(|| alike.iter().sum::<f64>() / alike.len() as f64)
+}
+
+/// This shard's cells of `grid` with their state in `out` and their estimates.
+pub fn plan(grid: &Grid, out: &Path, speeds: &Speeds, recorded: &[CellResult]) -> Vec<Planned> {
+    grid.shard_cells()
+        .into_iter()
+        .map(|cell| {
+            let episodes = grid.settings.len() * grid.rollouts(&cell);
+            let steps = match cell.driver {
+                Driver::Trained(m) => Some(grid.steps(&cell.with_driver(m))),
+                Driver::Scripted(_) => None,
+            };
+            let train_s = match (cell.driver, steps) {
+                (Driver::Trained(m), Some(steps)) if cell.size == policy::config::Size::Small => {
+                    speeds.train_steps_per_s.get(m.as_str()).map(|v| steps as f64 / v)
+                }
+                (Driver::Scripted(_), _) => Some(0.0),
+                _ => None,
+            };
+            let eval_s = seconds_per_episode(recorded, &cell).map(|s| s * episodes as f64);
+            let path = cell.key().path(out);
+            let done = CellResult::read(&path, out).is_ok_and(|c| {
+                c.answers(&cell.key(), &grid.cell_config(&cell), &grid.setting_names(), grid.rollouts(&cell))
+            });
+            Planned { cell, steps, episodes, done, train_s, eval_s }
+        })
+        .collect()
+}
+
+/// The plan as a table, then the totals of the cells still to run and the wall time
+/// on `workers` workers that they come to (at best: the sum shared evenly).
+pub fn render(planned: &[Planned], workers: usize, speeds: &Speeds, reference: &Path) -> String {
+    let minutes = |s: Option<f64>| s.map_or("?".to_owned(), |s| format!("{:.1}", s / 60.0));
+    let mut text = String::new();
+    let _ = writeln!(text, "| cell | steps | episodes | state | train (min) | eval (min) |");
+    let _ = writeln!(text, "|---|---:|---:|---|---:|---:|");
+    for p in planned {
+        let steps = p.steps.map_or("–".to_owned(), |s| s.to_string());
+        let state = if p.done { "done" } else { "to run" };
+        let (train, eval) = if p.done { ("–".into(), "–".into()) } else { (minutes(p.train_s), minutes(p.eval_s)) };
+        let _ = writeln!(text, "| {} | {steps} | {} | {state} | {train} | {eval} |", p.cell, p.episodes);
+    }
+    let todo: Vec<&Planned> = planned.iter().filter(|p| !p.done).collect();
+    let sum = |f: fn(&Planned) -> Option<f64>| todo.iter().filter_map(|p| f(p)).fold(0.0, |a, b| a + b);
+    let (train, eval) = (sum(|p| p.train_s), sum(|p| p.eval_s));
+    let unknown = todo.iter().filter(|p| p.train_s.is_none() || p.eval_s.is_none()).count();
+    let _ = writeln!(
+        text,
+        "\n{} cells, {} done, {} to run: training {:.1} h, evaluation {:.1} h of cell time; on {workers} worker(s) about {:.1} h",
+        planned.len(),
+        planned.len() - todo.len(),
+        todo.len(),
+        train / 3600.0,
+        eval / 3600.0,
+        (train + eval) / 3600.0 / workers.max(1) as f64
+    );
+    let _ = writeln!(
+        text,
+        "training at the steps per second measured on {} ({}, {}; {SPEEDS}); evaluation at the seconds per episode the cells of {} recorded (each cell's own, else its task and method's)",
+        speeds.machine,
+        speeds.date,
+        speeds.command,
+        reference.display()
+    );
+    if unknown > 0 {
+        let _ = writeln!(
+            text,
+            "{unknown} cell(s) to run have no measurement to estimate from (`?`), left out of the totals"
+        );
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_speeds_load_and_a_bad_file_is_named() {
+        let speeds = Speeds::load(Path::new(SPEEDS)).unwrap();
+        for m in policy::config::Method::ALL {
+            assert!(speeds.train_steps_per_s.contains_key(m.as_str()), "{m} has no measured speed");
+        }
+        let dir = std::env::temp_dir().join(format!("equibench-speeds-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("speeds.json");
+        let write = |text: &str| std::fs::write(&bad, text).unwrap();
+        write(r#"{"machine": "m", "date": "d", "command": "c", "train_steps_per_s": {"dp3": -1}}"#);
+        let e = format!("{:#}", Speeds::load(&bad).unwrap_err());
+        assert!(e.contains("speeds.json") && e.contains("train_steps_per_s.dp3 is -1"), "{e}");
+        write(r#"{"date": "d", "command": "c", "train_steps_per_s": {}}"#);
+        let e = format!("{:#}", Speeds::load(&bad).unwrap_err());
+        assert!(e.contains("no text field machine"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
