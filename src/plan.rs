@@ -1,7 +1,10 @@
 //! `bench run --plan`: a grid's cells, what its results folder already holds of each,
-//! and an estimate of the time of the rest: training from the steps per second
-//! measured for each method (`results/speeds.json`, with its machine and date),
-//! evaluation from the seconds per episode the committed reference cells recorded.
+//! and an estimate of the time of the rest from speeds measured by `bench perf`
+//! (`results/speeds.json`, with its machine and date): training, its steps at the
+//! method's steps per second; evaluation, the control steps its episodes take (as the
+//! committed reference cell of that task and method recorded them) at the cost of a
+//! step: the physics, a capture for each frame a plan reads, and a share of a plan
+//! made for many episodes at once.
 
 use crate::cell::{Cell, Driver};
 use crate::grid::Grid;
@@ -10,15 +13,20 @@ use results::cell::CellResult;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
+use tasks::TaskName;
 
 /// Where the measured training speeds are committed.
 pub const SPEEDS: &str = "results/speeds.json";
 
-/// Training speeds measured on one machine (`results/speeds.json`).
+/// Speeds measured on one machine (`results/speeds.json`).
 #[derive(Debug, Clone)]
 pub struct Speeds {
-    /// Steps per second by method name, at `small`.
+    /// Training steps per second by method name, at `small`.
     pub train_steps_per_s: BTreeMap<String, f64>,
+    /// One plan for 20 episodes at once (ms) by method name, at `small`.
+    pub plan20_ms: BTreeMap<String, f64>,
+    /// Per task: control steps per second (physics), one capture (ms).
+    pub tasks: BTreeMap<String, (f64, f64)>,
     pub machine: String,
     pub date: String,
     pub command: String,
@@ -32,18 +40,46 @@ impl Speeds {
         let field = |f: &str| {
             v.get(f).and_then(|x| x.as_str()).map(str::to_owned).with_context(|| format!("{name}: no text field {f}"))
         };
-        let speeds = v
-            .get("train_steps_per_s")
-            .and_then(|x| x.as_object())
-            .with_context(|| format!("{name}: no object train_steps_per_s"))?;
-        let mut train_steps_per_s = BTreeMap::new();
-        for (method, speed) in speeds {
-            match speed.as_f64() {
-                Some(s) if s.is_finite() && s > 0.0 => train_steps_per_s.insert(method.clone(), s),
-                _ => anyhow::bail!("{name}: train_steps_per_s.{method} is {speed}, not a positive speed"),
-            };
+        let positive = |at: String, x: &serde_json::Value| match x.as_f64() {
+            Some(s) if s.is_finite() && s > 0.0 => Ok(s),
+            _ => Err(anyhow::anyhow!("{name}: {at} is {x}, not a positive number")),
+        };
+        let table = |f: &str| -> Result<BTreeMap<String, f64>> {
+            let object = v.get(f).and_then(|x| x.as_object()).with_context(|| format!("{name}: no object {f}"))?;
+            object.iter().map(|(k, x)| Ok((k.clone(), positive(format!("{f}.{k}"), x)?))).collect()
+        };
+        let tasks = v.get("tasks").and_then(|x| x.as_object()).with_context(|| format!("{name}: no object tasks"))?;
+        let tasks = tasks
+            .iter()
+            .map(|(t, x)| {
+                let at = |f: &str| positive(format!("tasks.{t}.{f}"), x.get(f).unwrap_or(&serde_json::Value::Null));
+                Ok((t.clone(), (at("control_steps_per_s")?, at("capture_ms")?)))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            train_steps_per_s: table("train_steps_per_s")?,
+            plan20_ms: table("plan20_ms")?,
+            tasks,
+            machine: field("machine")?,
+            date: field("date")?,
+            command: field("command")?,
+        })
+    }
+
+    /// Seconds of one evaluation step of `task` under `driver`: the physics; for a
+    /// policy also the captures of the frames each plan reads and its share of a plan
+    /// made for 20 episodes at once, both spread over the steps the plan executes.
+    fn step_seconds(&self, task: TaskName, driver: Driver) -> Option<f64> {
+        let &(control_steps_per_s, capture_ms) = self.tasks.get(task.as_str())?;
+        let physics = 1.0 / control_steps_per_s;
+        match driver {
+            Driver::Scripted(_) => Some(physics),
+            Driver::Trained(m) => {
+                let h = policy::config::RunConfig::preset(m, policy::config::Size::Small).horizons;
+                let plan_ms = self.plan20_ms.get(m.as_str())? / 20.0;
+                Some(physics + (h.obs() as f64 * capture_ms + plan_ms) / 1e3 / h.exec() as f64)
+            }
         }
-        Ok(Self { train_steps_per_s, machine: field("machine")?, date: field("date")?, command: field("command")? })
     }
 }
 
@@ -62,19 +98,19 @@ pub struct Planned {
     pub eval_s: Option<f64>,
 }
 
-/// Seconds per evaluation episode that `cells` recorded, by (task, method, key): the
-/// cell's own where it is there, else the mean of its task and method's.
-fn seconds_per_episode(cells: &[CellResult], cell: &Cell) -> Option<f64> {
+/// Control steps per evaluation episode that `cells` recorded: the cell's own where it
+/// is there, else the mean of its task and method's.
+fn steps_per_episode(cells: &[CellResult], cell: &Cell) -> Option<f64> {
     let key = cell.key();
-    let rate = |c: &CellResult| {
-        let episodes: usize = c.settings.iter().map(|s| s.rollouts.len()).sum();
-        (episodes > 0).then(|| c.settings.iter().map(|s| s.seconds).sum::<f64>() / episodes as f64)
+    let mean = |c: &CellResult| {
+        let steps: Vec<usize> = c.settings.iter().flat_map(|s| s.rollouts.iter().map(|r| r.steps)).collect();
+        (!steps.is_empty()).then(|| steps.iter().sum::<usize>() as f64 / steps.len() as f64)
     };
-    if let Some(own) = cells.iter().find(|c| c.key == key).and_then(rate) {
+    if let Some(own) = cells.iter().find(|c| c.key == key).and_then(mean) {
         return Some(own);
     }
     let alike: Vec<f64> =
-        cells.iter().filter(|c| c.key.task == key.task && c.key.method == key.method).filter_map(rate).collect();
+        cells.iter().filter(|c| c.key.task == key.task && c.key.method == key.method).filter_map(mean).collect();
     (!alike.is_empty()).then(|| alike.iter().sum::<f64>() / alike.len() as f64)
 }
 
@@ -95,7 +131,9 @@ pub fn plan(grid: &Grid, out: &Path, speeds: &Speeds, recorded: &[CellResult]) -
                 (Driver::Scripted(_), _) => Some(0.0),
                 _ => None,
             };
-            let eval_s = seconds_per_episode(recorded, &cell).map(|s| s * episodes as f64);
+            let eval_s = steps_per_episode(recorded, &cell)
+                .zip(speeds.step_seconds(cell.task, cell.driver))
+                .map(|(steps, s)| steps * s * episodes as f64);
             let path = cell.key().path(out);
             let done = CellResult::read(&path, out).is_ok_and(|c| {
                 c.answers(&cell.key(), &grid.cell_config(&cell), &grid.setting_names(), grid.rollouts(&cell))
@@ -134,7 +172,7 @@ pub fn render(planned: &[Planned], workers: usize, speeds: &Speeds, reference: &
     );
     let _ = writeln!(
         text,
-        "training at the steps per second measured on {} ({}, {}; {SPEEDS}); evaluation at the seconds per episode the cells of {} recorded (each cell's own, else its task and method's)",
+        "speeds measured on {} ({}; {}; {SPEEDS}); evaluation: the control steps per episode the cells of {} recorded (each cell's own, else its task and method's)",
         speeds.machine,
         speeds.date,
         speeds.command,
@@ -159,14 +197,32 @@ mod tests {
         for m in policy::config::Method::ALL {
             assert!(speeds.train_steps_per_s.contains_key(m.as_str()), "{m} has no measured speed");
         }
+        for t in TaskName::all() {
+            assert!(speeds.tasks.contains_key(t.as_str()), "{t} has no measured speed");
+        }
+        // A door step of `dp3`: the physics, two captures and a twentieth of a plan per 8 steps.
+        let (rate, capture) = speeds.tasks["open_door"];
+        let plan = speeds.plan20_ms["dp3"] / 20.0;
+        let door = "open_door".parse().unwrap();
+        let dp3 = speeds.step_seconds(door, Driver::Trained(policy::config::Method::Dp3)).unwrap();
+        assert!((dp3 - (1.0 / rate + (2.0 * capture + plan) / 8e3)).abs() < 1e-12, "{dp3}");
+        assert_eq!(speeds.step_seconds(door, Driver::EXPERT), Some(1.0 / rate));
         let dir = std::env::temp_dir().join(format!("equibench-speeds-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let bad = dir.join("speeds.json");
         let write = |text: &str| std::fs::write(&bad, text).unwrap();
-        write(r#"{"machine": "m", "date": "d", "command": "c", "train_steps_per_s": {"dp3": -1}}"#);
+        let tasks = r#""tasks": {"open_door": {"control_steps_per_s": 100, "capture_ms": 5}}"#;
+        write(&format!(
+            r#"{{"machine": "m", "date": "d", "command": "c", "train_steps_per_s": {{"dp3": -1}}, "plan20_ms": {{}}, {tasks}}}"#
+        ));
         let e = format!("{:#}", Speeds::load(&bad).unwrap_err());
         assert!(e.contains("speeds.json") && e.contains("train_steps_per_s.dp3 is -1"), "{e}");
-        write(r#"{"date": "d", "command": "c", "train_steps_per_s": {}}"#);
+        write(
+            r#"{"machine": "m", "date": "d", "command": "c", "train_steps_per_s": {}, "plan20_ms": {}, "tasks": {"open_door": {"capture_ms": 5}}}"#,
+        );
+        let e = format!("{:#}", Speeds::load(&bad).unwrap_err());
+        assert!(e.contains("tasks.open_door.control_steps_per_s is null"), "{e}");
+        write(&format!(r#"{{"date": "d", "command": "c", "train_steps_per_s": {{}}, "plan20_ms": {{}}, {tasks}}}"#));
         let e = format!("{:#}", Speeds::load(&bad).unwrap_err());
         assert!(e.contains("no text field machine"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
