@@ -181,6 +181,14 @@ fn pixel_window(
 /// the same squares in the same order as [`fps_reference`]'s, so the choice is its bit
 /// for bit (tested), and an episode's observations are what they were.
 pub fn farthest_point_sampling(points: &[ColouredPoint], n: usize) -> Vec<ColouredPoint> {
+    sample_with(points, n, fps_pass)
+}
+
+/// One pass of farthest point sampling: `(xs, ys, zs, nearest, centre)` → the next point.
+type Pass = fn(&[f64], &[f64], &[f64], &mut [f64], usize) -> usize;
+
+/// [`farthest_point_sampling`] with the passes of `pass`.
+fn sample_with(points: &[ColouredPoint], n: usize, pass: Pass) -> Vec<ColouredPoint> {
     if points.is_empty() {
         return vec![[0.0; 6]; n];
     }
@@ -198,7 +206,7 @@ pub fn farthest_point_sampling(points: &[ColouredPoint], n: usize) -> Vec<Colour
     let mut current = 0;
     for _ in 0..n {
         chosen.push(points[current]);
-        current = fps_pass(&xs, &ys, &zs, &mut nearest, current);
+        current = pass(&xs, &ys, &zs, &mut nearest, current);
     }
     chosen
 }
@@ -357,6 +365,24 @@ mod tests {
         }
         let same = vec![[0.5, 0.5, 0.5, 1.0, 0.0, 0.0]; 20];
         assert_eq!(farthest_point_sampling(&same, 10), fps_reference(&same, 10), "one point repeated");
+        // Each width this CPU runs, not only the one `fps_pass` picks.
+        let mut passes: Vec<(&str, Pass)> = vec![("baseline", fps_pass_lanes)];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                passes.push(("avx2", |x, y, z, near, c| unsafe { fps_pass_avx2(x, y, z, near, c) }));
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F.
+                passes.push(("avx512", |x, y, z, near, c| unsafe { fps_pass_avx512(x, y, z, near, c) }));
+            }
+        }
+        let cloud: Vec<ColouredPoint> =
+            (0..3001).map(|_| [rng.r#gen(), rng.r#gen(), rng.r#gen(), 0.0, 0.0, 0.0]).collect();
+        for (name, pass) in passes {
+            assert_eq!(sample_with(&cloud, 1024, pass), fps_reference(&cloud, 1024), "the {name} pass");
+        }
     }
 
     #[test]
