@@ -253,13 +253,13 @@ impl Grid {
     pub fn validate(&self) -> Result<()> {
         ensure!(self.parts.iter().any(|p| !p.tasks.is_empty()), "--tasks: no task of the preset given");
         ensure!(self.parts.iter().any(|p| !p.methods.is_empty()), "--methods: no method of the preset given");
+        ensure!(self.demos.iter().all(|&d| d > 0), "--demos: every count must be at least 1");
+        ensure!(!self.demos.is_empty(), "--demos: no count given");
+        ensure!(self.seeds > 0, "--seeds must be at least 1");
         ensure!(
             !self.cells().is_empty(),
             "--tasks, --methods: the preset has no cell of those tasks with those methods"
         );
-        ensure!(self.demos.iter().all(|&d| d > 0), "--demos: every count must be at least 1");
-        ensure!(!self.demos.is_empty(), "--demos: no count given");
-        ensure!(self.seeds > 0, "--seeds must be at least 1");
         ensure!(self.parts.iter().all(|p| p.rollouts > 0), "--rollouts must be at least 1");
         ensure!(!self.settings.is_empty(), "--settings: no setting given");
         Ok(())

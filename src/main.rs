@@ -479,8 +479,8 @@ struct RunArgs {
     #[arg(long, default_value = REFERENCE_DIR)]
     reference: PathBuf,
     /// List this shard's cells, whether the results folder holds each, and an estimate of
-    /// the time of the rest (training from results/speeds.json, evaluation from the
-    /// reference cells' recorded times); run nothing.
+    /// the time of the rest (from the speeds bench perf measured, results/speeds.json, and
+    /// the control steps the reference cells' episodes took); run nothing.
     #[arg(long)]
     plan: bool,
 }
