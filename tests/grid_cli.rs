@@ -279,6 +279,10 @@ fn bad_grid_arguments_get_one_clear_line() {
         (vec!["run", "--rollouts", "0", "--out", missing], "--rollouts must be at least 1"),
         (vec!["run", "--workers", "1000"], "exceeds the"),
         (vec!["run", "--preset", "huge"], "invalid value 'huge'"),
+        (
+            vec!["run", "--preset", "reference", "--tasks", "calligraphy", "--methods", "equibot_etseed_inputs", "--plan"],
+            "--tasks, --methods: the preset has no cell of those tasks with those methods",
+        ),
         (vec!["table", "--out", missing], &format!("results folder {missing}: No such file")),
         (vec!["table", "--format", "xls", "--out", missing], "unknown format 'xls'"),
         (vec!["table", "--budget", "--format", "csv", "--out", missing], "--budget prints Markdown only"),
