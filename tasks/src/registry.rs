@@ -85,4 +85,25 @@ mod tests {
         let e = "nope".parse::<TaskName>().unwrap_err().to_string();
         assert!(e.contains("unknown task 'nope'") && e.contains("open_door"), "{e}");
     }
+
+    /// On every task's first capture in T and NP, the observed cloud is the plain
+    /// farthest point sampling loop's (`sim::camera::fps_reference`) of the same raw
+    /// hits: an episode observes what it did before sampling ran in lanes.
+    #[test]
+    fn every_tasks_cloud_is_the_reference_sampling_of_its_capture() {
+        use crate::{Episode, Setting};
+        for t in TaskName::all() {
+            for setting in [Setting::T, Setting::NP] {
+                let mut observed = Episode::new(t.make(), setting, 3);
+                let mut raw = Episode::new(t.make(), setting, 3);
+                let cloud = observed.observe().cloud;
+                let hits = raw.capture_raw();
+                let n = cloud.len();
+                let reference: Vec<[f32; 6]> =
+                    sim::camera::fps_reference(&hits, n).iter().map(|p| p.map(|x| x as f32)).collect();
+                assert!(hits.len() > n, "{t} {setting:?}: only {} hits", hits.len());
+                assert_eq!(cloud, reference, "{t} {setting:?}");
+            }
+        }
+    }
 }
