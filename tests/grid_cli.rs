@@ -280,7 +280,16 @@ fn bad_grid_arguments_get_one_clear_line() {
         (vec!["run", "--workers", "1000"], "exceeds the"),
         (vec!["run", "--preset", "huge"], "invalid value 'huge'"),
         (
-            vec!["run", "--preset", "reference", "--tasks", "calligraphy", "--methods", "equibot_etseed_inputs", "--plan"],
+            vec![
+                "run",
+                "--preset",
+                "reference",
+                "--tasks",
+                "calligraphy",
+                "--methods",
+                "equibot_etseed_inputs",
+                "--plan",
+            ],
             "--tasks, --methods: the preset has no cell of those tasks with those methods",
         ),
         (vec!["table", "--out", missing], &format!("results folder {missing}: No such file")),

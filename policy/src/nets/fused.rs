@@ -3,7 +3,7 @@
 //! dimensions of 1 to 7 elements costs more in memory traffic and loop overhead
 //! than in arithmetic.
 
-use super::vn::Act;
+use super::vn_ops::{Act, act_along};
 use tch::Tensor;
 use torch_sys::C_tensor;
 
@@ -60,24 +60,20 @@ pub fn vn_linear_relu_mean(v: &Tensor, w: &Tensor, d: &Tensor) -> Tensor {
 }
 
 /// [`vn_linear_relu_mean`] with libtorch's operators: both maps as one product, then
-/// [`super::vn::act_along`] and the mean.
+/// [`act_along`] and the mean.
 pub fn vn_linear_relu_mean_with_operators(v: &Tensor, w: &Tensor, d: &Tensor) -> Tensor {
     let (s, c) = (v.size(), w.size()[0]);
     let both = Tensor::cat(&[w, d], 0).matmul(&v.reshape([s[0], s[1], -1])).reshape([s[0], 2 * c, s[2], s[3], s[4]]);
-    super::vn::act_along(&both.narrow(1, 0, c), &both.narrow(1, c, c), 2, super::vn::Act::Relu).mean_dim(
-        -1,
-        false,
-        None::<tch::Kind>,
-    )
+    act_along(&both.narrow(1, 0, c), &both.narrow(1, c, c), 2, Act::Relu).mean_dim(-1, false, None::<tch::Kind>)
 }
 
 /// The vector-neuron activation of `x [B, 3, …]` along directions `k` (same shape,
-/// vectors on axis 1): [`super::vn::act_along`]. On a CPU one pass forward and one
-/// backward that keep only `x` and `k` ([`super::vn::act_along`]'s operators make a
+/// vectors on axis 1): [`act_along`]. On a CPU one pass forward and one
+/// backward that keep only `x` and `k` ([`act_along`]'s operators make a
 /// dozen passes forward and keep their intermediates); elsewhere the operators.
 pub fn vn_act_along(x: &Tensor, k: &Tensor, act: Act) -> Tensor {
     if x.device() != tch::Device::Cpu {
-        return super::vn::act_along(x, k, 1, act);
+        return act_along(x, k, 1, act);
     }
     let mish = i64::from(act == Act::Mish);
     // SAFETY: live tensors for the call; the kernel returns a new tensor or null.
@@ -374,7 +370,7 @@ mod tests {
                 [y.detach(), g[0].shallow_clone(), g[1].shallow_clone()]
             };
             let fused = run(&|x, k| vn_act_along(x, k, act));
-            let operators = run(&|x, k| super::super::vn::act_along(x, k, 1, act));
+            let operators = run(&|x, k| super::super::vn_ops::act_along(x, k, 1, act));
             for (what, (a, b)) in ["value", "x's gradient", "k's gradient"].iter().zip(fused.iter().zip(&operators)) {
                 let diff = (a - b).abs().max().double_value(&[]);
                 assert!(diff < 1e-12, "{act:?} {what}: {diff}");
@@ -383,7 +379,8 @@ mod tests {
         // Non-contiguous inputs are read as their values; a shape mismatch is named.
         let x = Tensor::randn([2, 4, 3], (Kind::Float, Device::Cpu)).transpose(1, 2);
         let k = Tensor::randn([2, 3, 4], (Kind::Float, Device::Cpu));
-        let diff = (vn_act_along(&x, &k, Act::Mish) - super::super::vn::act_along(&x, &k, 1, Act::Mish)).abs().max();
+        let diff =
+            (vn_act_along(&x, &k, Act::Mish) - super::super::vn_ops::act_along(&x, &k, 1, Act::Mish)).abs().max();
         assert!(diff.double_value(&[]) < 1e-6);
         let message = refused(&|| vn_act_along(&x, &k.narrow(2, 0, 2), Act::Relu));
         assert!(message.contains("vn_act_along: the directions must be [2, 3, 4], got [2, 3, 2]"), "{message}");
@@ -403,7 +400,7 @@ mod tests {
         let _ = a.get(3).copy_(&Tensor::from_slice(&[-120.0, 30.0]).repeat([512]).reshape([1, 64, 16]));
         // Inputs that f32 holds exactly, so that the errors are the arithmetic's.
         let exact = |t: Tensor| t.to_kind(Kind::Float).to_kind(Kind::Double);
-        let x = exact(super::super::vn::normalize(&k, 1) * a);
+        let x = exact(super::super::vn_ops::normalize(&k, 1) * a);
         let (k, upstream) = (exact(k), exact(Tensor::randn(shape, (Kind::Double, Device::Cpu))));
         let run = |f: &dyn Fn(&Tensor, &Tensor) -> Tensor, kind: Kind| {
             let (x, k) = (x.to_kind(kind).set_requires_grad(true), k.to_kind(kind).set_requires_grad(true));
@@ -411,7 +408,7 @@ mod tests {
             let g = Tensor::run_backward(&[(&y * upstream.to_kind(kind)).sum(kind)], &[&x, &k], false, false);
             [y.detach(), g[0].shallow_clone(), g[1].shallow_clone()].map(|t| t.to_kind(Kind::Double))
         };
-        let operators = |x: &Tensor, k: &Tensor| super::super::vn::act_along(x, k, 1, Act::Mish);
+        let operators = |x: &Tensor, k: &Tensor| super::super::vn_ops::act_along(x, k, 1, Act::Mish);
         let truth = run(&operators, Kind::Double);
         let fused = run(&|x, k| vn_act_along(x, k, Act::Mish), Kind::Float);
         let libtorch = run(&operators, Kind::Float);

@@ -9,6 +9,7 @@ pub mod unet;
 pub mod vec_encoder;
 pub mod vec_unet;
 pub mod vn;
+pub mod vn_ops;
 
 pub use encoder::{Dp3Encoder, EncoderConfig};
 
