@@ -293,6 +293,12 @@ impl Grid {
         self.cells().into_iter().enumerate().filter(|(i, _)| i % count == index - 1).map(|(_, c)| c).collect()
     }
 
+    /// Whether `file` holds `cell` as this grid computes it: its key, configuration,
+    /// settings and rollouts ([`CellResult::answers`]); the grid skips such a cell.
+    pub fn answered_by(&self, cell: &Cell, file: &CellResult) -> bool {
+        file.answers(&cell.key(), &self.cell_config(cell), &self.setting_names(), self.rollouts(cell))
+    }
+
     /// What a cell's result depends on besides its key; a file with another config is recomputed.
     pub fn cell_config(&self, cell: &Cell) -> serde_json::Value {
         let (preset, rollouts) = (self.preset.schedule().as_str(), self.rollouts(cell));
@@ -343,9 +349,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
         }
         let config = grid.cell_config(cell);
         match CellResult::read(&path, &opts.out) {
-            Ok(c) if c.answers(&cell.key(), &config, &grid.setting_names(), grid.rollouts(cell)) => {
-                summary.skipped += 1
-            }
+            Ok(c) if grid.answered_by(cell, &c) => summary.skipped += 1,
             Ok(c) if c.config == config => {
                 let held: Vec<Setting> = c.settings.iter().filter_map(|r| r.setting.parse().ok()).collect();
                 let settings: Vec<Setting> =
@@ -714,10 +718,7 @@ mod tests {
             let key = cell.key();
             let file = CellResult::read(&key.path(reference), reference).unwrap();
             assert_eq!(file.config, g.cell_config(cell), "{key}: the preset computes it otherwise");
-            assert!(
-                file.answers(&key, &g.cell_config(cell), &g.setting_names(), g.rollouts(cell)),
-                "{key}: a run of the preset into the reference set would recompute it"
-            );
+            assert!(g.answered_by(cell, &file), "{key}: a run of the preset into the reference set would recompute it");
         }
         // Filters keep the reference's own counts.
         let mut door = Grid::preset(Preset::Reference);

@@ -9,6 +9,7 @@
 use crate::cell::{Cell, Driver};
 use crate::grid::Grid;
 use anyhow::{Context, Result};
+use policy::config::Size;
 use results::cell::CellResult;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -75,7 +76,7 @@ impl Speeds {
         match driver {
             Driver::Scripted(_) => Some(physics),
             Driver::Trained(m) => {
-                let h = policy::config::RunConfig::preset(m, policy::config::Size::Small).horizons;
+                let h = policy::config::RunConfig::preset(m, Size::Small).horizons;
                 let plan_ms = self.plan20_ms.get(m.as_str())? / 20.0;
                 Some(physics + (h.obs() as f64 * capture_ms + plan_ms) / 1e3 / h.exec() as f64)
             }
@@ -120,24 +121,19 @@ pub fn plan(grid: &Grid, out: &Path, speeds: &Speeds, recorded: &[CellResult]) -
         .into_iter()
         .map(|cell| {
             let episodes = grid.settings.len() * grid.rollouts(&cell);
-            let steps = match cell.driver {
-                Driver::Trained(m) => Some(grid.steps(&cell.with_driver(m))),
-                Driver::Scripted(_) => None,
-            };
-            let train_s = match (cell.driver, steps) {
-                (Driver::Trained(m), Some(steps)) if cell.size == policy::config::Size::Small => {
-                    speeds.train_steps_per_s.get(m.as_str()).map(|v| steps as f64 / v)
+            // The speeds are `small`'s: a cell of another size has no training estimate.
+            let (steps, train_s) = match cell.driver {
+                Driver::Trained(m) => {
+                    let steps = grid.steps(&cell.with_driver(m));
+                    let speed = speeds.train_steps_per_s.get(m.as_str()).filter(|_| cell.size == Size::Small);
+                    (Some(steps), speed.map(|v| steps as f64 / v))
                 }
-                (Driver::Scripted(_), _) => Some(0.0),
-                _ => None,
+                Driver::Scripted(_) => (None, Some(0.0)),
             };
             let eval_s = steps_per_episode(recorded, &cell)
                 .zip(speeds.step_seconds(cell.task, cell.driver))
                 .map(|(steps, s)| steps * s * episodes as f64);
-            let path = cell.key().path(out);
-            let done = CellResult::read(&path, out).is_ok_and(|c| {
-                c.answers(&cell.key(), &grid.cell_config(&cell), &grid.setting_names(), grid.rollouts(&cell))
-            });
+            let done = CellResult::read(&cell.key().path(out), out).is_ok_and(|c| grid.answered_by(&cell, &c));
             Planned { cell, steps, episodes, done, train_s, eval_s }
         })
         .collect()

@@ -184,16 +184,22 @@ pub fn farthest_point_sampling(points: &[ColouredPoint], n: usize) -> Vec<Colour
     sample_with(points, n, fps_pass)
 }
 
+/// A cloud of `n` or fewer points, which needs no sampling: repeated in order to `n`
+/// points, or `n` zero points from none; `None` when there are more.
+fn filled(points: &[ColouredPoint], n: usize) -> Option<Vec<ColouredPoint>> {
+    if points.is_empty() {
+        return Some(vec![[0.0; 6]; n]);
+    }
+    (points.len() <= n).then(|| points.iter().cycle().take(n).copied().collect())
+}
+
 /// One pass of farthest point sampling: `(xs, ys, zs, nearest, centre)` → the next point.
 type Pass = fn(&[f64], &[f64], &[f64], &mut [f64], usize) -> usize;
 
 /// [`farthest_point_sampling`] with the passes of `pass`.
 fn sample_with(points: &[ColouredPoint], n: usize, pass: Pass) -> Vec<ColouredPoint> {
-    if points.is_empty() {
-        return vec![[0.0; 6]; n];
-    }
-    if points.len() <= n {
-        return points.iter().cycle().take(n).copied().collect();
+    if let Some(filled) = filled(points, n) {
+        return filled;
     }
     // Padded to whole lanes with copies of the first point: at distance 0 from a chosen
     // point, a copy is never the strictly farthest one while a real point is farther.
@@ -281,11 +287,8 @@ const LANES: usize = 8;
 /// [`farthest_point_sampling`] as written plainly, one point at a time: the
 /// definition its tests hold it to.
 pub fn fps_reference(points: &[ColouredPoint], n: usize) -> Vec<ColouredPoint> {
-    if points.is_empty() {
-        return vec![[0.0; 6]; n];
-    }
-    if points.len() <= n {
-        return points.iter().cycle().take(n).copied().collect();
+    if let Some(filled) = filled(points, n) {
+        return filled;
     }
     let dist2 =
         |a: &ColouredPoint, b: &ColouredPoint| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
