@@ -124,7 +124,7 @@ impl<D> Cell<D> {
 /// Calligraphy at twice the schedule still scores 0% (its `dp3`, `dev` seed 0), so it
 /// keeps the one every other task has.
 pub fn small_schedule_factor(task: TaskName) -> usize {
-    if task.as_str() == tasks::fold_garment::NAME { 2 } else { 1 }
+    if task.base() == tasks::fold_garment::NAME { 2 } else { 1 }
 }
 
 impl Cell<Method> {
@@ -182,7 +182,7 @@ mod tests {
             }
         }
         for t in TaskName::all() {
-            assert!(TASK_ORDER.contains(&t.as_str()), "{t}: add it to results::table::TASK_ORDER");
+            assert!(TASK_ORDER.contains(&t.base()), "{t}: add it to results::table::TASK_ORDER");
             let mut episode = tasks::Episode::new(t.make(), tasks::Setting::T, 0);
             let commands = Scripted::Expert.controller(t).act(&episode, None);
             assert_eq!(commands.len(), episode.spec().arms, "{t}: its expert commands every arm");

@@ -29,7 +29,7 @@ pub fn metric(task: TaskName) -> Option<fn(&dyn Task) -> f64> {
     fn iou(t: &dyn Task) -> f64 {
         t.as_any().downcast_ref::<FoldGarment>().expect("a fold episode").iou()
     }
-    match task.as_str() {
+    match task.base() {
         tasks::fling_garment::NAME => Some(coverage),
         tasks::fold_garment::NAME => Some(iou),
         _ => None,
@@ -82,7 +82,7 @@ pub struct MetricRuns {
 pub fn metric_runs(task: TaskName, runner: Runner, episodes: usize, seed: u64) -> MetricRuns {
     use rayon::prelude::*;
     let metric = metric(task).expect("a garment task");
-    let fold = task.as_str() == tasks::fold_garment::NAME;
+    let fold = task.base() == tasks::fold_garment::NAME;
     let runs: Vec<(f64, f64, f64, usize, GraspLog)> = (0..episodes)
         .into_par_iter()
         .map(|i| {

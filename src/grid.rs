@@ -244,7 +244,9 @@ impl Grid {
                 | Method::EquibotEtseedInputs
                 | Method::EtseedNoSe3
                 | Method::EtseedNoSe3World
-                | Method::EtseedNoEqvdiff,
+                | Method::EtseedNoEqvdiff
+                | Method::EtseedCloud
+                | Method::EtseedWorld,
             ) => 1500,
         }
     }

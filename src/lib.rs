@@ -5,6 +5,7 @@
 pub mod budget;
 pub mod calibrate;
 pub mod cell;
+pub mod chain;
 pub mod demos;
 pub mod eval;
 pub mod fold_grasps;

@@ -54,6 +54,24 @@ enum Command {
     Calibrate(CalibrateArgs),
     /// Throughput of the simulator (per task, and a fixed reference scene) and of each method's training and planning.
     Perf(PerfArgs),
+    /// ET-SEED's SE(3) chain on a trained cell's own demos, teacher-forced: the training loss per k, the cloud anchor's error, and the last step's error from the forward process's H¹ and from the sampler's own.
+    Chain(ChainArgs),
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct ChainArgs {
+    #[arg(long, help = tasks_help("Task name"))]
+    task: TaskName,
+    #[arg(long, help = trained_methods_help())]
+    method: Method,
+    /// Training windows measured, the first N of the demos (default: every window).
+    #[arg(long, value_parser = AtLeastOne)]
+    windows: Option<usize>,
+    /// Print the diagnosis as one JSON object.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    cell: CellArgs,
 }
 
 /// A count of at least 1; anything else is refused with "--<flag> must be at least 1".
@@ -112,7 +130,11 @@ fn drivers_help() -> String {
 
 /// The help of a `--task`.
 fn tasks_help(what: &str) -> String {
-    format!("{what} ({})", tasks::TASKS.join(", "))
+    format!(
+        "{what} ({}; from the paper's start at the object: {})",
+        tasks::TASKS.join(", "),
+        tasks::registry::OBJECT_STARTS.join(", ")
+    )
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -576,6 +598,7 @@ fn main() -> ExitCode {
         Command::Appendix(args) => appendix_command(&args),
         Command::Env(args) => env(args.device, cli.threads),
         Command::Perf(args) => perf_command(&args),
+        Command::Chain(args) => chain_command(&args),
         Command::Calibrate(args) => calibrate_command(&args),
         Command::Demos(args) => demos_command(&args),
         #[cfg(feature = "viz")]
@@ -724,7 +747,7 @@ fn check_command(args: &CheckArgs) -> Result<()> {
 /// `bench calibrate`: a task's success threshold from its expert (calligraphy: the
 /// ink per path error; the garments: the expert's and `still`'s metric).
 fn calibrate_command(args: &CalibrateArgs) -> Result<()> {
-    match args.task.as_str() {
+    match args.task.base() {
         tasks::calligraphy::NAME => calibrate_calligraphy(args),
         tasks::fling_garment::NAME | tasks::fold_garment::NAME => calibrate_garment(args),
         other => anyhow::bail!(
@@ -744,7 +767,7 @@ const FOLD_ERRORS_MM: [f64; 5] = [0.0, 5.0, 10.0, 20.0, 30.0];
 fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     use equibench::garment_threshold::{CONTROLLERS, Runner, metric_runs, threshold};
     let task = args.task;
-    let fold = task.as_str() == tasks::fold_garment::NAME;
+    let fold = task.base() == tasks::fold_garment::NAME;
     let not_here = [
         ("--errors", args.errors.is_some() && !fold),
         ("--method", args.method.is_some() && !fold),
@@ -1106,6 +1129,25 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     let dir = training::train(&cell, &opts, &bar)?.dir;
     bar.finish_and_clear();
     println!("{}", dir.display());
+    Ok(())
+}
+
+/// `bench chain`: the diagnosis of a trained cell's chain on the demos it was trained on.
+fn chain_command(args: &ChainArgs) -> Result<()> {
+    let cell = args.cell.cell(args.task, args.method)?;
+    let dir = args.cell.run_dir(&cell);
+    let policy = equibench::training::load_policy(&cell, &dir, tch::Device::Cpu)?;
+    let dataset = policy.meta.provenance["dataset"]
+        .as_str()
+        .map(PathBuf::from)
+        .ok_or_else(|| anyhow::anyhow!("{}: the checkpoint names no dataset (provenance.dataset)", dir.display()))?;
+    let demos = equibench::demos::demos_of(scripted_demos::dataset::read(&dataset)?, cell.task)?;
+    let d = equibench::chain::diagnose(&policy, &demos, cell.seed, args.windows)?;
+    if args.json {
+        println!("{}", serde_json::json!({"cell": cell.to_string(), "run": dir, "chain": d}));
+    } else {
+        print!("{cell} ({}): {}", dir.display(), equibench::chain::describe(&d));
+    }
     Ok(())
 }
 

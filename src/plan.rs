@@ -71,7 +71,7 @@ impl Speeds {
     /// policy also the captures of the frames each plan reads and its share of a plan
     /// made for 20 episodes at once, both spread over the steps the plan executes.
     fn step_seconds(&self, task: TaskName, driver: Driver) -> Option<f64> {
-        let &(control_steps_per_s, capture_ms) = self.tasks.get(task.as_str())?;
+        let &(control_steps_per_s, capture_ms) = self.tasks.get(task.base())?;
         let physics = 1.0 / control_steps_per_s;
         match driver {
             Driver::Scripted(_) => Some(physics),

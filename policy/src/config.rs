@@ -12,7 +12,7 @@ use crate::canonical::InEndEffectorFrame;
 use crate::data::{Demos, Fitted, Normalizer};
 use crate::dp3::{self, Dp3, Dp3Config, Frame};
 use crate::equibot::{self, Equibot, EquibotConfig};
-use crate::etseed::{self, Etseed, EtseedBackbone, EtseedConfig, EtseedProcess, InputFrame};
+use crate::etseed::{self, Anchor, Etseed, EtseedBackbone, EtseedConfig, EtseedProcess, InputFrame};
 use crate::horizons::Horizons;
 use crate::model::{Model, Network};
 pub use crate::schedule::{AugmentConfig, EmaConfig, Preset, Size, TrainConfig};
@@ -31,8 +31,14 @@ pub enum Method {
     Dp3Aug,
     /// EquiBot: SIM(3) canonicalisation, vector-neuron encoder and UNet, DDPM.
     Equibot,
-    /// ET-SEED: SE(3) diffusion of the poses, invariant and equivariant SE(3)-Transformers.
+    /// ET-SEED as this crate first built it: SE(3) diffusion of the poses, invariant and
+    /// equivariant SE(3)-Transformers, the chain anchored at the end effector, which it reads.
     Etseed,
+    /// The paper's ET-SEED: the same nets and process reading the coloured cloud and
+    /// the grippers only, the chain anchored at a pose regressed from the cloud.
+    EtseedCloud,
+    /// The paper's Algorithms as written, reading the cloud only: the chain on world poses.
+    EtseedWorld,
     /// ET-SEED's ablation "w/o SE(3)" as one change: plain point networks in place of the
     /// SE(3)-Transformers, reading ET-SEED's inputs in the end-effector frame.
     EtseedNoSe3,
@@ -56,6 +62,10 @@ impl Method {
     /// of a method's NP rate a canonical frame alone buys.
     /// `equibot_etseed_inputs` compares EquiBot with ET-SEED at matched inputs.
     pub const CONTROLS: [Method; 2] = [Method::Dp3Canon, Method::EquibotEtseedInputs];
+    /// ET-SEED reading the object's cloud only, as the paper's does: `etseed_cloud`
+    /// (the table's "ET-SEED") and `etseed_world`, its chain on world poses as the
+    /// paper writes it, run by naming them.
+    pub const CLOUD_ONLY: [Method; 2] = [Method::EtseedCloud, Method::EtseedWorld];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -63,6 +73,8 @@ impl Method {
             Method::Dp3Aug => "dp3_aug",
             Method::Equibot => "equibot",
             Method::Etseed => "etseed",
+            Method::EtseedCloud => "etseed_cloud",
+            Method::EtseedWorld => "etseed_world",
             Method::EtseedNoSe3 => "etseed_no_se3",
             Method::EtseedNoSe3World => "etseed_no_se3_world",
             Method::EtseedNoEqvdiff => "etseed_no_eqvdiff",
@@ -78,7 +90,11 @@ impl Method {
     pub fn cost_rank(self) -> u8 {
         match self {
             Method::Equibot => 0,
-            Method::Etseed | Method::EtseedNoEqvdiff | Method::EquibotEtseedInputs => 1,
+            Method::Etseed
+            | Method::EtseedCloud
+            | Method::EtseedWorld
+            | Method::EtseedNoEqvdiff
+            | Method::EquibotEtseedInputs => 1,
             Method::Dp3Aug => 2,
             Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 | Method::EtseedNoSe3World => 3,
         }
@@ -89,12 +105,15 @@ impl Method {
     /// to the episode: the cameras stay in the world, so NP observes other sides):
     /// the CI check's gap gate. EquiBot by its SIM(3) canonicalisation;
     /// ET-SEED and its two one-change ablations and `dp3_canon` by reading and
-    /// predicting in the end effector's frame (each has an exactness test).
+    /// predicting in the end effector's frame; `etseed_cloud` and `etseed_world` by
+    /// reading the cloud alone (each has an exactness test).
     pub fn equivariant(self) -> bool {
         match self {
             Method::Equibot
             | Method::EquibotEtseedInputs
             | Method::Etseed
+            | Method::EtseedCloud
+            | Method::EtseedWorld
             | Method::EtseedNoSe3
             | Method::EtseedNoEqvdiff
             | Method::Dp3Canon => true,
@@ -102,9 +121,10 @@ impl Method {
         }
     }
 
-    /// Every method this crate trains: [`Self::ALL`], [`Self::ABLATIONS`], [`Self::CONTROLS`].
+    /// Every method this crate trains: [`Self::ALL`], [`Self::ABLATIONS`], [`Self::CONTROLS`],
+    /// [`Self::CLOUD_ONLY`].
     pub fn every() -> impl Iterator<Item = Method> {
-        Self::ALL.into_iter().chain(Self::ABLATIONS).chain(Self::CONTROLS)
+        Self::ALL.into_iter().chain(Self::ABLATIONS).chain(Self::CONTROLS).chain(Self::CLOUD_ONLY)
     }
 
     /// Every method's name, comma-separated (for help and errors).
@@ -285,6 +305,8 @@ impl RunConfig {
                 Self::of(method, size, ModelConfig::Equibot, reads)
             }
             Method::Etseed => Self::of(method, size, ModelConfig::Etseed, etseed::preset(size)),
+            Method::EtseedCloud => Self::of(method, size, ModelConfig::Etseed, etseed::cloud_preset(size)),
+            Method::EtseedWorld => Self::of(method, size, ModelConfig::Etseed, etseed::world_preset(size)),
             Method::EtseedNoSe3 => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_preset(size)),
             Method::EtseedNoSe3World => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_world_preset(size)),
             Method::EtseedNoEqvdiff => Self::of(method, size, ModelConfig::Etseed, etseed::no_eqvdiff_preset(size)),
@@ -303,24 +325,32 @@ impl RunConfig {
                     && self.model.end_effector_frame() == (self.method == Method::Dp3Canon)
             }
             Method::Equibot | Method::EquibotEtseedInputs => matches!(self.model, ModelConfig::Equibot(_)),
-            Method::Etseed | Method::EtseedNoSe3 | Method::EtseedNoSe3World | Method::EtseedNoEqvdiff => {
-                match &self.model {
-                    ModelConfig::Etseed(m) => {
-                        let point_net = match &m.backbone {
-                            EtseedBackbone::PointNet(pn) => Some(pn.inputs),
-                            EtseedBackbone::Se3Transformer => None,
-                        };
-                        let euclidean = matches!(m.process, EtseedProcess::Euclidean(_));
-                        let expected = match self.method {
-                            Method::EtseedNoSe3 => Some(InputFrame::EndEffector),
-                            Method::EtseedNoSe3World => Some(InputFrame::World),
-                            _ => None,
-                        };
-                        (point_net, euclidean) == (expected, self.method == Method::EtseedNoEqvdiff)
-                    }
-                    _ => false,
+            Method::Etseed
+            | Method::EtseedCloud
+            | Method::EtseedWorld
+            | Method::EtseedNoSe3
+            | Method::EtseedNoSe3World
+            | Method::EtseedNoEqvdiff => match &self.model {
+                ModelConfig::Etseed(m) => {
+                    let point_net = match &m.backbone {
+                        EtseedBackbone::PointNet(pn) => Some(pn.inputs),
+                        EtseedBackbone::Se3Transformer => None,
+                    };
+                    let euclidean = matches!(m.process, EtseedProcess::Euclidean(_));
+                    let expected = match self.method {
+                        Method::EtseedNoSe3 => Some(InputFrame::EndEffector),
+                        Method::EtseedNoSe3World => Some(InputFrame::World),
+                        _ => None,
+                    };
+                    let anchor = match self.method {
+                        Method::EtseedCloud => Anchor::Cloud,
+                        Method::EtseedWorld => Anchor::World,
+                        _ => Anchor::EndEffector,
+                    };
+                    (point_net, euclidean, m.anchor) == (expected, self.method == Method::EtseedNoEqvdiff, anchor)
                 }
-            }
+                _ => false,
+            },
         };
         if fits { Ok(()) } else { Err(format!("method {} cannot train this network configuration", self.method)) }
     }

@@ -119,6 +119,34 @@ pub struct EtseedConfig {
     /// The diffusion process; not written when the paper's.
     #[serde(default, skip_serializing_if = "is_default")]
     pub process: EtseedProcess,
+    /// The frame the chain runs in, and so what the nets read of the arm; not
+    /// written when the end effector's (the files of `etseed` read as before).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub anchor: Anchor,
+}
+
+/// The frame of the canonical chunk `C = F⁻¹H⁰` that the chain denoises, which
+/// decides what the networks read.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Anchor {
+    /// `etseed`: the arm's latest end-effector pose E, which the nets read (`E⁻¹x`,
+    /// E − x, E's columns). Exactly equivariant when cloud and arm move together, not
+    /// when the object moves alone.
+    #[default]
+    EndEffector,
+    /// `etseed_cloud`, the paper's reading: the coloured cloud and the grippers only.
+    /// F is a pose regressed equivariantly from the cloud (an anchor net trained
+    /// toward the chunk's first pose of each arm, its gradient kept from the chain),
+    /// and the nets read the cloud in F's frame (`F⁻¹x`, F − x, F's columns). A move
+    /// of the object alone moves F, so the plan moves with the object exactly,
+    /// wherever the arm is.
+    Cloud,
+    /// `etseed_world`, the paper's Algorithms as written: F = I, the chain on world
+    /// poses from the world's identity; the nets read rgb, the grippers and the
+    /// points about their centroid. The invariant steps cannot see where the object
+    /// is, so the last step must place the whole plan.
+    World,
 }
 
 /// The revision of this module's model (see [`EtseedConfig::revision`]).
@@ -234,6 +262,29 @@ enum EquivariantNet {
     PointNet { encoder: Dp3Encoder, head: Mlp },
 }
 
+/// The cloud anchor's net: a position and an orientation SE(3)-Transformer reading
+/// rgb, the grippers and the points about their centroid, whose votes give one pose
+/// per arm ([`voted_poses`]).
+#[derive(Debug)]
+struct AnchorNet {
+    position: Se3Transformer,
+    orientation: Se3Transformer,
+}
+
+/// Poses `[B, P, 4, 4]` voted by the points `xyz [B, N, 3]`: a heat map per pose
+/// (`logits [B, N, P]` → softmax over the points → weighted centroid c), type-0
+/// offsets `[B, N, P, 3]` pooled by the same heat map, and two type-1 columns
+/// `[B, P, 2, 3]` (→ Gram–Schmidt → R): `(R, c + R·Σ heat_i o_i)`. Each part moves with
+/// the points, so the poses do.
+fn voted_poses(logits: &Tensor, offsets: &Tensor, columns: &Tensor, xyz: &Tensor) -> Tensor {
+    let heat = logits.softmax(1, None::<Kind>);
+    let centroid = heat.transpose(1, 2).bmm(xyz);
+    let offset = (offsets * heat.unsqueeze(-1)).sum_dim_intlist(1, false, None::<Kind>);
+    let rotation = lie::gram_schmidt(&columns.select(2, 0), &columns.select(2, 1));
+    let offset = rotation.matmul(&offset.unsqueeze(-1)).squeeze_dim(-1);
+    lie::from_rt(&rotation, &(centroid + offset))
+}
+
 /// A head's outputs `[B', P, m]` from a scene feature `[B, F]` (repeated for the
 /// `B'/B` draws of each window, which are consecutive), noisy pose numbers
 /// `x [B', P, 9]` and step fractions `step [B']`.
@@ -246,6 +297,8 @@ fn run_head(head: &Mlp, feature: &Tensor, x: &Tensor, step: &Tensor) -> Tensor {
 
 #[derive(Debug)]
 pub struct Etseed {
+    /// The cloud anchor's net ([`Anchor::Cloud`] only).
+    anchor: Option<AnchorNet>,
     invariant: InvariantNet,
     /// `None` for the Euclidean process.
     equivariant: Option<EquivariantNet>,
@@ -277,9 +330,12 @@ struct Scene {
     local: Tensor,
     /// Type-1 inputs `[B·N, 3·To·arms, 3]`.
     vectors: Tensor,
-    /// The latest end-effector pose E of each predicted pose's arm, `[B, P, 4, 4]`:
-    /// the frame of the canonical chunk.
+    /// The anchor F of each predicted pose's arm, `[B, P, 4, 4]`: the frame of the
+    /// canonical chunk (E, the cloud's regressed pose detached, or I).
     frame: Tensor,
+    /// The cloud anchor's regressed poses `[B, arms, 4, 4]` with their gradient, for
+    /// its loss ([`Anchor::Cloud`] only).
+    regressed: Option<Tensor>,
 }
 
 impl Scene {
@@ -290,6 +346,12 @@ impl Scene {
 
 fn fibre(degree: usize, channels: usize) -> Fibre {
     vec![channels; degree + 1]
+}
+
+/// The node inputs of a scene read without an anchor, for `frames` = To·arms observed
+/// grippers: rgb and the grippers (type 0), the point about the cloud's centroid (type 1).
+fn cloud_input(frames: usize) -> Fibre {
+    vec![3 + frames, 1]
 }
 
 /// Numbers per pose that a step's noisy input carries: translation and two rotation columns.
@@ -360,6 +422,7 @@ pub fn preset(size: Size) -> Preset<EtseedConfig> {
                 revision: REVISION,
                 backbone: EtseedBackbone::Se3Transformer,
                 process: EtseedProcess::Se3,
+                anchor: Anchor::EndEffector,
             },
             TrainConfig::paper(32, 1e-4, false),
         ),
@@ -380,11 +443,28 @@ pub fn preset(size: Size) -> Preset<EtseedConfig> {
                 revision: REVISION,
                 backbone: EtseedBackbone::Se3Transformer,
                 process: EtseedProcess::Se3,
+                anchor: Anchor::EndEffector,
             },
             TrainConfig { batch: 16, ema: None, ..TrainConfig::small() },
         ),
     };
     Preset { horizons, model, train }
+}
+
+/// The paper's ET-SEED as it reads: [`preset`] with the chain anchored at a pose
+/// regressed from the cloud ([`Anchor::Cloud`]), reading no end-effector pose.
+pub fn cloud_preset(size: Size) -> Preset<EtseedConfig> {
+    let mut p = preset(size);
+    p.model.anchor = Anchor::Cloud;
+    p
+}
+
+/// The paper's Algorithms as written, reading the cloud alone: [`preset`] with the
+/// chain on world poses ([`Anchor::World`]).
+pub fn world_preset(size: Size) -> Preset<EtseedConfig> {
+    let mut p = preset(size);
+    p.model.anchor = Anchor::World;
+    p
 }
 
 /// The ablation "w/o SE(3)" as one change: [`preset`] with a DP3-style PointNet
@@ -432,6 +512,14 @@ pub fn resolve(config: &mut EtseedConfig, demos: &Demos, horizons: Horizons) -> 
             config.diffusion.steps, config.knn, config.equivariant_probability
         ));
     }
+    if config.anchor != Anchor::EndEffector
+        && (config.backbone != EtseedBackbone::Se3Transformer || config.process != EtseedProcess::Se3)
+    {
+        return Err(format!(
+            "ET-SEED's {:?} anchor runs on the SE(3)-Transformers and the SE(3) process only",
+            config.anchor
+        ));
+    }
     config.points = config.points.min(demos.points());
     let EtseedProcess::Euclidean(e) = &config.process else { return Ok(Fitted::default()) };
     let d = e.diffusion;
@@ -458,11 +546,22 @@ impl Etseed {
         assert!(dim.is_multiple_of(ARM_DIM) && dim > 0, "ET-SEED rows hold {ARM_DIM} numbers per arm, not {dim}");
         assert_eq!(config.revision, REVISION, "an ET-SEED of revision {} is not this model", config.revision);
         assert!(config.noise_draws >= 1, "ET-SEED needs at least one noise draw per window");
+        assert!(
+            config.anchor == Anchor::EndEffector || config.backbone == EtseedBackbone::Se3Transformer,
+            "the {:?} anchor needs the SE(3)-Transformers (see resolve)",
+            config.anchor
+        );
         let arms = dim / ARM_DIM;
         let poses = horizons.pred() * arms;
         let frames = horizons.obs() * arms;
         let (c, w) = (config.channels, config.scene_channels);
-        let scene_input: Fibre = vec![3 + frames + 3 * arms, 3 * frames];
+        // Scalars: rgb, the observed grippers, the point in each arm's anchor; vectors
+        // per anchor frame: its position relative to the point and two columns.
+        let scene_input: Fibre = match config.anchor {
+            Anchor::EndEffector => vec![3 + frames + 3 * arms, 3 * frames],
+            Anchor::Cloud => vec![3 + frames + 3 * arms, 3 * arms],
+            Anchor::World => cloud_input(frames),
+        };
         let noisy_input: Fibre = vec![scene_input[0] + 9 * poses + 1, scene_input[1]];
         let transformer = |q: nn::Path, input: &Fibre, degree: usize, out: &Fibre| {
             Se3Transformer::new(q, input, &fibre(degree, c), config.layers, out, config.radial_hidden)
@@ -480,6 +579,18 @@ impl Etseed {
         };
         let widths: Vec<usize> = config.head.iter().copied().chain([10 * poses]).collect();
         let head = |q: nn::Path, feature: usize| Mlp::new(q, feature + 9 * poses + 1, &widths);
+        let anchor = (config.anchor == Anchor::Cloud).then(|| {
+            let q = &p / "anchor";
+            AnchorNet {
+                position: transformer(&q / "position", &cloud_input(frames), config.position_degree, &vec![4 * arms]),
+                orientation: transformer(
+                    &q / "orientation",
+                    &cloud_input(frames),
+                    config.orientation_degree,
+                    &vec![0, 2 * arms],
+                ),
+            }
+        });
         let q = &p / "invariant";
         let invariant = match &config.backbone {
             EtseedBackbone::Se3Transformer => InvariantNet {
@@ -521,6 +632,7 @@ impl Etseed {
             )),
         };
         Self {
+            anchor,
             invariant,
             equivariant,
             diffusion: Se3Diffusion::new(config.diffusion),
@@ -558,26 +670,78 @@ impl Etseed {
         let frames = state.reshape([b, -1, ARM_DIM as i64]);
         let f = frames.size()[1];
         let grippers = frames.select(2, 9).unsqueeze(1).expand([b, n, f], false);
-        // [B, N, 3F, 3]: per frame, the position relative to the point and the two columns.
-        let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
-        let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
-        let vectors = Tensor::cat(&[relative, columns(0), columns(1)], 2);
         let arms = self.arms as i64;
-        let e = latest_frames(&state);
-        let (er, et) = lie::to_rt(&e);
-        // Rᵀ(x − t) per arm: [B, N, arms, 3].
-        let local = (xyz.unsqueeze(2) - et.unsqueeze(1)).unsqueeze(-2).matmul(&er.unsqueeze(1)).squeeze_dim(-2);
+        let pred = self.horizons.pred() as i64;
+        // The anchor poses [B, arms, 4, 4], the regressed ones with their gradient, and
+        // the type-1 inputs [B, N, 3F', 3]: per anchor frame, its position relative to
+        // the point and its two columns (F' = F observed frames for E, one per arm for
+        // the cloud's pose).
+        let anchored = |poses: &Tensor| {
+            let (r, t) = lie::to_rt(poses);
+            let k = poses.size()[1];
+            let relative = t.unsqueeze(1) - xyz.unsqueeze(2);
+            let columns = |i: i64| r.select(-1, i).unsqueeze(1).expand([b, n, k, 3], false);
+            Tensor::cat(&[relative, columns(0), columns(1)], 2)
+        };
+        let (anchor, regressed, vectors) = match self.config.anchor {
+            Anchor::EndEffector => {
+                // E's columns as the state rows hold them.
+                let relative = frames.narrow(2, 0, 3).unsqueeze(1) - xyz.unsqueeze(2);
+                let columns = |i: i64| frames.narrow(2, 3 + 3 * i, 3).unsqueeze(1).expand([b, n, f, 3], false);
+                (Some(latest_frames(&state)), None, Tensor::cat(&[relative, columns(0), columns(1)], 2))
+            }
+            Anchor::Cloud => {
+                let base = Self::cloud_features(&cloud, &grippers);
+                let regressed = self.regress_anchor(graph.as_ref().expect("SE(3) networks"), &base, &xyz);
+                (Some(regressed.detach()), Some(regressed.shallow_clone()), anchored(&regressed.detach()))
+            }
+            Anchor::World => (None, None, xyz.unsqueeze(2) - xyz.mean_dim(1, true, None::<Kind>).unsqueeze(2)),
+        };
+        let (local, frame) = match &anchor {
+            Some(e) => {
+                let (er, et) = lie::to_rt(e);
+                // Rᵀ(x − t) per arm: [B, N, arms, 3].
+                let local = (xyz.unsqueeze(2) - et.unsqueeze(1)).unsqueeze(-2).matmul(&er.unsqueeze(1)).squeeze_dim(-2);
+                (local.reshape([b, n, 3 * arms]), e.repeat([1, pred, 1, 1]))
+            }
+            None => (xyz.narrow(2, 0, 0), lie::identity(&[b, pred * arms], (xyz.kind(), self.device))),
+        };
         Scene {
             state: state.select(1, state.size()[1] - 1),
             grippers,
-            local: local.reshape([b, n, 3 * arms]),
+            local,
             vectors: to_harmonic_order(&vectors).reshape([b * n, -1, 3]),
-            frame: e.repeat([1, self.horizons.pred() as i64, 1, 1]),
+            frame,
+            regressed,
             xyz,
             cloud,
             graph,
             encoded: Default::default(),
         }
+    }
+
+    /// The node inputs of the cloud alone ([`cloud_input`]): rgb and the grippers
+    /// `[B·N, 3 + F, 1]`, the point about the centroid `[B·N, 1, 3]`.
+    fn cloud_features(cloud: &Tensor, grippers: &Tensor) -> Features {
+        let s = cloud.size();
+        let xyz = cloud.narrow(2, 0, 3);
+        let centred = xyz - cloud.narrow(2, 0, 3).mean_dim(1, true, None::<Kind>);
+        let scalars = Tensor::cat(&[cloud.narrow(2, 3, 3), grippers.shallow_clone()], -1);
+        vec![
+            Some(scalars.reshape([s[0] * s[1], -1, 1])),
+            Some(to_harmonic_order(&centred).reshape([s[0] * s[1], 1, 3])),
+        ]
+    }
+
+    /// The cloud anchor: one pose per arm `[B, arms, 4, 4]` voted by the points.
+    fn regress_anchor(&self, graph: &Graph, features: &Features, xyz: &Tensor) -> Tensor {
+        let net = self.anchor.as_ref().expect("the cloud anchor's net");
+        let s = xyz.size();
+        let (b, n, a) = (s[0], s[1], self.arms as i64);
+        let out = net.position.forward(graph, features)[0].as_ref().unwrap().reshape([b, n, 4 * a]);
+        let vectors = net.orientation.forward(graph, features)[1].as_ref().unwrap().shallow_clone();
+        let columns = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, a, 2, 3]);
+        voted_poses(&out.narrow(2, 0, a), &out.narrow(2, a, 3 * a).reshape([b, n, a, 3]), &columns, xyz)
     }
 
     /// The inverse of [`rows_to_poses`]: `[B, T, D]`.
@@ -661,16 +825,11 @@ impl Etseed {
                     t.forward(scene.graph(), &f)[l].as_ref().unwrap() + skip.forward(&f)[l].as_ref().unwrap()
                 };
                 let out = with_skip(position, &skips[0], 0).reshape([b, n, 5 * p]);
-                let heat = out.narrow(2, 0, p).softmax(1, None::<Kind>); // [B, N, P]
-                let centroid = heat.transpose(1, 2).bmm(&scene.xyz); // [B, P, 3]
                 let offsets = out.narrow(2, p, 3 * p).reshape([b, n, p, 3]);
-                let offset = (offsets * heat.unsqueeze(-1)).sum_dim_intlist(1, false, None::<Kind>); // [B, P, 3]
                 let gripper = out.narrow(2, 4 * p, p).mean_dim(1, false, None::<Kind>);
                 let vectors = with_skip(orientation, &skips[1], 1);
-                let v = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, p, 2, 3]);
-                let rotation = lie::gram_schmidt(&v.select(2, 0), &v.select(2, 1));
-                let offset = rotation.matmul(&offset.unsqueeze(-1)).squeeze_dim(-1);
-                (lie::from_rt(&rotation, &(centroid + offset)), gripper)
+                let columns = from_harmonic_order(&Self::pool(&vectors, b)).reshape([b, p, 2, 3]);
+                (voted_poses(&out.narrow(2, 0, p), &offsets, &columns, &scene.xyz), gripper)
             }
             EquivariantNet::PointNet { encoder, head } => {
                 let feature = scene.encoded[1].get_or_init(|| self.encode_points(encoder, scene));
@@ -708,9 +867,9 @@ impl Etseed {
         self.denoise_along(obs, h, None, false)
     }
 
-    /// [`Self::denoise`], pushing each intermediate H^K … H¹ placed in the world
-    /// (`E·H^k`, `[B, P, 4, 4]`) onto `path` when one is given; `reuse`: one scene
-    /// for all steps.
+    /// [`Self::denoise`] ([`Se3Diffusion::sample`] with the nets), pushing each
+    /// intermediate H^K … H¹ placed in the world (`F·H^k`, `[B, P, 4, 4]`) onto `path`
+    /// when one is given; `reuse`: one scene for all steps.
     fn denoise_along(
         &self,
         obs: &ObsBatch,
@@ -720,22 +879,19 @@ impl Etseed {
     ) -> (Tensor, Tensor) {
         let shared = self.scene(obs);
         let steps = self.config.diffusion.steps;
-        let mut h = h.to_device(self.device);
-        for k in (1..=steps).rev() {
+        self.diffusion.sample(h.to_device(self.device), |k, h| {
             let fresh = (!reuse && k < steps).then(|| self.scene(obs));
             let scene = fresh.as_ref().unwrap_or(&shared);
             if let Some(path) = path.as_deref_mut() {
-                path.push(lie::compose(&scene.frame, &h));
+                path.push(lie::compose(&scene.frame, h));
             }
-            let (x, step) = (pose_numbers(&h), self.step_fraction(scene, k, steps));
+            let (x, step) = (pose_numbers(h), self.step_fraction(scene, k, steps));
             if k == 1 {
                 let (relative, gripper) = self.equivariant_step(scene, &x, &step);
-                return (Se3Diffusion::last_step(&relative, &h), gripper);
+                return (relative, Some(gripper));
             }
-            let (relative, _) = numbers_to_transform(&self.invariant_numbers(scene, &x, &step));
-            h = self.diffusion.step(&relative, &h, k);
-        }
-        unreachable!("K ≥ 1 steps end in the equivariant one")
+            (numbers_to_transform(&self.invariant_numbers(scene, &x, &step)).0, None)
+        })
     }
 
     /// The canonical chunk `[B, P, 4, 4]` as the Euclidean process's numbers `[B, P, 9]`.
@@ -807,14 +963,154 @@ impl Etseed {
     }
 }
 
+/// Translation (m) and rotation (rad) errors of poses, each the mean over the poses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PoseError {
+    pub translation: f64,
+    pub rotation: f64,
+}
+
+impl PoseError {
+    /// Of `a` against `b`, both `[..., 4, 4]`.
+    fn of(a: &Tensor, b: &Tensor) -> Self {
+        let (ra, ta) = lie::to_rt(a);
+        let (rb, tb) = lie::to_rt(b);
+        let angle = lie::so3_log(&rb.transpose(-1, -2).matmul(&ra)).square().sum_dim_intlist(-1, false, None::<Kind>);
+        let shift = (ta - tb).square().sum_dim_intlist(-1, false, None::<Kind>);
+        let mean = |t: Tensor| t.sqrt().mean(Kind::Double).double_value(&[]);
+        Self { translation: mean(shift), rotation: mean(angle) }
+    }
+
+    /// The mean of `parts` weighted by their window counts.
+    fn weighted(parts: &[(Self, usize)]) -> Self {
+        let n: usize = parts.iter().map(|p| p.1).sum();
+        let f = |g: fn(&Self) -> f64| parts.iter().map(|(e, w)| g(e) * *w as f64).sum::<f64>() / n.max(1) as f64;
+        Self { translation: f(|e| e.translation), rotation: f(|e| e.rotation) }
+    }
+}
+
+/// The SE(3) chain measured on one batch of training windows, teacher-forced: where
+/// it loses the demonstrated poses (the paper's Algorithms give no other view of it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ChainDiagnosis {
+    pub windows: usize,
+    /// The invariant net's loss (mean angle + mean translation error, as trained) at
+    /// one k drawn uniformly in each bucket `[lo, hi]` per window.
+    pub loss_by_k: Vec<(usize, usize, f64)>,
+    /// The last step's loss at k = 1.
+    pub last_step_loss: f64,
+    /// H⁰ after the last step from H¹ drawn by the forward process, against the demo's.
+    pub last_step_from_forward: PoseError,
+    /// H⁰ after the last step from the sampler's own H¹ (the chain run from the
+    /// identity), against the demo's: the plan the policy executes.
+    pub last_step_from_sampler: PoseError,
+    /// The sampler's H¹ against the forward process's noise-free one, `F·Exp(√ᾱ₁ Log C)`.
+    pub sampler_h1_off_path: PoseError,
+    /// The cloud anchor against each arm's first demonstrated pose ([`Anchor::Cloud`]).
+    pub anchor: Option<PoseError>,
+}
+
+impl ChainDiagnosis {
+    /// The window-weighted mean of several batches' diagnoses.
+    pub fn merge(parts: &[ChainDiagnosis]) -> Option<ChainDiagnosis> {
+        let first = parts.first()?;
+        let n: usize = parts.iter().map(|p| p.windows).sum();
+        let mean =
+            |f: &dyn Fn(&ChainDiagnosis) -> f64| parts.iter().map(|p| f(p) * p.windows as f64).sum::<f64>() / n as f64;
+        let errors = |f: &dyn Fn(&ChainDiagnosis) -> PoseError| {
+            PoseError::weighted(&parts.iter().map(|p| (f(p), p.windows)).collect::<Vec<_>>())
+        };
+        Some(ChainDiagnosis {
+            windows: n,
+            loss_by_k: (0..first.loss_by_k.len())
+                .map(|i| (first.loss_by_k[i].0, first.loss_by_k[i].1, mean(&|p| p.loss_by_k[i].2)))
+                .collect(),
+            last_step_loss: mean(&|p| p.last_step_loss),
+            last_step_from_forward: errors(&|p| p.last_step_from_forward),
+            last_step_from_sampler: errors(&|p| p.last_step_from_sampler),
+            sampler_h1_off_path: errors(&|p| p.sampler_h1_off_path),
+            anchor: first.anchor.map(|_| errors(&|p| p.anchor.expect("every part of one model"))),
+        })
+    }
+}
+
+/// The k-buckets of [`ChainDiagnosis::loss_by_k`]: 2 … K cut at a tenth, a quarter,
+/// a half and three quarters of K (K = 100: 2–10, 11–25, 26–50, 51–75, 76–100).
+fn k_buckets(steps: usize) -> Vec<(usize, usize)> {
+    let mut edges = vec![1];
+    for f in [0.1, 0.25, 0.5, 0.75, 1.0] {
+        let e = ((f * steps as f64) as usize).min(steps);
+        if e > *edges.last().expect("one edge") {
+            edges.push(e);
+        }
+    }
+    edges.windows(2).map(|w| (w[0] + 1, w[1])).collect()
+}
+
+impl Etseed {
+    fn diagnose(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> ChainDiagnosis {
+        let scene = self.scene(&batch.obs);
+        let (h0, _) = rows_to_poses(&batch.action.to_device(self.device));
+        let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
+        let b = h0.size()[0];
+        let steps = self.config.diffusion.steps;
+        let loss_by_k = k_buckets(steps)
+            .into_iter()
+            .map(|(lo, hi)| {
+                let ks: Vec<usize> = (0..b).map(|_| rng.gen_range(lo..=hi)).collect();
+                let eps = randn(rng, &[b, self.poses(), 6]).to_device(self.device);
+                let hk = self.diffusion.add_noise(&canonical, &eps, &ks);
+                let numbers =
+                    self.invariant_numbers(&scene, &pose_numbers(&hk), &self.step_fractions(&scene, &ks, steps));
+                let (relative, _) = numbers_to_transform(&numbers);
+                (lo, hi, Se3Diffusion::loss(&relative, &Se3Diffusion::target(&canonical, &hk)).double_value(&[]))
+            })
+            .collect();
+        let last = |h1: &Tensor| {
+            let (relative, _) = self.equivariant_step(&scene, &pose_numbers(h1), &self.step_fraction(&scene, 1, steps));
+            (Se3Diffusion::last_step(&relative, h1), relative)
+        };
+        let eps = randn(rng, &[b, self.poses(), 6]).to_device(self.device);
+        let forward_h1 = self.diffusion.add_noise(&canonical, &eps, &vec![1; b as usize]);
+        let (from_forward, relative) = last(&forward_h1);
+        let last_step_loss = Se3Diffusion::loss(&relative, &Se3Diffusion::target(&h0, &forward_h1)).double_value(&[]);
+        let mut sampler_h1 = None;
+        let (from_sampler, _) = self.diffusion.sample(self.start(&batch.obs), |k, h| {
+            let (x, step) = (pose_numbers(h), self.step_fraction(&scene, k, steps));
+            if k == 1 {
+                sampler_h1 = Some(h.shallow_clone());
+                let (relative, gripper) = self.equivariant_step(&scene, &x, &step);
+                return (relative, Some(gripper));
+            }
+            (numbers_to_transform(&self.invariant_numbers(&scene, &x, &step)).0, None)
+        });
+        let noise_free = lie::exp(&(lie::log(&canonical) * self.diffusion.alpha_bar(1).sqrt()));
+        let world = |h: &Tensor| lie::compose(&scene.frame, h);
+        ChainDiagnosis {
+            windows: b as usize,
+            loss_by_k,
+            last_step_loss,
+            last_step_from_forward: PoseError::of(&from_forward, &h0),
+            last_step_from_sampler: PoseError::of(&from_sampler, &h0),
+            sampler_h1_off_path: PoseError::of(&world(&sampler_h1.expect("K ≥ 1")), &world(&noise_free)),
+            anchor: scene.regressed.as_ref().map(|f| PoseError::of(f, &h0.narrow(1, 0, self.arms as i64))),
+        }
+    }
+}
+
 impl Model for Etseed {
     fn loss(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Tensor {
         let scene = self.scene(&batch.obs);
         let (h0, grippers) = rows_to_poses(&batch.action.to_device(self.device));
         let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
-        match self.euclidean {
+        let chain = match self.euclidean {
             None => self.se3_loss(&scene, &canonical, &h0, &grippers, rng),
             Some(_) => self.euclidean_loss(&scene, &canonical, &grippers, rng),
+        };
+        match &scene.regressed {
+            // The cloud anchor regresses each arm's first pose of the chunk.
+            Some(f) => chain + Se3Diffusion::loss(f, &h0.narrow(1, 0, self.arms as i64)),
+            None => chain,
         }
     }
 
@@ -827,6 +1123,10 @@ impl Model for Etseed {
             }
         };
         self.poses_to_rows(&poses, &grippers.clamp(0.0, 1.0))
+    }
+
+    fn chain_diagnosis(&self, batch: &Batch, rng: &mut ChaCha8Rng) -> Option<ChainDiagnosis> {
+        (self.euclidean.is_none()).then(|| self.diagnose(batch, rng))
     }
 
     /// The intermediate poses are shown with the sample's grippers (the Euclidean
@@ -865,6 +1165,7 @@ mod tests {
             revision: REVISION,
             backbone: EtseedBackbone::default(),
             process: EtseedProcess::default(),
+            anchor: Anchor::default(),
         }
     }
 
@@ -1016,6 +1317,146 @@ mod tests {
             let err = (got - expected).abs().max().double_value(&[]);
             assert!(err > 1e-3, "a plain point network followed the motion to {err}");
         }
+    }
+
+    fn anchored(anchor: Anchor) -> EtseedConfig {
+        EtseedConfig { anchor, ..config() }
+    }
+
+    /// `obs` with its cloud alone moved by (r, t): the arm's state as it was.
+    fn cloud_moved(obs: &ObsBatch, r: &Tensor, t: &Tensor) -> ObsBatch {
+        let b = obs.cloud.size()[0];
+        let cloud = crate::augment::transform_points(&obs.cloud, &r.expand([b, 3, 3], false), &t.expand([b, 3], false));
+        ObsBatch { cloud, state: obs.state.shallow_clone() }
+    }
+
+    /// The largest error (f64) of the plans `[B, 4, 10]` sampled for a cloud moved alone
+    /// by each of 3 motions against the first plan moved by it.
+    fn error_when_the_object_moves_alone(m: &Etseed) -> f64 {
+        let obs = observation(2);
+        let sample = |o: &ObsBatch| tch::no_grad(|| m.sample(o, &mut Noise::seeded(9, o.batch_size())));
+        let a0 = sample(&obs);
+        (0..3)
+            .map(|seed| {
+                let (r, t) = motion(seed);
+                let err = (sample(&cloud_moved(&obs, &r, &t)) - moved_rows(&a0, &r, &t)).abs().max();
+                err.double_value(&[])
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn reading_the_cloud_alone_the_plan_moves_with_the_object_wherever_the_arm_is() {
+        // f64: the object's cloud moved by g with the arm's state fixed moves the plan by
+        // g to 1e-9, for the cloud anchor (a pose regressed from the cloud) and the
+        // world chain. The mutation it fails on is the end-effector anchor, which
+        // reads the arm's pose (`etseed`): its plans do not follow the object alone.
+        for anchor in [Anchor::Cloud, Anchor::World, Anchor::EndEffector] {
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let m = Etseed::new(vs.root(), &anchored(anchor), Horizons::new(2, 4, 2).unwrap(), 10, None);
+            vs.double();
+            let err = error_when_the_object_moves_alone(&m);
+            match anchor {
+                Anchor::EndEffector => assert!(err > 1e-3, "the end-effector anchor followed the object to {err}"),
+                _ => assert!(err < 1e-9, "{anchor:?}: {err}"),
+            }
+        }
+        // The cloud anchor's training loss is unchanged when scene and demo move
+        // together, at both nets. The world chain's is not, at either: its targets
+        // H⁰(H^k)⁻¹ are world transforms (only its sampler, started at the world's
+        // identity, is equivariant: the paper's chain as written).
+        for equivariant_probability in [0.0, 1.0] {
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let cfg = EtseedConfig { equivariant_probability, ..anchored(Anchor::Cloud) };
+            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
+            vs.double();
+            assert_the_loss_is_invariant(&m, &format!("the cloud anchor, p_eqv {equivariant_probability}"));
+        }
+    }
+
+    #[test]
+    fn the_cloud_anchor_reads_no_arm_pose_and_its_net_takes_gradients() {
+        // The plan of the cloud anchor does not change when only the arm's poses do
+        // (the grippers kept); its anchor net and both chain nets train.
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &anchored(Anchor::Cloud), Horizons::new(2, 4, 2).unwrap(), 10, None);
+        vs.double();
+        let obs = observation(2);
+        let other = observation(2);
+        let grip = |o: &ObsBatch| o.state.reshape([2, 2, 1, 10]).narrow(3, 9, 1);
+        let poses = other.state.reshape([2, 2, 1, 10]).narrow(3, 0, 9);
+        let state = Tensor::cat(&[poses, grip(&obs)], 3).reshape([2, 2, 10]);
+        let arm_moved = ObsBatch { cloud: obs.cloud.shallow_clone(), state };
+        let sample = |o: &ObsBatch| tch::no_grad(|| m.sample(o, &mut Noise::seeded(3, 2)));
+        assert!((sample(&obs) - sample(&arm_moved)).abs().max().double_value(&[]) < 1e-12);
+        for equivariant_probability in [0.0, 1.0] {
+            let mut vs = nn::VarStore::new(Device::Cpu);
+            let cfg = EtseedConfig { equivariant_probability, ..anchored(Anchor::Cloud) };
+            let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
+            vs.double();
+            let poses = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
+            let action = m.poses_to_rows(&poses, &Tensor::rand([2, 4], (Kind::Double, Device::Cpu)));
+            let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
+            m.loss(&Batch { obs: obs.to_device(Device::Cpu), action, frames: None }, &mut rng).backward();
+            let net = if equivariant_probability == 0.0 { "invariant" } else { "equivariant" };
+            for part in ["anchor", net] {
+                let trained = vs.variables().into_iter().any(|(n, v)| n.starts_with(part) && v.grad().defined());
+                assert!(trained, "p_eqv {equivariant_probability}: the {part} net takes gradients");
+            }
+        }
+    }
+
+    #[test]
+    fn with_the_true_transforms_for_nets_the_sampler_returns_the_demonstrated_poses() {
+        // The oracle sampler, f64: the nets replaced by the true Ĥ^{k→0} = C (H^k)⁻¹ of
+        // the canonical chunk C = F⁻¹H⁰ (k ≥ 2) and H⁰ (H¹)⁻¹ (the last step), from the
+        // identity, returns H⁰; and its H¹ is the forward process's noise-free one,
+        // Exp(√ᾱ₁ Log C). Mutations it fails on: the official code's λ₁ (√ᾱ_k for √α_k)
+        // leaves H¹ short of that, and a last step composed on the right (H¹ Ĥ) misses H⁰.
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let cfg = EtseedConfig {
+            diffusion: Se3DiffusionConfig { steps: 100, rotation_scale: 0.05, translation_scale: 0.03 },
+            ..anchored(Anchor::Cloud)
+        };
+        let m = Etseed::new(vs.root(), &cfg, Horizons::new(2, 4, 2).unwrap(), 10, None);
+        vs.double();
+        let obs = observation(2);
+        let scene = tch::no_grad(|| m.scene(&obs));
+        let h0 = lie::exp(&(Tensor::randn([2, 4, 6], (Kind::Double, Device::Cpu)) * 0.5));
+        let canonical = lie::compose(&lie::inverse(&scene.frame), &h0);
+        let mut h1 = None;
+        let (got, _) = m.diffusion.sample(m.start(&obs), |k, h| {
+            if k == 1 {
+                h1 = Some(h.shallow_clone());
+                return (Se3Diffusion::target(&h0, h), Some(Tensor::zeros([2, 4], (Kind::Double, Device::Cpu))));
+            }
+            (Se3Diffusion::target(&canonical, h), None)
+        });
+        assert!((got - &h0).abs().max().double_value(&[]) < 1e-9, "the oracle's plan is H⁰");
+        let forward = lie::exp(&(lie::log(&canonical) * m.diffusion.alpha_bar(1).sqrt()));
+        let err = (h1.unwrap() - forward).abs().max().double_value(&[]);
+        assert!(err < 1e-6, "H¹ is off the forward process's path by {err}");
+    }
+
+    #[test]
+    fn the_chain_diagnosis_covers_every_k_and_merges_by_windows() {
+        assert_eq!(k_buckets(100), [(2, 10), (11, 25), (26, 50), (51, 75), (76, 100)]);
+        assert_eq!(k_buckets(4), [(2, 2), (3, 3), (4, 4)]);
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = Etseed::new(vs.root(), &anchored(Anchor::Cloud), Horizons::new(2, 4, 2).unwrap(), 10, None);
+        vs.double();
+        let poses = lie::exp(&(Tensor::randn([3, 4, 6], (Kind::Double, Device::Cpu)) * 0.4));
+        let action = m.poses_to_rows(&poses, &Tensor::rand([3, 4], (Kind::Double, Device::Cpu)));
+        let batch = Batch { obs: observation(3), action, frames: None };
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(4);
+        let d = tch::no_grad(|| m.chain_diagnosis(&batch, &mut rng)).unwrap();
+        assert_eq!((d.windows, d.loss_by_k.len()), (3, 3));
+        assert!(d.anchor.is_some() && d.last_step_loss.is_finite() && d.last_step_from_sampler.translation > 0.0);
+        let mut other = d.clone();
+        (other.windows, other.last_step_loss) = (1, d.last_step_loss + 4.0);
+        let merged = ChainDiagnosis::merge(&[d.clone(), other]).unwrap();
+        assert_eq!(merged.windows, 4);
+        assert!((merged.last_step_loss - (d.last_step_loss + 1.0)).abs() < 1e-12);
     }
 
     #[test]

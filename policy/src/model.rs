@@ -27,6 +27,11 @@ pub trait Model {
     fn sample_path(&self, obs: &ObsBatch, noise: &mut Noise) -> Vec<Tensor> {
         vec![self.sample(obs, noise)]
     }
+    /// ET-SEED's SE(3) chain measured on training windows ([`crate::etseed::ChainDiagnosis`]);
+    /// `None` for the models without one.
+    fn chain_diagnosis(&self, _batch: &Batch, _rng: &mut ChaCha8Rng) -> Option<crate::etseed::ChainDiagnosis> {
+        None
+    }
 }
 
 pub struct Network {

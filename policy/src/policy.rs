@@ -61,6 +61,15 @@ impl DiffusionPolicy {
         Self { meta, net }
     }
 
+    /// The network's [`Model::chain_diagnosis`] of `batch`, without gradients.
+    pub fn chain_diagnosis(
+        &self,
+        batch: &crate::data::Batch,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Option<crate::etseed::ChainDiagnosis> {
+        tch::no_grad(|| self.net.model.chain_diagnosis(batch, rng))
+    }
+
     /// The full predicted chunk `[B, Tp, D]` on the CPU.
     pub fn predict(&mut self, obs: &ObsBatch, noise: &mut Noise) -> Tensor {
         check_rows(obs, noise);

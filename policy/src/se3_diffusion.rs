@@ -107,6 +107,22 @@ impl Se3Diffusion {
         lie::exp(&(lie::log(&h0) * l0 + lie::log(hk) * l1))
     }
 
+    /// Algorithm 2 from `h` = H^K `[..., 4, 4]`: `predict(k, H^k)` gives Ĥ^{k→0} for
+    /// k = K … 2 (the invariant steps) and, at k = 1, Ĥ^{1→0} with the grippers (the
+    /// equivariant step); returns H⁰ and those grippers.
+    pub fn sample(
+        &self,
+        mut h: Tensor,
+        mut predict: impl FnMut(usize, &Tensor) -> (Tensor, Option<Tensor>),
+    ) -> (Tensor, Tensor) {
+        for k in (2..=self.config.steps).rev() {
+            let (relative, _) = predict(k, &h);
+            h = self.step(&relative, &h, k);
+        }
+        let (relative, grippers) = predict(1, &h);
+        (Self::last_step(&relative, &h), grippers.expect("the last step gives the grippers"))
+    }
+
     /// The last (equivariant) step: `H⁰ = Ĥ^{1→0} H¹`.
     pub fn last_step(relative: &Tensor, h1: &Tensor) -> Tensor {
         lie::compose(relative, h1)

@@ -5,7 +5,7 @@
 //! always show the same figure.
 
 use crate::summary::SummaryRow;
-use crate::table::{METHOD_ORDER, TASK_ORDER, method_title, task_title};
+use crate::table::{METHOD_ORDER, method_title, task_position, task_title};
 
 type Rgb = [u8; 3];
 
@@ -62,7 +62,9 @@ impl Figure {
             .filter(|r| r.demos > 0 || rows.iter().all(|x| x.demos == 0))
             .map(|r| (r.task.clone(), r.setting.clone(), r.demos))
             .collect();
-        keys.sort_by_key(|(t, s, d)| (pos(t, &TASK_ORDER), t.clone(), s != "T", *d));
+        keys.sort_by(|(t, s, d), (u, r, e)| {
+            (task_position(t), t, s != "T", d).cmp(&(task_position(u), u, r != "T", e))
+        });
         keys.dedup();
         let groups: Vec<_> = keys
             .into_iter()

@@ -12,12 +12,13 @@ pub const TASK_ORDER: [&str; 6] =
 
 /// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
 /// (`still`, the lower, and the expert, the upper) last.
-pub const METHOD_ORDER: [&str; 11] = [
+pub const METHOD_ORDER: [&str; 12] = [
     "dp3",
     "dp3_aug",
     "dp3_canon",
     "equibot",
     "equibot_etseed_inputs",
+    "etseed_cloud",
     "etseed",
     "etseed_no_se3",
     "etseed_no_se3_world",
@@ -45,8 +46,30 @@ impl std::str::FromStr for Format {
     }
 }
 
+/// A task's own name and its start: `open_door@object` → (`open_door`, `Some("object")`).
+pub fn task_and_start(task: &str) -> (&str, Option<&str>) {
+    match task.split_once('@') {
+        Some((base, start)) => (base, Some(start)),
+        None => (task, None),
+    }
+}
+
+/// `open_door` → "Open Door"; a start other than the task's own is named after it:
+/// `open_door@object` → "Open Door (object start)".
 pub fn task_title(task: &str) -> String {
-    task.split('_').map(|w| w[..1].to_uppercase() + &w[1..]).collect::<Vec<_>>().join(" ")
+    let (base, start) = task_and_start(task);
+    let title = base.split('_').map(|w| w[..1].to_uppercase() + &w[1..]).collect::<Vec<_>>().join(" ");
+    match start {
+        Some(s) => format!("{title} ({s} start)"),
+        None => title,
+    }
+}
+
+/// Where a task (at either start) stands in the paper's order: its own name's place,
+/// its object start after it.
+pub fn task_position(task: &str) -> (usize, Option<&str>) {
+    let (base, start) = task_and_start(task);
+    (TASK_ORDER.iter().position(|k| *k == base).unwrap_or(TASK_ORDER.len()), start)
 }
 
 pub fn method_title(method: &str) -> String {
@@ -56,13 +79,22 @@ pub fn method_title(method: &str) -> String {
         "dp3_canon" => "DP3 (EE frame)".into(),
         "equibot" => "EquiBot".into(),
         "equibot_etseed_inputs" => "EquiBot, ET-SEED's inputs".into(),
-        "etseed" => "ET-SEED".into(),
+        "etseed_cloud" => "ET-SEED".into(),
+        "etseed" => "ET-SEED (EE frame)".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
         "etseed_no_se3_world" => "ET-SEED w/o SE(3), world inputs".into(),
         "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),
         "still" => "Still".into(),
         "expert" => "Expert".into(),
         other => other.into(),
+    }
+}
+
+/// The paper's method a row of ours reproduces: ET-SEED for both ET-SEEDs.
+pub fn paper_method(method: &str) -> &str {
+    match method {
+        "etseed_cloud" => "etseed",
+        other => other,
     }
 }
 
@@ -91,7 +123,12 @@ impl Layout {
             demos.push(0); // only the expert: one column per setting
         }
         Self {
-            tasks: order(rows.iter().map(|r| r.task.as_str()), &TASK_ORDER),
+            tasks: {
+                let mut t: Vec<String> = rows.iter().map(|r| r.task.clone()).collect();
+                t.sort_by(|a, b| (task_position(a), a).cmp(&(task_position(b), b)));
+                t.dedup();
+                t
+            },
             methods: order(rows.iter().map(|r| r.method.as_str()), &METHOD_ORDER),
             settings: SETTINGS.into_iter().filter(|s| rows.iter().any(|r| r.setting == *s)).collect(),
             demos,
@@ -129,7 +166,8 @@ fn cell_text(
     if ours.is_some_and(|r| r.sim_failures > 0) {
         s += FAILURE_MARK;
     }
-    if let Some(p) = paper.and_then(|p| p.get(metric, task, method, setting, demos)) {
+    // The paper ran each task from one start: its figure stands beside both of ours.
+    if let Some(p) = paper.and_then(|p| p.get(metric, task_and_start(task).0, paper_method(method), setting, demos)) {
         let PaperValue { mean, std } = p;
         s += &match std {
             Some(sd) => format!(" ({mean}{pm}{sd})"),
@@ -262,8 +300,9 @@ fn csv(rows: &[SummaryRow], paper: Option<&PaperTable>) -> String {
     let mut lines = plain.lines();
     let mut out = format!("{},paper_success_mean,paper_success_std,paper_geodesic_mean\n", lines.next().unwrap());
     for (line, r) in lines.zip(rows) {
-        let s = p.get(Metric::Success, &r.task, &r.method, &r.setting, r.demos);
-        let g = p.get(Metric::Geodesic, &r.task, &r.method, &r.setting, r.demos);
+        let (task, method) = (task_and_start(&r.task).0, paper_method(&r.method));
+        let s = p.get(Metric::Success, task, method, &r.setting, r.demos);
+        let g = p.get(Metric::Geodesic, task, method, &r.setting, r.demos);
         out += &format!("{line},{},{},{}\n", fmt(s, false), fmt(s, true), fmt(g, false));
     }
     out
@@ -300,10 +339,10 @@ mod tests {
         // Methods in the paper's order, the expert last; two seeds give mean ± std, one seed a mean.
         let body: Vec<&&str> = lines.iter().filter(|l| l.starts_with("| ") && !l.starts_with("| method")).collect();
         assert_eq!(body[0], &"| DP3 | 60.0 | 10.0 | 50.0 | 5.0 |");
-        assert_eq!(body[1], &"| ET-SEED | 67.5 ± 3.5 | 60.0 ± 0.0 | – | – |");
+        assert_eq!(body[1], &"| ET-SEED (EE frame) | 67.5 ± 3.5 | 60.0 ± 0.0 | – | – |");
         assert_eq!(body[2], &"| Expert | 100.0 | 100.0 | – | – |");
         assert!(md.contains("**Table 2"));
-        assert!(md.contains("| ET-SEED | 0.150 ± 0.071 | 0.150 ± 0.071 | – | – |"), "{md}");
+        assert!(md.contains("| ET-SEED (EE frame) | 0.150 ± 0.071 | 0.150 ± 0.071 | – | – |"), "{md}");
     }
 
     #[test]
@@ -325,9 +364,33 @@ mod tests {
     }
 
     #[test]
+    fn a_task_from_the_object_start_is_a_row_block_of_its_own_after_its_task_with_the_papers_figure() {
+        let rows = summarise(&[
+            cell("open_door@object", "etseed_cloud", 25, 0, [13, 12], 20),
+            cell("rotate_triangle", "dp3", 25, 0, [10, 1], 20),
+            cell("open_door", "dp3", 25, 0, [12, 2], 20),
+        ])
+        .unwrap();
+        let md = render(&rows, Format::Markdown, Some(&PaperTable::load()), None);
+        let head = "| method | Open Door T 25 | Open Door NP 25 | Open Door (object start) T 25 | \
+                    Open Door (object start) NP 25 | Rotate Triangle T 25 | Rotate Triangle NP 25 |";
+        assert!(md.lines().any(|l| l == head), "{md}");
+        // The paper ran the door from one start: its ET-SEED figure stands beside `etseed_cloud`'s.
+        assert!(
+            md.contains("| ET-SEED | – (66 ± 2.24) | – (66 ± 2.74) | 65.0 (66 ± 2.24) | 60.0 (66 ± 2.74) |"),
+            "{md}"
+        );
+        let csv = render(&rows, Format::Csv, Some(&PaperTable::load()), None);
+        assert!(
+            csv.lines().any(|l| l.starts_with("open_door@object,etseed_cloud,T,") && l.ends_with(",66,2.24,0.127")),
+            "{csv}"
+        );
+    }
+
+    #[test]
     fn the_paper_column_sits_beside_ours() {
         let md = render(&rows(), Format::Markdown, Some(&PaperTable::load()), None);
-        assert!(md.contains("| ET-SEED | 67.5 ± 3.5 (66 ± 2.24) | 60.0 ± 0.0 (66 ± 2.74) |"), "{md}");
+        assert!(md.contains("| ET-SEED (EE frame) | 67.5 ± 3.5 (66 ± 2.24) | 60.0 ± 0.0 (66 ± 2.74) |"), "{md}");
         assert!(md.contains("| DP3 | 0.100 (0.384) |"), "{md}");
         let csv = render(&rows(), Format::Csv, Some(&PaperTable::load()), None);
         assert!(csv.lines().next().unwrap().ends_with(",paper_success_mean,paper_success_std,paper_geodesic_mean"));
@@ -360,7 +423,7 @@ mod tests {
         let tex = render(&rows(), Format::Tex, None, None);
         assert_eq!(tex.matches("\\begin{tabular}").count(), 2, "one block per table here");
         assert!(tex.contains("& \\multicolumn{2}{c}{Open Door} & \\multicolumn{2}{c}{Rotate Triangle} \\\\"), "{tex}");
-        assert!(tex.contains("ET-SEED & 67.5\\textpm3.5 & 60.0\\textpm0.0 & -- & -- \\\\"), "{tex}");
+        assert!(tex.contains("ET-SEED (EE frame) & 67.5\\textpm3.5 & 60.0\\textpm0.0 & -- & -- \\\\"), "{tex}");
         assert!(!tex.contains('–'));
     }
 

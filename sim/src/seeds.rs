@@ -21,6 +21,8 @@ pub enum Purpose {
     // 6 was one sampling stream per evaluation, retired for `Sampling`.
     /// A policy's sampling noise for one plan of an episode ([`plan_stream`]).
     Sampling = 7,
+    /// Where a task's arms start at the object (`tasks::Start::Object`).
+    Start = 8,
 }
 
 /// SplitMix64's finaliser: a bijective, well-mixed map on u64.

@@ -5,8 +5,11 @@
 //! - `NP`: a T frame moved by a random SE(3) element `g`: a uniform rotation on
 //!   SO(3) and a translation uniform in a 20 cm box. Gravity turns with the frame,
 //!   and the arms move with the cell.
-//! - `NPO`: the paper's NP, the object only: the cell moves by `g` as in NP but the
-//!   arms start where they would in T, in world coordinates.
+//!   This is the official code's NP (its end effector starts at the moved object),
+//!   except gravity, which the official code keeps fixed.
+//! - `NPO`: the object only, a stricter setting of this project's own: the cell moves
+//!   by `g` as in NP but the arms start where they would in T, in world coordinates,
+//!   a start relative to the object that no demo showed.
 //!
 //! `task::Episode::new` composes them: `t` first, then `g`, from one stream.
 

@@ -21,6 +21,6 @@ pub mod transit;
 pub use frame::Setting;
 pub use registry::{TASKS, TaskName, UnknownTask, make};
 pub use task::{
-    Controller, Episode, Observation, Outcome, Rollout, SEED_LIMIT, SlipEvent, Still, Task, TaskSpec, demo_seed,
+    Controller, Episode, Observation, Outcome, Rollout, SEED_LIMIT, SlipEvent, Start, Still, Task, TaskSpec, demo_seed,
     eval_seed, rollout,
 };

@@ -34,6 +34,8 @@ pub const BOTTLE_RADIUS: f64 = 0.04;
 pub const BOTTLE_HEIGHT: f64 = 0.2;
 pub const CAP_RADIUS: f64 = 0.03;
 pub const CAP_HEIGHT: f64 = 0.03;
+/// The largest turn about the bottle's axis of the object start (rad): 15°.
+pub const START_YAW: f64 = 15.0 * PI / 180.0;
 /// The cap's seated centre in the task frame.
 pub const CAP_SEAT: [f64; 3] = [0.0, 0.0, BOTTLE_HEIGHT + 0.5 * CAP_HEIGHT];
 
@@ -43,6 +45,8 @@ pub struct OpenBottleCap {
     bottle: Option<(RigidBodyHandle, ColliderHandle)>,
     cap: Option<(RigidBodyHandle, ColliderHandle)>,
     thread: Option<Thread>,
+    /// Where its episodes start the arm (set by the registry).
+    start: crate::task::Start,
 }
 
 /// The thread between bottle and cap: its joint while engaged, and the loosening
@@ -106,6 +110,7 @@ impl OpenBottleCap {
             world: WorldConfig::default(),
         };
         Self {
+            start: crate::task::Start::Approach,
             spec,
             world: World::new(Pose::identity(), WorldConfig::default()),
             bottle: None,
@@ -184,6 +189,27 @@ impl Task for OpenBottleCap {
         self.bottle = Some(bottle);
         self.cap = Some(cap);
         self.thread = Some(Thread { bottle: bottle.0, cap: cap.0, joint: Some(thread), twist: 0.0, last_raw: 0.0 });
+    }
+
+    /// The paper's start (the official environment's end effector at the bottle
+    /// top): the gripper at the cap's centre pointing down the bottle's axis, turned
+    /// about it by up to [`START_YAW`], open.
+    fn object_start(&self, rng: &mut ChaCha8Rng) -> Option<Vec<Pose>> {
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.gen_range(-START_YAW..START_YAW));
+        let down = frame_from_zx(&-Vector3::z(), &Vector3::x());
+        Some(vec![pose(self.cap_local().translation.vector, yaw * down)])
+    }
+
+    fn has_object_start(&self) -> bool {
+        true
+    }
+
+    fn start(&self) -> crate::task::Start {
+        self.start
+    }
+
+    fn set_start(&mut self, start: crate::task::Start) {
+        self.start = start;
     }
 
     fn world(&self) -> &World {

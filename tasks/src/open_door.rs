@@ -29,6 +29,8 @@ pub const HINGE: [f64; 3] = [-0.2, -0.011, 0.3];
 /// The handle bar's centre on the door, in the door's frame: 15 cm from the
 /// hinge-free edge's centre line, 4 cm in front of the door.
 pub const HANDLE: [f64; 3] = [0.15, -0.05, 0.0];
+/// How far along the handle's bar from its centre the object start may hold it (m).
+pub const START_ALONG_BAR: f64 = 0.015;
 /// The hinge's damping factor (Rapier velocity motor with zero target).
 pub const HINGE_DAMPING: f32 = 1.0;
 
@@ -39,6 +41,8 @@ pub struct OpenDoor {
     door: Option<RigidBodyHandle>,
     door_collider: Option<ColliderHandle>,
     handle_collider: Option<ColliderHandle>,
+    /// Where its episodes start the arm (set by the registry).
+    start: crate::task::Start,
 }
 
 impl Default for OpenDoor {
@@ -60,6 +64,7 @@ impl OpenDoor {
             world: WorldConfig::default(),
         };
         Self {
+            start: crate::task::Start::Approach,
             spec,
             world: World::new(Pose::identity(), WorldConfig::default()),
             cabinet: None,
@@ -83,6 +88,13 @@ impl OpenDoor {
     /// The door's pose in the task frame.
     pub fn door_local(&self) -> Pose {
         self.world.body_local_pose(self.door())
+    }
+
+    /// The gripper pose that holds the handle `along` metres up its bar from the
+    /// bar's centre, in the door's frame: z into the door (the handle's inward
+    /// normal, +y), x along the bar.
+    pub fn grasp_in_door(along: f64) -> Pose {
+        pose(Vector3::from(HANDLE) + Vector3::z() * along, crate::common::frame_from_zx(&Vector3::y(), &Vector3::z()))
     }
 
     /// The door's closed pose turned about the hinge by `angle`, in the task frame.
@@ -138,6 +150,26 @@ impl Task for OpenDoor {
         self.door = Some(door);
         self.door_collider = Some(door_collider);
         self.handle_collider = Some(handle_collider);
+    }
+
+    /// The paper's start: the gripper at a point of the handle (up to
+    /// [`START_ALONG_BAR`] from the bar's centre, inside the grasp region), facing
+    /// along the handle's inward normal, open.
+    fn object_start(&self, rng: &mut ChaCha8Rng) -> Option<Vec<Pose>> {
+        let along = rng.gen_range(-START_ALONG_BAR..START_ALONG_BAR);
+        Some(vec![self.door_local() * Self::grasp_in_door(along)])
+    }
+
+    fn has_object_start(&self) -> bool {
+        true
+    }
+
+    fn start(&self) -> crate::task::Start {
+        self.start
+    }
+
+    fn set_start(&mut self, start: crate::task::Start) {
+        self.start = start;
     }
 
     fn world(&self) -> &World {

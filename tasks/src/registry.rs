@@ -1,6 +1,6 @@
 //! Tasks by their command-line names.
 
-use crate::task::Task;
+use crate::task::{Start, Task};
 use std::fmt;
 use std::str::FromStr;
 
@@ -14,42 +14,79 @@ pub const TASKS: &[&str] = &[
     crate::fling_garment::NAME,
 ];
 
+/// The tasks that offer the paper's start at the object ([`Start::Object`]), by the
+/// name of that variant: the task's name, `@`, the start's.
+pub const OBJECT_STARTS: &[&str] = &["rotate_triangle@object", "open_bottle_cap@object", "open_door@object"];
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("unknown task '{name}' (known: {})", TASKS.join(", "))]
+#[error("unknown task '{name}' (known: {}; from the object start: {})", TASKS.join(", "), OBJECT_STARTS.join(", "))]
 pub struct UnknownTask {
     pub name: String,
 }
 
-/// A task name checked against [`TASKS`] once, where it is read (a flag, a file):
-/// whatever holds one can build its task without asking again.
+/// A task from one of its starts, checked against [`TASKS`] and [`OBJECT_STARTS`]
+/// once, where it is read (a flag, a file): whatever holds one can build its task
+/// without asking again. Its name keys everything recorded of it (datasets, runs,
+/// cells), so that the two starts of a task never share a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct TaskName(&'static str);
 
 impl TaskName {
-    /// Every task, in table order.
+    /// Every task from its own start, in table order.
     pub fn all() -> impl Iterator<Item = TaskName> {
         TASKS.iter().map(|&t| TaskName(t))
     }
 
+    /// The name of this task at this start: `open_door` or `open_door@object`.
     pub fn as_str(self) -> &'static str {
         self.0
     }
 
+    /// The task's own name, without its start (what experts and tables know it by).
+    pub fn base(self) -> &'static str {
+        self.0.split('@').next().expect("a name")
+    }
+
+    pub fn start(self) -> Start {
+        if self.0.contains('@') { Start::Object } else { Start::Approach }
+    }
+
+    /// The same task from `start`; an error names a task without that start.
+    pub fn at(self, start: Start) -> Result<TaskName, String> {
+        let base = self.base();
+        match start {
+            Start::Approach => Ok(TaskName(TASKS.iter().find(|&&t| t == base).expect("a base task"))),
+            Start::Object => OBJECT_STARTS
+                .iter()
+                .find(|t| t.split('@').next() == Some(base))
+                .map(|&t| TaskName(t))
+                .ok_or_else(|| {
+                    let with: Vec<&str> = OBJECT_STARTS.iter().map(|t| t.split('@').next().expect("a name")).collect();
+                    format!("task {base} has no object start (tasks with one: {})", with.join(", "))
+                }),
+        }
+    }
+
     /// A fresh task of this name, not yet reset.
     pub fn make(self) -> Box<dyn Task> {
-        make(self.0).expect("a TaskName is one of TASKS")
+        make(self.0).expect("a TaskName is one of TASKS or OBJECT_STARTS")
     }
 
     /// The cloth tasks (two arms, the mass-spring garment).
     pub fn is_garment(self) -> bool {
-        self.0.ends_with("_garment")
+        self.base().ends_with("_garment")
     }
 }
 
 impl FromStr for TaskName {
     type Err = UnknownTask;
     fn from_str(s: &str) -> Result<Self, UnknownTask> {
-        TaskName::all().find(|t| t.0 == s).ok_or_else(|| UnknownTask { name: s.to_owned() })
+        TASKS
+            .iter()
+            .chain(OBJECT_STARTS)
+            .find(|&&t| t == s)
+            .map(|&t| TaskName(t))
+            .ok_or_else(|| UnknownTask { name: s.to_owned() })
     }
 }
 
@@ -59,8 +96,13 @@ impl fmt::Display for TaskName {
     }
 }
 
-/// A fresh task of the given name, not yet reset.
+/// A fresh task of the given name (at its start, [`OBJECT_STARTS`]), not yet reset.
 pub fn make(name: &str) -> Result<Box<dyn Task>, UnknownTask> {
+    if let Some(base) = name.strip_suffix("@object").filter(|_| OBJECT_STARTS.contains(&name)) {
+        let mut task = make(base)?;
+        task.set_start(Start::Object);
+        return Ok(task);
+    }
     match name {
         crate::open_door::NAME => Ok(Box::new(crate::open_door::OpenDoor::new())),
         crate::open_bottle_cap::NAME => Ok(Box::new(crate::open_bottle_cap::OpenBottleCap::new())),
@@ -81,7 +123,19 @@ mod tests {
         for t in TaskName::all() {
             assert_eq!(t.as_str().parse::<TaskName>(), Ok(t));
             assert_eq!(t.make().spec().name, t.as_str());
+            assert_eq!((t.base(), t.start()), (t.as_str(), Start::Approach));
+            let object = t.at(Start::Object);
+            assert_eq!(object.is_ok(), t.make().has_object_start(), "{t}: OBJECT_STARTS lists the tasks with one");
+            if let Ok(o) = object {
+                assert_eq!((o.base(), o.start(), o.at(Start::Approach)), (t.as_str(), Start::Object, Ok(t)));
+                assert_eq!(o.as_str().parse::<TaskName>(), Ok(o));
+                assert_eq!(o.make().start(), Start::Object);
+                assert_eq!(o.make().spec().name, t.as_str());
+            } else {
+                assert!(object.unwrap_err().contains(&format!("task {t} has no object start")));
+            }
         }
+        assert!("calligraphy@object".parse::<TaskName>().is_err());
         let e = "nope".parse::<TaskName>().unwrap_err().to_string();
         assert!(e.contains("unknown task 'nope'") && e.contains("open_door"), "{e}");
     }

@@ -41,6 +41,12 @@ pub const SIDE: f64 = 0.12;
 pub const THICKNESS: f64 = 0.02;
 /// Radius of the pusher ball (m).
 pub const PUSHER_RADIUS: f64 = 0.008;
+/// The expert's main push (the push the target transform was measured from): its
+/// contact this far from edge 0's midpoint toward corner 1 (m), the pusher this far
+/// from the edge before it (m), at the prism's mid-plane.
+pub const PUSH_LEVER: f64 = 0.4 * SIDE;
+pub const PUSH_CLEARANCE: f64 = 0.012;
+pub const PUSH_Z: f64 = 0.5 * THICKNESS;
 
 /// The triangle's corners in its own frame (centroid at the origin), counter-clockwise.
 pub fn corners() -> [Vector2<f64>; 3] {
@@ -79,6 +85,14 @@ impl Planar {
         let (a, b) = (fp[k], fp[(k + 1) % 3]);
         let t = (b - a).normalize();
         (0.5 * (a + b), t, Vector2::new(-t.y, t.x))
+    }
+
+    /// Where the pusher waits before the main push (task frame): [`PUSH_CLEARANCE`]
+    /// off edge 0 at its contact [`PUSH_LEVER`] from the midpoint, at [`PUSH_Z`].
+    pub fn main_push_start(&self) -> Vector3<f64> {
+        let (mid, t, n) = self.edge(0);
+        let before = mid + t * PUSH_LEVER - n * (PUSHER_RADIUS + PUSH_CLEARANCE);
+        Vector3::new(before.x, before.y, PUSH_Z)
     }
 
     /// The pose moved by the task's fixed transform of the triangle's frame.
@@ -142,6 +156,8 @@ pub struct RotateTriangle {
     outline: Vec<ColliderHandle>,
     target: Planar,
     start_iou: f64,
+    /// Where its episodes start the arm (set by the registry).
+    start: crate::task::Start,
 }
 
 impl Default for RotateTriangle {
@@ -164,6 +180,7 @@ impl RotateTriangle {
         };
         let zero = Planar { centre: Vector2::zeros(), yaw: 0.0 };
         Self {
+            start: crate::task::Start::Approach,
             spec,
             world: World::new(Pose::identity(), WorldConfig::default()),
             triangle: None,
@@ -240,6 +257,25 @@ impl Task for RotateTriangle {
         self.world = world;
         self.triangle = Some(triangle);
         self.start_iou = iou(&start, &self.target);
+    }
+
+    /// The official environment drives the triangle with no robot, so the paper has
+    /// no start for it; this one is where the expert's approach ends: the pusher
+    /// at the main push's start ([`Planar::main_push_start`]).
+    fn object_start(&self, _rng: &mut ChaCha8Rng) -> Option<Vec<Pose>> {
+        Some(vec![pose(self.planar().main_push_start(), frame_from_zx(&-Vector3::z(), &Vector3::x()))])
+    }
+
+    fn has_object_start(&self) -> bool {
+        true
+    }
+
+    fn start(&self) -> crate::task::Start {
+        self.start
+    }
+
+    fn set_start(&mut self, start: crate::task::Start) {
+        self.start = start;
     }
 
     fn world(&self) -> &World {

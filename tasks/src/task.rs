@@ -66,6 +66,26 @@ pub trait Task: Send {
     /// Brings what the cameras see up to date (a deforming mesh); called before
     /// each capture.
     fn prepare_observation(&mut self) {}
+    /// The paper's start at the object ([`Start::Object`]): one pose per arm in the task
+    /// frame, drawn from `rng` after [`reset`](Self::reset); `None` for a task that
+    /// offers none (its expert's approach reads nothing a cloud shows, or it has no
+    /// approach). Implement it together with [`has_object_start`](Self::has_object_start).
+    fn object_start(&self, _rng: &mut ChaCha8Rng) -> Option<Vec<Pose>> {
+        None
+    }
+    /// Whether [`object_start`](Self::object_start) gives a start.
+    fn has_object_start(&self) -> bool {
+        false
+    }
+    /// Where an episode of this task starts its arms (the registry sets it from the
+    /// task's name, `crate::registry::OBJECT_STARTS`).
+    fn start(&self) -> Start {
+        Start::Approach
+    }
+    /// Only called by the registry, with a start the task offers.
+    fn set_start(&mut self, start: Start) {
+        assert_eq!(start, Start::Approach, "{} has no {start} start", self.spec().name);
+    }
     /// The simulated cloth, if the task has one (for recordings: the cameras see it
     /// through a sensor mesh refreshed only before captures).
     fn cloth(&self) -> Option<&sim::cloth::Cloth> {
@@ -73,6 +93,46 @@ pub trait Task: Send {
     }
     /// For experts, which read the true state of their own task type.
     fn as_any(&self) -> &dyn Any;
+}
+
+/// Where an episode's arms start, relative to the object.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Start {
+    /// The task's own layout: the arm away from the object (the door's 30–40 cm in
+    /// front of it, the cap's 30–40 cm above), and its expert approaches first.
+    #[default]
+    Approach,
+    /// The paper's: the end effector at the object, where the expert's approach ends
+    /// (the door's handle, the cap, the triangle's first contact), so that a policy
+    /// reading only the object's cloud can tell where it is in the task.
+    Object,
+}
+
+impl Start {
+    pub const ALL: [Start; 2] = [Start::Approach, Start::Object];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Start::Approach => "approach",
+            Start::Object => "object",
+        }
+    }
+}
+
+impl std::fmt::Display for Start {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Start {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Start::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| format!("unknown start '{s}' (expected approach or object)"))
+    }
 }
 
 /// What a policy sees at a control step.
@@ -113,10 +173,12 @@ pub struct SlipEvent {
 pub struct Episode {
     pub task: Box<dyn Task>,
     pub setting: Setting,
+    pub start: Start,
     pub seed: u64,
     pub frame: Pose,
-    /// The arms' start poses in the task frame as the task laid them out. The arms
-    /// start there in T and NP; in NPO they start elsewhere and experts go here first.
+    /// The arms' start poses in the task frame as the task laid them out (at the object
+    /// for [`Start::Object`]). The arms start there in T and NP; in NPO they start
+    /// elsewhere and experts go here first.
     pub cell_starts: Vec<Pose>,
     /// NPO: per arm, the waypoints (task frame) of the transit from its start to its
     /// laid-out start that made the cell acceptable ([`transit::plan`]); empty in T and NP.
@@ -140,46 +202,66 @@ const NPO_DRAWS: usize = 1000;
 pub const DEPTH_NOISE: f64 = 0.001;
 
 impl Episode {
-    /// Resets `task` for `seed` in `setting`: the frame and the local state come
-    /// from separate streams, so the same seed gives the same local state in T, NP
-    /// and NPO, one T frame `t`, and NP's `g` as NPO's first draw.
+    /// Resets `task` for `seed` in `setting`, its arms at the task's start
+    /// ([`Task::start`]): the frame and the local state come from separate streams,
+    /// so the same seed gives the same local state in T, NP and NPO and from either
+    /// start, one T frame `t`, and NP's `g` as NPO's first draw. The object start is
+    /// drawn from a stream of its own after the scene.
     pub fn new(mut task: Box<dyn Task>, setting: Setting, seed: u64) -> Self {
+        let start = task.start();
         let mut frames = stream(seed, Purpose::Frame);
         let t = sample_t(&mut frames);
         let mut draw_cell = || sample_np_transform(&mut frames) * t;
+        let reset = |task: &mut Box<dyn Task>, frame: Pose| {
+            task.reset(frame, &mut stream(seed, Purpose::Scene));
+            if start == Start::Object {
+                let poses = task.object_start(&mut stream(seed, Purpose::Start)).expect("has_object_start");
+                let world = task.world_mut();
+                for (i, p) in poses.iter().enumerate() {
+                    world.place_arm(i, p);
+                }
+            }
+        };
         match setting {
             Setting::T => {
-                task.reset(t, &mut stream(seed, Purpose::Scene));
-                Self::started(task, setting, seed, t)
+                reset(&mut task, t);
+                Self::started(task, setting, start, seed, t)
             }
             Setting::NP => {
                 let frame = draw_cell();
-                task.reset(frame, &mut stream(seed, Purpose::Scene));
-                Self::started(task, setting, seed, frame)
+                reset(&mut task, frame);
+                Self::started(task, setting, start, seed, frame)
             }
-            Setting::NPO => Self::object_moved(task, seed, t, draw_cell),
+            Setting::NPO => Self::object_moved(task, start, seed, t, draw_cell, reset),
         }
     }
 
     /// NPO: builds the cell in a frame from `draw_cell` (NP's `g·t`), then puts each
     /// arm where T would start it in the world, `t·s` for its laid-out start `s`. A
     /// cell that leaves an arm's start below its floor, inside a body's grown bounds,
-    /// or with no transit to `s` ([`transit::plan`]) is drawn again: a robot stands in
-    /// front of its work, not inside or under it.
-    fn object_moved(mut task: Box<dyn Task>, seed: u64, t: Pose, mut draw_cell: impl FnMut() -> Pose) -> Self {
+    /// or with no transit to `s` ([`transit::plan_to_start`]) is drawn again: a robot
+    /// stands in front of its work, not inside or under it.
+    fn object_moved(
+        mut task: Box<dyn Task>,
+        start: Start,
+        seed: u64,
+        t: Pose,
+        mut draw_cell: impl FnMut() -> Pose,
+        mut reset: impl FnMut(&mut Box<dyn Task>, Pose),
+    ) -> Self {
         for _ in 0..NPO_DRAWS {
             let frame = draw_cell();
-            task.reset(frame, &mut stream(seed, Purpose::Scene));
+            reset(&mut task, frame);
             let starts: Vec<Pose> = task.world().arms.iter().map(|a| a.local).collect();
             let moved: Vec<Pose> = starts.iter().map(|s| frame.inverse() * t * s).collect();
             let obstacles = transit::obstacles(&*task);
             let transits: Option<Vec<_>> = moved
                 .iter()
                 .zip(&starts)
-                .map(|(m, s)| transit::plan(&m.translation.vector, &s.translation.vector, &obstacles))
+                .map(|(m, s)| transit::plan_to_start(&m.translation.vector, s, &obstacles))
                 .collect();
             if let Some(transits) = transits {
-                let mut episode = Self::started(task, Setting::NPO, seed, frame);
+                let mut episode = Self::started(task, Setting::NPO, start, seed, frame);
                 episode.transits = transits;
                 let world = episode.task.world_mut();
                 for (i, m) in moved.iter().enumerate() {
@@ -195,11 +277,12 @@ impl Episode {
     /// state of `seed`.
     pub fn in_frame(mut task: Box<dyn Task>, frame: Pose, seed: u64) -> Self {
         task.reset(frame, &mut stream(seed, Purpose::Scene));
-        Self::started(task, Setting::NP, seed, frame)
+        Self::started(task, Setting::NP, Start::Approach, seed, frame)
     }
 
-    fn started(task: Box<dyn Task>, setting: Setting, seed: u64, frame: Pose) -> Self {
+    fn started(task: Box<dyn Task>, setting: Setting, start: Start, seed: u64, frame: Pose) -> Self {
         Self {
+            start,
             cell_starts: task.world().arms.iter().map(|a| a.local).collect(),
             transits: Vec::new(),
             task,

@@ -131,6 +131,27 @@ pub fn plan(from: &Vector3<f64>, to: &Vector3<f64>, obstacles: &[Bounds]) -> Opt
     Some(path.into_iter().rev().map(|i| nodes[i]).collect())
 }
 
+/// [`plan`] to an arm's laid-out start pose `start`. A start at the object lies
+/// inside its grown bounds: the path then ends at the first clear point behind it
+/// along the gripper's approach axis (its z, 1 cm steps, up to [`ENTRY_REACH`]) and
+/// goes straight in from there, as an approach does.
+pub fn plan_to_start(from: &Vector3<f64>, start: &sim::se3::Pose, obstacles: &[Bounds]) -> Option<Vec<Vector3<f64>>> {
+    let to = start.translation.vector;
+    if is_clear(&to, obstacles) {
+        return plan(from, &to, obstacles);
+    }
+    let back = start.rotation * -Vector3::z();
+    let entry = (1..=(ENTRY_REACH * 100.0).round() as usize)
+        .map(|cm| to + back * (cm as f64 * 0.01))
+        .find(|p| is_clear(p, obstacles))?;
+    let mut path = plan(from, &entry, obstacles)?;
+    path.push(to);
+    Some(path)
+}
+
+/// How far behind a start at the object [`plan_to_start`] looks for a clear entry (m).
+pub const ENTRY_REACH: f64 = 0.3;
+
 /// The length of a path that starts at `from`.
 pub fn length(from: &Vector3<f64>, waypoints: &[Vector3<f64>]) -> f64 {
     std::iter::once(from).chain(waypoints).zip(waypoints).map(|(a, b)| (b - a).norm()).sum()

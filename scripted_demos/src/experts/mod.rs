@@ -20,7 +20,7 @@ use tasks::{Controller, Episode, Observation, Setting, Task, TaskName};
 
 /// The expert of a task.
 pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
-    match task.as_str() {
+    match task.base() {
         tasks::open_door::NAME => Typed::boxed(open_door::DoorExpert::default()),
         tasks::open_bottle_cap::NAME => Typed::boxed(open_bottle_cap::CapExpert::default()),
         tasks::rotate_triangle::NAME => Typed::boxed(rotate_triangle::PushExpert::default()),
@@ -35,7 +35,7 @@ pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
 /// ([`crate::dataset::config_hash`]): raised when the expert's demos change, so that
 /// datasets recorded by the earlier expert are recorded anew rather than reused.
 pub fn revision(task: TaskName) -> u32 {
-    match task.as_str() {
+    match task.base() {
         // 2: strokes traced through points 1 cm apart instead of corner to corner.
         tasks::calligraphy::NAME => 2,
         _ => 1,
@@ -98,6 +98,16 @@ pub(crate) enum Approach {
 }
 
 impl Approach {
+    /// Where an episode's approach begins: from the task's start, at the pre-grasp
+    /// pose; from the object start, which holds the grasp region over the grasp point
+    /// already, at the grasp.
+    pub(crate) fn from(start: tasks::Start) -> Self {
+        match start {
+            tasks::Start::Approach => Approach::ToPregrasp,
+            tasks::Start::Object => Approach::ToGrasp,
+        }
+    }
+
     /// The (target, gripper) while approaching; `None` once closed, when the
     /// expert's own phases take over.
     pub(crate) fn command(

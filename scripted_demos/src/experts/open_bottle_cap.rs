@@ -17,7 +17,8 @@ const LIFT: f64 = 0.06;
 
 #[derive(Debug, Default)]
 pub struct CapExpert {
-    approach: Approach,
+    /// Set at the first step from the episode's start.
+    approach: Option<Approach>,
     /// Set once the thread has let go: from then on, lift.
     lifting: bool,
 }
@@ -32,13 +33,14 @@ impl Expert for CapExpert {
         let centre = cap.cap_local().translation.vector;
         let grasp = pose(centre, frame_from_zx(&-Vector3::z(), &Vector3::x()));
         let pregrasp = Pose::translation(0.0, 0.0, STANDOFF) * grasp;
-        if self.approach == Approach::Closed && arm.held.is_none() {
-            (self.approach, self.lifting) = (Approach::default(), false);
+        let approach = self.approach.get_or_insert(Approach::from(episode.start));
+        if *approach == Approach::Closed && arm.held.is_none() {
+            (*approach, self.lifting) = (Approach::default(), false);
         }
         if !cap.threaded() && cap.twist() >= RELEASE_TWIST {
             self.lifting = true;
         }
-        let (target, gripper) = self.approach.command(&ee, &pregrasp, &grasp).unwrap_or_else(|| {
+        let (target, gripper) = approach.command(&ee, &pregrasp, &grasp).unwrap_or_else(|| {
             if self.lifting {
                 (pose(Vector3::new(0.0, 0.0, tasks::open_bottle_cap::CAP_SEAT[2] + LIFT), ee.rotation), 1.0)
             } else {

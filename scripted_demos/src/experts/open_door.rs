@@ -3,12 +3,10 @@
 //! step from the true hinge angle. A lost grasp sends it back to the approach.
 
 use super::{Approach, Expert};
-use nalgebra::Vector3;
 use sim::se3::Pose;
 use sim::world::ArmCommand;
 use tasks::Episode;
-use tasks::common::{frame_from_zx, pose};
-use tasks::open_door::{HANDLE, OpenDoor};
+use tasks::open_door::OpenDoor;
 
 /// How far in front of the handle the approach stops (m).
 const STANDOFF: f64 = 0.08;
@@ -19,13 +17,13 @@ const TARGET_ANGLE: f64 = 75.0 * std::f64::consts::PI / 180.0;
 
 #[derive(Debug, Default)]
 pub struct DoorExpert {
-    approach: Approach,
+    /// Set at the first step from the episode's start.
+    approach: Option<Approach>,
 }
 
-/// The gripper pose that holds the handle, in the door's frame: z into the door
-/// (along +y), x along the bar.
+/// The gripper pose that holds the handle at its centre, in the door's frame.
 fn grasp_in_door() -> Pose {
-    pose(Vector3::from(HANDLE), frame_from_zx(&Vector3::y(), &Vector3::z()))
+    OpenDoor::grasp_in_door(0.0)
 }
 
 impl Expert for DoorExpert {
@@ -37,10 +35,11 @@ impl Expert for DoorExpert {
         let ee = arm.local;
         let grasp = door.door_local() * grasp_in_door();
         let pregrasp = grasp * Pose::translation(0.0, 0.0, -STANDOFF);
-        if self.approach == Approach::Closed && arm.held.is_none() {
-            self.approach = Approach::default();
+        let approach = self.approach.get_or_insert(Approach::from(episode.start));
+        if *approach == Approach::Closed && arm.held.is_none() {
+            *approach = Approach::default();
         }
-        let (target, gripper) = self.approach.command(&ee, &pregrasp, &grasp).unwrap_or_else(|| {
+        let (target, gripper) = approach.command(&ee, &pregrasp, &grasp).unwrap_or_else(|| {
             // Pull: aim a little ahead of the hinge's current angle.
             let aim = (door.angle() + LEAD).min(TARGET_ANGLE);
             (OpenDoor::door_at(aim) * grasp_in_door(), 1.0)

@@ -17,18 +17,20 @@ use sim::world::ArmCommand;
 use std::f64::consts::PI;
 use tasks::Episode;
 use tasks::common::{frame_from_zx, pose};
-use tasks::rotate_triangle::{PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS};
+use tasks::rotate_triangle::{
+    PUSH_CLEARANCE as CLEARANCE, PUSH_LEVER as LEVER, PUSH_Z, PUSHER_RADIUS, Planar, RotateTriangle, SIDE, THICKNESS,
+};
 
 /// Below these the triangle is where the expert wants it (IoU above 0.9).
 const ANGLE_TOLERANCE: f64 = 1.0 * PI / 180.0;
 const OFFSET_TOLERANCE: f64 = 0.0015;
-/// Pusher height while pushing (the prism's mid-plane) and while travelling (m).
-const PUSH_Z: f64 = 0.5 * THICKNESS;
+/// Pusher height while travelling (m); it pushes at [`PUSH_Z`], the prism's mid-plane,
+/// [`CLEARANCE`] off an edge before a push, the main one [`LEVER`] from edge 0's
+/// midpoint toward corner 1.
 const TRAVEL_Z: f64 = THICKNESS + 0.025;
-/// Clearance between the pusher and the edge before a push (m).
-const CLEARANCE: f64 = 0.012;
-/// The main push's contact: this far from edge 0's midpoint toward corner 1 (m).
-const LEVER: f64 = 0.4 * SIDE;
+/// A pusher this close to the main push's start begins there, without the travel
+/// above it (the object start, [`tasks::Start::Object`]) (m).
+const STARTS_THERE: f64 = 0.003;
 /// The main push's advance per step per radian of yaw error (m/rad), and its bounds (m).
 const ADVANCE_PER_RADIAN: f64 = 0.1;
 const ADVANCE_MIN: f64 = 0.0005;
@@ -132,6 +134,9 @@ impl PushExpert {
         let (contact, t, n) = main_contact(current);
         let before = contact - n * (PUSHER_RADIUS + CLEARANCE);
         let (above, down) = (at(before, TRAVEL_Z), at(before, PUSH_Z));
+        if self.phase == Phase::Travel && (ee - down).norm() <= STARTS_THERE {
+            self.phase = Phase::Descend;
+        }
         if self.phase == Phase::Travel && (ee - above).norm() <= ARRIVED {
             self.phase = Phase::Descend;
         }
