@@ -155,7 +155,10 @@ impl Grid {
             // it; `dp3_canon` would add ~20; see the README's "The default preset").
             Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), 50)], vec![25], 1),
             // The door and the triangle at 100 rollouts with the controls; the door's
-            // ablations and the other four tasks at 50.
+            // ablations and the other four tasks at 50; the paper's ET-SEED
+            // (`etseed_cloud`) at 100: beside the four methods and `dp3_canon` on the
+            // door from the paper's start at the handle, from the door's own start, and
+            // on the triangle from its object start.
             Preset::Reference => {
                 let mut main = Method::ALL.to_vec();
                 main.push(Method::Dp3Canon);
@@ -163,10 +166,16 @@ impl Grid {
                 controls.push(Method::EquibotEtseedInputs);
                 let ablations = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
                 let rest = ["open_bottle_cap", "calligraphy", "fold_garment", "fling_garment"].map(task).to_vec();
+                let mut at_object = main.clone();
+                at_object.push(Method::EtseedCloud);
+                let cloud = [Method::EtseedCloud];
                 let parts = vec![
                     part(vec![door, task("rotate_triangle")], with_expert(trained(&controls)), 100),
                     part(vec![door], trained(&ablations), 50),
                     part(rest, with_expert(trained(&main)), 50),
+                    part(vec![task("open_door@object")], with_expert(trained(&at_object)), 100),
+                    part(vec![task("rotate_triangle@object")], with_expert(trained(&cloud)), 100),
+                    part(vec![door], trained(&cloud), 100),
                 ];
                 (parts, vec![25], 2)
             }

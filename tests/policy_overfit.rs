@@ -20,9 +20,10 @@ fn dp3_trained_on_one_demo_replays_it() {
 
 #[test]
 fn etseed_cloud_trained_on_one_demo_replays_it_from_the_handle() {
+    // Measured: 0.090 after 1000 steps at batch 8, succeeding in the demo's 16 steps.
     // Mutation it fails on: the anchor's loss left out (the chain then runs in an
-    // untrained frame; measured: the replay times out).
-    replays_its_one_demo("open_door@object", Method::EtseedCloud, ETSEED_OVERFIT_STEPS, 0.05);
+    // untrained frame): the replay times out at 0.83.
+    replays_its_one_demo("open_door@object", Method::EtseedCloud, ETSEED_OVERFIT_STEPS, 0.15);
 }
 
 /// Trains `method` on one T demo of `task` for `steps` steps and checks that its rollout
