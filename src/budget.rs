@@ -219,7 +219,7 @@ mod tests {
             text.contains("| 6000 | 3500 (3000–4000, 2 of 3) | fold_garment (100), open_door (100, 101) |"),
             "{text}"
         );
-        assert!(text.contains("| ET-SEED | 64 × 1 | "), "{text}");
+        assert!(text.contains("| ET-SEED (EE frame) | 64 × 1 | "), "{text}");
     }
 
     #[test]

@@ -63,6 +63,15 @@ impl EvalRow {
         self.rollouts.iter().enumerate().filter(|(_, r)| !r.slips.is_empty()).map(|(i, r)| (i, r.slips.len())).collect()
     }
 
+    /// Of the rollouts, how many reached their laid-out start open
+    /// ([`Rollout::reached_start`]), and how many of those succeeded: NPO's
+    /// transit and, given it, the task.
+    pub fn reached_start(&self) -> (usize, usize) {
+        let reached = self.rollouts.iter().filter(|r| r.reached_start.is_some());
+        let n = reached.clone().count();
+        (n, reached.filter(|r| r.outcome == Outcome::Success).count())
+    }
+
     /// The row's summary, as `bench eval --json` prints it.
     pub fn to_json(&self) -> serde_json::Value {
         let mut v = json!({
@@ -77,6 +86,8 @@ impl EvalRow {
             "steps_mean": mean(self.rollouts.iter().map(|r| r.steps as f64)),
             "sim_failures": self.sim_failures().iter().map(|(i, e)| json!({"episode": i, "error": e})).collect::<Vec<_>>(),
             "slips": self.slips().iter().map(|(i, n)| json!({"episode": i, "slips": n})).collect::<Vec<_>>(),
+            "reached_start": self.reached_start().0,
+            "success_given_reached_start": self.reached_start().1,
         });
         if let Some((demos, train_seed)) = self.trained {
             v["demos"] = demos.into();

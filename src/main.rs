@@ -1109,6 +1109,13 @@ fn print_row(row: &eval::EvalRow, json: bool) {
     for (i, e) in row.sim_failures() {
         eprintln!("  simulator failure in episode {i}: {e}");
     }
+    if row.setting == Setting::NPO {
+        let (reached, succeeded) = row.reached_start();
+        println!(
+            "  reached the cell's start with the gripper open in {reached} of {}; of those, {succeeded} succeeded",
+            row.rollouts.len()
+        );
+    }
 }
 
 fn train_command(args: &TrainArgs) -> Result<()> {

@@ -241,7 +241,8 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
 /// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
 /// the size of the PyTorch reference figures in the policy crate's issue, and
-/// `equibot` and `etseed` at both sizes, and ET-SEED's ablations at `small`.
+/// `equibot` and `etseed` at both sizes, and ET-SEED's ablations and cloud-only
+/// forms at `small`.
 fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
@@ -265,6 +266,8 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
         ("etseed_no_se3 small", Size::Small, RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
         ("etseed_no_se3_world small", Size::Small, RunConfig::preset(Method::EtseedNoSe3World, Size::Small), 10),
         ("etseed_no_eqvdiff small", Size::Small, RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),
+        ("etseed_cloud small", Size::Small, RunConfig::preset(Method::EtseedCloud, Size::Small), 10),
+        ("etseed_world small", Size::Small, RunConfig::preset(Method::EtseedWorld, Size::Small), 10),
     ]
 }
 

@@ -68,6 +68,7 @@ pub fn rollouts_observed(
     let mut plans_made = vec![0usize; n];
     let mut trajectories: Vec<Vec<Vec<Pose>>> =
         episodes.iter().map(|e| vec![e.world().arms.iter().map(|a| a.pose).collect()]).collect();
+    let mut reached: Vec<Option<usize>> = episodes.iter().map(|e| e.at_laid_out_start().then_some(0)).collect();
     loop {
         let active: Vec<usize> = (0..n).filter(|&i| episodes[i].outcome().is_none()).collect();
         if active.is_empty() {
@@ -147,6 +148,7 @@ pub fn rollouts_observed(
         });
         for &i in &active {
             trajectories[i].push(episodes[i].world().arms.iter().map(|a| a.pose).collect());
+            reached[i] = reached[i].or(episodes[i].at_laid_out_start().then_some(episodes[i].steps));
             if let Some(o) = observer.as_deref_mut()
                 && episodes[i].outcome().is_some()
             {
@@ -157,12 +159,14 @@ pub fn rollouts_observed(
     episodes
         .into_iter()
         .zip(trajectories)
-        .map(|(e, ee_trajectory)| Rollout {
+        .zip(reached)
+        .map(|((e, ee_trajectory), reached_start)| Rollout {
             outcome: e.outcome().expect("ended"),
             steps: e.steps,
             progress: e.task.progress(),
             ee_trajectory,
             slips: e.slips,
+            reached_start,
         })
         .collect()
 }

@@ -12,7 +12,7 @@ pub const TASK_ORDER: [&str; 6] =
 
 /// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
 /// (`still`, the lower, and the expert, the upper) last.
-pub const METHOD_ORDER: [&str; 12] = [
+pub const METHOD_ORDER: [&str; 13] = [
     "dp3",
     "dp3_aug",
     "dp3_canon",
@@ -20,6 +20,7 @@ pub const METHOD_ORDER: [&str; 12] = [
     "equibot_etseed_inputs",
     "etseed_cloud",
     "etseed",
+    "etseed_world",
     "etseed_no_se3",
     "etseed_no_se3_world",
     "etseed_no_eqvdiff",
@@ -81,6 +82,7 @@ pub fn method_title(method: &str) -> String {
         "equibot_etseed_inputs" => "EquiBot, ET-SEED's inputs".into(),
         "etseed_cloud" => "ET-SEED".into(),
         "etseed" => "ET-SEED (EE frame)".into(),
+        "etseed_world" => "ET-SEED, world chain".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
         "etseed_no_se3_world" => "ET-SEED w/o SE(3), world inputs".into(),
         "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),

@@ -16,6 +16,12 @@ fn experts_succeed_and_still_fails() {
             for seed in 0..5 {
                 let mut ep = Episode::new(make(task).unwrap(), setting, 1000 + seed);
                 let r = rollout(&mut ep, &mut *expert_for(task.parse().unwrap()), false, |_, _, _| {});
+                match setting {
+                    Setting::NPO => {
+                        assert!(r.reached_start.is_some_and(|k| k > 0), "{task}: the transit reaches the start")
+                    }
+                    _ => assert_eq!(r.reached_start, Some(0), "{task} {setting}: it starts there"),
+                }
                 if r.outcome != Outcome::Success {
                     misses
                         .push((seed, format!("{setting} seed {seed}: {:?} at progress {:.2}", r.outcome, r.progress)));

@@ -298,6 +298,17 @@ impl Episode {
         }
     }
 
+    /// Whether every arm stands at its laid-out start ([`Episode::cell_starts`]: the
+    /// task's, or at the object) within [`AT_START_METRES`] and [`AT_START_RADIANS`],
+    /// its gripper open.
+    pub fn at_laid_out_start(&self) -> bool {
+        self.world().arms.iter().zip(&self.cell_starts).all(|(a, s)| {
+            !a.closed
+                && (a.local.translation.vector - s.translation.vector).norm() <= AT_START_METRES
+                && a.local.rotation.angle_to(&s.rotation) <= AT_START_RADIANS
+        })
+    }
+
     /// Control steps before the episode times out ([`TaskSpec::step_limit_in`]).
     pub fn step_limit(&self) -> usize {
         self.task.spec().step_limit_in(self.setting)
@@ -418,7 +429,16 @@ pub struct Rollout {
     pub ee_trajectory: Vec<Vec<Pose>>,
     /// The grips that slipped, in order.
     pub slips: Vec<SlipEvent>,
+    /// The first step (0: the initial state) at which every arm stood at its laid-out
+    /// start, gripper open ([`Episode::at_laid_out_start`]); `None` if none did. In NPO
+    /// it says whether the way to the cell was made; in T and NP it is 0.
+    pub reached_start: Option<usize>,
 }
+
+/// How close to its laid-out start an arm counts as there ([`Episode::at_laid_out_start`]):
+/// within the grasp region's reach (m) and this turn (rad).
+pub const AT_START_METRES: f64 = 0.02;
+pub const AT_START_RADIANS: f64 = 15.0 * std::f64::consts::PI / 180.0;
 
 /// Runs `controller` until the episode ends; `on_step` sees each observation (taken
 /// when the controller needs one or `observe` asks for it) and the commands that
@@ -430,6 +450,7 @@ pub fn rollout(
     mut on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand]),
 ) -> Rollout {
     let mut ee_trajectory = vec![episode.world().arms.iter().map(|a| a.pose).collect()];
+    let mut reached_start = episode.at_laid_out_start().then_some(0);
     let observe = observe || controller.needs_observation();
     while episode.outcome().is_none() {
         let obs = observe.then(|| episode.observe());
@@ -437,6 +458,7 @@ pub fn rollout(
         on_step(episode, obs.as_ref(), &commands);
         episode.step(&commands);
         ee_trajectory.push(episode.world().arms.iter().map(|a| a.pose).collect());
+        reached_start = reached_start.or(episode.at_laid_out_start().then_some(episode.steps));
     }
     Rollout {
         outcome: episode.outcome().expect("ended"),
@@ -444,6 +466,7 @@ pub fn rollout(
         progress: episode.task.progress(),
         ee_trajectory,
         slips: episode.slips.clone(),
+        reached_start,
     }
 }
 
