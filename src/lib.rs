@@ -1,16 +1,18 @@
 //! The `bench` binary's library: where tasks, experts and policies meet. It is
 //! the only crate that sees both `tasks` and `policy`, so the rollout of a trained
 //! policy, the evaluation rows and the throughput figures live here.
+//!
+//! The product: cells and their drivers (`cell`), datasets as tensors (`demos`),
+//! training (`training`), rollouts and evaluation (`rollouts`, `eval`), the grid and
+//! its plan (`grid`, `plan`), the budget table (`budget`), throughput (`perf`) and
+//! recordings (`viz`). The measurements behind the study's diagnoses are apart, in
+//! [`diagnostics`].
 
 pub mod budget;
-pub mod calibrate;
 pub mod cell;
-pub mod chain;
 pub mod demos;
+pub mod diagnostics;
 pub mod eval;
-pub mod fold_grasps;
-pub mod garment_threshold;
-pub mod grasps;
 pub mod grid;
 pub mod perf;
 pub mod plan;

@@ -79,7 +79,7 @@ pub(crate) const FOLD_ERRORS_MM: [f64; 5] = [0.0, 5.0, 10.0, 20.0, 30.0];
 /// `bench calibrate --task fling_garment|fold_garment`: `still`'s and the expert's
 /// metric (and on the fold, the expert's with its points off by `--errors`).
 pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
-    use equibench::garment_threshold::{CONTROLLERS, Runner, metric_runs, threshold};
+    use equibench::diagnostics::garment_threshold::{CONTROLLERS, Runner, metric_runs, threshold};
     let task = args.task;
     let fold = task.base() == tasks::fold_garment::NAME;
     let not_here = [
@@ -126,13 +126,13 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     let rows: Vec<_> = [&still, &expert].into_iter().chain(&off).collect();
     let traced = match policy {
         Some((mut p, cell, dir)) => Some((
-            equibench::fold_grasps::policy_grasps(&mut p, &cell, args.demo_scenes, args.episodes)
+            equibench::diagnostics::fold_placement::policy_grasps(&mut p, &cell, args.demo_scenes, args.episodes)
                 .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?,
             dir,
         )),
         None => None,
     };
-    let grasp_rows: Vec<(String, &[equibench::fold_grasps::GraspLog])> = rows
+    let grasp_rows: Vec<(String, &[equibench::diagnostics::fold_placement::GraspLog])> = rows
         .iter()
         .filter(|r| r.runner != Runner::Scripted(equibench::cell::Scripted::Still))
         .map(|r| (r.runner.label(), &r.grasps[..]))
@@ -143,7 +143,7 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
         for r in &rows {
             let mut j = r.to_json(present);
             if fold {
-                j["folds"] = equibench::fold_grasps::folds_json(&r.grasps);
+                j["folds"] = equibench::diagnostics::fold_placement::folds_json(&r.grasps);
             }
             println!("{j}");
         }
@@ -218,7 +218,7 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
             "drop p90"
         );
         for (label, logs) in &grasp_rows {
-            for f in equibench::fold_grasps::summarise(logs) {
+            for f in equibench::diagnostics::fold_placement::summarise(logs) {
                 println!(
                     "{label:<18} {:>4} {:>10.0}% {:>9.2} {:>9.1} {:>9.1} {:>10.1} {:>6.0}% {:>8.1} {:>8.1}",
                     f.fold,
@@ -239,7 +239,7 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
 
 /// `bench calibrate` (calligraphy): thresholds from the expert's paths with errors.
 pub(crate) fn calibrate_calligraphy(args: &CalibrateArgs) -> Result<()> {
-    use equibench::calibrate::{Thresholds, Trace, level, median_trace};
+    use equibench::diagnostics::calligraphy_criterion::{Thresholds, Trace, level, median_trace};
     let errors = args.errors.clone().unwrap_or_else(|| vec![0.0, 1.0, 2.0, 3.0, 4.0, 6.0]);
     let axes = args.axes.clone().unwrap_or_else(|| vec![ErrorAxes::All]);
     let tolerance = args.tolerance.unwrap_or(2.0);
@@ -273,7 +273,7 @@ pub(crate) fn calibrate_calligraphy(args: &CalibrateArgs) -> Result<()> {
     let criteria = [("present", Thresholds::present()), ("calibrated", calibrated)];
     let traced = match policy {
         Some((mut p, cell, dir)) => Some((
-            equibench::calibrate::policy_paths(&mut p, &cell, args.demo_scenes, args.episodes)
+            equibench::diagnostics::calligraphy_criterion::policy_paths(&mut p, &cell, args.demo_scenes, args.episodes)
                 .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?,
             dir,
         )),
@@ -321,8 +321,8 @@ pub(crate) fn calibrate_calligraphy(args: &CalibrateArgs) -> Result<()> {
     }
     println!(
         "\nwhere the paths ran (medians over episodes): steps; the share of steps ending pressed; the pressed tips' lateral RMS distance to the strokes, the same after the rigid motion that fits them best, and that motion (shift, turn); their mean depth; shares of the target's samples reached pressed (within {:.0} mm), passed over lifted, strayed from (within {:.0} mm), missed",
-        1e3 * equibench::calibrate::REACH,
-        1e3 * equibench::calibrate::NEAR
+        1e3 * equibench::diagnostics::calligraphy_criterion::REACH,
+        1e3 * equibench::diagnostics::calligraphy_criterion::NEAR
     );
     println!(
         "{:<22} {:>5} {:>7} {:>10} {:>8} {:>8} {:>7} {:>8} {:>7} {:>6} {:>7} {:>6}",

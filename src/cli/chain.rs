@@ -28,11 +28,11 @@ pub(crate) fn chain_command(args: &ChainArgs) -> Result<()> {
         .map(PathBuf::from)
         .ok_or_else(|| anyhow::anyhow!("{}: the checkpoint names no dataset (provenance.dataset)", dir.display()))?;
     let demos = equibench::demos::demos_of(scripted_demos::dataset::read(&dataset)?, cell.task)?;
-    let d = equibench::chain::diagnose(&policy, &demos, cell.seed, args.windows)?;
+    let d = equibench::diagnostics::etseed_chain::diagnose(&policy, &demos, cell.seed, args.windows)?;
     if args.json {
         println!("{}", serde_json::json!({"cell": cell.to_string(), "run": dir, "chain": d}));
     } else {
-        print!("{cell} ({}): {}", dir.display(), equibench::chain::describe(&d));
+        print!("{cell} ({}): {}", dir.display(), equibench::diagnostics::etseed_chain::describe(&d));
     }
     Ok(())
 }

@@ -49,7 +49,7 @@ pub(crate) fn demos_command(args: &DemosArgs) -> Result<()> {
     println!("{}", path.display());
     if args.grasps {
         let demos = equibench::demos::load_demos(&path, cfg.task)?;
-        println!("{}", equibench::grasps::grasp_report(&demos, args.grasp_points)?);
+        println!("{}", equibench::diagnostics::first_grasps::grasp_report(&demos, args.grasp_points)?);
     }
     if let Some(file) = &args.viz {
         record_demos(cfg.task, cfg.setting, &path, file)?;

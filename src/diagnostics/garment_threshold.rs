@@ -12,9 +12,9 @@
 //! separates the two when the expert's best reaches it in nearly every episode and
 //! `still`'s in none.
 
-use crate::calibrate::quantile;
+use crate::diagnostics::calligraphy_criterion::quantile;
 use crate::cell::Scripted;
-use crate::fold_grasps::GraspLog;
+use crate::diagnostics::fold_placement::GraspLog;
 use serde_json::json;
 use tasks::fling_garment::FlingGarment;
 use tasks::fold_garment::FoldGarment;

@@ -6,9 +6,9 @@
 //! from where the ideal fold lays the point of the closing before it. Read off
 //! a policy's rollouts, it says which part of the fold the policy gets wrong, on
 //! the scale of the expert's placement errors of known length
-//! ([`crate::garment_threshold`]); the exact expert's own events are its zero.
+//! ([`crate::diagnostics::garment_threshold`]); the exact expert's own events are its zero.
 
-use crate::calibrate::{PolicyScenes, policy_scenes, quantile};
+use crate::diagnostics::calligraphy_criterion::{PolicyScenes, policy_scenes, quantile};
 use crate::cell::Cell;
 use crate::rollouts::RolloutObserver;
 use nalgebra::Vector3;
