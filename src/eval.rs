@@ -86,6 +86,7 @@ impl EvalRow {
             "steps_mean": mean(self.rollouts.iter().map(|r| r.steps as f64)),
             "sim_failures": self.sim_failures().iter().map(|(i, e)| json!({"episode": i, "error": e})).collect::<Vec<_>>(),
             "slips": self.slips().iter().map(|(i, n)| json!({"episode": i, "slips": n})).collect::<Vec<_>>(),
+            "degenerate_rotations": self.rollouts.iter().map(|r| r.degenerate_rotations).sum::<usize>(),
             "reached_start": self.reached_start().0,
             "success_given_reached_start": self.reached_start().1,
         });
@@ -115,6 +116,7 @@ impl EvalRow {
                 progress: r.progress,
                 geodesic: *g,
                 slips: r.slips.len(),
+                degenerate_rotations: r.degenerate_rotations,
             })
             .collect()
     }

@@ -69,6 +69,7 @@ pub fn rollouts_observed(
     let mut trajectories: Vec<Vec<Vec<Pose>>> =
         episodes.iter().map(|e| vec![e.world().arms.iter().map(|a| a.pose).collect()]).collect();
     let mut reached: Vec<Option<usize>> = episodes.iter().map(|e| e.at_laid_out_start().then_some(0)).collect();
+    let mut degenerate = vec![0usize; n];
     loop {
         let active: Vec<usize> = (0..n).filter(|&i| episodes[i].outcome().is_none()).collect();
         if active.is_empty() {
@@ -138,11 +139,12 @@ pub fn rollouts_observed(
         }
         let actions: Vec<Option<Vec<f32>>> =
             (0..n).map(|i| if episodes[i].outcome().is_none() { queue[i].pop_front() } else { None }).collect();
-        episodes.par_iter_mut().zip(actions).for_each(|(e, a)| {
+        episodes.par_iter_mut().zip(actions).zip(&mut degenerate).for_each(|((e, a), degenerate)| {
             if let Some(a) = a {
                 let arms = &e.world().arms;
-                let commands: Vec<ArmCommand> =
-                    arm_row::arms(&a).zip(arms).map(|(row, arm)| arm_row::decode(row, &arm.pose)).collect();
+                let (commands, kept): (Vec<ArmCommand>, Vec<bool>) =
+                    arm_row::arms(&a).zip(arms).map(|(row, arm)| arm_row::decode_checked(row, &arm.pose)).unzip();
+                *degenerate += kept.iter().filter(|&&k| k).count();
                 e.step(&commands);
             }
         });
@@ -160,12 +162,14 @@ pub fn rollouts_observed(
         .into_iter()
         .zip(trajectories)
         .zip(reached)
-        .map(|((e, ee_trajectory), reached_start)| Rollout {
+        .zip(degenerate)
+        .map(|(((e, ee_trajectory), reached_start), degenerate_rotations)| Rollout {
             outcome: e.outcome().expect("ended"),
             steps: e.steps,
             progress: e.task.progress(),
             ee_trajectory,
             slips: e.slips,
+            degenerate_rotations,
             reached_start,
         })
         .collect()

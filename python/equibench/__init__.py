@@ -12,6 +12,7 @@ setting="NP")``; ``ENV_IDS`` maps task names to ids.
 
 import gymnasium
 
+from equibench import _native
 from equibench._native import ARM_WIDTH, SETTINGS, TASKS, TRANSIT_STEPS, demo_seed, eval_seed, expert_rollout
 from equibench.env import EquibenchEnv, geodesic_distance, make, trajectory_distance
 
@@ -19,7 +20,14 @@ ENV_IDS = {task: "equibench/" + "".join(word.title() for word in task.split("_")
 
 for _task, _id in ENV_IDS.items():
     if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point="equibench.env:EquibenchEnv", kwargs={"task": _task})
+        # The longest any setting runs (NPO's): the environment truncates itself at its
+        # own setting's limit, so Gymnasium's TimeLimit never cuts an episode short.
+        gymnasium.register(
+            id=_id,
+            entry_point="equibench.env:EquibenchEnv",
+            kwargs={"task": _task},
+            max_episode_steps=_native.step_limit(_task, "NPO"),
+        )
 
 __all__ = [
     "ARM_WIDTH",

@@ -14,9 +14,13 @@ Observations follow the datasets' layout (``bench demos``, the DP3 zarr layout):
   first two columns of R) and the gripper (1 closed, 0 open).
 
 An action is the datasets' action row, ``[10·arms]``: per arm the target position,
-the 6-D rotation (any two non-parallel columns: Gram–Schmidt makes them a rotation)
-and the gripper command (clamped to [0, 1]). It is read at float64, the precision
-of ``expert_action()``.
+the 6-D rotation (any two non-parallel columns: Gram–Schmidt makes them a rotation;
+parallel or zero columns are refused with a ``ValueError``) and the gripper command
+(clamped to [0, 1]). It is read at float64, the precision of ``expert_action()``.
+
+An environment copies (``copy.deepcopy``) and pickles: the copy replays the episode's
+seed and every call that changed it (observations draw the cameras' noise, the
+expert keeps its phase), so it continues exactly as the original would.
 
 The reward is the step's gain in the task's progress (so an episode's return is its
 final progress minus its first); ``terminated`` on success, a body fallen off the
@@ -70,6 +74,9 @@ class EquibenchEnv(gymnasium.Env):
         self.action_space = spaces.Box(action_low, action_high, dtype=np.float64)
         self.episode_seed: int | None = None
         self._progress = 0.0
+        # What changed the native episode since its reset, in order, for copies:
+        # ("observe",), ("step", row) and ("expert",).
+        self._calls: list[tuple] = []
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Starts the episode of ``seed``; without one, an episode seed drawn from
@@ -83,6 +90,7 @@ class EquibenchEnv(gymnasium.Env):
             seed = int(self.np_random.integers(0, 2**63))
             self._native.reset(seed)
         self.episode_seed = seed
+        self._calls = []
         info = self._info()
         self._progress = info["progress"]
         return self._observation(), info
@@ -93,6 +101,7 @@ class EquibenchEnv(gymnasium.Env):
         except (TypeError, ValueError) as e:
             raise ValueError(f"action must be an array of numbers: {e}") from None
         self._native.step(row.ravel().tolist(), list(row.shape))
+        self._calls.append(("step", row.ravel().tolist(), list(row.shape)))
         info = self._info()
         reward = info["progress"] - self._progress
         self._progress = info["progress"]
@@ -104,10 +113,31 @@ class EquibenchEnv(gymnasium.Env):
     def expert_action(self) -> np.ndarray:
         """The scripted expert's action row for this step, ``[10·arms]`` float64.
         The expert plans from the true state; asking twice in a step gives the same row."""
-        return np.array(self._native.expert_action(), dtype=np.float64)
+        row = self._native.expert_action()
+        self._calls.append(("expert",))
+        return np.array(row, dtype=np.float64)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state["_native"]
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._native = _native.Env(self.task, self.setting)
+        if self.episode_seed is not None:
+            self._native.reset(self.episode_seed)
+            for call in self._calls:
+                if call[0] == "observe":
+                    self._native.observe()
+                elif call[0] == "step":
+                    self._native.step(call[1], call[2])
+                else:
+                    self._native.expert_action()
 
     def _observation(self) -> dict[str, np.ndarray]:
         cloud, state, _ = self._native.observe()
+        self._calls.append(("observe",))
         return {
             "point_cloud": np.frombuffer(cloud, dtype=np.float32).reshape(-1, 6),
             "state": np.frombuffer(state, dtype=np.float32),

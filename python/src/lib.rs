@@ -175,6 +175,17 @@ impl Env {
         if let Some((i, x)) = action.iter().enumerate().find(|(_, x)| !x.is_finite()) {
             return Err(value_error(format!("action[{i}] is {x}: every number of an action must be finite")));
         }
+        for (k, row) in arm_row::arms(&action).enumerate() {
+            if sim::se3::from_rot6d(arm_row::rotation_columns(row)).is_err() {
+                let at = k * arm_row::WIDTH + arm_row::ROTATION.start;
+                return Err(value_error(format!(
+                    "action[{at}:{}] (arm {k}'s two rotation columns) are parallel or zero: {:?}; \
+                     no rotation is made of them",
+                    at + 6,
+                    &row[arm_row::ROTATION]
+                )));
+            }
+        }
         let current = self.current.as_mut().expect("running");
         let episode = &mut current.episode;
         let commands: Vec<_> = arm_row::arms(&action)
@@ -218,6 +229,12 @@ impl Env {
             episode.slips.len(),
         ))
     }
+}
+
+/// The step limit of `task` in `setting` (NPO's includes the transit's steps).
+#[pyfunction]
+fn step_limit(task: &str, setting: &str) -> PyResult<usize> {
+    Ok(parse_task(task)?.make().spec().step_limit_in(parse_setting(setting)?))
 }
 
 /// The seed of evaluation episode `i` of a cell seeded `base` (`bench eval --seed base`).
@@ -299,6 +316,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SETTINGS", Setting::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>())?;
     m.add("ARM_WIDTH", arm_row::WIDTH)?;
     m.add_function(wrap_pyfunction!(eval_seed, m)?)?;
+    m.add_function(wrap_pyfunction!(step_limit, m)?)?;
     m.add_function(wrap_pyfunction!(demo_seed, m)?)?;
     m.add_function(wrap_pyfunction!(geodesic_distance, m)?)?;
     m.add_function(wrap_pyfunction!(trajectory_distance, m)?)?;

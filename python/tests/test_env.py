@@ -211,3 +211,52 @@ def test_the_readmes_example_is_the_example_file_and_runs():
     out = subprocess.run([sys.executable, ROOT / "python" / "examples" / "evaluate.py"], check=True,
                          capture_output=True, text=True).stdout
     assert out == "rotate_triangle T: 100%\nrotate_triangle NP: 100%\n"
+
+
+def test_a_copy_continues_the_episode_exactly_and_pickles():
+    import copy
+    import pickle
+
+    env = equibench.make("open_door", "NP")
+    env.reset(seed=equibench.eval_seed(0, 3))
+    for _ in range(4):
+        env.step(env.expert_action())
+    twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    for _ in range(3):
+        action = env.expert_action()
+        obs, reward, *_ = env.step(action)
+        for twin in twins:
+            assert np.array_equal(twin.expert_action(), action)
+            twin_obs, twin_reward, *_ = twin.step(action)
+            assert np.array_equal(twin_obs["point_cloud"], obs["point_cloud"]), "the cameras' noise replays"
+            assert np.array_equal(twin_obs["state"], obs["state"]) and twin_reward == reward
+    fresh = copy.deepcopy(equibench.make("rotate_triangle"))
+    with pytest.raises(RuntimeError, match="reset"):
+        fresh.step(np.zeros(10))
+
+
+def test_degenerate_rotation_columns_are_refused():
+    env = equibench.make("open_door")
+    env.reset(seed=equibench.eval_seed(0, 0))
+    action = env.expert_action()
+    for columns in ([0.0] * 6, [1.0, 0.0, 0.0, -2.0, 0.0, 0.0]):
+        bad = action.copy()
+        bad[3:9] = columns
+        with pytest.raises(ValueError, match=r"action\[3:9\] \(arm 0's two rotation columns\) are parallel or zero"):
+            env.step(bad)
+    env.step(action)  # the episode is unharmed
+    assert env._info()["steps"] == 1
+
+
+def test_registered_specs_carry_the_longest_step_limit():
+    for task, env_id in equibench.ENV_IDS.items():
+        spec = gymnasium.spec(env_id)
+        npo = equibench.make(task, "NPO")
+        assert spec.max_episode_steps == npo.step_limit == equibench.make(task).step_limit + equibench.TRANSIT_STEPS
+    # Through Gymnasium's TimeLimit, an NPO episode runs to its own end.
+    env = gymnasium.make("equibench/OpenDoor-v0", setting="NPO")
+    env.reset(seed=equibench.eval_seed(0, 0))
+    terminated = truncated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, info = env.step(env.unwrapped.expert_action())
+    assert info["success"] and info["steps"] < env.spec.max_episode_steps

@@ -56,6 +56,14 @@ pub struct RolloutRecord {
     /// Defaults to 0 only so that a version-1 file parses and is refused by its version.
     #[serde(default)]
     pub slips: usize,
+    /// Actions whose rotation columns were degenerate (parallel or zero), which kept
+    /// the arm's orientation; not written when none (files before it had none counted).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub degenerate_rotations: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl RolloutRecord {
@@ -233,6 +241,7 @@ pub(crate) mod tests {
                         progress: 0.5,
                         geodesic: Some(0.1 * (seed + 1) as f64),
                         slips: 0,
+                        degenerate_rotations: 0,
                     })
                     .collect(),
             })

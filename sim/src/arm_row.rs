@@ -34,12 +34,26 @@ pub fn encode_f64(pose: &Pose, gripper: f64) -> [f64; WIDTH] {
 /// Gram–Schmidt on the two columns, the gripper clamped to [0, 1]. Degenerate
 /// columns keep `current`'s rotation. Panics unless `row` has [`WIDTH`] numbers.
 pub fn decode<T: Copy + Into<f64>>(row: &[T], current: &Pose) -> ArmCommand {
+    decode_checked(row, current).0
+}
+
+/// [`decode`], and whether the rotation columns were degenerate (parallel or zero),
+/// so that `current`'s rotation was kept: rollouts count such actions.
+pub fn decode_checked<T: Copy + Into<f64>>(row: &[T], current: &Pose) -> (ArmCommand, bool) {
     assert_eq!(row.len(), WIDTH, "an arm row holds {WIDTH} numbers");
     let f = |i: usize| row[i].into();
     let translation = nalgebra::Translation3::new(f(0), f(1), f(2));
-    let columns: [f64; 6] = std::array::from_fn(|k| f(ROTATION.start + k));
-    let rotation = from_rot6d(columns).unwrap_or(current.rotation);
-    ArmCommand { target: Pose::from_parts(translation, rotation), gripper: f(GRIPPER).clamp(0.0, 1.0) }
+    let rotation = from_rot6d(rotation_columns(row));
+    let command = ArmCommand {
+        target: Pose::from_parts(translation, *rotation.as_ref().unwrap_or(&current.rotation)),
+        gripper: f(GRIPPER).clamp(0.0, 1.0),
+    };
+    (command, rotation.is_err())
+}
+
+/// The two rotation columns of an arm row.
+pub fn rotation_columns<T: Copy + Into<f64>>(row: &[T]) -> [f64; 6] {
+    std::array::from_fn(|k| row[ROTATION.start + k].into())
 }
 
 /// The arms' rows of a row of several arms. Panics unless its length is a whole
@@ -54,6 +68,19 @@ mod tests {
     use super::*;
     use crate::se3::geodesic_distance;
     use nalgebra::Vector3;
+
+    #[test]
+    fn degenerate_columns_keep_the_rotation_and_say_so() {
+        let current = Pose::new(Vector3::zeros(), Vector3::new(0.3, 0.2, -0.1));
+        for columns in [[0.0; 6], [1.0, 0.0, 0.0, 2.0, 0.0, 0.0]] {
+            let mut row = [0.5f64; WIDTH];
+            row[ROTATION].copy_from_slice(&columns);
+            let (command, degenerate) = decode_checked(&row, &current);
+            assert!(degenerate && command.target.rotation == current.rotation, "{columns:?}");
+        }
+        let (_, degenerate) = decode_checked(&encode_f64(&current, 1.0), &Pose::identity());
+        assert!(!degenerate);
+    }
 
     #[test]
     fn a_row_decodes_to_the_pose_it_encodes() {

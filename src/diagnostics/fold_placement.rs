@@ -8,8 +8,8 @@
 //! the scale of the expert's placement errors of known length
 //! ([`crate::diagnostics::garment_threshold`]); the exact expert's own events are its zero.
 
-use crate::diagnostics::calligraphy_criterion::{PolicyScenes, policy_scenes, quantile};
 use crate::cell::Cell;
+use crate::diagnostics::calligraphy_criterion::{PolicyScenes, policy_scenes, quantile};
 use crate::rollouts::RolloutObserver;
 use nalgebra::Vector3;
 use policy::config::Method;

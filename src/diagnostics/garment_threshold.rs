@@ -12,8 +12,8 @@
 //! separates the two when the expert's best reaches it in nearly every episode and
 //! `still`'s in none.
 
-use crate::diagnostics::calligraphy_criterion::quantile;
 use crate::cell::Scripted;
+use crate::diagnostics::calligraphy_criterion::quantile;
 use crate::diagnostics::fold_placement::GraspLog;
 use serde_json::json;
 use tasks::fling_garment::FlingGarment;

@@ -429,6 +429,9 @@ pub struct Rollout {
     pub ee_trajectory: Vec<Vec<Pose>>,
     /// The grips that slipped, in order.
     pub slips: Vec<SlipEvent>,
+    /// Actions whose rotation columns were degenerate (parallel or zero), so that the
+    /// arm kept its orientation (`sim::arm_row::decode_checked`; a policy's rows only).
+    pub degenerate_rotations: usize,
     /// The first step (0: the initial state) at which every arm stood at its laid-out
     /// start, gripper open ([`Episode::at_laid_out_start`]); `None` if none did. In NPO
     /// it says whether the way to the cell was made; in T and NP it is 0.
@@ -466,6 +469,7 @@ pub fn rollout(
         progress: episode.task.progress(),
         ee_trajectory,
         slips: episode.slips.clone(),
+        degenerate_rotations: 0,
         reached_start,
     }
 }
