@@ -52,9 +52,12 @@ def _row_bounds(arms: int, gripper: tuple[float, float], rotation: float) -> tup
 class EquibenchEnv(gymnasium.Env):
     """One equibench task in one setting; see the module's docstring."""
 
-    metadata = {"render_modes": [], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, task: str, setting: str = "T"):
+    def __init__(self, task: str, setting: str = "T", render_mode: str | None = None, render_size: int = 320):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} (or None)")
+        self.render_mode, self.render_size = render_mode, render_size
         self._native = _native.Env(task, setting)
         self.task, self.setting = self._native.task, self._native.setting
         arms, points = self._native.arms, self._native.cloud_points
@@ -110,6 +113,15 @@ class EquibenchEnv(gymnasium.Env):
         truncated = outcome == "timeout"
         return self._observation(), reward, terminated, truncated, info
 
+    def render(self):
+        """With ``render_mode="rgb_array"``: the scene now as ``[H, W, 3]`` uint8, from a
+        camera fixed in the world in front of the cell and above it, the end effectors
+        drawn as spheres (for people and videos: the policy's observation is the cloud)."""
+        if self.render_mode is None:
+            return None
+        size = self.render_size
+        return np.frombuffer(self._native.render(size, size), dtype=np.uint8).reshape(size, size, 3)
+
     def expert_action(self) -> np.ndarray:
         """The scripted expert's action row for this step, ``[10·arms]`` float64.
         The expert plans from the true state; asking twice in a step gives the same row."""
@@ -158,9 +170,9 @@ class EquibenchEnv(gymnasium.Env):
         }
 
 
-def make(task: str, setting: str = "T") -> EquibenchEnv:
+def make(task: str, setting: str = "T", render_mode: str | None = None) -> EquibenchEnv:
     """The environment of ``task`` in ``setting`` (``T``, ``NP`` or ``NPO``), unwrapped."""
-    return EquibenchEnv(task, setting)
+    return EquibenchEnv(task, setting, render_mode)
 
 
 def _matrices(name: str, a, expected: str, ndim: int) -> np.ndarray:

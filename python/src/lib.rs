@@ -197,6 +197,16 @@ impl Env {
         Ok(())
     }
 
+    /// An RGB image of the scene now, `height × width × 3` bytes (`Episode::render`).
+    fn render<'py>(&mut self, py: Python<'py>, width: u32, height: u32) -> PyResult<Bound<'py, PyBytes>> {
+        self.started("render")?;
+        if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
+            return Err(value_error(format!("render size {width}×{height}: each side must be 16 to 4096 pixels")));
+        }
+        let image = self.current.as_mut().expect("started").episode.render(width, height);
+        Ok(PyBytes::new(py, &image))
+    }
+
     /// The scripted expert's action row for this step, at full precision (f64).
     fn expert_action(&mut self) -> PyResult<Vec<f64>> {
         let steps = self.running("expert_action")?.steps;

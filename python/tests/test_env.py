@@ -260,3 +260,25 @@ def test_registered_specs_carry_the_longest_step_limit():
     while not (terminated or truncated):
         _, _, terminated, truncated, info = env.step(env.unwrapped.expert_action())
     assert info["success"] and info["steps"] < env.spec.max_episode_steps
+
+
+def test_record_video_films_an_expert_episode(tmp_path):
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(
+        gymnasium.make("equibench/RotateTriangle-v0", render_mode="rgb_array"),
+        video_folder=str(tmp_path / "videos"),
+        episode_trigger=lambda i: True,
+        disable_logger=True,
+    )
+    env.reset(seed=equibench.eval_seed(0, 0))
+    frame = env.unwrapped.render()
+    assert frame.shape == (320, 320, 3) and frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 20, "a scene, not a blank"
+    for _ in range(15):
+        env.step(env.unwrapped.expert_action())
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000, videos
+    with pytest.raises(ValueError, match="render_mode 'human' is not one of"):
+        equibench.make("open_door", render_mode="human")

@@ -138,6 +138,88 @@ pub fn capture<R: Rng + ?Sized>(
     points
 }
 
+/// Where [`render`] draws the floor: below every table's top (z = 0), so that the two
+/// never share a depth.
+const FLOOR_BELOW_TABLE: f64 = -0.03;
+
+/// A sphere drawn into a [`render`]ed image (an end effector): centre (world), radius
+/// (m) and colour.
+pub type Marker = (Point3<f64>, f64, [f64; 3]);
+
+/// An RGB image of `world` seen by `camera`, for people (videos of episodes): the
+/// observed colliders in their task colours (`colour`), every other collider but
+/// sensors grey, `markers` as spheres, a floor 3 cm below the task frame's table plane
+/// (z = 0, which tables' tops share) in two shades of a 5 cm checker, a plain
+/// background; lit from the camera. Row-major
+/// `[height][width][3]` bytes. Nothing is drawn from a random stream.
+pub fn render(
+    world: &World,
+    camera: &Camera,
+    observed: &[ColliderHandle],
+    colour: &dyn Fn(ColliderHandle, &Hit) -> [f64; 3],
+    markers: &[Marker],
+) -> Vec<u8> {
+    let solid: Vec<_> = world
+        .physics
+        .colliders
+        .iter()
+        .filter(|(h, c)| observed.contains(h) || !c.is_sensor())
+        .map(|(h, c)| (h, c, observed.contains(&h)))
+        .collect();
+    let origin = world.frame.inverse_transform_point(&Point3::from(camera.pose.translation.vector));
+    let mut image = Vec::with_capacity((camera.width * camera.height * 3) as usize);
+    for v in 0..camera.height {
+        for u in 0..camera.width {
+            let dir = camera.ray_direction(u, v);
+            let local = world.frame.inverse_transform_vector(&dir);
+            let ray = Ray::new(vec_to_glam(&origin.coords), vec_to_glam(&local));
+            // (distance, colour, normal in the task frame)
+            let mut best: Option<(f64, [f64; 3], Vector3<f64>)> = None;
+            let mut consider = |t: f64, rgb: [f64; 3], n: Vector3<f64>| {
+                if t > 0.0 && best.as_ref().is_none_or(|b| t < b.0) {
+                    best = Some((t, rgb, n));
+                }
+            };
+            for (h, c, seen) in &solid {
+                if let Some(hit) = c.shape().cast_ray_and_get_normal(c.position(), &ray, camera.max_depth as f32, true)
+                {
+                    let t = hit.time_of_impact as f64;
+                    let rgb = if *seen {
+                        let point = Point3::from(camera.pose.translation.vector + dir * t);
+                        colour(*h, &Hit { point, ray_dir: dir, feature: hit.feature })
+                    } else {
+                        [0.62, 0.62, 0.64]
+                    };
+                    consider(t, rgb, vec_from_glam(hit.normal));
+                }
+            }
+            for (centre, radius, rgb) in markers {
+                let c = world.frame.inverse_transform_point(centre) - origin;
+                let (b, q) = (c.dot(&local), c.norm_squared() - radius * radius);
+                if b * b >= q {
+                    let t = b - (b * b - q).sqrt();
+                    consider(t, *rgb, (local * t - c).normalize());
+                }
+            }
+            if local.z < -1e-9 {
+                let t = (FLOOR_BELOW_TABLE - origin.z) / local.z;
+                let p = origin + local * t;
+                let checker = ((p.x / 0.05).floor() + (p.y / 0.05).floor()).rem_euclid(2.0) == 0.0;
+                consider(t, if checker { [0.86, 0.85, 0.82] } else { [0.78, 0.77, 0.74] }, Vector3::z());
+            }
+            let rgb = match best {
+                Some((_, rgb, n)) => {
+                    let light = 0.35 + 0.65 * n.normalize().dot(&-local).abs();
+                    rgb.map(|x| x * light)
+                }
+                None => [0.93, 0.94, 0.96],
+            };
+            image.extend(rgb.map(|x| (x.clamp(0.0, 1.0) * 255.0).round() as u8));
+        }
+    }
+    image
+}
+
 /// The pixel rectangle `[u0, u1) × [v0, v1)` covering the projections of the
 /// colliders' bounding boxes (in task coordinates, mapped to the world by
 /// `frame`); the whole image when a corner lies behind the camera.

@@ -356,6 +356,32 @@ impl Episode {
         )
     }
 
+    /// An RGB image `[height][width][3]` of the scene for people (`sim::camera::render`):
+    /// from a camera fixed in the world 1.4 m from the workspace's centre, in front of
+    /// it and above, with the arms' end effectors as spheres. It draws no noise and
+    /// leaves the episode as it was.
+    pub fn render(&mut self, width: u32, height: u32) -> Vec<u8> {
+        self.task.prepare_observation();
+        let camera = Camera::look_at(
+            Point3::new(0.7, -1.0, 0.75),
+            Point3::new(0.0, 0.0, 0.15),
+            Vector3::z(),
+            1.1 * width as f64,
+            width,
+            height,
+        );
+        let task = &*self.task;
+        let shades = [[0.15, 0.3, 0.75], [0.15, 0.6, 0.3]];
+        let markers: Vec<_> = task
+            .world()
+            .arms
+            .iter()
+            .enumerate()
+            .map(|(i, a)| (Point3::from(a.pose.translation.vector), 0.015, shades[i % 2]))
+            .collect();
+        sim::camera::render(task.world(), &camera, &task.observed(), &|c, p| task.colour(c, p), &markers)
+    }
+
     /// One control step; a simulator failure or a body fallen off the work surface
     /// ends the episode. Grips that slip during it are recorded.
     pub fn step(&mut self, commands: &[ArmCommand]) {
