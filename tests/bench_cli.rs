@@ -30,8 +30,47 @@ fn help_lists_only_the_subcommands_that_exist() {
         .collect();
     assert_eq!(
         commands,
-        ["env", "demos", "train", "eval", "viz", "run", "table", "check", "appendix", "calibrate", "perf", "help"]
+        [
+            "env",
+            "demos",
+            "train",
+            "eval",
+            "viz",
+            "run",
+            "table",
+            "check",
+            "appendix",
+            "calibrate",
+            "perf",
+            "chain",
+            "help"
+        ]
     );
+}
+
+#[test]
+fn chain_diagnoses_a_trained_etseed_from_the_object_start_and_refuses_a_method_without_a_chain() {
+    let root = scratch("chain");
+    let (data, runs) = (root.join("demos"), root.join("runs"));
+    let (data, runs) = (data.to_str().unwrap(), runs.to_str().unwrap());
+    let cell = ["--task", "open_door@object", "--demos", "2", "--seed", "5", "--runs", runs];
+    for method in ["etseed_cloud", "dp3"] {
+        let (ok, _, err) =
+            bench(&[&["train", "--method", method][..], &cell, &["--steps", "3", "--data", data]].concat());
+        assert!(ok, "{err}");
+    }
+    let (ok, out, err) =
+        bench(&[&["chain", "--method", "etseed_cloud", "--json", "--windows", "5"][..], &cell].concat());
+    assert!(ok, "{err}");
+    let row: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(row["cell"], "open_door@object etseed_cloud n2 s5");
+    let chain = &row["chain"];
+    assert_eq!(chain["windows"], 5);
+    assert_eq!(chain["loss_by_k"].as_array().unwrap().len(), 5, "five k-buckets at K = 100");
+    assert!(chain["anchor"]["translation"].as_f64().unwrap() > 0.0, "{chain}");
+    assert!(chain["last_step_from_sampler"]["rotation"].as_f64().unwrap() >= 0.0, "{chain}");
+    let (ok, _, err) = bench(&[&["chain", "--method", "dp3"][..], &cell].concat());
+    assert!(!ok && err.contains("method dp3 has no SE(3) chain"), "{err}");
 }
 
 #[test]
