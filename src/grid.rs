@@ -155,10 +155,11 @@ impl Grid {
             // it; `dp3_canon` would add ~20; see the README's "The default preset").
             Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), 50)], vec![25], 1),
             // The door and the triangle at 100 rollouts with the controls; the door's
-            // ablations and the other four tasks at 50; the paper's ET-SEED
-            // (`etseed_cloud`) at 100: beside the four methods and `dp3_canon` on the
-            // door from the paper's start at the handle, from the door's own start, and
-            // on the triangle from its object start.
+            // ablations and the other four tasks at 50; ET-SEED reading the cloud alone
+            // at 100: the paper's (`etseed_world`) and its cloud-anchored chain
+            // (`etseed_cloud`) beside the four methods and `dp3_canon` on the door from
+            // the paper's start at the handle, and `etseed_cloud` from the door's own
+            // start and on the triangle from its object start.
             Preset::Reference => {
                 let mut main = Method::ALL.to_vec();
                 main.push(Method::Dp3Canon);
@@ -167,7 +168,7 @@ impl Grid {
                 let ablations = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
                 let rest = ["open_bottle_cap", "calligraphy", "fold_garment", "fling_garment"].map(task).to_vec();
                 let mut at_object = main.clone();
-                at_object.push(Method::EtseedCloud);
+                at_object.extend([Method::EtseedCloud, Method::EtseedWorld]);
                 let cloud = [Method::EtseedCloud];
                 let parts = vec![
                     part(vec![door, task("rotate_triangle")], with_expert(trained(&controls)), 100),

@@ -127,7 +127,7 @@ mod tests {
     }
 
     /// The encoder computes EquiBot's function on the same weights: in f32 its latent to
-    /// 1e-5 of the latent's size (what issue 20 asks of a cheaper encoder); in f64 the
+    /// 1e-5 of the latent's size; in f64 the
     /// latent and the weights' gradients to 1e-10 (in f32 a ReLU whose input is within
     /// rounding of 0 may take the other side, and a gradient with it).
     #[test]
