@@ -34,10 +34,11 @@ pub enum Method {
     /// ET-SEED as this crate first built it: SE(3) diffusion of the poses, invariant and
     /// equivariant SE(3)-Transformers, the chain anchored at the end effector, which it reads.
     Etseed,
-    /// The paper's ET-SEED: the same nets and process reading the coloured cloud and
-    /// the grippers only, the chain anchored at a pose regressed from the cloud.
+    /// ET-SEED reading the coloured cloud and the grippers only, its chain anchored at a
+    /// pose regressed from the cloud (a departure from the paper's world chain).
     EtseedCloud,
-    /// The paper's Algorithms as written, reading the cloud only: the chain on world poses.
+    /// The paper's ET-SEED: the same nets reading the cloud and the grippers only, the
+    /// chain on world poses (the paper's Algorithms as written).
     EtseedWorld,
     /// ET-SEED's ablation "w/o SE(3)" as one change: plain point networks in place of the
     /// SE(3)-Transformers, reading ET-SEED's inputs in the end-effector frame.
@@ -62,9 +63,9 @@ impl Method {
     /// of a method's NP rate a canonical frame alone buys.
     /// `equibot_etseed_inputs` compares EquiBot with ET-SEED at matched inputs.
     pub const CONTROLS: [Method; 2] = [Method::Dp3Canon, Method::EquibotEtseedInputs];
-    /// ET-SEED reading the object's cloud only, as the paper's does: `etseed_cloud`
-    /// (the table's "ET-SEED") and `etseed_world`, its chain on world poses as the
-    /// paper writes it, run by naming them.
+    /// ET-SEED reading the object's cloud only, as the paper's does: `etseed_world`,
+    /// the paper's (the tables' "ET-SEED"), and `etseed_cloud`, its chain anchored at a
+    /// pose regressed from the cloud; run by naming them.
     pub const CLOUD_ONLY: [Method; 2] = [Method::EtseedCloud, Method::EtseedWorld];
 
     pub fn as_str(self) -> &'static str {

@@ -18,9 +18,9 @@ pub const METHOD_ORDER: [&str; 13] = [
     "dp3_canon",
     "equibot",
     "equibot_etseed_inputs",
+    "etseed_world",
     "etseed_cloud",
     "etseed",
-    "etseed_world",
     "etseed_no_se3",
     "etseed_no_se3_world",
     "etseed_no_eqvdiff",
@@ -80,9 +80,9 @@ pub fn method_title(method: &str) -> String {
         "dp3_canon" => "DP3 (EE frame)".into(),
         "equibot" => "EquiBot".into(),
         "equibot_etseed_inputs" => "EquiBot, ET-SEED's inputs".into(),
-        "etseed_cloud" => "ET-SEED".into(),
+        "etseed_world" => "ET-SEED".into(),
+        "etseed_cloud" => "ET-SEED, cloud anchor".into(),
         "etseed" => "ET-SEED (EE frame)".into(),
-        "etseed_world" => "ET-SEED, world chain".into(),
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
         "etseed_no_se3_world" => "ET-SEED w/o SE(3), world inputs".into(),
         "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),
@@ -92,10 +92,10 @@ pub fn method_title(method: &str) -> String {
     }
 }
 
-/// The paper's method a row of ours reproduces: ET-SEED for both ET-SEEDs.
+/// The paper's method a row of ours reproduces: ET-SEED for every ET-SEED.
 pub fn paper_method(method: &str) -> &str {
     match method {
-        "etseed_cloud" => "etseed",
+        "etseed_world" | "etseed_cloud" => "etseed",
         other => other,
     }
 }
