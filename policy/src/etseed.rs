@@ -135,14 +135,14 @@ pub enum Anchor {
     /// when the object moves alone.
     #[default]
     EndEffector,
-    /// `etseed_cloud`, the paper's reading: the coloured cloud and the grippers only.
-    /// F is a pose regressed equivariantly from the cloud (an anchor net trained
+    /// `etseed_cloud`, the paper's reading (the coloured cloud and the grippers only)
+    /// with one departure from its chain: F is a pose regressed equivariantly from the cloud (an anchor net trained
     /// toward the chunk's first pose of each arm, its gradient kept from the chain),
     /// and the nets read the cloud in F's frame (`F⁻¹x`, F − x, F's columns). A move
     /// of the object alone moves F, so the plan moves with the object exactly,
     /// wherever the arm is.
     Cloud,
-    /// `etseed_world`, the paper's Algorithms as written: F = I, the chain on world
+    /// `etseed_world`, the paper's ET-SEED, its Algorithms as written: F = I, the chain on world
     /// poses from the world's identity; the nets read rgb, the grippers and the
     /// points about their centroid. The invariant steps cannot see where the object
     /// is, so the last step must place the whole plan.
@@ -451,16 +451,16 @@ pub fn preset(size: Size) -> Preset<EtseedConfig> {
     Preset { horizons, model, train }
 }
 
-/// The paper's ET-SEED as it reads: [`preset`] with the chain anchored at a pose
-/// regressed from the cloud ([`Anchor::Cloud`]), reading no end-effector pose.
+/// ET-SEED reading the cloud alone with one departure: [`preset`] with the chain
+/// anchored at a pose regressed from the cloud ([`Anchor::Cloud`]).
 pub fn cloud_preset(size: Size) -> Preset<EtseedConfig> {
     let mut p = preset(size);
     p.model.anchor = Anchor::Cloud;
     p
 }
 
-/// The paper's Algorithms as written, reading the cloud alone: [`preset`] with the
-/// chain on world poses ([`Anchor::World`]).
+/// The paper's ET-SEED: its Algorithms as written, reading the cloud alone ([`preset`]
+/// with the chain on world poses, [`Anchor::World`]).
 pub fn world_preset(size: Size) -> Preset<EtseedConfig> {
     let mut p = preset(size);
     p.model.anchor = Anchor::World;
