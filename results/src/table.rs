@@ -379,7 +379,9 @@ mod tests {
         assert!(md.lines().any(|l| l == head), "{md}");
         // The paper ran the door from one start: its ET-SEED figure stands beside `etseed_cloud`'s.
         assert!(
-            md.contains("| ET-SEED | – (66 ± 2.24) | – (66 ± 2.74) | 65.0 (66 ± 2.24) | 60.0 (66 ± 2.74) |"),
+            md.contains(
+                "| ET-SEED, cloud anchor | – (66 ± 2.24) | – (66 ± 2.74) | 65.0 (66 ± 2.24) | 60.0 (66 ± 2.74) |"
+            ),
             "{md}"
         );
         let csv = render(&rows, Format::Csv, Some(&PaperTable::load()), None);
