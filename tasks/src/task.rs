@@ -109,8 +109,6 @@ pub enum Start {
 }
 
 impl Start {
-    pub const ALL: [Start; 2] = [Start::Approach, Start::Object];
-
     pub fn as_str(self) -> &'static str {
         match self {
             Start::Approach => "approach",
@@ -122,16 +120,6 @@ impl Start {
 impl std::fmt::Display for Start {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.pad(self.as_str())
-    }
-}
-
-impl std::str::FromStr for Start {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Start::ALL
-            .into_iter()
-            .find(|x| x.as_str() == s)
-            .ok_or_else(|| format!("unknown start '{s}' (expected approach or object)"))
     }
 }
 
