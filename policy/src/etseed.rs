@@ -725,7 +725,7 @@ impl Etseed {
     fn cloud_features(cloud: &Tensor, grippers: &Tensor) -> Features {
         let s = cloud.size();
         let xyz = cloud.narrow(2, 0, 3);
-        let centred = xyz - cloud.narrow(2, 0, 3).mean_dim(1, true, None::<Kind>);
+        let centred = &xyz - xyz.mean_dim(1, true, None::<Kind>);
         let scalars = Tensor::cat(&[cloud.narrow(2, 3, 3), grippers.shallow_clone()], -1);
         vec![
             Some(scalars.reshape([s[0] * s[1], -1, 1])),
@@ -885,13 +885,20 @@ impl Etseed {
             if let Some(path) = path.as_deref_mut() {
                 path.push(lie::compose(&scene.frame, h));
             }
-            let (x, step) = (pose_numbers(h), self.step_fraction(scene, k, steps));
-            if k == 1 {
-                let (relative, gripper) = self.equivariant_step(scene, &x, &step);
-                return (relative, Some(gripper));
-            }
-            (numbers_to_transform(&self.invariant_numbers(scene, &x, &step)).0, None)
+            self.predict(scene, k, h)
         })
+    }
+
+    /// What the nets give Algorithm 2 at step `k` for canonical poses `h [B, P, 4, 4]`
+    /// ([`Se3Diffusion::sample`]'s `predict`): Ĥ^{k→0} from the invariant net for k ≥ 2,
+    /// the equivariant step's world Ĥ^{1→0} and grippers at k = 1.
+    fn predict(&self, scene: &Scene, k: usize, h: &Tensor) -> (Tensor, Option<Tensor>) {
+        let (x, step) = (pose_numbers(h), self.step_fraction(scene, k, self.config.diffusion.steps));
+        if k == 1 {
+            let (relative, gripper) = self.equivariant_step(scene, &x, &step);
+            return (relative, Some(gripper));
+        }
+        (numbers_to_transform(&self.invariant_numbers(scene, &x, &step)).0, None)
     }
 
     /// The canonical chunk `[B, P, 4, 4]` as the Euclidean process's numbers `[B, P, 9]`.
@@ -971,13 +978,10 @@ pub struct PoseError {
 }
 
 impl PoseError {
-    /// Of `a` against `b`, both `[..., 4, 4]`.
+    /// Of `a` against `b`, both `[..., 4, 4]`: the two terms of [`Se3Diffusion::loss`].
     fn of(a: &Tensor, b: &Tensor) -> Self {
-        let (ra, ta) = lie::to_rt(a);
-        let (rb, tb) = lie::to_rt(b);
-        let angle = lie::so3_log(&rb.transpose(-1, -2).matmul(&ra)).square().sum_dim_intlist(-1, false, None::<Kind>);
-        let shift = (ta - tb).square().sum_dim_intlist(-1, false, None::<Kind>);
-        let mean = |t: Tensor| t.sqrt().mean(Kind::Double).double_value(&[]);
+        let (angle, shift) = Se3Diffusion::errors(a, b);
+        let mean = |t: Tensor| t.mean(Kind::Double).double_value(&[]);
         Self { translation: mean(shift), rotation: mean(angle) }
     }
 
@@ -1076,13 +1080,10 @@ impl Etseed {
         let last_step_loss = Se3Diffusion::loss(&relative, &Se3Diffusion::target(&h0, &forward_h1)).double_value(&[]);
         let mut sampler_h1 = None;
         let (from_sampler, _) = self.diffusion.sample(self.start(&batch.obs), |k, h| {
-            let (x, step) = (pose_numbers(h), self.step_fraction(&scene, k, steps));
             if k == 1 {
                 sampler_h1 = Some(h.shallow_clone());
-                let (relative, gripper) = self.equivariant_step(&scene, &x, &step);
-                return (relative, Some(gripper));
             }
-            (numbers_to_transform(&self.invariant_numbers(&scene, &x, &step)).0, None)
+            self.predict(&scene, k, h)
         });
         let noise_free = lie::exp(&(lie::log(&canonical) * self.diffusion.alpha_bar(1).sqrt()));
         let world = |h: &Tensor| lie::compose(&scene.frame, h);

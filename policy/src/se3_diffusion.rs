@@ -81,12 +81,19 @@ impl Se3Diffusion {
     /// Mean rotation angle + mean translation error of `predicted` against `target`
     /// (both `[..., 4, 4]`); a scalar.
     pub fn loss(predicted: &Tensor, target: &Tensor) -> Tensor {
+        let (angle, shift) = Self::errors(predicted, target);
+        angle.mean(angle.kind()) + shift.mean(shift.kind())
+    }
+
+    /// Per pose `[...]`, the rotation angle and the translation error of `predicted`
+    /// against `target` (each norm floored at 1e-15, so that its gradient stays finite).
+    pub fn errors(predicted: &Tensor, target: &Tensor) -> (Tensor, Tensor) {
         let (rp, tp) = lie::to_rt(predicted);
         let (rt, tt) = lie::to_rt(target);
         let w = lie::so3_log(&rt.transpose(-1, -2).matmul(&rp));
         let angle = w.square().sum_dim_intlist(-1, false, None::<Kind>).clamp_min(1e-30).sqrt();
         let shift = (tp - tt).square().sum_dim_intlist(-1, false, None::<Kind>).clamp_min(1e-30).sqrt();
-        angle.mean(angle.kind()) + shift.mean(shift.kind())
+        (angle, shift)
     }
 
     /// `(λ₀, λ₁)` of step `k` (2 ..= K).

@@ -200,10 +200,6 @@ impl Task for OpenBottleCap {
         Some(vec![pose(self.cap_local().translation.vector, yaw * down)])
     }
 
-    fn has_object_start(&self) -> bool {
-        true
-    }
-
     fn start(&self) -> crate::task::Start {
         self.start
     }

@@ -160,10 +160,6 @@ impl Task for OpenDoor {
         Some(vec![self.door_local() * Self::grasp_in_door(along)])
     }
 
-    fn has_object_start(&self) -> bool {
-        true
-    }
-
     fn start(&self) -> crate::task::Start {
         self.start
     }

@@ -125,7 +125,10 @@ mod tests {
             assert_eq!(t.make().spec().name, t.as_str());
             assert_eq!((t.base(), t.start()), (t.as_str(), Start::Approach));
             let object = t.at(Start::Object);
-            assert_eq!(object.is_ok(), t.make().has_object_start(), "{t}: OBJECT_STARTS lists the tasks with one");
+            let mut task = t.make();
+            task.reset(sim::se3::Pose::identity(), &mut sim::seeds::stream(0, sim::seeds::Purpose::Scene));
+            let has_object_start = task.object_start(&mut sim::seeds::stream(0, sim::seeds::Purpose::Start)).is_some();
+            assert_eq!(object.is_ok(), has_object_start, "{t}: OBJECT_STARTS lists the tasks with one");
             if let Ok(o) = object {
                 assert_eq!((o.base(), o.start(), o.at(Start::Approach)), (t.as_str(), Start::Object, Ok(t)));
                 assert_eq!(o.as_str().parse::<TaskName>(), Ok(o));

@@ -266,10 +266,6 @@ impl Task for RotateTriangle {
         Some(vec![pose(self.planar().main_push_start(), frame_from_zx(&-Vector3::z(), &Vector3::x()))])
     }
 
-    fn has_object_start(&self) -> bool {
-        true
-    }
-
     fn start(&self) -> crate::task::Start {
         self.start
     }

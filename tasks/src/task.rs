@@ -69,13 +69,10 @@ pub trait Task: Send {
     /// The paper's start at the object ([`Start::Object`]): one pose per arm in the task
     /// frame, drawn from `rng` after [`reset`](Self::reset); `None` for a task that
     /// offers none (its expert's approach reads nothing a cloud shows, or it has no
-    /// approach). Implement it together with [`has_object_start`](Self::has_object_start).
+    /// approach). A task that gives one stores the start [`set_start`](Self::set_start)
+    /// hands it, and its name is in `crate::registry::OBJECT_STARTS`.
     fn object_start(&self, _rng: &mut ChaCha8Rng) -> Option<Vec<Pose>> {
         None
-    }
-    /// Whether [`object_start`](Self::object_start) gives a start.
-    fn has_object_start(&self) -> bool {
-        false
     }
     /// Where an episode of this task starts its arms (the registry sets it from the
     /// task's name, `crate::registry::OBJECT_STARTS`).
@@ -203,7 +200,8 @@ impl Episode {
         let reset = |task: &mut Box<dyn Task>, frame: Pose| {
             task.reset(frame, &mut stream(seed, Purpose::Scene));
             if start == Start::Object {
-                let poses = task.object_start(&mut stream(seed, Purpose::Start)).expect("has_object_start");
+                let poses =
+                    task.object_start(&mut stream(seed, Purpose::Start)).expect("a task at its object start has one");
                 let world = task.world_mut();
                 for (i, p) in poses.iter().enumerate() {
                     world.place_arm(i, p);
