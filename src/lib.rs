@@ -4,7 +4,7 @@
 //!
 //! The product: cells and their drivers (`cell`), datasets as tensors (`demos`),
 //! training (`training`), rollouts and evaluation (`rollouts`, `eval`), the grid and
-//! its plan (`grid`, `plan`), the budget table (`budget`), throughput (`perf`) and
+//! its plan (`grid`, `plan`), the budget table (`budget`), the report (`report`), throughput (`perf`) and
 //! recordings (`viz`). The measurements behind the study's diagnoses are apart, in
 //! [`diagnostics`].
 
@@ -16,6 +16,7 @@ pub mod eval;
 pub mod grid;
 pub mod perf;
 pub mod plan;
+pub mod report;
 pub mod rollouts;
 pub mod training;
 #[cfg(feature = "viz")]

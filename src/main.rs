@@ -32,8 +32,10 @@ enum Command {
     Viz(cli::viz::VizArgs),
     /// Run a preset's grid (cells in parallel, resumable, shardable), write each cell's result and print both tables.
     Run(cli::run::RunArgs),
-    /// Print Table 1 (success) and Table 2 (geodesic distance) from saved results.
+    /// Print Table 1 (success) and Table 2 (geodesic distance) from saved results, or their budget, the paper's claims with bootstrap intervals, a run beside a reference set, the appendix's losses.
     Table(cli::table::TableArgs),
+    /// Write results/REPORT.md from results/REPORT.in.md and the committed cells (--check: only compare).
+    Report(cli::report::ReportArgs),
     /// Exit non-zero, naming the cells, when saved success rates fall below a baseline CSV by more than a binomial tolerance.
     Check(cli::check::CheckArgs),
     /// The paper's appendix experiment: P1Net, P2Net and P3Net trained on the same clouds, and the Inv.+Eqv. and Pure Eqv. processes; loss curves as CSV and figures.
@@ -73,6 +75,7 @@ fn main() -> ExitCode {
     let result = match command {
         Command::Run(args) => cli::run::run_command(&args, cli.threads),
         Command::Table(args) => cli::table::table_command(&args),
+        Command::Report(args) => cli::report::report_command(&args),
         Command::Check(args) => cli::check::check_command(&args),
         Command::Appendix(args) => cli::appendix::appendix_command(&args),
         Command::Env(args) => cli::env::env(args.device, cli.threads),

@@ -1,11 +1,12 @@
 //! Results of the benchmark grid, with nothing heavy attached: one JSON file per cell
 //! (`cell`), their aggregation over seeds into table cells (`summary`), the paper's two
 //! tables in Markdown, CSV and LaTeX with the paper's own numbers beside ours (`table`,
-//! `paper`), the success-rate figure (`plot`), the CI regression check against a
+//! `paper`), the success-rate figure (`plot`), the paper's claims tested with bootstrap intervals (`claims`), the CI regression check against a
 //! committed baseline (`check`) and which seeds a figure may come from (`protocol`).
 
 pub mod cell;
 pub mod check;
+pub mod claims;
 pub mod paper;
 pub mod plot;
 pub mod protocol;

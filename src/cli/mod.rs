@@ -10,6 +10,7 @@ pub(crate) mod demos;
 pub(crate) mod env;
 pub(crate) mod eval;
 pub(crate) mod perf;
+pub(crate) mod report;
 pub(crate) mod run;
 pub(crate) mod table;
 pub(crate) mod train;

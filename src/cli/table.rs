@@ -1,12 +1,14 @@
-//! `bench table`: Tables 1 and 2 (or the budget) from a folder's cells.
+//! `bench table`: Tables 1 and 2, the budget, the claims, a run beside a reference set or
+//! the appendix's losses, from a folder's saved results.
 
 use super::*;
+use equibench::report::View;
 
 #[derive(clap::Args, Debug, Clone)]
 pub(crate) struct TableArgs {
     #[command(flatten)]
     results: ResultsArgs,
-    /// md, csv or tex.
+    /// md, csv or tex (Tables 1 and 2; the other views are Markdown).
     #[arg(long, default_value = "md")]
     format: Format,
     /// Put the paper's figures beside ours.
@@ -16,25 +18,48 @@ pub(crate) struct TableArgs {
     #[arg(long)]
     plot: bool,
     /// Print each trained method's budget instead (points × frames read, parameters,
-    /// steps, training time per cell; Markdown).
-    #[arg(long, conflicts_with_all = ["paper", "plot"])]
+    /// steps, training time per cell).
+    #[arg(long, conflicts_with_all = ["paper", "plot", "claims", "beside", "appendix"])]
     budget: bool,
+    /// Print the paper's claims C1–C7 instead, each as a difference between cells with
+    /// its 95% bootstrap interval over seeds and episodes, and its verdict.
+    #[arg(long, conflicts_with_all = ["paper", "plot", "beside", "appendix"])]
+    claims: bool,
+    /// Print the folder's cells beside this reference folder's, episode for episode (as `bench run` does after its tables).
+    #[arg(long, value_name = "REFERENCE", conflicts_with_all = ["paper", "plot", "appendix"])]
+    beside: Option<PathBuf>,
+    /// Print the appendix experiment's losses from the folder's `bench appendix` CSV files.
+    #[arg(long, conflicts_with_all = ["paper", "plot"])]
+    appendix: bool,
+}
+
+impl TableArgs {
+    fn view(&self) -> View {
+        match (&self.beside, self.budget, self.claims, self.appendix) {
+            (Some(reference), ..) => View::Beside(reference.clone()),
+            (_, true, ..) => View::Budget,
+            (_, _, true, _) => View::Claims,
+            (_, _, _, true) => View::Appendix,
+            _ => View::Tables { paper: self.paper },
+        }
+    }
 }
 
 pub(crate) fn table_command(args: &TableArgs) -> Result<()> {
     let out = args.results.dir();
-    if args.budget {
-        anyhow::ensure!(args.format == Format::Markdown, "--budget prints Markdown only: leave out --format");
-        let rows = equibench::budget::budgets(&grid::read_cells(&out)?)?;
-        anyhow::ensure!(!rows.is_empty(), "{}: no trained cell to take a budget of", out.display());
-        print!("{}", equibench::budget::render(&rows));
-        return Ok(());
+    let view = args.view();
+    if !matches!(view, View::Tables { .. }) {
+        anyhow::ensure!(args.format == Format::Markdown, "--format: this view prints Markdown only; leave it out");
     }
-    let summary = grid::summary(&out)?;
-    let paper_table = args.paper.then(results::paper::PaperTable::load);
-    print!("{}", results::table::render(&summary.rows, args.format, paper_table.as_ref(), Some(&summary.protocol)));
+    if let (View::Tables { paper }, Format::Csv | Format::Tex) = (&view, args.format) {
+        let summary = grid::summary(&out)?;
+        let paper_table = paper.then(results::paper::PaperTable::load);
+        print!("{}", results::table::render(&summary.rows, args.format, paper_table.as_ref(), Some(&summary.protocol)));
+    } else {
+        print!("{}", view.markdown(&out)?);
+    }
     if args.plot {
-        let written = grid::write_plot(&out, &summary.rows)?;
+        let written = grid::write_plot(&out, &grid::summary(&out)?.rows)?;
         eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     Ok(())
