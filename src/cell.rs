@@ -120,7 +120,7 @@ impl<D> Cell<D> {
 /// official schedules hold everywhere). The fold takes twice: at 6000 steps its fit
 /// stops short (the loss flat at 0.0025 through the last 1000 steps of the cosine
 /// schedule; `dp3`, `dev` seed 0: 16% T at 6000 steps, 40% at 12000, with the same
-/// demos, points and threshold; README, "Why the fold is not learned at `small`").
+/// demos, points and threshold; results/REPORT.md, "The fold: the schedule, not the task").
 /// Calligraphy at twice the schedule still scores 0% (its `dp3`, `dev` seed 0), so it
 /// keeps the one every other task has.
 pub fn small_schedule_factor(task: TaskName) -> usize {
@@ -167,10 +167,13 @@ mod tests {
 
     /// What a new method or task must come with besides its own file: a row in
     /// the tables (order and title), presets at both sizes that build a network
-    /// for the data, and for a task its expert and its column.
+    /// for the data, for a task its expert and its column, and a row in the
+    /// README's table of methods or tasks (ARCHITECTURE.md's guides).
     #[test]
     fn every_registered_method_and_task_has_what_the_tables_and_presets_need() {
         use results::table::{METHOD_ORDER, TASK_ORDER, method_title};
+        let readme = include_str!("../README.md");
+        let row = |name: &str| readme.lines().any(|l| l.starts_with(&format!("| `{name}` |")));
         for d in Driver::every() {
             assert!(METHOD_ORDER.contains(&d.as_str()), "{d}: add it to results::table::METHOD_ORDER");
             assert_ne!(method_title(d.as_str()), d.as_str(), "{d}: give it a title in results::table::method_title");
@@ -180,9 +183,11 @@ mod tests {
                 let run = policy::config::RunConfig::preset(m, size);
                 assert_eq!((run.method, run.size), (m, size), "{m} {size}: its preset is another method's");
             }
+            assert!(row(m.as_str()), "{m}: give it a row in the README's \"Methods\" table");
         }
         for t in TaskName::all() {
             assert!(TASK_ORDER.contains(&t.base()), "{t}: add it to results::table::TASK_ORDER");
+            assert!(row(t.base()), "{t}: give it a row in the README's \"Tasks\" table");
             let mut episode = tasks::Episode::new(t.make(), tasks::Setting::T, 0);
             let commands = Scripted::Expert.controller(t).act(&episode, None);
             assert_eq!(commands.len(), episode.spec().arms, "{t}: its expert commands every arm");

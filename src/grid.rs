@@ -37,7 +37,7 @@ pub fn default_out(preset: Preset, protocol: Protocol) -> PathBuf {
 pub enum Preset {
     /// `open_door` with the expert, `dp3` and `etseed`, short schedules, 100 rollouts per setting: the CI gate.
     Ci,
-    /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (62 min on a 2-core EPYC; see the README).
+    /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (62 min on a 2-core EPYC; results/REPORT.md, "The main job beside the reference set").
     Default,
     /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos, report seeds 100 and 101, all three settings; per task its methods and rollouts (see `Grid::preset`).
     Reference,
@@ -152,7 +152,7 @@ impl Grid {
             }
             // What two cores can train at the full `small` schedule in the main job's 90
             // minutes: one task, the paper's four methods (`equibot` alone takes most of
-            // it; `dp3_canon` would add ~20; see the README's "The default preset").
+            // it; `dp3_canon` would add ~20; see results/REPORT.md, "The main job beside the reference set").
             Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), 50)], vec![25], 1),
             // The door and the triangle at 100 rollouts with the controls; the door's
             // ablations and the other four tasks at 50; ET-SEED reading the cloud alone

@@ -1,6 +1,5 @@
 //! `bench perf`: throughput figures of the simulator, measured on this machine.
-//! Numbers, not assertions: the README and the closing notes quote them with the
-//! machine they ran on.
+//! Numbers, not assertions: PERFORMANCE.md quotes them with the machine they ran on.
 
 use anyhow::Result;
 use policy::config::{Method, RunConfig, Size};
@@ -240,7 +239,7 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
 
 /// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
-/// the size of the PyTorch reference figures in the policy crate's issue, and
+/// the size of the PyTorch reference network it is timed against (PERFORMANCE.md), and
 /// `equibot` and `etseed` at both sizes, and ET-SEED's ablations and cloud-only
 /// forms at `small`.
 fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
@@ -248,7 +247,7 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
     simple.model.dp3_mut().expect("dp3").unet.down_dims = vec![128, 256, 384];
     simple.train.batch = 32;
     // At its batch of 32 (524 288 edges) one training step of ET-SEED's paper network
-    // peaks near 22 GB (README, "Fused kernels"): too close to this machine's 24 GiB
+    // peaks near 22 GB (PERFORMANCE.md, "Fused kernels"): too close to this machine's 24 GiB
     // for a benchmark; batch 16, one timed step of minutes, is timed instead.
     let mut etseed_paper = RunConfig::preset(Method::Etseed, Size::Paper);
     etseed_paper.train.batch = 16;
@@ -431,7 +430,7 @@ fn conv_stack_perf(device: tch::Device, as_json: bool) {
     }
 }
 
-/// The SE(3)-Transformer alone at the size of the issue's PyTorch + e3nn reference
+/// The SE(3)-Transformer alone at the size of the PyTorch + e3nn reference
 /// (4 blocks, 8 channels per degree, kNN-16 graphs of 256-point clouds, batch 8):
 /// µs per edge of a training step (graph built, forward, backward of the summed
 /// type-0 output; no optimiser) for hidden degrees up to 1, 2 and 3.

@@ -204,10 +204,10 @@ def test_the_geodesic_metric_matches_its_closed_form():
 
 
 def test_the_readmes_example_is_the_example_file_and_runs():
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "python" / "README.md").read_text()
     example = (ROOT / "python" / "examples" / "evaluate.py").read_text()
     blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
-    assert example in blocks, "README.md's Python example differs from python/examples/evaluate.py"
+    assert example in blocks, "python/README.md's example differs from python/examples/evaluate.py"
     out = subprocess.run([sys.executable, ROOT / "python" / "examples" / "evaluate.py"], check=True,
                          capture_output=True, text=True).stdout
     assert out == "rotate_triangle T: 100%\nrotate_triangle NP: 100%\n"

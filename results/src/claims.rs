@@ -71,6 +71,9 @@ fn tests() -> Vec<Test> {
     for e in ETSEEDS {
         v.push(t("C3", "ET-SEED holds NP near T", Metric::Success, side(e, "NP"), side(e, "T"), true, NEAR));
     }
+    // The control the paper lacks: the same rule for DP3 in the end effector's frame.
+    let says = "(control) DP3 in the end effector's frame holds NP near T";
+    v.push(t("C3", says, Metric::Success, side("dp3_canon", "NP"), side("dp3_canon", "T"), true, NEAR));
     for e in ETSEEDS {
         for s in ["T", "NP"] {
             v.push(t("C4", "ET-SEED beats EquiBot", Metric::Success, side(e, s), side("equibot", s), true, 0.0));
@@ -283,7 +286,7 @@ pub fn render(rows: &[ClaimRow]) -> String {
         ETSEEDS
             .iter()
             .chain(&["equibot", "dp3", "dp3_aug"])
-            .map(|m| format!("`{m}` {}", method_title(m)))
+            .map(|m| format!("`{m}` ({})", method_title(m)))
             .collect::<Vec<_>>()
             .join(", ")
     );

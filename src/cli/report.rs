@@ -21,7 +21,7 @@ pub(crate) struct ReportArgs {
 pub(crate) fn report_command(args: &ReportArgs) -> Result<()> {
     let source =
         std::fs::read_to_string(&args.source).map_err(|e| anyhow::anyhow!("{}: {e}", args.source.display()))?;
-    let text = render(&source)?;
+    let text = render(&source, &args.source.display().to_string())?;
     if args.check {
         let old = std::fs::read_to_string(&args.out).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
         if old != text {

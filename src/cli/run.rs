@@ -57,7 +57,7 @@ pub(crate) struct RunArgs {
     plan: bool,
 }
 
-/// The committed reference set (cell files only; see the README's "Results").
+/// The committed reference set (cell files only; see the README's "Results, and how to cite a number").
 pub(crate) const REFERENCE_DIR: &str = "results/reference/small";
 
 impl RunArgs {

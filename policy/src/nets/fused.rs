@@ -129,7 +129,7 @@ pub fn contract(x: &Tensor, src: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(
 /// multiplied by the bases in one `bmm`. It stores the gathered and the weighted
 /// inputs and runs E tiny matrix products, whose backward reduces over dimensions of
 /// 1 to 7 elements: on a CPU the fused kernel costs a fraction of it (`bench perf`,
-/// README).
+/// PERFORMANCE.md).
 pub fn contract_with_operators(x: &Tensor, src: &Tensor, w: &Tensor, bases: &Tensor, pairs: &[(i64, i64)]) -> Tensor {
     let x = x.index_select(0, src);
     let s = x.size();

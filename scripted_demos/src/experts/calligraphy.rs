@@ -9,7 +9,7 @@
 //! error. Measured on `dp3` (`small`, dev seed 0, 50 T episodes): it did not make
 //! the task learned (0% with either expert; the pressed tips 11.2 mm RMS off the
 //! strokes with corner targets, 10.3 mm with these, which lift the brush less:
-//! pressed on 60% of the steps, not 36%). The README's "Why `calligraphy` is not
+//! pressed on 60% of the steps, not 36%). tasks/README.md's "Why `calligraphy` is not
 //! learned at `small`" says why.
 //!
 //! With a [`PathError`] it traces every stroke displaced by a smooth random error

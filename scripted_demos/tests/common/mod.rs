@@ -1,6 +1,6 @@
 //! What the soundness checks share.
 
-/// Episodes of a soundness check: `full`, the count the README's figures come
+/// Episodes of a soundness check: `full`, the count tasks/README.md's figures come
 /// from, when `EQUIBENCH_FULL_CHECKS` is set (`EQUIBENCH_FULL_CHECKS=1 cargo test
 /// -p scripted_demos`), and a fifth of it otherwise, so that the test command
 /// stays within CI's time. Both run the same first seeds.
