@@ -39,7 +39,7 @@ pub enum Preset {
     Ci,
     /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (62 min on a 2-core EPYC; results/REPORT.md, "The main job beside the reference set").
     Default,
-    /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos, report seeds 100 and 101, all three settings; per task its methods and rollouts (see `Grid::preset`).
+    /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on the door and the triangle), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
     Reference,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
     Paper,
@@ -108,23 +108,33 @@ impl std::str::FromStr for Shard {
     }
 }
 
-/// Tasks × methods evaluated with one rollout count: a grid is one part or several.
+/// Tasks × methods × demo counts evaluated with one rollout count: a grid is one part
+/// or several.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Part {
     pub tasks: Vec<TaskName>,
     pub methods: Vec<Driver>,
+    /// Demo counts of the trained methods (a scripted driver trains on none: demos 0).
+    pub demos: Vec<usize>,
     /// Rollouts per setting and seed.
     pub rollouts: usize,
+}
+
+impl Part {
+    /// Whether `cell` is one of this part's.
+    fn holds(&self, cell: &Cell) -> bool {
+        let demos = matches!(cell.driver, Driver::Scripted(_)) || self.demos.contains(&cell.demos);
+        demos && self.tasks.contains(&cell.task) && self.methods.contains(&cell.driver)
+    }
 }
 
 /// A resolved grid: the preset with the command line's overrides applied.
 #[derive(Debug, Clone)]
 pub struct Grid {
     pub preset: Preset,
-    /// The task × method products of the grid (one but for `reference`), each cell in
-    /// the first that holds it.
+    /// The task × method × demos products of the grid (one but for `reference`), each
+    /// cell in the first that holds it.
     pub parts: Vec<Part>,
-    pub demos: Vec<usize>,
     /// How many training seeds, and from which protocol's range.
     pub seeds: usize,
     pub protocol: Protocol,
@@ -145,21 +155,26 @@ impl Grid {
         };
         let task = |name: &str| name.parse::<TaskName>().expect("a task");
         let door = task(tasks::open_door::NAME);
-        let part = |tasks: Vec<TaskName>, methods: Vec<Driver>, rollouts: usize| Part { tasks, methods, rollouts };
-        let (parts, demos, seeds) = match preset {
-            Preset::Ci => {
-                (vec![part(vec![door], with_expert(trained(&[Method::Dp3, Method::Etseed])), 100)], vec![25], 1)
-            }
+        let part = |tasks: Vec<TaskName>, methods: Vec<Driver>, demos: &[usize], rollouts: usize| Part {
+            tasks,
+            methods,
+            demos: demos.to_vec(),
+            rollouts,
+        };
+        let (parts, seeds) = match preset {
+            Preset::Ci => (vec![part(vec![door], with_expert(trained(&[Method::Dp3, Method::Etseed])), &[25], 100)], 1),
             // What two cores can train at the full `small` schedule in the main job's 90
             // minutes: one task, the paper's four methods (`equibot` alone takes most of
             // it; `dp3_canon` would add ~20; see results/REPORT.md, "The main job beside the reference set").
-            Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), 50)], vec![25], 1),
+            Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), &[25], 50)], 1),
             // The door and the triangle at 100 rollouts with the controls; the door's
             // ablations and the other four tasks at 50; ET-SEED reading the cloud alone
             // at 100: the paper's (`etseed_world`) and its cloud-anchored chain
             // (`etseed_cloud`) beside the four methods and `dp3_canon` on the door from
             // the paper's start at the handle, and `etseed_cloud` from the door's own
-            // start and on the triangle from its object start.
+            // start and on the triangle from its object start; at 50 demos the door and the
+            // triangle with the four methods and `dp3_canon`, and the door's ablations
+            // (the paper's protocol for them).
             Preset::Reference => {
                 let mut main = Method::ALL.to_vec();
                 main.push(Method::Dp3Canon);
@@ -170,17 +185,19 @@ impl Grid {
                 let mut at_object = main.clone();
                 at_object.extend([Method::EtseedCloud, Method::EtseedWorld]);
                 let cloud = [Method::EtseedCloud];
+                let door_and_triangle = vec![door, task("rotate_triangle")];
                 let parts = vec![
-                    part(vec![door, task("rotate_triangle")], with_expert(trained(&controls)), 100),
-                    part(vec![door], trained(&ablations), 50),
-                    part(rest, with_expert(trained(&main)), 50),
-                    part(vec![task("open_door@object")], with_expert(trained(&at_object)), 100),
-                    part(vec![task("rotate_triangle@object")], with_expert(trained(&cloud)), 100),
-                    part(vec![door], trained(&cloud), 100),
+                    part(door_and_triangle.clone(), with_expert(trained(&controls)), &[25], 100),
+                    part(vec![door], trained(&ablations), &[25, 50], 50),
+                    part(rest, with_expert(trained(&main)), &[25], 50),
+                    part(vec![task("open_door@object")], with_expert(trained(&at_object)), &[25], 100),
+                    part(vec![task("rotate_triangle@object")], with_expert(trained(&cloud)), &[25], 100),
+                    part(vec![door], trained(&cloud), &[25], 100),
+                    part(door_and_triangle, trained(&main), &[50], 100),
                 ];
-                (parts, vec![25], 2)
+                (parts, 2)
             }
-            Preset::Paper => (vec![part(all_tasks(), with_expert(trained(&Method::ALL)), 20)], vec![25, 50], 5),
+            Preset::Paper => (vec![part(all_tasks(), with_expert(trained(&Method::ALL)), &[25, 50], 20)], 5),
         };
         let protocol = preset.protocol();
         // The CI gate keeps to T and NP (its time is the limit); the study adds NPO.
@@ -188,7 +205,7 @@ impl Grid {
             Preset::Ci => vec![Setting::T, Setting::NP],
             Preset::Default | Preset::Reference | Preset::Paper => Setting::ALL.to_vec(),
         };
-        Self { preset, parts, demos, seeds, protocol, settings, steps: None, shard: Shard::ALL }
+        Self { preset, parts, seeds, protocol, settings, steps: None, shard: Shard::ALL }
     }
 
     /// `--tasks`: a grid of one part trains these instead of its own; one of several
@@ -215,12 +232,14 @@ impl Grid {
         self.parts.iter_mut().for_each(|p| p.rollouts = rollouts);
     }
 
+    /// `--demos`: every part's demo counts.
+    pub fn set_demos(&mut self, demos: &[usize]) {
+        self.parts.iter_mut().for_each(|p| p.demos = demos.to_vec());
+    }
+
     /// The rollouts per setting of `cell`: its part's (the first that holds it).
     pub fn rollouts(&self, cell: &Cell) -> usize {
-        self.parts
-            .iter()
-            .find(|p| p.tasks.contains(&cell.task) && p.methods.contains(&cell.driver))
-            .map_or(0, |p| p.rollouts)
+        self.parts.iter().find(|p| p.holds(cell)).map_or(0, |p| p.rollouts)
     }
 
     /// The settings' names, as cell files hold them.
@@ -265,8 +284,8 @@ impl Grid {
     pub fn validate(&self) -> Result<()> {
         ensure!(self.parts.iter().any(|p| !p.tasks.is_empty()), "--tasks: no task of the preset given");
         ensure!(self.parts.iter().any(|p| !p.methods.is_empty()), "--methods: no method of the preset given");
-        ensure!(self.demos.iter().all(|&d| d > 0), "--demos: every count must be at least 1");
-        ensure!(!self.demos.is_empty(), "--demos: no count given");
+        ensure!(self.parts.iter().flat_map(|p| &p.demos).all(|&d| d > 0), "--demos: every count must be at least 1");
+        ensure!(self.parts.iter().all(|p| !p.demos.is_empty()), "--demos: no count given");
         ensure!(self.seeds > 0, "--seeds must be at least 1");
         ensure!(
             !self.cells().is_empty(),
@@ -284,7 +303,7 @@ impl Grid {
         let mut cells: Vec<Cell> = Vec::new();
         for part in &self.parts {
             for (&task, &driver) in part.tasks.iter().flat_map(|t| part.methods.iter().map(move |m| (t, m))) {
-                let demos = if matches!(driver, Driver::Scripted(_)) { vec![0] } else { self.demos.clone() };
+                let demos = if matches!(driver, Driver::Scripted(_)) { vec![0] } else { part.demos.clone() };
                 for d in demos {
                     for seed in self.protocol.seeds(self.seeds) {
                         let cell = Cell { task, driver, size: self.size(), demos: d, seed };
@@ -630,7 +649,7 @@ mod tests {
         let door: TaskName = "open_door".parse().unwrap();
         g.set_tasks(&[door, door]);
         g.set_methods(&[Driver::EXPERT, Driver::Trained(Method::Dp3), Driver::EXPERT]);
-        g.demos = vec![25, 25];
+        g.set_demos(&[25, 25]);
         assert_eq!(g.cells().len(), 2);
     }
 

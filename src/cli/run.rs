@@ -70,7 +70,7 @@ impl RunArgs {
             g.set_methods(&self.methods);
         }
         if !self.demos.is_empty() {
-            g.demos = self.demos.clone();
+            g.set_demos(&self.demos);
         }
         g.seeds = self.seeds.unwrap_or(g.seeds);
         g.protocol = self.protocol.unwrap_or(g.protocol);
