@@ -28,8 +28,8 @@ pub struct Budget {
     /// Seconds each timed cell trained, ascending.
     pub train_seconds: Vec<f64>,
     pub cells: usize,
-    /// The training seeds of its cells, by task.
-    pub seeds: BTreeMap<String, BTreeSet<u64>>,
+    /// The training seeds of its cells, by task and demo count.
+    pub seeds: BTreeMap<(String, usize), BTreeSet<u64>>,
 }
 
 /// The budget of every trained method in `cells`, in the tables' row order (scripted
@@ -62,7 +62,7 @@ pub fn budgets(cells: &[CellResult]) -> Result<Vec<Budget>> {
             seeds: BTreeMap::new(),
         });
         b.cells += 1;
-        b.seeds.entry(key.task.clone()).or_default().insert(key.seed);
+        b.seeds.entry((key.task.clone(), key.demos)).or_default().insert(key.seed);
         b.reads.insert((run.model.points(), run.horizons.obs()));
         b.steps.entry(run.train.steps).or_default().insert(key.task.clone());
         if let std::collections::btree_map::Entry::Vacant(slot) = b.parameters.entry(arms) {
@@ -95,7 +95,7 @@ pub fn parameters(run: &RunConfig, arms: usize) -> Result<i64> {
 pub fn render(rows: &[Budget]) -> String {
     let join = |items: Vec<String>| items.join(", ");
     let mut out = String::from(
-        "| method | points × frames read | parameters | training steps | training time per cell, s: median (range, timed cells) | cells: task (training seeds) |\n|---|---|---|---|---|---|\n",
+        "| method | points × frames read | parameters | training steps | training time per cell, s: median (range, timed cells) | cells: task, demos where several (training seeds) |\n|---|---|---|---|---|---|\n",
     );
     for b in rows {
         let reads = join(b.reads.iter().map(|(p, f)| format!("{p} × {f}")).collect());
@@ -118,7 +118,14 @@ pub fn render(rows: &[Budget]) -> String {
             t => format!("{:.0} ({:.0}–{:.0}, {} of {})", median(t), t[0], t[t.len() - 1], t.len(), b.cells),
         };
         let seeds = |s: &BTreeSet<u64>| s.iter().map(u64::to_string).collect::<Vec<_>>().join(", ");
-        let cells = join(b.seeds.iter().map(|(task, s)| format!("{task} ({})", seeds(s))).collect());
+        // The demo count is named only for a method whose cells have several.
+        let several = b.seeds.keys().map(|(_, d)| d).collect::<BTreeSet<_>>().len() > 1;
+        let cells = join(
+            b.seeds
+                .iter()
+                .map(|((task, d), s)| if several { format!("{task} n{d} ({})", seeds(s)) } else { format!("{task} ({})", seeds(s)) })
+                .collect(),
+        );
         out.push_str(&format!(
             "| {} | {reads} | {parameters} | {steps} | {time} | {cells} |\n",
             method_title(&b.method)
@@ -187,8 +194,11 @@ mod tests {
 
     #[test]
     fn budgets_read_the_cells_configs_count_parameters_and_skip_untimed_trainings() {
+        let mut fifty = cell("open_door", "etseed", 101, 1600.0);
+        fifty.key.demos = 50;
         let cells = [
             cell("open_door", "etseed", 100, 1500.0),
+            fifty,
             cell("open_door", "equibot", 100, 3000.0),
             cell("open_door", "equibot", 101, 0.3),
             cell("fold_garment", "equibot", 100, 4000.0),
@@ -220,6 +230,8 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("| ET-SEED (EE frame) | 64 × 1 | "), "{text}");
+        // Cells at two demo counts name each count's seeds.
+        assert!(text.contains("| open_door n25 (100), open_door n50 (101) |"), "{text}");
     }
 
     #[test]
