@@ -123,7 +123,11 @@ pub fn render(rows: &[Budget]) -> String {
         let cells = join(
             b.seeds
                 .iter()
-                .map(|((task, d), s)| if several { format!("{task} n{d} ({})", seeds(s)) } else { format!("{task} ({})", seeds(s)) })
+                .map(
+                    |((task, d), s)| {
+                        if several { format!("{task} n{d} ({})", seeds(s)) } else { format!("{task} ({})", seeds(s)) }
+                    },
+                )
                 .collect(),
         );
         out.push_str(&format!(

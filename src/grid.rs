@@ -574,11 +574,15 @@ pub fn read_cells(out: &Path) -> Result<Vec<CellResult>> {
 /// named on stderr and left out); a folder that mixes the two protocols' seeds is
 /// refused, never averaged.
 pub fn summary(out: &Path) -> Result<Summary> {
-    let cells = read_cells(out)?;
+    summary_of(out, &read_cells(out)?)
+}
+
+/// The table cells of `cells`, read from `out` (which the errors name).
+pub fn summary_of(out: &Path, cells: &[CellResult]) -> Result<Summary> {
     ensure!(!cells.is_empty(), "{}: no cell results (run `bench run --out {}` first)", out.display(), out.display());
     let protocol =
         Protocol::describe(cells.iter().map(|c| c.key.seed)).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
-    Ok(Summary { rows: results::summary::summarise(&cells).map_err(anyhow::Error::msg)?, protocol })
+    Ok(Summary { rows: results::summary::summarise(cells).map_err(anyhow::Error::msg)?, protocol })
 }
 
 /// Writes the success figure into `out` (`success.png`, `success.svg`).

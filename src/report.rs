@@ -45,12 +45,39 @@ pub enum View {
     Appendix,
 }
 
+/// Which of a folder's cells a view reads (`bench table --tasks/--methods/--demos`); an
+/// empty list keeps all. The expert (demos 0) stands under every demo count, so a demo
+/// filter keeps it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Filter {
+    pub tasks: Vec<String>,
+    pub methods: Vec<String>,
+    pub demos: Vec<usize>,
+}
+
+impl Filter {
+    fn keeps(&self, c: &CellResult) -> bool {
+        let k = &c.key;
+        (self.tasks.is_empty() || self.tasks.contains(&k.task))
+            && (self.methods.is_empty() || self.methods.contains(&k.method))
+            && (self.demos.is_empty() || k.demos == 0 || self.demos.contains(&k.demos))
+    }
+
+    /// The cells of `out` this filter keeps; none kept is an error naming the folder.
+    pub fn cells(&self, out: &Path) -> Result<Vec<CellResult>> {
+        let all = grid::read_cells(out)?;
+        let kept: Vec<CellResult> = all.into_iter().filter(|c| self.keeps(c)).collect();
+        ensure!(!kept.is_empty(), "{}: no cell results of those tasks, methods and demo counts", out.display());
+        Ok(kept)
+    }
+}
+
 impl View {
-    /// The Markdown `bench table --out <out>` prints for this view.
-    pub fn markdown(&self, out: &Path) -> Result<String> {
+    /// The Markdown `bench table --out <out>` prints for this view of the cells `filter` keeps.
+    pub fn markdown(&self, out: &Path, filter: &Filter) -> Result<String> {
         Ok(match self {
             Self::Tables { paper } => {
-                let summary = grid::summary(out)?;
+                let summary = grid::summary_of(out, &filter.cells(out)?)?;
                 let paper = paper.then(results::paper::PaperTable::load);
                 results::table::render(
                     &summary.rows,
@@ -60,26 +87,32 @@ impl View {
                 )
             }
             Self::Budget => {
-                let rows = crate::budget::budgets(&grid::read_cells(out)?)?;
+                let rows = crate::budget::budgets(&filter.cells(out)?)?;
                 ensure!(!rows.is_empty(), "{}: no trained cell to take a budget of", out.display());
                 crate::budget::render(&rows)
             }
             Self::Claims => {
-                let rows = results::claims::claims(&grid::read_cells(out)?);
+                let rows = results::claims::claims(&filter.cells(out)?);
                 ensure!(!rows.is_empty(), "{}: no cells that a claim compares", out.display());
                 results::claims::render(&rows)
             }
             Self::Beside(reference) => {
-                let report = results::reference::compare(&grid::read_cells(out)?, &grid::read_cells(reference)?);
+                let report = results::reference::compare(&filter.cells(out)?, &grid::read_cells(reference)?);
                 results::reference::render(&report, &reference.display().to_string())
             }
             Self::Appendix => appendix(out)?,
         })
     }
 
-    /// Reads the flags of a `bench table` directive (`--out` apart).
-    fn parse(args: &[&str]) -> Result<(PathBuf, Self)> {
-        let (mut out, mut view) = (None, None);
+    /// Reads the flags of a `bench table` directive: the folder, the view, the filter.
+    fn parse(args: &[&str]) -> Result<(PathBuf, Self, Filter)> {
+        let (mut out, mut view, mut filter) = (None, None, Filter::default());
+        let list = |v: Option<&&str>, flag: &str| -> Result<Vec<String>> {
+            Ok(v.with_context(|| format!("{flag} needs a comma-separated list"))?
+                .split(',')
+                .map(String::from)
+                .collect())
+        };
         let mut set = |v: View| -> Result<()> {
             ensure!(view.is_none(), "more than one view flag");
             view = Some(v);
@@ -94,12 +127,20 @@ impl View {
                 "--claims" => set(View::Claims)?,
                 "--appendix" => set(View::Appendix)?,
                 "--beside" => set(View::Beside(PathBuf::from(it.next().context("--beside needs a folder")?)))?,
-                other => {
-                    bail!("unknown flag '{other}' (known: --out, --paper, --budget, --claims, --beside, --appendix)")
+                "--tasks" => filter.tasks = list(it.next(), a)?,
+                "--methods" => filter.methods = list(it.next(), a)?,
+                "--demos" => {
+                    filter.demos = list(it.next(), a)?
+                        .iter()
+                        .map(|d| d.parse().with_context(|| format!("--demos: '{d}' is not a count")))
+                        .collect::<Result<_>>()?
                 }
+                other => bail!(
+                    "unknown flag '{other}' (known: --out, --paper, --budget, --claims, --beside, --appendix, --tasks, --methods, --demos)"
+                ),
             }
         }
-        Ok((out.context("--out is required")?, view.unwrap_or(View::Tables { paper: false })))
+        Ok((out.context("--out is required")?, view.unwrap_or(View::Tables { paper: false }), filter))
     }
 }
 
@@ -242,8 +283,9 @@ pub fn render(source: &str, name: &str) -> Result<String> {
         let trimmed = line.trim();
         if let Some(cmd) = trimmed.strip_prefix("{{bench table ").and_then(|s| s.strip_suffix("}}")) {
             let args: Vec<&str> = cmd.split_whitespace().collect();
-            let (folder, view) = View::parse(&args).with_context(|| format!("{}: `bench table {cmd}`", at()))?;
-            let text = view.markdown(&folder).with_context(|| format!("{}: `bench table {cmd}`", at()))?;
+            let (folder, view, filter) =
+                View::parse(&args).with_context(|| format!("{}: `bench table {cmd}`", at()))?;
+            let text = view.markdown(&folder, &filter).with_context(|| format!("{}: `bench table {cmd}`", at()))?;
             out += &format!(
                 "<!-- generated by: bench table {cmd} -->\n{text}{}{END}\n",
                 if text.ends_with('\n') { "" } else { "\n" }
@@ -270,7 +312,17 @@ mod tests {
 
     #[test]
     fn directives_parse_and_bad_ones_are_named() {
-        assert_eq!(View::parse(&["--out", "x", "--claims"]).unwrap(), (PathBuf::from("x"), View::Claims));
+        assert_eq!(
+            View::parse(&["--out", "x", "--claims"]).unwrap(),
+            (PathBuf::from("x"), View::Claims, Filter::default())
+        );
+        let (_, _, f) = View::parse(&["--out", "x", "--tasks", "open_door,calligraphy", "--demos", "25,50"]).unwrap();
+        assert_eq!(
+            f,
+            Filter { tasks: vec!["open_door".into(), "calligraphy".into()], methods: vec![], demos: vec![25, 50] }
+        );
+        let e = View::parse(&["--out", "x", "--demos", "2x"]).unwrap_err();
+        assert!(format!("{e:#}").contains("'2x' is not a count"), "{e:#}");
         assert_eq!(View::parse(&["--out", "x"]).unwrap().1, View::Tables { paper: false });
         assert_eq!(View::parse(&["--out", "x", "--beside", "y"]).unwrap().1, View::Beside("y".into()));
         let e = View::parse(&["--out", "x", "--budget", "--claims"]).unwrap_err().to_string();

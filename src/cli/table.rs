@@ -2,7 +2,7 @@
 //! the appendix's losses, from a folder's saved results.
 
 use super::*;
-use equibench::report::View;
+use equibench::report::{Filter, View};
 
 #[derive(clap::Args, Debug, Clone)]
 pub(crate) struct TableArgs {
@@ -31,6 +31,15 @@ pub(crate) struct TableArgs {
     /// Print the appendix experiment's losses from the folder's `bench appendix` CSV files.
     #[arg(long, conflicts_with_all = ["paper", "plot"])]
     appendix: bool,
+    /// Read only these tasks' cells (comma-separated names as the cell folders spell them).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Vec<String>,
+    /// Read only these methods' cells (and `expert` / `still` when named).
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Read only cells of these demo counts (the expert's stand under every one).
+    #[arg(long, value_delimiter = ',')]
+    demos: Vec<usize>,
 }
 
 impl TableArgs {
@@ -48,18 +57,19 @@ impl TableArgs {
 pub(crate) fn table_command(args: &TableArgs) -> Result<()> {
     let out = args.results.dir();
     let view = args.view();
+    let filter = Filter { tasks: args.tasks.clone(), methods: args.methods.clone(), demos: args.demos.clone() };
     if !matches!(view, View::Tables { .. }) {
         anyhow::ensure!(args.format == Format::Markdown, "--format: this view prints Markdown only; leave it out");
     }
     if let (View::Tables { paper }, Format::Csv | Format::Tex) = (&view, args.format) {
-        let summary = grid::summary(&out)?;
+        let summary = grid::summary_of(&out, &filter.cells(&out)?)?;
         let paper_table = paper.then(results::paper::PaperTable::load);
         print!("{}", results::table::render(&summary.rows, args.format, paper_table.as_ref(), Some(&summary.protocol)));
     } else {
-        print!("{}", view.markdown(&out)?);
+        print!("{}", view.markdown(&out, &filter)?);
     }
     if args.plot {
-        let written = grid::write_plot(&out, &grid::summary(&out)?.rows)?;
+        let written = grid::write_plot(&out, &grid::summary_of(&out, &filter.cells(&out)?)?.rows)?;
         eprintln!("wrote {}", written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     Ok(())
