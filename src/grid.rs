@@ -760,7 +760,7 @@ mod tests {
         door.set_tasks(&["open_door".parse().unwrap()]);
         door.set_methods(&[Driver::Trained(Method::EtseedNoSe3), Driver::EXPERT]);
         let kept: Vec<(String, usize)> = door.cells().iter().map(|c| (c.key().to_string(), door.rollouts(c))).collect();
-        assert_eq!(kept.len(), 4, "{kept:?}");
+        assert_eq!(kept.len(), 6, "{kept:?}"); // 25 and 50 demos, two seeds, and the expert's two
         assert!(kept.iter().all(|(k, r)| if k.contains("expert") { *r == 100 } else { *r == 50 }), "{kept:?}");
     }
 
