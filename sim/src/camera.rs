@@ -90,8 +90,12 @@ pub struct Hit {
     pub point: Point3<f64>,
     /// The ray's unit direction (world).
     pub ray_dir: Vector3<f64>,
-    /// The feature hit (for a triangle mesh, the triangle).
+    /// The feature hit, of the sub-shape hit (for a triangle mesh, of the triangle:
+    /// its front face, back face, an edge or a vertex).
     pub feature: FeatureId,
+    /// The sub-shape hit: for a triangle mesh, the triangle's index (0 for a shape
+    /// without parts).
+    pub subshape: u32,
 }
 
 /// Casts every camera's rays against `observed` and returns the hit points with
@@ -116,20 +120,20 @@ pub fn capture<R: Rng + ?Sized>(
             for u in u0..u1 {
                 let dir = cam.ray_direction(u, v);
                 let ray = Ray::new(origin, vec_to_glam(&world.frame.inverse_transform_vector(&dir)));
-                let mut best: Option<(f32, FeatureId, ColliderHandle)> = None;
+                let mut best: Option<(f32, FeatureId, u32, ColliderHandle)> = None;
                 for (h, c) in &colliders {
                     if let Some(hit) = c.shape().cast_ray_and_get_normal(c.position(), &ray, cam.max_depth as f32, true)
                     {
-                        if best.is_none_or(|(b, _, _)| hit.time_of_impact < b) {
-                            best = Some((hit.time_of_impact, hit.feature, *h));
+                        if best.is_none_or(|(b, ..)| hit.time_of_impact < b) {
+                            best = Some((hit.time_of_impact, hit.feature, hit.subshape, *h));
                         }
                     }
                 }
-                if let Some((toi, feature, h)) = best {
+                if let Some((toi, feature, subshape, h)) = best {
                     let point = Point3::from(cam.pose.translation.vector + dir * toi as f64);
                     let noise: f64 = rng.sample(StandardNormal);
                     let p = point + dir * (noise * depth_noise);
-                    let rgb = colour(h, &Hit { point, ray_dir: dir, feature });
+                    let rgb = colour(h, &Hit { point, ray_dir: dir, feature, subshape });
                     points.push([p.x, p.y, p.z, rgb[0], rgb[1], rgb[2]]);
                 }
             }
@@ -186,7 +190,7 @@ pub fn render(
                     let t = hit.time_of_impact as f64;
                     let rgb = if *seen {
                         let point = Point3::from(camera.pose.translation.vector + dir * t);
-                        colour(*h, &Hit { point, ray_dir: dir, feature: hit.feature })
+                        colour(*h, &Hit { point, ray_dir: dir, feature: hit.feature, subshape: hit.subshape })
                     } else {
                         [0.62, 0.62, 0.64]
                     };

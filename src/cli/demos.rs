@@ -22,7 +22,8 @@ pub(crate) struct DemosArgs {
     #[arg(long)]
     viz: Option<PathBuf>,
     /// Also say whether the first grasps can be read off the first clouds: predicted
-    /// leave-one-out by the other demos' mean and by the nearest first cloud.
+    /// leave-one-out by the other demos' mean and by the nearest first cloud, and on the
+    /// fling by the topmost point of each arm's shoulder seam in the demo's own cloud.
     #[arg(long)]
     grasps: bool,
     /// Points of each first cloud that --grasps compares (its first, as the policies read them).
@@ -49,7 +50,9 @@ pub(crate) fn demos_command(args: &DemosArgs) -> Result<()> {
     println!("{}", path.display());
     if args.grasps {
         let demos = equibench::demos::load_demos(&path, cfg.task)?;
-        println!("{}", equibench::diagnostics::first_grasps::grasp_report(&demos, args.grasp_points)?);
+        // The fling marks its grasps, the shoulder seams, by colour.
+        let marks = (cfg.task.base() == tasks::fling_garment::NAME).then_some(&tasks::fling_garment::SEAM_COLOURS[..]);
+        println!("{}", equibench::diagnostics::first_grasps::grasp_report(&demos, args.grasp_points, marks)?);
     }
     if let Some(file) = &args.viz {
         record_demos(cfg.task, cfg.setting, &path, file)?;

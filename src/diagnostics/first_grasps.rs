@@ -5,7 +5,11 @@
 //! observation, and the grasp of the demo whose first cloud is nearest (chamfer
 //! distance between the centred clouds). Where the nearest cloud predicts no better than
 //! the mean, the cloud does not say where to grasp at the dataset's scale, and no
-//! policy reading it can be expected to learn the grasp from those demos.
+//! policy reading it can be expected to learn the grasp from those demos. Where the
+//! task marks what its expert grasps by a colour per arm (the fling's shoulder seams),
+//! a third reading takes, in the demo's own first cloud, the topmost point of that
+//! arm's colour: within a grip's pick radius (2 cm) of the grasp, the cloud shows
+//! where to grasp.
 
 use anyhow::{Result, bail};
 use nalgebra::Vector3;
@@ -27,10 +31,18 @@ pub struct GraspReport {
     pub mean_error: f64,
     /// Mean error of predicting them by the demo whose first cloud is nearest.
     pub nearest_error: f64,
+    /// With marks: the mean error of the topmost point of each arm's colour in the
+    /// demo's own first cloud, over the grasps whose colour the cloud shows, and how
+    /// many of the grasps those are.
+    pub marked: Option<(f64, usize)>,
 }
 
-/// The report of `demos`, comparing the first `points` points of each first cloud.
-pub fn grasp_report(demos: &Demos, points: usize) -> Result<GraspReport> {
+/// How close a point's colour must be to a mark's (rgb in [0, 1]).
+const MARK_TOLERANCE: f32 = 0.01;
+
+/// The report of `demos`, comparing the first `points` points of each first cloud;
+/// `marks`, one colour per arm, adds the marked reading.
+pub fn grasp_report(demos: &Demos, points: usize, marks: Option<&[[f64; 3]]>) -> Result<GraspReport> {
     let dim = demos.dim();
     let (arms, n) = (dim / arm_row::WIDTH, demos.episode_ends.len());
     if n < 3 {
@@ -38,8 +50,14 @@ pub fn grasp_report(demos: &Demos, points: usize) -> Result<GraspReport> {
     }
     let points = points.min(demos.points());
     let action = Vec::<f32>::try_from(demos.action.reshape([-1])).expect("f32 actions");
+    if let Some(m) = marks {
+        if m.len() != arms {
+            bail!("{}: {} mark colours for {arms} arms", demos.source.display(), m.len());
+        }
+    }
     let mut clouds = Vec::with_capacity(n);
     let mut grasps = Vec::with_capacity(n);
+    let (mut marked_sum, mut marked_seen) = (0.0, 0usize);
     for (k, start) in std::iter::once(0).chain(demos.episode_ends.iter().copied()).take(n).enumerate() {
         let end = demos.episode_ends[k];
         let first = Vec::<f32>::try_from(demos.cloud.get(start as i64).narrow(0, 0, points as i64).reshape([-1]))
@@ -54,7 +72,19 @@ pub fn grasp_report(demos: &Demos, points: usize) -> Result<GraspReport> {
                 bail!("{}: demo {k}'s arm {arm} never closes its gripper", demos.source.display());
             };
             let p = arm_row::POSITION.start;
-            grasp.push(Vector3::new(at(t, p), at(t, p + 1), at(t, p + 2)) - centre);
+            let target = Vector3::new(at(t, p), at(t, p + 1), at(t, p + 2));
+            if let Some(colour) = marks.map(|m| m[arm]) {
+                let topmost = first
+                    .chunks(6)
+                    .filter(|q| (0..3).all(|c| (q[3 + c] - colour[c] as f32).abs() <= MARK_TOLERANCE))
+                    .map(|q| Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64))
+                    .max_by(|a, b| a.z.total_cmp(&b.z));
+                if let Some(q) = topmost {
+                    marked_sum += (q - target).norm();
+                    marked_seen += 1;
+                }
+            }
+            grasp.push(target - centre);
         }
         clouds.push(xyz.into_iter().map(|p| p - centre).collect::<Vec<_>>());
         grasps.push(grasp);
@@ -91,6 +121,7 @@ pub fn grasp_report(demos: &Demos, points: usize) -> Result<GraspReport> {
         spread: grasps.iter().map(|g| error(g, &all)).sum::<f64>() / n as f64,
         mean_error: mean_error / n as f64,
         nearest_error: nearest_error / n as f64,
+        marked: marks.map(|_| (if marked_seen > 0 { marked_sum / marked_seen as f64 } else { f64::NAN }, marked_seen)),
     })
 }
 
@@ -119,7 +150,16 @@ impl std::fmt::Display for GraspReport {
             cm(self.mean_error),
             self.points,
             cm(self.nearest_error)
-        )
+        )?;
+        if let Some((error, seen)) = self.marked {
+            write!(
+                f,
+                "; by the topmost point of the arm's mark in the demo's own first cloud: {:.1} cm off ({seen} of {} grasps marked in it)",
+                cm(error),
+                self.demos * self.arms
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -129,7 +169,7 @@ mod tests {
 
     /// Demos of one arm whose first cloud is a 5-point cross at `offsets[k]`, turned so
     /// that its long arm points along x or y by `turns[k]`, and whose grasp is at the
-    /// long arm's tip: the cloud says where to grasp exactly.
+    /// long arm's tip, marked red: the cloud says where to grasp exactly.
     fn crosses(turns: &[bool]) -> Demos {
         let (points, dim, len) = (5usize, arm_row::WIDTH, 3usize);
         let (mut cloud, mut action) = (Vec::new(), Vec::new());
@@ -140,9 +180,10 @@ mod tests {
             let cross = [Vector3::zeros(), tip, -tip * 0.25, side, -side];
             let grasp = offset + tip;
             for t in 0..len {
-                for p in &cross {
+                for (i, p) in cross.iter().enumerate() {
                     let q = offset + p;
-                    cloud.extend([q.x as f32, q.y as f32, q.z as f32, 0.5, 0.5, 0.5]);
+                    let rgb = if i == 1 { [1.0, 0.0, 0.0] } else { [0.5, 0.5, 0.5] };
+                    cloud.extend([q.x as f32, q.y as f32, q.z as f32, rgb[0], rgb[1], rgb[2]]);
                 }
                 let mut row = vec![0f32; dim];
                 row[arm_row::POSITION.start..arm_row::POSITION.start + 3].copy_from_slice(&[
@@ -161,12 +202,26 @@ mod tests {
 
     #[test]
     fn a_grasp_the_cloud_shows_is_predicted_by_the_nearest_cloud_and_not_by_the_mean() {
-        let r = grasp_report(&crosses(&[false, true, false, true, false, true]), 128).unwrap();
+        let r = grasp_report(&crosses(&[false, true, false, true, false, true]), 128, None).unwrap();
         assert_eq!((r.demos, r.arms, r.points), (6, 1, 5));
         // Grasps relative to the centroid: half at the x tip, half at the y tip.
         assert!(r.nearest_error < 1e-6, "{r}");
         assert!(r.mean_error > 0.1 && r.spread > 0.1, "{r}");
         assert!(r.to_string().contains("6 demos (1 arm)"), "{r}");
+        assert_eq!(r.marked, None);
+    }
+
+    #[test]
+    fn a_marked_grasp_is_read_off_its_own_cloud_and_an_unseen_mark_counts_none() {
+        let demos = crosses(&[false, true, false, true]);
+        let r = grasp_report(&demos, 5, Some(&[[1.0, 0.0, 0.0]])).unwrap();
+        let (error, seen) = r.marked.unwrap();
+        assert!(error < 1e-6 && seen == 4, "{r}");
+        assert!(r.to_string().contains("0.0 cm off (4 of 4 grasps marked in it)"), "{r}");
+        let (error, seen) = grasp_report(&demos, 5, Some(&[[0.0, 0.0, 1.0]])).unwrap().marked.unwrap();
+        assert!(error.is_nan() && seen == 0);
+        let err = grasp_report(&demos, 5, Some(&[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])).unwrap_err().to_string();
+        assert!(err.contains("2 mark colours for 1 arms"), "{err}");
     }
 
     #[test]
@@ -179,7 +234,7 @@ mod tests {
 
     #[test]
     fn too_few_demos_and_a_demo_without_a_grasp_are_named() {
-        let err = grasp_report(&crosses(&[false, true]), 5).unwrap_err().to_string();
+        let err = grasp_report(&crosses(&[false, true]), 5, None).unwrap_err().to_string();
         assert!(err.contains("crosses: 2 demos"), "{err}");
         let d = crosses(&[false, true, false]);
         let never = Demos::new(
@@ -192,7 +247,7 @@ mod tests {
             d.episode_ends.clone(),
         )
         .unwrap();
-        let err = grasp_report(&never, 5).unwrap_err().to_string();
+        let err = grasp_report(&never, 5, None).unwrap_err().to_string();
         assert!(err.contains("demo 0's arm 0 never closes its gripper"), "{err}");
     }
 }

@@ -5,6 +5,12 @@
 //! silhouette over its flat area, at least [`SUCCESS_COVERAGE`]. Progress: the
 //! coverage's way from its crumpled value to the threshold.
 //!
+//! The shirt shows its shoulder seams: the triangles whose corners all lie within
+//! [`SEAM_RADIUS`] of a shoulder (at rest) are coloured, the left [`SEAM_COLOURS`]`[0]` and the right `[1]`,
+//! on both faces, as a real shirt's seams and collar show a camera where to take it.
+//! The expert takes each shoulder at the topmost particle of its seam, so what it
+//! grasps lies in the cloud every method reads (`bench demos --grasps`).
+//!
 //! Task frame: the table is z = 0.
 
 use crate::common::{frame_from_zx, pose};
@@ -29,6 +35,14 @@ pub const SUCCESS_COVERAGE: f64 = 0.6;
 pub const STEP_LIMIT: usize = 100;
 /// Arm limits for flinging: 1.2 m/s, 4 rad/s.
 pub const LIMITS: SpeedLimits = SpeedLimits { linear: 1.2, angular: 4.0 };
+/// How far from a shoulder landmark (at rest) its seam reaches: the expert grasps
+/// within it (m).
+pub const SEAM_RADIUS: f64 = 0.03;
+/// The seams' colours, left shoulder then right (arm 0 takes the left, arm 1 the right).
+pub const SEAM_COLOURS: [[f64; 3]; 2] = [[0.15, 0.25, 0.75], [0.15, 0.6, 0.3]];
+/// The shirt's outside and inside.
+const FRONT: [f64; 3] = [0.85, 0.3, 0.25];
+const BACK: [f64; 3] = [0.95, 0.85, 0.8];
 
 pub struct FlingGarment {
     spec: TaskSpec,
@@ -36,6 +50,8 @@ pub struct FlingGarment {
     scene: Option<GarmentScene>,
     flat_area: f64,
     crumpled: f64,
+    /// Per triangle, the shoulder whose seam it belongs to (0 left, 1 right).
+    seams: Vec<Option<usize>>,
 }
 
 impl Default for FlingGarment {
@@ -56,7 +72,7 @@ impl FlingGarment {
             cameras: default_rig(160.0, 200),
             world: sim::world::WorldConfig::default(),
         };
-        Self { spec, garment: t_shirt(), scene: None, flat_area: 1.0, crumpled: 0.0 }
+        Self { spec, garment: t_shirt(), scene: None, flat_area: 1.0, crumpled: 0.0, seams: Vec::new() }
     }
 
     pub fn scene(&self) -> &GarmentScene {
@@ -88,6 +104,15 @@ impl Task for FlingGarment {
         );
         let params = ClothParams::default();
         let mesh = self.garment.mesh(DEFAULT_PARTICLES);
+        let shoulders = [self.garment.left_shoulder, self.garment.right_shoulder];
+        self.seams = mesh
+            .triangles
+            .iter()
+            .map(|t| {
+                let near = |s: Vector2<f64>| t.iter().all(|&k| (mesh.rest[k as usize] - s).norm() <= SEAM_RADIUS);
+                shoulders.iter().position(|&s| near(s))
+            })
+            .collect();
         let flat: Vec<Vector2<f64>> = mesh.rest.iter().map(|p| place(&placement, *p, 0.0).xy()).collect();
         self.flat_area = silhouette_area(&silhouette(&flat, &mesh.triangles));
         let lift_at = scene.gen_range(0..mesh.rest.len());
@@ -141,7 +166,11 @@ impl Task for FlingGarment {
     }
 
     fn colour(&self, _: ColliderHandle, hit: &Hit) -> [f64; 3] {
-        self.scene().colour(hit, [0.85, 0.3, 0.25], [0.95, 0.85, 0.8])
+        let scene = self.scene();
+        match crate::garment::ClothView::triangle(&scene.cloth, hit).and_then(|t| self.seams[t]) {
+            Some(shoulder) => SEAM_COLOURS[shoulder],
+            None => scene.colour(hit, FRONT, BACK),
+        }
     }
 
     fn prepare_observation(&mut self) {
@@ -154,5 +183,41 @@ impl Task for FlingGarment {
 
     fn as_any(&self) -> &dyn Any {
         self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::TaskName;
+    use crate::{Episode, Setting};
+
+    /// The seams are part of the cloud, where the seams are: each shoulder's colour is
+    /// seen in the reset's capture, every point of it within a centimetre of a
+    /// triangle of that seam as the pile lies (so each hit is coloured by the triangle
+    /// it landed on), and most of the shirt shows its plain faces.
+    #[test]
+    fn the_cloud_shows_both_shoulder_seams_where_they_lie() {
+        let task: TaskName = NAME.parse().unwrap();
+        let mut episode = Episode::new(task.make(), Setting::T, 11);
+        let cloud = episode.observe().cloud;
+        let fling = episode.task.as_any().downcast_ref::<FlingGarment>().unwrap();
+        let cloth = fling.cloth();
+        let world = fling.world();
+        for (shoulder, colour) in SEAM_COLOURS.iter().enumerate() {
+            let centres: Vec<Vector3<f64>> = (0..cloth.mesh.triangles.len())
+                .filter(|&t| fling.seams[t] == Some(shoulder))
+                .map(|t| cloth.mesh.triangles[t].iter().map(|&k| cloth.x[k as usize].map(|c| c as f64)).sum::<Vector3<f64>>() / 3.0)
+                .collect();
+            let seam: Vec<_> = cloud.iter().filter(|p| (0..3).all(|c| (p[3 + c] - colour[c] as f32).abs() < 1e-3)).collect();
+            assert!(!seam.is_empty(), "no point of seam {shoulder} in the cloud");
+            for p in seam {
+                let at = world.frame.inverse_transform_point(&nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                let near = centres.iter().map(|c| (at.coords - c).norm()).fold(f64::INFINITY, f64::min);
+                assert!(near < 0.01, "a point of seam {shoulder}'s colour lies {near:.3} m from the seam");
+            }
+        }
+        let plain = cloud.iter().filter(|p| (p[3] - FRONT[0] as f32).abs() < 1e-3 || (p[3] - BACK[0] as f32).abs() < 1e-3);
+        assert!(plain.count() > cloud.len() / 2, "the seams are a small part of the shirt");
     }
 }

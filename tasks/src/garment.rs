@@ -9,7 +9,6 @@
 use nalgebra::{Vector2, Vector3};
 use sim::camera::Hit;
 use sim::cloth::{Cloth, ClothMesh};
-use sim::rapier3d::parry::shape::FeatureId;
 use sim::rapier3d::prelude::{ColliderBuilder, ColliderHandle, SharedShape};
 use sim::se3::Pose;
 use sim::world::World;
@@ -154,12 +153,18 @@ impl ClothView {
         }
     }
 
+    /// The cloth triangle a hit landed on: the ray cast's sub-shape (parry reports the
+    /// triangle's own feature, front or back face, in `feature`).
+    pub fn triangle(cloth: &Cloth, hit: &Hit) -> Option<usize> {
+        let t = hit.subshape as usize;
+        (t < cloth.mesh.triangles.len()).then_some(t)
+    }
+
     /// Front (the garment's outside, triangles counter-clockwise seen from +z at
     /// rest) or back colour of a hit on the cloth.
     pub fn colour(&self, world: &World, cloth: &Cloth, hit: &Hit, front: [f64; 3], back: [f64; 3]) -> [f64; 3] {
-        let FeatureId::Face(f) = hit.feature else { return front };
-        let n_tri = cloth.mesh.triangles.len();
-        let t = cloth.mesh.triangles[f as usize % n_tri].map(|k| cloth.x[k as usize].map(|c| c as f64));
+        let Some(f) = Self::triangle(cloth, hit) else { return front };
+        let t = cloth.mesh.triangles[f].map(|k| cloth.x[k as usize].map(|c| c as f64));
         let normal = (t[1] - t[0]).cross(&(t[2] - t[0]));
         let ray = world.frame.inverse_transform_vector(&hit.ray_dir);
         if normal.dot(&ray) < 0.0 { front } else { back }

@@ -1,6 +1,7 @@
 //! The flinging expert: both arms take the shirt by its shoulders (read from the
-//! cloth's true state: of the particles within 3 cm of each shoulder, the one
-//! highest in the pile, which no other layer covers), lift it to 45 cm held at its
+//! cloth's true state: of the particles of each shoulder's seam, within
+//! [`SEAM_RADIUS`] of it at rest and coloured in the cloud, the one highest in the
+//! pile, which no other layer covers), lift it to 45 cm held at its
 //! shoulder width, fling it forward and back, and lay it down while drawing back,
 //! then let go.
 
@@ -8,7 +9,7 @@ use super::Expert;
 use super::stages::{Stage, Stages};
 use nalgebra::Vector3;
 use tasks::Episode;
-use tasks::fling_garment::FlingGarment;
+use tasks::fling_garment::{FlingGarment, SEAM_RADIUS};
 
 const ABOVE: f64 = 0.05;
 const GRASP: f64 = 0.004;
@@ -29,10 +30,10 @@ pub struct FlingExpert {
     grasp: Option<(usize, usize)>,
 }
 
-/// The particle highest in the pile among those within 3 cm of `landmark` at rest.
+/// The particle highest in the pile among those of `landmark`'s seam.
 fn topmost_near(cloth: &sim::cloth::Cloth, landmark: nalgebra::Vector2<f64>) -> usize {
     (0..cloth.len())
-        .filter(|&i| (cloth.mesh.rest[i] - landmark).norm() <= 0.03)
+        .filter(|&i| (cloth.mesh.rest[i] - landmark).norm() <= SEAM_RADIUS)
         .max_by(|&a, &b| cloth.x[a].z.total_cmp(&cloth.x[b].z))
         .unwrap_or_else(|| cloth.mesh.nearest(landmark))
 }

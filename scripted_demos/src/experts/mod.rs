@@ -38,6 +38,9 @@ pub fn revision(task: TaskName) -> u32 {
     match task.base() {
         // 2: strokes traced through points 1 cm apart instead of corner to corner.
         tasks::calligraphy::NAME => 2,
+        // 2: the cloth's faces coloured by the triangle each ray hits (they had taken
+        // the orientation of triangle 0 or 1), and the fling's shoulder seams coloured.
+        tasks::fling_garment::NAME | tasks::fold_garment::NAME => 2,
         _ => 1,
     }
 }
