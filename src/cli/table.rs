@@ -58,8 +58,15 @@ pub(crate) fn table_command(args: &TableArgs) -> Result<()> {
     let out = args.results.dir();
     let view = args.view();
     let filter = Filter { tasks: args.tasks.clone(), methods: args.methods.clone(), demos: args.demos.clone() };
-    if !matches!(view, View::Tables { .. }) {
-        anyhow::ensure!(args.format == Format::Markdown, "--format: this view prints Markdown only; leave it out");
+    let flag = match view {
+        View::Tables { .. } => None,
+        View::Budget => Some("--budget"),
+        View::Claims => Some("--claims"),
+        View::Beside(_) => Some("--beside"),
+        View::Appendix => Some("--appendix"),
+    };
+    if let Some(flag) = flag {
+        anyhow::ensure!(args.format == Format::Markdown, "{flag} prints Markdown only: leave out --format");
     }
     if let (View::Tables { paper }, Format::Csv | Format::Tex) = (&view, args.format) {
         let summary = grid::summary_of(&out, &filter.cells(&out)?)?;
