@@ -236,9 +236,10 @@ impl Cells {
             let s = c
                 .setting(setting)
                 .with_context(|| format!("'{reference}' seed {}: no {setting} rollouts", c.key.seed))?;
+            let (success, geodesic) = s.episode_values();
             v.0.push(c.key.seed);
-            v.1.push(s.rollouts.iter().map(|r| if r.success { 100.0 } else { 0.0 }).collect());
-            v.2.push(s.rollouts.iter().filter_map(|r| r.geodesic).collect());
+            v.1.push(success);
+            v.2.push(geodesic);
         }
         Ok(v)
     }
@@ -260,7 +261,7 @@ fn inline(words: &[&str], cells: &mut Cells) -> Result<String> {
         ["distance", setting, c] => Ok(format!("{:.3}", mean(&seed_means(&cells.get(c, setting)?.2)))),
         ["diff", setting, a, b] => {
             let (va, vb) = (cells.get(a, setting)?.1, cells.get(b, setting)?.1);
-            let i = bootstrap_difference(&va, &vb, a == b, 4000, 0.95, 0x00E7_5EED);
+            let i = bootstrap_difference(&va, &vb, a == b, results::claims::REPS, 0.95, results::claims::SEED);
             let f = |x: f64| format!("{x:+.1}").replace('-', "−");
             Ok(format!("{} points [{}, {}]", f(i.estimate), f(i.lo), f(i.hi)))
         }

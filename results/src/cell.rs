@@ -116,6 +116,13 @@ impl SettingResult {
         100.0 * self.rollouts.iter().filter(|r| r.success).count() as f64 / self.rollouts.len() as f64
     }
 
+    /// Each rollout's success as 100 or 0 (percentage points), and each geodesic
+    /// distance it has: what a bootstrap over episodes draws from.
+    pub fn episode_values(&self) -> (Vec<f64>, Vec<f64>) {
+        let success = self.rollouts.iter().map(|r| if r.success { 100.0 } else { 0.0 }).collect();
+        (success, self.rollouts.iter().filter_map(|r| r.geodesic).collect())
+    }
+
     /// Rollouts the simulator's watchdog ended.
     pub fn sim_failures(&self) -> usize {
         self.rollouts.iter().filter(|r| r.is_sim_failure()).count()

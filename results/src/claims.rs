@@ -13,8 +13,8 @@ use crate::table::{method_title, task_title};
 use std::collections::BTreeMap;
 
 /// Draws of every bootstrap, and its generator's seed (fixed: the report is compared as text).
-const REPS: usize = 4000;
-const SEED: u64 = 0x00E7_5EED;
+pub const REPS: usize = 4000;
+pub const SEED: u64 = 0x00E7_5EED;
 
 /// The ET-SEED variants a claim about ET-SEED is tested on, where they have cells: the
 /// paper's (world poses), the cloud-anchored chain, and the end-effector-frame one.
@@ -147,9 +147,10 @@ fn index(cells: &[CellResult]) -> Index {
     for c in sorted {
         for s in &c.settings {
             let e = idx.entry((c.key.task.clone(), c.key.method.clone(), c.key.demos, s.setting.clone())).or_default();
+            let (success, geodesic) = s.episode_values();
             e.0.push(c.key.seed);
-            e.1.push(s.rollouts.iter().map(|r| if r.success { 100.0 } else { 0.0 }).collect());
-            e.2.push(s.rollouts.iter().filter_map(|r| r.geodesic).collect());
+            e.1.push(success);
+            e.2.push(geodesic);
         }
     }
     idx

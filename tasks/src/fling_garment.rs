@@ -207,17 +207,23 @@ mod tests {
         for (shoulder, colour) in SEAM_COLOURS.iter().enumerate() {
             let centres: Vec<Vector3<f64>> = (0..cloth.mesh.triangles.len())
                 .filter(|&t| fling.seams[t] == Some(shoulder))
-                .map(|t| cloth.mesh.triangles[t].iter().map(|&k| cloth.x[k as usize].map(|c| c as f64)).sum::<Vector3<f64>>() / 3.0)
+                .map(|t| {
+                    cloth.mesh.triangles[t].iter().map(|&k| cloth.x[k as usize].map(|c| c as f64)).sum::<Vector3<f64>>()
+                        / 3.0
+                })
                 .collect();
-            let seam: Vec<_> = cloud.iter().filter(|p| (0..3).all(|c| (p[3 + c] - colour[c] as f32).abs() < 1e-3)).collect();
+            let seam: Vec<_> =
+                cloud.iter().filter(|p| (0..3).all(|c| (p[3 + c] - colour[c] as f32).abs() < 1e-3)).collect();
             assert!(!seam.is_empty(), "no point of seam {shoulder} in the cloud");
             for p in seam {
-                let at = world.frame.inverse_transform_point(&nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                let at =
+                    world.frame.inverse_transform_point(&nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
                 let near = centres.iter().map(|c| (at.coords - c).norm()).fold(f64::INFINITY, f64::min);
                 assert!(near < 0.01, "a point of seam {shoulder}'s colour lies {near:.3} m from the seam");
             }
         }
-        let plain = cloud.iter().filter(|p| (p[3] - FRONT[0] as f32).abs() < 1e-3 || (p[3] - BACK[0] as f32).abs() < 1e-3);
+        let plain =
+            cloud.iter().filter(|p| (p[3] - FRONT[0] as f32).abs() < 1e-3 || (p[3] - BACK[0] as f32).abs() < 1e-3);
         assert!(plain.count() > cloud.len() / 2, "the seams are a small part of the shirt");
     }
 }
