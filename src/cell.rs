@@ -183,11 +183,14 @@ mod tests {
                 let run = policy::config::RunConfig::preset(m, size);
                 assert_eq!((run.method, run.size), (m, size), "{m} {size}: its preset is another method's");
             }
-            assert!(row(m.as_str()), "{m}: give it a row in the README's \"Methods\" table");
+            // The guides' example (`tests/example/`) is in no document of the product.
+            let example = Method::EXAMPLES.contains(&m);
+            assert!(example || row(m.as_str()), "{m}: give it a row in the README's \"Methods\" table");
         }
         for t in TaskName::all() {
             assert!(TASK_ORDER.contains(&t.base()), "{t}: add it to results::table::TASK_ORDER");
-            assert!(row(t.base()), "{t}: give it a row in the README's \"Tasks\" table");
+            let example = tasks::registry::EXAMPLES.contains(&t.base());
+            assert!(example || row(t.base()), "{t}: give it a row in the README's \"Tasks\" table");
             let mut episode = tasks::Episode::new(t.make(), tasks::Setting::T, 0);
             let commands = Scripted::Expert.controller(t).act(&episode, None);
             assert_eq!(commands.len(), episode.spec().arms, "{t}: its expert commands every arm");

@@ -277,6 +277,8 @@ impl Grid {
                 | Method::EtseedCloud
                 | Method::EtseedWorld,
             ) => 1500,
+            #[cfg(feature = "example")]
+            (Preset::Ci, Method::ExampleMlp) => 1500,
         }
     }
 
@@ -635,7 +637,8 @@ mod tests {
     fn shards_are_disjoint_and_cover_the_grid() {
         let mut g = Grid::preset(Preset::Paper);
         let all = g.cells();
-        assert_eq!(all.len(), 6 * (4 * 2 * 5 + 5), "tasks × (methods × demos × seeds + the expert's seeds)");
+        let tasks = TaskName::all().count();
+        assert_eq!(all.len(), tasks * (4 * 2 * 5 + 5), "tasks × (methods × demos × seeds + the expert's seeds)");
         let mut seen = Vec::new();
         for i in 1..=7 {
             g.shard = Shard { index: i, count: 7 };

@@ -21,3 +21,8 @@ pub mod rollouts;
 pub mod training;
 #[cfg(feature = "viz")]
 pub mod viz;
+
+// The guides' example task and method run end to end (`tests/example/`).
+#[cfg(all(test, feature = "example"))]
+#[path = "../tests/example/run_through_the_grid.rs"]
+mod example_guides;

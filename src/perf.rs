@@ -267,6 +267,8 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
         ("etseed_no_eqvdiff small", Size::Small, RunConfig::preset(Method::EtseedNoEqvdiff, Size::Small), 10),
         ("etseed_cloud small", Size::Small, RunConfig::preset(Method::EtseedCloud, Size::Small), 10),
         ("etseed_world small", Size::Small, RunConfig::preset(Method::EtseedWorld, Size::Small), 10),
+        #[cfg(feature = "example")]
+        ("example_mlp small", Size::Small, RunConfig::preset(Method::ExampleMlp, Size::Small), 20),
     ]
 }
 

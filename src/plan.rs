@@ -193,7 +193,8 @@ mod tests {
         for m in policy::config::Method::ALL {
             assert!(speeds.train_steps_per_s.contains_key(m.as_str()), "{m} has no measured speed");
         }
-        for t in TaskName::all() {
+        // The guides' example task (`tests/example/`) is in no committed measurement.
+        for t in TaskName::all().filter(|t| !tasks::registry::EXAMPLES.contains(&t.as_str())) {
             assert!(speeds.tasks.contains_key(t.as_str()), "{t} has no measured speed");
         }
         // A door step of `dp3`: the physics, two captures and a twentieth of a plan per 8 steps.

@@ -52,6 +52,10 @@ pub enum Method {
     /// A control for the paper's C4 (ET-SEED beats EquiBot): EquiBot reading ET-SEED's
     /// inputs (at `small` 64 points of one frame, not 128 of two).
     EquibotEtseedInputs,
+    /// The example method of ARCHITECTURE.md's guide (`tests/example/`): an MLP
+    /// regressing the action chunk, no diffusion.
+    #[cfg(feature = "example")]
+    ExampleMlp,
 }
 
 impl Method {
@@ -67,6 +71,11 @@ impl Method {
     /// the paper's (the tables' "ET-SEED"), and `etseed_cloud`, its chain anchored at a
     /// pose regressed from the cloud; run by naming them.
     pub const CLOUD_ONLY: [Method; 2] = [Method::EtseedCloud, Method::EtseedWorld];
+    /// The guides' example method, in builds with the `example` feature only.
+    pub const EXAMPLES: &[Method] = &[
+        #[cfg(feature = "example")]
+        Method::ExampleMlp,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -81,6 +90,8 @@ impl Method {
             Method::EtseedNoEqvdiff => "etseed_no_eqvdiff",
             Method::Dp3Canon => "dp3_canon",
             Method::EquibotEtseedInputs => "equibot_etseed_inputs",
+            #[cfg(feature = "example")]
+            Method::ExampleMlp => "example_mlp",
         }
     }
 
@@ -98,6 +109,8 @@ impl Method {
             | Method::EquibotEtseedInputs => 1,
             Method::Dp3Aug => 2,
             Method::Dp3 | Method::Dp3Canon | Method::EtseedNoSe3 | Method::EtseedNoSe3World => 3,
+            #[cfg(feature = "example")]
+            Method::ExampleMlp => 3,
         }
     }
 
@@ -119,13 +132,20 @@ impl Method {
             | Method::EtseedNoEqvdiff
             | Method::Dp3Canon => true,
             Method::Dp3 | Method::Dp3Aug | Method::EtseedNoSe3World => false,
+            #[cfg(feature = "example")]
+            Method::ExampleMlp => false,
         }
     }
 
     /// Every method this crate trains: [`Self::ALL`], [`Self::ABLATIONS`], [`Self::CONTROLS`],
-    /// [`Self::CLOUD_ONLY`].
+    /// [`Self::CLOUD_ONLY`] (and [`Self::EXAMPLES`]).
     pub fn every() -> impl Iterator<Item = Method> {
-        Self::ALL.into_iter().chain(Self::ABLATIONS).chain(Self::CONTROLS).chain(Self::CLOUD_ONLY)
+        Self::ALL
+            .into_iter()
+            .chain(Self::ABLATIONS)
+            .chain(Self::CONTROLS)
+            .chain(Self::CLOUD_ONLY)
+            .chain(Self::EXAMPLES.iter().copied())
     }
 
     /// Every method's name, comma-separated (for help and errors).
@@ -156,6 +176,8 @@ pub enum ModelConfig {
     Dp3(Dp3Config),
     Equibot(EquibotConfig),
     Etseed(EtseedConfig),
+    #[cfg(feature = "example")]
+    ExampleMlp(crate::example_mlp::ExampleMlpConfig),
 }
 
 impl ModelConfig {
@@ -165,6 +187,8 @@ impl ModelConfig {
             ModelConfig::Dp3(m) => m.encoder.points,
             ModelConfig::Equibot(m) => m.encoder.points,
             ModelConfig::Etseed(m) => m.points,
+            #[cfg(feature = "example")]
+            ModelConfig::ExampleMlp(m) => m.points,
         }
     }
 
@@ -174,6 +198,8 @@ impl ModelConfig {
             ModelConfig::Dp3(m) => m.encoder.points = points,
             ModelConfig::Equibot(m) => m.encoder.points = points,
             ModelConfig::Etseed(m) => m.points = points,
+            #[cfg(feature = "example")]
+            ModelConfig::ExampleMlp(m) => m.points = points,
         }
     }
 
@@ -233,6 +259,9 @@ impl ModelConfig {
                 EtseedProcess::Se3 => m.diffusion.steps,
                 EtseedProcess::Euclidean(e) => e.diffusion.inference_steps,
             },
+            // One forward pass: no diffusion.
+            #[cfg(feature = "example")]
+            ModelConfig::ExampleMlp(_) => 1,
         }
     }
 
@@ -243,6 +272,8 @@ impl ModelConfig {
             ModelConfig::Dp3(m) => dp3::resolve(m, demos, horizons),
             ModelConfig::Equibot(m) => equibot::resolve(m, demos, horizons),
             ModelConfig::Etseed(m) => etseed::resolve(m, demos, horizons),
+            #[cfg(feature = "example")]
+            ModelConfig::ExampleMlp(m) => crate::example_mlp::resolve(m, demos, horizons),
         }
     }
 
@@ -275,6 +306,10 @@ impl ModelConfig {
                     return Err(missing("translation_range"));
                 }
                 Box::new(Etseed::new(p, m, horizons, dim, fitted.translation_range))
+            }
+            #[cfg(feature = "example")]
+            ModelConfig::ExampleMlp(m) => {
+                Box::new(crate::example_mlp::ExampleMlp::new(p, m, horizons, dim, normalizer.clone()))
             }
         })
     }
@@ -311,6 +346,8 @@ impl RunConfig {
             Method::EtseedNoSe3 => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_preset(size)),
             Method::EtseedNoSe3World => Self::of(method, size, ModelConfig::Etseed, etseed::no_se3_world_preset(size)),
             Method::EtseedNoEqvdiff => Self::of(method, size, ModelConfig::Etseed, etseed::no_eqvdiff_preset(size)),
+            #[cfg(feature = "example")]
+            Method::ExampleMlp => Self::of(method, size, ModelConfig::ExampleMlp, crate::example_mlp::preset(size)),
         }
     }
 
@@ -352,6 +389,8 @@ impl RunConfig {
                 }
                 _ => false,
             },
+            #[cfg(feature = "example")]
+            Method::ExampleMlp => matches!(self.model, ModelConfig::ExampleMlp(_)),
         };
         if fits { Ok(()) } else { Err(format!("method {} cannot train this network configuration", self.method)) }
     }

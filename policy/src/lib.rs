@@ -19,6 +19,9 @@ pub mod diffusion;
 pub mod dp3;
 pub mod equibot;
 pub mod etseed;
+#[cfg(feature = "example")]
+#[path = "../../tests/example/example_mlp.rs"]
+pub mod example_mlp;
 pub mod horizons;
 pub mod lie;
 pub mod model;

@@ -55,7 +55,7 @@ impl Figure {
     fn of(rows: &[SummaryRow]) -> Self {
         let pos = |v: &str, order: &[&str]| order.iter().position(|k| *k == v).unwrap_or(order.len());
         let mut methods: Vec<String> = rows.iter().map(|r| r.method.clone()).collect();
-        methods.sort_by_key(|m| (pos(m, &METHOD_ORDER), m.clone()));
+        methods.sort_by_key(|m| (pos(m, METHOD_ORDER), m.clone()));
         methods.dedup();
         let mut keys: Vec<(String, String, usize)> = rows
             .iter()

@@ -7,12 +7,20 @@ use crate::paper::{Metric, PaperTable, PaperValue};
 use crate::summary::{SummaryRow, to_csv};
 
 /// The paper's task order (its Tables 1 and 2 read in two blocks of three).
-pub const TASK_ORDER: [&str; 6] =
-    ["open_bottle_cap", "open_door", "rotate_triangle", "calligraphy", "fold_garment", "fling_garment"];
+pub const TASK_ORDER: &[&str] = &[
+    "open_bottle_cap",
+    "open_door",
+    "rotate_triangle",
+    "calligraphy",
+    "fold_garment",
+    "fling_garment",
+    #[cfg(feature = "example")]
+    "example_reach",
+];
 
 /// Row order: the baselines, ET-SEED and its ablations, then the scripted bounds
 /// (`still`, the lower, and the expert, the upper) last.
-pub const METHOD_ORDER: [&str; 13] = [
+pub const METHOD_ORDER: &[&str] = &[
     "dp3",
     "dp3_aug",
     "dp3_canon",
@@ -24,6 +32,8 @@ pub const METHOD_ORDER: [&str; 13] = [
     "etseed_no_se3",
     "etseed_no_se3_world",
     "etseed_no_eqvdiff",
+    #[cfg(feature = "example")]
+    "example_mlp",
     "still",
     "expert",
 ];
@@ -86,6 +96,8 @@ pub fn method_title(method: &str) -> String {
         "etseed_no_se3" => "ET-SEED w/o SE(3)".into(),
         "etseed_no_se3_world" => "ET-SEED w/o SE(3), world inputs".into(),
         "etseed_no_eqvdiff" => "ET-SEED w/o EqvDiff".into(),
+        #[cfg(feature = "example")]
+        "example_mlp" => "Example MLP".into(),
         "still" => "Still".into(),
         "expert" => "Expert".into(),
         other => other.into(),
@@ -131,7 +143,7 @@ impl Layout {
                 t.dedup();
                 t
             },
-            methods: order(rows.iter().map(|r| r.method.as_str()), &METHOD_ORDER),
+            methods: order(rows.iter().map(|r| r.method.as_str()), METHOD_ORDER),
             settings: SETTINGS.into_iter().filter(|s| rows.iter().any(|r| r.setting == *s)).collect(),
             demos,
         }

@@ -7,6 +7,9 @@
 
 pub mod calligraphy;
 pub mod common;
+#[cfg(feature = "example")]
+#[path = "../../tests/example/example_reach.rs"]
+pub mod example_reach;
 pub mod fling_garment;
 pub mod fold_garment;
 pub mod frame;

@@ -12,6 +12,15 @@ pub const TASKS: &[&str] = &[
     crate::calligraphy::NAME,
     crate::fold_garment::NAME,
     crate::fling_garment::NAME,
+    #[cfg(feature = "example")]
+    crate::example_reach::NAME,
+];
+
+/// The guides' example task (`tests/example/`), in builds with the `example` feature
+/// only: in [`TASKS`], not in the product's documents.
+pub const EXAMPLES: &[&str] = &[
+    #[cfg(feature = "example")]
+    crate::example_reach::NAME,
 ];
 
 /// The tasks that offer the paper's start at the object ([`Start::Object`]), by the
@@ -110,6 +119,8 @@ pub fn make(name: &str) -> Result<Box<dyn Task>, UnknownTask> {
         crate::fold_garment::NAME => Ok(Box::new(crate::fold_garment::FoldGarment::new())),
         crate::fling_garment::NAME => Ok(Box::new(crate::fling_garment::FlingGarment::new())),
         crate::calligraphy::NAME => Ok(Box::new(crate::calligraphy::Calligraphy::new())),
+        #[cfg(feature = "example")]
+        crate::example_reach::NAME => Ok(Box::new(crate::example_reach::ExampleReach::new())),
         _ => Err(UnknownTask { name: name.to_owned() }),
     }
 }

@@ -5,6 +5,9 @@
 //! to the cell (`transit`).
 
 mod calligraphy;
+#[cfg(feature = "example")]
+#[path = "../../../tests/example/example_reach_expert.rs"]
+mod example_reach;
 mod fling_garment;
 mod fold_garment;
 mod open_bottle_cap;
@@ -27,6 +30,8 @@ pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
         tasks::fold_garment::NAME => Typed::boxed(fold_garment::FoldExpert::default()),
         tasks::fling_garment::NAME => Typed::boxed(fling_garment::FlingExpert::default()),
         tasks::calligraphy::NAME => Typed::boxed(calligraphy::CalligraphyExpert::default()),
+        #[cfg(feature = "example")]
+        tasks::example_reach::NAME => Typed::boxed(example_reach::ReachExpert),
         other => unreachable!("task {other} has no expert: add it here"),
     }
 }
