@@ -10,6 +10,7 @@ fn main() {
         "csrc/adamw.cpp",
         "csrc/conv_taps.cpp",
         "csrc/ffi.cpp",
+        "csrc/point_mlp.cpp",
         "csrc/radial.cpp",
         "csrc/tfn.cpp",
         "csrc/vn.cpp",

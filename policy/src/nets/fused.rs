@@ -20,6 +20,7 @@ unsafe extern "C" {
     fn equibench_vn_linear_relu_mean(v: *mut C_tensor, w: *mut C_tensor, d: *mut C_tensor) -> *mut C_tensor;
     fn equibench_vn_act_along(x: *mut C_tensor, k: *mut C_tensor, mish: i64) -> *mut C_tensor;
     fn equibench_conv_taps(x: *mut C_tensor, k: i64, stride: i64, padding: i64) -> *mut C_tensor;
+    fn equibench_point_mlp_max(x: *mut C_tensor, p: *const *mut C_tensor, count: i64, eps: f64) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
 
@@ -102,6 +103,17 @@ pub fn conv_taps_with_operators(x: &Tensor, k: i64, stride: i64, padding: i64) -
     let l_out = (l + 2 * padding - k) / stride + 1;
     let tap = |j: i64| padded.slice(1, j, j + stride * (l_out - 1) + 1, stride);
     Tensor::stack(&(0..k).map(tap).collect::<Vec<_>>(), -1).reshape([r, l_out, -1])
+}
+
+/// The DP3 encoder's per-point layers and its max over the points, on a CPU in one
+/// autograd function (`csrc/point_mlp.cpp`): for `x [G, N, C₀]` (f32 or f64) and
+/// per layer `(weight [C_l, C_{l−1}], bias, γ, β)` (each `[C_l]`), `max over N of
+/// ReLU(LN(h W_lᵀ + b_l) γ_l + β_l)` layer after layer → `[G, C_L]`: the operators'
+/// values and gradients to rounding, its backward only over the points the max picked.
+pub fn point_mlp_max(x: &Tensor, layers: &[[&Tensor; 4]], eps: f64) -> Tensor {
+    let p: Vec<*mut C_tensor> = layers.iter().flatten().map(|t| t.as_ptr() as *mut _).collect();
+    // SAFETY: live tensors for the call; the kernel returns a new tensor or null.
+    unsafe { take(equibench_point_mlp_max(x.as_ptr() as *mut _, p.as_ptr(), p.len() as i64, eps)) }
 }
 
 /// The tensor-field contraction of one output degree of a convolution, on the edges
