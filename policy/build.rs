@@ -10,13 +10,14 @@ fn main() {
         "csrc/adamw.cpp",
         "csrc/conv_taps.cpp",
         "csrc/ffi.cpp",
+        "csrc/group_norm_mish.cpp",
         "csrc/point_mlp.cpp",
         "csrc/radial.cpp",
         "csrc/tfn.cpp",
         "csrc/vn.cpp",
         "csrc/vn_act.cpp",
     ];
-    for source in sources.iter().chain(&["csrc/ffi.h"]) {
+    for source in sources.iter().chain(&["csrc/ffi.h", "csrc/mish.h"]) {
         println!("cargo:rerun-if-changed={source}");
     }
     let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys reports libtorch's directory");

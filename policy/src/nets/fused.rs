@@ -20,6 +20,13 @@ unsafe extern "C" {
     fn equibench_vn_linear_relu_mean(v: *mut C_tensor, w: *mut C_tensor, d: *mut C_tensor) -> *mut C_tensor;
     fn equibench_vn_act_along(x: *mut C_tensor, k: *mut C_tensor, mish: i64) -> *mut C_tensor;
     fn equibench_conv_taps(x: *mut C_tensor, k: i64, stride: i64, padding: i64) -> *mut C_tensor;
+    fn equibench_group_norm_mish(
+        x: *mut C_tensor,
+        g: *mut C_tensor,
+        b: *mut C_tensor,
+        groups: i64,
+        eps: f64,
+    ) -> *mut C_tensor;
     fn equibench_point_mlp_max(x: *mut C_tensor, p: *const *mut C_tensor, count: i64, eps: f64) -> *mut C_tensor;
     fn equibench_last_error() -> *const std::ffi::c_char;
 }
@@ -103,6 +110,17 @@ pub fn conv_taps_with_operators(x: &Tensor, k: i64, stride: i64, padding: i64) -
     let l_out = (l + 2 * padding - k) / stride + 1;
     let tap = |j: i64| padded.slice(1, j, j + stride * (l_out - 1) + 1, stride);
     Tensor::stack(&(0..k).map(tap).collect::<Vec<_>>(), -1).reshape([r, l_out, -1])
+}
+
+/// `mish(GroupNorm(x))` for `x [B, C, L]` in `groups` groups with per-channel `γ`, `β`
+/// `[C]` (f32 or f64, on a CPU): one call forward and one backward
+/// (`csrc/group_norm_mish.cpp`), the operators' values and gradients to rounding.
+pub fn group_norm_mish(x: &Tensor, groups: i64, gamma: &Tensor, beta: &Tensor, eps: f64) -> Tensor {
+    // SAFETY: live tensors for the call; the kernel returns a new tensor or null.
+    unsafe {
+        let (x, g, b) = (x.as_ptr() as *mut _, gamma.as_ptr() as *mut _, beta.as_ptr() as *mut _);
+        take(equibench_group_norm_mish(x, g, b, groups, eps))
+    }
 }
 
 /// The DP3 encoder's per-point layers and its max over the points, on a CPU in one

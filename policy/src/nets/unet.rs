@@ -27,17 +27,32 @@ struct ConvBlock {
     norm: nn::GroupNorm,
 }
 
+/// The GroupNorms' epsilon (`tch::nn::GroupNormConfig`'s default, PyTorch's).
+const GROUP_NORM_EPS: f64 = 1e-5;
+
 impl ConvBlock {
     fn new(p: nn::Path, c_in: i64, c_out: i64, kernel: i64, groups: i64) -> Self {
         let cfg = nn::ConvConfig { padding: kernel / 2, ..Default::default() };
+        let norm = nn::GroupNormConfig { eps: GROUP_NORM_EPS, ..Default::default() };
         Self {
             conv: nn::conv1d(&p / "conv", c_in, c_out, kernel, cfg),
-            norm: nn::group_norm(&p / "norm", groups, c_out, Default::default()),
+            norm: nn::group_norm(&p / "norm", groups, c_out, norm),
         }
     }
 
+    /// On a CPU GroupNorm and Mish in one call each way ([`super::fused::group_norm_mish`]).
     fn forward(&self, x: &Tensor) -> Tensor {
-        self.norm.forward(&self.conv.forward(x)).mish()
+        let h = self.conv.forward(x);
+        if h.device() != tch::Device::Cpu {
+            return self.forward_norm_with_operators(&h);
+        }
+        let affine = |t: &Option<Tensor>| t.as_ref().expect("GroupNorm with its affine parameters").shallow_clone();
+        let (gamma, beta) = (affine(&self.norm.ws), affine(&self.norm.bs));
+        super::fused::group_norm_mish(&h, self.norm.num_groups, &gamma, &beta, GROUP_NORM_EPS)
+    }
+
+    fn forward_norm_with_operators(&self, h: &Tensor) -> Tensor {
+        self.norm.forward(h).mish()
     }
 }
 
@@ -177,5 +192,66 @@ impl ConditionalUnet1d {
             h = upsample.forward(&h);
         }
         self.final_conv.forward(&self.final_block.forward(&h)).transpose(1, 2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    /// A conv block's value and the gradients of its input and parameters (by name),
+    /// fused and with the operators, on one block and one input (libtorch's generator
+    /// is shared by the tests beside this one, so both ways read the same draws).
+    fn both_ways(kind: Kind) -> [Vec<Tensor>; 2] {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let block = ConvBlock::new(vs.root(), 6, 16, 5, 8);
+        vs.set_kind(kind);
+        let mut inputs: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+        inputs.sort_by(|a, b| a.0.cmp(&b.0));
+        for (name, p) in &mut inputs {
+            if name.contains("norm") {
+                tch::no_grad(|| p.copy_(&(Tensor::randn(p.size(), (kind, Device::Cpu)) * 0.5 + 0.5)));
+            }
+        }
+        // Inputs large enough that Mish sees both its tails.
+        let x = (Tensor::randn([3, 6, 16], (kind, Device::Cpu)) * 4.0).set_requires_grad(true);
+        let upstream = Tensor::randn([3, 16, 16], (kind, Device::Cpu));
+        inputs.push(("x".into(), x));
+        let refs: Vec<&Tensor> = inputs.iter().map(|(_, t)| t).collect();
+        let x = refs[refs.len() - 1];
+        [true, false].map(|fused| {
+            let y = if fused { block.forward(x) } else { block.forward_norm_with_operators(&block.conv.forward(x)) };
+            let grads = Tensor::run_backward(&[(&y * &upstream).sum(kind)], &refs, false, false);
+            std::iter::once(y.detach()).chain(grads).map(|t| t.to_kind(Kind::Double)).collect()
+        })
+    }
+
+    #[test]
+    fn the_fused_group_norm_and_mish_equal_the_operators_value_and_gradients() {
+        let [fused, operators] = both_ways(Kind::Double);
+        for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
+            let diff = (a - b).abs().max().double_value(&[]);
+            assert!(diff < 1e-10, "f64, output {i} (0 the value, then the parameters by name, x last): {diff}");
+            assert!(b.abs().max().double_value(&[]) > 0.0, "output {i} is all zeros: nothing tested");
+        }
+        // In f32 both round (Mish by other formulas); they agree to f32's rounding.
+        let [fused, operators] = both_ways(Kind::Float);
+        for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
+            let diff = ((a - b).abs().max() / b.abs().max().clamp_min(1e-6)).double_value(&[]);
+            assert!(diff < 1e-4, "f32, output {i}: relative {diff}");
+        }
+    }
+
+    #[test]
+    fn the_fused_group_norm_names_a_bad_input() {
+        let message = std::panic::catch_unwind(|| {
+            let x = Tensor::zeros([2, 12, 4], (Kind::Float, Device::Cpu));
+            let g = Tensor::ones([12], (Kind::Float, Device::Cpu));
+            super::super::fused::group_norm_mish(&x, 5, &g, &g, GROUP_NORM_EPS)
+        })
+        .expect_err("refused");
+        let message = message.downcast_ref::<String>().expect("a message");
+        assert!(message.contains("group_norm_mish: 12 channels do not divide into 5 groups"), "{message}");
     }
 }
