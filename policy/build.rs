@@ -17,7 +17,7 @@ fn main() {
         "csrc/vn.cpp",
         "csrc/vn_act.cpp",
     ];
-    for source in sources.iter().chain(&["csrc/ffi.h", "csrc/mish.h"]) {
+    for source in sources.iter().chain(&["csrc/ffi.h", "csrc/lane_sum.h", "csrc/mish.h"]) {
         println!("cargo:rerun-if-changed={source}");
     }
     let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys reports libtorch's directory");

@@ -13,32 +13,18 @@
 #include <ATen/ATen.h>
 #include <torch/csrc/autograd/custom_function.h>
 #include "ffi.h"
+#include "lane_sum.h"
 #include "mish.h"
 #include <cmath>
 
 namespace {
 
+using equibench_lanes::lane_sum;
 using equibench_mish::mish_of;
 using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
 #define EQUIBENCH_CLONES __attribute__((target_clones("avx2", "default")))
-
-// Sums over a run of elements in kLanes interleaved partial sums, added up at the end,
-// so that the loop vectorises (as point_mlp.cpp's).
-constexpr int64_t kLanes = 16;
-
-template <typename T, typename F>
-__attribute__((always_inline)) inline T lane_sum(int64_t M, F term) {
-  T acc[kLanes] = {};
-  int64_t i = 0;
-  for (; i + kLanes <= M; i += kLanes)
-    for (int64_t j = 0; j < kLanes; ++j) acc[j] += term(i + j);
-  for (int64_t j = 0; i < M; ++i, ++j) acc[j] += term(i);
-  T s = 0;
-  for (int64_t j = 0; j < kLanes; ++j) s += acc[j];
-  return s;
-}
 
 // Groups [0, BG) of x: Cg channels of L elements each; channel of group q's k-th: (q mod
 // G)·Cg + k.

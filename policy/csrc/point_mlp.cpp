@@ -15,6 +15,7 @@
 #include <ATen/ATen.h>
 #include <torch/csrc/autograd/custom_function.h>
 #include "ffi.h"
+#include "lane_sum.h"
 #include <cmath>
 #include <type_traits>
 #include <vector>
@@ -22,26 +23,10 @@
 namespace {
 
 using torch::autograd::AutogradContext;
+using equibench_lanes::lane_sum;
 using torch::autograd::variable_list;
 
 #define EQUIBENCH_CLONES __attribute__((target_clones("avx2", "default")))
-
-// Sums over a row in kLanes interleaved partial sums, added up at the end: a loop the
-// compiler vectorises (one running sum is a chain of dependent additions, which it may
-// not reorder), the order of the additions fixed by the row's length alone.
-constexpr int64_t kLanes = 16;
-
-template <typename T, typename F>
-__attribute__((always_inline)) inline T lane_sum(int64_t C, F term) {
-  T acc[kLanes] = {};
-  int64_t c = 0;
-  for (; c + kLanes <= C; c += kLanes)
-    for (int64_t j = 0; j < kLanes; ++j) acc[j] += term(c + j);
-  for (int64_t j = 0; c < C; ++c, ++j) acc[j] += term(c);
-  T s = 0;
-  for (int64_t j = 0; j < kLanes; ++j) s += acc[j];
-  return s;
-}
 
 // One row's moments: mean and 1/sqrt(var + eps), two passes.
 template <typename T>
@@ -108,8 +93,7 @@ __attribute__((always_inline)) inline void norm_relu_max(const T* z, const T* g,
 // gradient dh [A, C] of H (masked in place by ReLU's mask, from `h` [A, C], H's rows),
 // dz [A, C], and the sums into dγ and dβ.
 // x̂ = (z − mean) rstd; u = dh γ; dz = rstd (u − mean(u) − x̂ mean(u x̂)).
-// (The mask is applied in a loop of its own: GCC 12 at -O3 with AVX2 miscompiles a
-// select inside `lane_sum`'s term.)
+// (The mask is applied in a loop of its own: see lane_sum.h.)
 template <typename T>
 __attribute__((always_inline)) inline void norm_relu_backward(const T* z, const T* mean, const T* rstd, const T* g,
                                                               const int64_t* rows, const T* h, T* dh, T* dz, T* dg,

@@ -1,5 +1,5 @@
-//! What the equivariance tests of the methods share: random f64 observations and
-//! rigid motions of them.
+//! What the methods' tests share: random f64 observations and rigid motions of them
+//! (the equivariance tests), and the comparison of a fused kernel with its operators.
 
 use crate::data::ObsBatch;
 use crate::lie;
@@ -41,4 +41,24 @@ pub fn moved(obs: &ObsBatch, r: &Tensor, t: &Tensor) -> ObsBatch {
 pub fn moved_rows(rows: &Tensor, r: &Tensor, t: &Tensor) -> Tensor {
     let b = rows.size()[0];
     crate::augment::transform_poses(rows, &r.expand([b, 3, 3], false), &t.expand([b, 3], false))
+}
+
+/// A fused kernel's outputs (its value, then the gradients it gives) against the same
+/// computed by libtorch's operators, `f64` and `f32` as [`crate::nets`]' kernel tests
+/// draw them (`ways(kind)` → `[fused, operators]`): in f64 equal to 1e-10, none of them
+/// all zeros (a gradient nothing reaches tests nothing); in f32, where both round, to
+/// 1e-4 of each output's largest magnitude. `names` says what output `i` is.
+pub fn assert_fused_equals_operators(ways: impl Fn(Kind) -> [Vec<Tensor>; 2], names: &str) {
+    let [fused, operators] = ways(Kind::Double);
+    assert_eq!(fused.len(), operators.len());
+    for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
+        let diff = (a - b).abs().max().double_value(&[]);
+        assert!(diff < 1e-10, "f64, output {i} ({names}): {diff}");
+        assert!(b.abs().max().double_value(&[]) > 0.0, "output {i} ({names}) is all zeros: nothing tested");
+    }
+    let [fused, operators] = ways(Kind::Float);
+    for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
+        let diff = ((a - b).abs().max() / b.abs().max().clamp_min(1e-6)).double_value(&[]);
+        assert!(diff < 1e-4, "f32, output {i} ({names}): relative {diff}");
+    }
 }

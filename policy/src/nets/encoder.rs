@@ -146,7 +146,7 @@ mod tests {
         // 30 points of which 24 are read; the first two clouds' points 0 and 1 coincide,
         // so that their maxima tie.
         let cloud = Tensor::randn([3, 2, 30, 6], (kind, Device::Cpu));
-        let _ = cloud.narrow(0, 0, 2).narrow(2, 1, 1).copy_(&cloud.narrow(0, 0, 2).narrow(2, 0, 1));
+        cloud.narrow(0, 0, 2).narrow(2, 1, 1).copy_(&cloud.narrow(0, 0, 2).narrow(2, 0, 1));
         inputs.push(("cloud".into(), cloud.set_requires_grad(true)));
         let state = Tensor::randn([3, 2, 5], (kind, Device::Cpu));
         let upstream = Tensor::randn([3, 2 * config.frame_dim() as i64], (kind, Device::Cpu));
@@ -167,20 +167,10 @@ mod tests {
 
     #[test]
     fn the_fused_point_layers_equal_the_operators_value_and_gradients() {
-        let [fused, operators] = both_ways(Kind::Double);
-        assert_eq!(fused.len(), operators.len());
-        for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
-            let diff = (a - b).abs().max().double_value(&[]);
-            assert!(diff < 1e-10, "f64, output {i} (0 the value, then the parameters by name, the cloud last): {diff}");
-            assert!(b.abs().max().double_value(&[]) > 0.0, "output {i} is all zeros: nothing tested");
-        }
-        // In f32 both round; they agree to f32's rounding of these sums.
-        let [fused, operators] = both_ways(Kind::Float);
-        for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
-            let diff = ((a - b).abs().max() / b.abs().max().clamp_min(1e-6)).double_value(&[]);
-            assert!(diff < 1e-4, "f32, output {i}: relative {diff}");
-        }
+        let names = "0 the value, then the parameters by name, the cloud last";
+        crate::testing::assert_fused_equals_operators(both_ways, names);
     }
+
     #[test]
     fn the_fused_point_layers_name_a_bad_input() {
         let message = std::panic::catch_unwind(|| {

@@ -227,20 +227,10 @@ mod tests {
         })
     }
 
+    /// (In f32 Mish is computed by other formulas than libtorch's: they agree to rounding.)
     #[test]
     fn the_fused_group_norm_and_mish_equal_the_operators_value_and_gradients() {
-        let [fused, operators] = both_ways(Kind::Double);
-        for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
-            let diff = (a - b).abs().max().double_value(&[]);
-            assert!(diff < 1e-10, "f64, output {i} (0 the value, then the parameters by name, x last): {diff}");
-            assert!(b.abs().max().double_value(&[]) > 0.0, "output {i} is all zeros: nothing tested");
-        }
-        // In f32 both round (Mish by other formulas); they agree to f32's rounding.
-        let [fused, operators] = both_ways(Kind::Float);
-        for (i, (a, b)) in fused.iter().zip(&operators).enumerate() {
-            let diff = ((a - b).abs().max() / b.abs().max().clamp_min(1e-6)).double_value(&[]);
-            assert!(diff < 1e-4, "f32, output {i}: relative {diff}");
-        }
+        crate::testing::assert_fused_equals_operators(both_ways, "0 the value, then the parameters by name, x last");
     }
 
     #[test]
