@@ -140,8 +140,10 @@ impl Dp3 {
         }
     }
 
+    /// The condition of `obs`: only the points the encoder reads are normalised.
     fn condition(&self, obs: &ObsBatch) -> Tensor {
-        let n = self.normalizer.normalize_obs(&obs.to_device(self.device));
+        let read = ObsBatch { cloud: self.encoder.points_read(&obs.cloud), state: obs.state.shallow_clone() };
+        let n = self.normalizer.normalize_obs(&read.to_device(self.device));
         self.encoder.forward(&n.cloud, &n.state)
     }
 }

@@ -77,11 +77,17 @@ impl Dp3Encoder {
         self.forward_pooling(cloud, state, Self::pooled_with_operators)
     }
 
+    /// The points of `cloud [B, To, N, 6]` the encoder reads: its first `points`.
+    pub fn points_read(&self, cloud: &Tensor) -> Tensor {
+        cloud.narrow(2, 0, (self.config.points as i64).min(cloud.size()[2]))
+    }
+
     fn forward_pooling(&self, cloud: &Tensor, state: &Tensor, pooled: fn(&Self, &Tensor) -> Tensor) -> Tensor {
         let (b, to) = (cloud.size()[0], cloud.size()[1]);
-        let n = (self.config.points as i64).min(cloud.size()[2]);
         let channels = if self.config.use_color { 6 } else { 3 };
-        let points = cloud.narrow(2, 0, n).narrow(3, 0, channels).reshape([b * to, n, channels]);
+        let read = self.points_read(cloud);
+        let n = read.size()[2];
+        let points = read.narrow(3, 0, channels).reshape([b * to, n, channels]);
         let pooled = pooled(self, &points).reshape([b, to, -1]); // [B, To, C]
         let cloud_feat = self.projection.1.forward(&self.projection.0.forward(&pooled));
         let s = self.state_mlp.forward(state);
