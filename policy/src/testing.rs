@@ -43,6 +43,20 @@ pub fn moved_rows(rows: &Tensor, r: &Tensor, t: &Tensor) -> Tensor {
     crate::augment::transform_poses(rows, &r.expand([b, 3, 3], false), &t.expand([b, 3], false))
 }
 
+/// `vs`'s variables in their names' order (the store's own order is a hash map's), the
+/// normalisations' gains and offsets drawn away from their initial 1 and 0 so that a
+/// kernel test sees them matter.
+pub fn variables_with_drawn_norms(vs: &tch::nn::VarStore, kind: Kind) -> Vec<(String, Tensor)> {
+    let mut variables: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    variables.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, p) in &mut variables {
+        if name.contains("norm") {
+            tch::no_grad(|| p.copy_(&(Tensor::randn(p.size(), (kind, Device::Cpu)) * 0.5 + 0.5)));
+        }
+    }
+    variables
+}
+
 /// A fused kernel's outputs (its value, then the gradients it gives) against the same
 /// computed by libtorch's operators, `f64` and `f32` as [`crate::nets`]' kernel tests
 /// draw them (`ways(kind)` → `[fused, operators]`): in f64 equal to 1e-10, none of them

@@ -141,14 +141,7 @@ mod tests {
         };
         let encoder = Dp3Encoder::new(vs.root(), 5, &config);
         vs.set_kind(kind);
-        let mut inputs: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-        inputs.sort_by(|a, b| a.0.cmp(&b.0));
-        // Gains and offsets away from LayerNorm's initial 1 and 0, so that they matter.
-        for (name, p) in &mut inputs {
-            if name.contains("norm") {
-                tch::no_grad(|| p.copy_(&(Tensor::randn(p.size(), (kind, Device::Cpu)) * 0.5 + 0.5)));
-            }
-        }
+        let mut inputs = crate::testing::variables_with_drawn_norms(&vs, kind);
         // 30 points of which 24 are read; the first two clouds' points 0 and 1 coincide,
         // so that their maxima tie.
         let cloud = Tensor::randn([3, 2, 30, 6], (kind, Device::Cpu));

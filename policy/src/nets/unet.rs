@@ -207,13 +207,7 @@ mod tests {
         let mut vs = nn::VarStore::new(Device::Cpu);
         let block = ConvBlock::new(vs.root(), 6, 16, 5, 8);
         vs.set_kind(kind);
-        let mut inputs: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-        inputs.sort_by(|a, b| a.0.cmp(&b.0));
-        for (name, p) in &mut inputs {
-            if name.contains("norm") {
-                tch::no_grad(|| p.copy_(&(Tensor::randn(p.size(), (kind, Device::Cpu)) * 0.5 + 0.5)));
-            }
-        }
+        let mut inputs = crate::testing::variables_with_drawn_norms(&vs, kind);
         // Inputs large enough that Mish sees both its tails.
         let x = (Tensor::randn([3, 6, 16], (kind, Device::Cpu)) * 4.0).set_requires_grad(true);
         let upstream = Tensor::randn([3, 16, 16], (kind, Device::Cpu));
