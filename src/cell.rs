@@ -116,8 +116,8 @@ impl<D> Cell<D> {
     }
 }
 
-/// How many times its `small` schedule a method trains on `task` (at `paper`, the
-/// official schedules hold everywhere). The fold takes twice: at 6000 steps its fit
+/// How many times its `small` schedule a method trains on `task`, at `small` and at
+/// `medium`, which shares that schedule (at `paper`, the official schedules hold everywhere). The fold takes twice: at 6000 steps its fit
 /// stops short (the loss flat at 0.0025 through the last 1000 steps of the cosine
 /// schedule; `dp3`, `dev` seed 0: 16% T at 6000 steps, 40% at 12000, with the same
 /// demos, points and threshold; results/REPORT.md, "The fold: the schedule, not the task").
@@ -132,7 +132,7 @@ impl Cell<Method> {
     /// the `small` schedule lengthened where the task needs it ([`small_schedule_factor`]).
     pub fn run_config(&self) -> RunConfig {
         let mut run = RunConfig::preset(self.driver, self.size);
-        if self.size == Size::Small {
+        if self.size != Size::Paper {
             run.train.steps *= small_schedule_factor(self.task);
         }
         run
@@ -166,7 +166,7 @@ mod tests {
     }
 
     /// What a new method or task must come with besides its own file: a row in
-    /// the tables (order and title), presets at both sizes that build a network
+    /// the tables (order and title), presets at every size that build a network
     /// for the data, for a task its expert and its column, and a row in the
     /// README's table of methods or tasks (ARCHITECTURE.md's guides).
     #[test]

@@ -142,6 +142,8 @@ pub struct Grid {
     pub settings: Vec<Setting>,
     /// Training steps of every trained method; `None`: the preset's.
     pub steps: Option<usize>,
+    /// The trained methods' networks; `None`: the preset's ([`Grid::size`]).
+    pub size: Option<Size>,
     pub shard: Shard,
 }
 
@@ -206,7 +208,7 @@ impl Grid {
             Preset::Ci => vec![Setting::T, Setting::NP],
             Preset::Default | Preset::Reference | Preset::Paper => Setting::ALL.to_vec(),
         };
-        Self { preset, parts, seeds, protocol, settings, steps: None, shard: Shard::ALL }
+        Self { preset, parts, seeds, protocol, settings, steps: None, size: None, shard: Shard::ALL }
     }
 
     /// `--tasks`: a grid of one part trains these instead of its own; one of several
@@ -248,9 +250,9 @@ impl Grid {
         self.settings.iter().map(|s| s.as_str()).collect()
     }
 
-    /// Networks: `small` on the CPU presets, the official sizes for `paper`.
+    /// Networks: as overridden, else `small` on the CPU presets and the official sizes for `paper`.
     pub fn size(&self) -> Size {
-        if self.preset == Preset::Paper { Size::Paper } else { Size::Small }
+        self.size.unwrap_or(if self.preset == Preset::Paper { Size::Paper } else { Size::Small })
     }
 
     /// The training steps of `cell` in this grid: its schedule ([`Cell::run_config`]:
@@ -686,7 +688,7 @@ mod tests {
     }
 
     #[test]
-    fn the_fold_trains_twice_the_small_schedule_and_paper_keeps_the_official_one() {
+    fn the_fold_trains_twice_the_small_schedule_at_small_and_medium_and_paper_keeps_the_official_one() {
         let g = Grid::preset(Preset::Default);
         let cell = |task: &str, m| Cell {
             task: task.parse().unwrap(),
@@ -703,6 +705,14 @@ mod tests {
             let fold = cell("fold_garment", m).with_driver(m);
             assert_eq!(Cell { size: Size::Paper, ..fold }.run_config(), RunConfig::preset(m, Size::Paper));
         }
+        let mut medium = Grid::preset(Preset::Default);
+        medium.size = Some(Size::Medium);
+        let cells = medium.cells();
+        assert!(cells.iter().all(|c| c.size == Size::Medium) && !cells.is_empty(), "--size sets every cell's");
+        let fold = medium.cell_config(&Cell { size: Size::Medium, ..cell("fold_garment", Method::Dp3) });
+        assert_eq!(fold["size"], "medium");
+        assert_eq!(fold["run"]["train"]["steps"], 2 * RunConfig::preset(Method::Dp3, Size::Small).train.steps);
+        assert_eq!(fold["run"]["size"], "medium");
         let mut fixed = Grid::preset(Preset::Default);
         fixed.steps = Some(6000);
         assert_eq!(

@@ -237,10 +237,10 @@ pub fn policy_perf(label: &str, mut run: RunConfig, device: tch::Device, timed_s
     })
 }
 
-/// The configurations `bench perf` times: `dp3` at both sizes, DP3's "simple"
+/// The configurations `bench perf` times: `dp3` at the three sizes, DP3's "simple"
 /// network (the 128/256/384 UNet at batch 32, the paper's encoder on 1024 points),
 /// the size of the PyTorch reference network it is timed against (PERFORMANCE.md), and
-/// `equibot` and `etseed` at both sizes, and ET-SEED's ablations and cloud-only
+/// `equibot` and `etseed` at the three sizes, and ET-SEED's ablations and cloud-only
 /// forms at `small`.
 fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
     let mut simple = RunConfig::preset(Method::Dp3, Size::Paper);
@@ -253,14 +253,17 @@ fn perf_configs() -> Vec<(&'static str, Size, RunConfig, usize)> {
     etseed_paper.train.batch = 16;
     vec![
         ("dp3 small", Size::Small, RunConfig::preset(Method::Dp3, Size::Small), 20),
+        ("dp3 medium", Size::Medium, RunConfig::preset(Method::Dp3, Size::Medium), 10),
         ("dp3 simple (UNet 128/256/384, batch 32)", Size::Paper, simple, 5),
         ("dp3 paper", Size::Paper, RunConfig::preset(Method::Dp3, Size::Paper), 2),
         ("dp3_aug small", Size::Small, RunConfig::preset(Method::Dp3Aug, Size::Small), 20),
         ("dp3_canon small", Size::Small, RunConfig::preset(Method::Dp3Canon, Size::Small), 20),
         ("equibot small", Size::Small, RunConfig::preset(Method::Equibot, Size::Small), 10),
+        ("equibot medium", Size::Medium, RunConfig::preset(Method::Equibot, Size::Medium), 4),
         ("equibot paper", Size::Paper, RunConfig::preset(Method::Equibot, Size::Paper), 2),
         ("equibot_etseed_inputs small", Size::Small, RunConfig::preset(Method::EquibotEtseedInputs, Size::Small), 10),
         ("etseed small", Size::Small, RunConfig::preset(Method::Etseed, Size::Small), 10),
+        ("etseed medium", Size::Medium, RunConfig::preset(Method::Etseed, Size::Medium), 2),
         ("etseed paper (training at batch 16)", Size::Paper, etseed_paper, 1),
         ("etseed_no_se3 small", Size::Small, RunConfig::preset(Method::EtseedNoSe3, Size::Small), 10),
         ("etseed_no_se3_world small", Size::Small, RunConfig::preset(Method::EtseedNoSe3World, Size::Small), 10),

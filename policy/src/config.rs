@@ -451,6 +451,21 @@ mod tests {
         assert!("dp4".parse::<Method>().unwrap_err().contains("known: dp3, dp3_aug, equibot, etseed, etseed_no_se3"));
     }
 
+    /// `medium` is the size axis of a budget: one change from `small` (the network),
+    /// so its schedule and horizons are `small`'s and its network reads more points.
+    #[test]
+    fn medium_is_small_with_a_larger_network_and_the_same_schedule() {
+        for m in Method::every() {
+            let [small, medium, paper] = Size::ALL.map(|s| RunConfig::preset(m, s));
+            assert_eq!((medium.train.clone(), medium.horizons), (small.train.clone(), small.horizons), "{m}");
+            assert_ne!(medium.model, small.model, "{m}: medium's network is small's");
+            let points = [&small, &medium, &paper].map(|r| r.model.points());
+            assert!(points[0] < points[1] && points[1] <= points[2], "{m}: points {points:?}");
+        }
+        assert_eq!("medium".parse::<Size>(), Ok(Size::Medium));
+        assert_eq!("large".parse::<Size>().unwrap_err(), "unknown size 'large' (expected small, medium or paper)");
+    }
+
     #[test]
     fn dp3_canon_is_dp3_in_another_frame_and_neither_trains_the_others_network() {
         let (dp3, canon) =

@@ -51,7 +51,8 @@ pub struct EquibotConfig {
 /// latent vector channels over 4 layers, a 256/512/1024 UNet of kernel 3, DDPM
 /// with 100 steps and epsilon prediction, AdamW at 3e-5, batch 32, EMA). `small`
 /// reads 128 points with 16 vector channels (the encoder's edge layer costs
-/// ~3× a DP3 small step at 32) and a 32/64/128 UNet, trained as DP3's `small`.
+/// ~3× a DP3 small step at 32) and a 32/64/128 UNet, trained as DP3's `small`;
+/// `medium` doubles them (256 points, 32 channels, a 64/128/256 UNet) on that schedule.
 /// The clouds' rgb is read as at DP3 (`dp3::preset`): as invariant scalars that
 /// gate the first layer's vectors, so equivariance is kept.
 pub fn preset(size: Size) -> Preset<EquibotConfig> {
@@ -65,6 +66,7 @@ pub fn preset(size: Size) -> Preset<EquibotConfig> {
     };
     let (points, width, down_dims, train) = match size {
         Size::Paper => (1024, 32, vec![256, 512, 1024], TrainConfig::paper(32, 3e-5, true)),
+        Size::Medium => (256, 32, vec![64, 128, 256], TrainConfig::small()),
         Size::Small => (128, 16, vec![32, 64, 128], TrainConfig::small()),
     };
     let model = EquibotConfig {

@@ -400,7 +400,9 @@ pub fn fit_translation_range(state: &Tensor, action: &Tensor) -> f64 {
 /// on 64 pooled channels per transformer, MLP 512/512, 8 noise draws per window.
 /// `small` shrinks the graph and the degrees to train in about half an hour on 2
 /// cores, and trains the last step's net in a quarter of the steps: at 6000 steps
-/// the official 10% gives it 600 updates.
+/// the official 10% gives it 600 updates. `medium` keeps `small`'s schedule (batch 16,
+/// the last step's net a quarter of the steps) and takes the network halfway: 128
+/// points, the official graph, blocks, radial and head widths, both nets to degree 2.
 pub fn preset(size: Size) -> Preset<EtseedConfig> {
     let horizons = Horizons::new(1, 4, 4).expect("valid");
     let diffusion = Se3DiffusionConfig { steps: 100, rotation_scale: 0.05, translation_scale: 0.03 };
@@ -425,6 +427,27 @@ pub fn preset(size: Size) -> Preset<EtseedConfig> {
                 anchor: Anchor::EndEffector,
             },
             TrainConfig::paper(32, 1e-4, false),
+        ),
+        Size::Medium => (
+            EtseedConfig {
+                points: 128,
+                knn: 16,
+                channels: 8,
+                layers: 4,
+                position_degree: 2,
+                orientation_degree: 2,
+                radial_hidden: 32,
+                scene_channels: 64,
+                head: vec![512, 512],
+                noise_draws: 8,
+                diffusion,
+                equivariant_probability: 0.25,
+                revision: REVISION,
+                backbone: EtseedBackbone::Se3Transformer,
+                process: EtseedProcess::Se3,
+                anchor: Anchor::EndEffector,
+            },
+            TrainConfig { batch: 16, ema: None, ..TrainConfig::small() },
         ),
         Size::Small => (
             EtseedConfig {
@@ -485,7 +508,7 @@ fn no_se3_preset_reading(size: Size, inputs: InputFrame) -> Preset<EtseedConfig>
     let mut p = preset(size);
     let point_dims = match size {
         Size::Small => vec![32, 64, 128],
-        Size::Paper => vec![64, 128, 256],
+        Size::Medium | Size::Paper => vec![64, 128, 256],
     };
     let pn = PointNetConfig { point_dims, cloud_out: 64, state_dims: vec![64, 64], inputs };
     p.model.backbone = EtseedBackbone::PointNet(pn);

@@ -1,5 +1,5 @@
 //! What every method's preset shares: the size presets, the training schedule
-//! (optimiser, EMA, DP3+Aug's augmentation) and the schedules of both sizes. It sits
+//! (optimiser, EMA, DP3+Aug's augmentation) and the schedules of the sizes. It sits
 //! below the methods, which build their presets from it, and below the registry
 //! (`config`), which names the methods.
 
@@ -14,16 +14,21 @@ use std::str::FromStr;
 pub enum Size {
     /// Trains in minutes on a 2-core CPU.
     Small,
+    /// `small`'s schedule with networks between `small`'s and the official ones (each
+    /// method's widths and points doubled, capped at the official): the size axis of a
+    /// task's budget, one change from `small`.
+    Medium,
     /// The official code's sizes and schedule (for a GPU).
     Paper,
 }
 
 impl Size {
-    pub const ALL: [Size; 2] = [Size::Small, Size::Paper];
+    pub const ALL: [Size; 3] = [Size::Small, Size::Medium, Size::Paper];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Size::Small => "small",
+            Size::Medium => "medium",
             Size::Paper => "paper",
         }
     }
@@ -41,7 +46,7 @@ impl FromStr for Size {
         Size::ALL
             .into_iter()
             .find(|m| m.as_str() == s)
-            .ok_or_else(|| format!("unknown size '{s}' (expected small or paper)"))
+            .ok_or_else(|| format!("unknown size '{s}' (expected small, medium or paper)"))
     }
 }
 

@@ -298,3 +298,17 @@ fn a_checkpoint_of_an_older_etseed_is_refused_by_name() {
     assert!(err.contains("checkpoint.json") && err.contains("revision 1"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Every method's `medium` network, as `bench run --size medium` trains it, builds on
+/// the data and takes a step to a finite loss (at batch 2, to stay quick).
+#[test]
+fn every_method_trains_a_step_at_medium() {
+    for m in Method::every() {
+        let mut run = RunConfig::preset(m, Size::Medium);
+        run.train.batch = 2;
+        let mut t = Trainer::new(run, demos(), 8, Device::Cpu, serde_json::json!({}))
+            .unwrap_or_else(|e| panic!("{m} at medium: {e}"));
+        let loss = t.step().unwrap_or_else(|e| panic!("{m} at medium: {e}"));
+        assert!(loss.is_finite() && loss > 0.0, "{m} at medium: loss {loss}");
+    }
+}

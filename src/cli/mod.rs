@@ -97,7 +97,7 @@ pub(crate) fn tasks_help(what: &str) -> String {
 /// and `bench eval` given the same ones meet in the same run folder.
 #[derive(clap::Args, Debug, Clone)]
 pub(crate) struct CellArgs {
-    /// Network and schedule preset: small (minutes on a CPU) or paper.
+    /// Network and schedule preset: small (minutes on a CPU), medium (small's schedule, networks between small's and the official) or paper.
     #[arg(long, default_value = "small")]
     size: Size,
     /// Number of T demonstrations trained on.

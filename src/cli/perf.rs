@@ -12,13 +12,13 @@ pub(crate) struct PerfArgs {
     /// One JSON object per line.
     #[arg(long)]
     json: bool,
-    /// What to time: sim (tasks, cloth, reference scene), policy (training and planning of each method at both sizes), or all.
+    /// What to time: sim (tasks, cloth, reference scene), policy (training and planning of each method at its sizes), or all.
     #[arg(long, default_value = "all")]
     only: PerfPart,
     /// Time only these methods' networks (all by default).
     #[arg(long, value_delimiter = ',')]
     method: Vec<Method>,
-    /// Time only these sizes, small or paper (both by default; ET-SEED's paper network takes over 20 min on a 2-core CPU).
+    /// Time only these sizes, small, medium or paper (all by default; ET-SEED's paper network takes over 20 min on a 2-core CPU).
     #[arg(long, value_delimiter = ',')]
     size: Vec<Size>,
     /// Where the policy runs: cpu, or cuda.

@@ -35,6 +35,9 @@ pub(crate) struct RunArgs {
     /// Training steps of every trained method (default: the preset's schedule).
     #[arg(long)]
     steps: Option<usize>,
+    /// The trained methods' networks: small, medium (small's schedule, networks between small's and the official) or paper (default: the preset's: paper for paper, small for the others).
+    #[arg(long)]
+    size: Option<Size>,
     /// Run only every n-th cell from the i-th: i/n, 1 ≤ i ≤ n (a job array's task i of n).
     #[arg(long, default_value = "1/1")]
     shard: Shard,
@@ -81,6 +84,7 @@ impl RunArgs {
             g.settings = s.settings();
         }
         g.steps = self.steps.or(g.steps);
+        g.size = self.size.or(g.size);
         g.shard = self.shard;
         g
     }

@@ -27,12 +27,17 @@ pub struct ExampleMlpConfig {
 }
 
 /// Horizons: observe 2, predict 16, execute 8, as DP3. `small`: 128 points, widths
-/// 32/64, a 256/256 head, `small`'s schedule; `paper`: 1024 points, 64/128/256, 512/512.
+/// 32/64, a 256/256 head, `small`'s schedule; `medium`: 256 points, 64/128, 512/512 on
+/// that schedule; `paper`: 1024 points, 64/128/256, 512/512.
 pub fn preset(size: Size) -> Preset<ExampleMlpConfig> {
     let horizons = Horizons::new(2, 16, 8).expect("valid");
     let (model, train) = match size {
         Size::Small => (
             ExampleMlpConfig { points: 128, point_dims: vec![32, 64], head_dims: vec![256, 256] },
+            TrainConfig::small(),
+        ),
+        Size::Medium => (
+            ExampleMlpConfig { points: 256, point_dims: vec![64, 128], head_dims: vec![512, 512] },
             TrainConfig::small(),
         ),
         Size::Paper => (
