@@ -6,7 +6,8 @@
 //!   line naming the command and an end marker;
 //! - inline, `{{success S CELLS}}` (the mean success in setting `S`, e.g. "81.5%"),
 //!   `{{seeds S CELLS}}` (each seed's, "81 and 82%"), `{{distance S CELLS}}` (the mean
-//!   geodesic distance, "0.205") and `{{diff S CELLS CELLS}}` (a difference in success
+//!   geodesic distance, "0.205"), `{{progress S CELLS}}` (the median of the task's
+//!   progress over every episode of every seed, "0.54") and `{{diff S CELLS CELLS}}` (a difference in success
 //!   with its 95% bootstrap interval, "+11.5 points [+3.0, +20.5]"), where `CELLS` is
 //!   `[FOLDER:]task/method/n<demos>`, every seed of that cell in `results/FOLDER`
 //!   (default `results/reference/small`).
@@ -17,7 +18,7 @@
 use crate::grid;
 use anyhow::{Context, Result, bail, ensure};
 use results::cell::CellResult;
-use results::stats::{bootstrap_difference, mean};
+use results::stats::{bootstrap_difference, mean, median};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -207,10 +208,20 @@ fn appendix(dir: &Path) -> Result<String> {
 #[derive(Default)]
 struct Cells(HashMap<PathBuf, Vec<CellResult>>);
 
+/// One reference's values in one setting, seed by seed (`[seed][episode]`).
+#[derive(Default)]
+struct SeedValues {
+    /// Success as 100 or 0 (percentage points).
+    success: Vec<Vec<f64>>,
+    geodesic: Vec<Vec<f64>>,
+    /// The task's progress measure in [0, 1].
+    progress: Vec<Vec<f64>>,
+}
+
 impl Cells {
-    /// The per-seed values of `reference` (`[FOLDER:]task/method/n<demos>`) in `setting`:
-    /// `(seeds, success [seed][episode] as 100 or 0, geodesic [seed][episode])`.
-    fn get(&mut self, reference: &str, setting: &str) -> Result<(Vec<u64>, Vec<Vec<f64>>, Vec<Vec<f64>>)> {
+    /// The per-seed values of `reference` (`[FOLDER:]task/method/n<demos>`) in `setting`,
+    /// seeds in ascending order.
+    fn get(&mut self, reference: &str, setting: &str) -> Result<SeedValues> {
         let (folder, cell) = match reference.split_once(':') {
             Some((f, c)) => (PathBuf::from("results").join(f), c),
             None => (PathBuf::from(DEFAULT_FOLDER), reference),
@@ -231,15 +242,15 @@ impl Cells {
             .collect();
         found.sort_by_key(|c| c.key.seed);
         ensure!(!found.is_empty(), "'{reference}': no such cell in {}", folder.display());
-        let mut v = (Vec::new(), Vec::new(), Vec::new());
+        let mut v = SeedValues::default();
         for c in found {
             let s = c
                 .setting(setting)
                 .with_context(|| format!("'{reference}' seed {}: no {setting} rollouts", c.key.seed))?;
             let (success, geodesic) = s.episode_values();
-            v.0.push(c.key.seed);
-            v.1.push(success);
-            v.2.push(geodesic);
+            v.success.push(success);
+            v.geodesic.push(geodesic);
+            v.progress.push(s.rollouts.iter().map(|r| r.progress).collect());
         }
         Ok(v)
     }
@@ -249,24 +260,27 @@ impl Cells {
 fn inline(words: &[&str], cells: &mut Cells) -> Result<String> {
     let seed_means = |v: &[Vec<f64>]| v.iter().map(|s| mean(s)).collect::<Vec<_>>();
     match words {
-        ["success", setting, c] => Ok(format!("{:.1}%", mean(&seed_means(&cells.get(c, setting)?.1)))),
+        ["success", setting, c] => Ok(format!("{:.1}%", mean(&seed_means(&cells.get(c, setting)?.success)))),
         ["seeds", setting, c] => {
-            let v: Vec<String> = seed_means(&cells.get(c, setting)?.1).iter().map(|x| format!("{x:.0}")).collect();
+            let v: Vec<String> =
+                seed_means(&cells.get(c, setting)?.success).iter().map(|x| format!("{x:.0}")).collect();
             Ok(match v.split_last() {
                 Some((last, [])) => format!("{last}%"),
                 Some((last, rest)) => format!("{} and {last}%", rest.join(", ")),
                 None => unreachable!("a cell has a seed"),
             })
         }
-        ["distance", setting, c] => Ok(format!("{:.3}", mean(&seed_means(&cells.get(c, setting)?.2)))),
+        ["distance", setting, c] => Ok(format!("{:.3}", mean(&seed_means(&cells.get(c, setting)?.geodesic)))),
+        // The median over every episode of every seed: where a typical episode stopped.
+        ["progress", setting, c] => Ok(format!("{:.2}", median(&cells.get(c, setting)?.progress.concat()))),
         ["diff", setting, a, b] => {
-            let (va, vb) = (cells.get(a, setting)?.1, cells.get(b, setting)?.1);
+            let (va, vb) = (cells.get(a, setting)?.success, cells.get(b, setting)?.success);
             let i = bootstrap_difference(&va, &vb, a == b, results::claims::REPS, 0.95, results::claims::SEED);
             let f = |x: f64| format!("{x:+.1}").replace('-', "−");
             Ok(format!("{} points [{}, {}]", f(i.estimate), f(i.lo), f(i.hi)))
         }
         _ => bail!(
-            "'{{{{{}}}}}' is not one of success|seeds|distance SETTING CELLS, diff SETTING CELLS CELLS",
+            "'{{{{{}}}}}' is not one of success|seeds|distance|progress SETTING CELLS, diff SETTING CELLS CELLS",
             words.join(" ")
         ),
     }
@@ -335,6 +349,11 @@ mod tests {
         let e = render("a {{mean T open_door/dp3/n25}} b", SOURCE).unwrap_err();
         assert!(format!("{e:#}").contains("line 1") && format!("{e:#}").contains("mean T"), "{e:#}");
         let e = render("a {{success T open_door/dp3}} b", SOURCE).unwrap_err();
+        assert!(format!("{e:#}").contains("is not [FOLDER:]task/method/n<demos>"), "{e:#}");
+        // The median of 50 episodes' progress, as the calligraphy table quoted it by hand.
+        let progress = render("{{progress T dev/calligraphy_steps/dp3_12000:calligraphy/dp3/n25}}", SOURCE).unwrap();
+        assert_eq!(progress.lines().nth(1), Some("0.54"));
+        let e = render("a {{progress T open_door/dp3}} b", SOURCE).unwrap_err();
         assert!(format!("{e:#}").contains("is not [FOLDER:]task/method/n<demos>"), "{e:#}");
         let e = render("text {{ without an end", SOURCE).unwrap_err();
         assert!(format!("{e:#}").contains("without"), "{e:#}");

@@ -5,6 +5,18 @@ pub fn mean(v: &[f64]) -> f64 {
     if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
 }
 
+/// The middle value (the mean of the two middle ones for an even count); NaN for an
+/// empty slice.
+pub fn median(v: &[f64]) -> f64 {
+    let mut sorted = v.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    match sorted.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => sorted[n / 2],
+        n => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
+    }
+}
+
 /// Sample standard deviation (n − 1 in the denominator, as the paper's tables: five
 /// seeds of 65, 65, 65, 65, 70 give 2.24); 0 for fewer than two values.
 pub fn sample_std(v: &[f64]) -> f64 {
@@ -105,6 +117,13 @@ pub fn bootstrap_difference(a: &Seeds, b: &Seeds, paired: bool, reps: usize, lev
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[0.4, 0.1, 0.3, 0.2]), 0.25);
+        assert!(median(&[]).is_nan());
+    }
 
     #[test]
     fn sample_std_matches_the_papers_figures() {
