@@ -406,70 +406,49 @@ pub fn fit_translation_range(state: &Tensor, action: &Tensor) -> f64 {
 pub fn preset(size: Size) -> Preset<EtseedConfig> {
     let horizons = Horizons::new(1, 4, 4).expect("valid");
     let diffusion = Se3DiffusionConfig { steps: 100, rotation_scale: 0.05, translation_scale: 0.03 };
+    let small = EtseedConfig {
+        points: 64,
+        knn: 8,
+        channels: 8,
+        layers: 2,
+        position_degree: 1,
+        orientation_degree: 1,
+        radial_hidden: 16,
+        scene_channels: 32,
+        head: vec![256, 256],
+        noise_draws: 8,
+        diffusion,
+        equivariant_probability: 0.25,
+        revision: REVISION,
+        backbone: EtseedBackbone::Se3Transformer,
+        process: EtseedProcess::Se3,
+        anchor: Anchor::EndEffector,
+    };
+    let official = EtseedConfig {
+        points: 1024,
+        knn: 16,
+        layers: 4,
+        position_degree: 2,
+        orientation_degree: 3,
+        radial_hidden: 32,
+        scene_channels: 64,
+        head: vec![512, 512],
+        equivariant_probability: 0.1,
+        ..small.clone()
+    };
+    let small_schedule = TrainConfig { batch: 16, ema: None, ..TrainConfig::small() };
     let (model, train) = match size {
-        Size::Paper => (
-            EtseedConfig {
-                points: 1024,
-                knn: 16,
-                channels: 8,
-                layers: 4,
-                position_degree: 2,
-                orientation_degree: 3,
-                radial_hidden: 32,
-                scene_channels: 64,
-                head: vec![512, 512],
-                noise_draws: 8,
-                diffusion,
-                equivariant_probability: 0.1,
-                revision: REVISION,
-                backbone: EtseedBackbone::Se3Transformer,
-                process: EtseedProcess::Se3,
-                anchor: Anchor::EndEffector,
-            },
-            TrainConfig::paper(32, 1e-4, false),
-        ),
+        Size::Paper => (official, TrainConfig::paper(32, 1e-4, false)),
         Size::Medium => (
             EtseedConfig {
                 points: 128,
-                knn: 16,
-                channels: 8,
-                layers: 4,
-                position_degree: 2,
                 orientation_degree: 2,
-                radial_hidden: 32,
-                scene_channels: 64,
-                head: vec![512, 512],
-                noise_draws: 8,
-                diffusion,
-                equivariant_probability: 0.25,
-                revision: REVISION,
-                backbone: EtseedBackbone::Se3Transformer,
-                process: EtseedProcess::Se3,
-                anchor: Anchor::EndEffector,
+                equivariant_probability: small.equivariant_probability,
+                ..official
             },
-            TrainConfig { batch: 16, ema: None, ..TrainConfig::small() },
+            small_schedule,
         ),
-        Size::Small => (
-            EtseedConfig {
-                points: 64,
-                knn: 8,
-                channels: 8,
-                layers: 2,
-                position_degree: 1,
-                orientation_degree: 1,
-                radial_hidden: 16,
-                scene_channels: 32,
-                head: vec![256, 256],
-                noise_draws: 8,
-                diffusion,
-                equivariant_probability: 0.25,
-                revision: REVISION,
-                backbone: EtseedBackbone::Se3Transformer,
-                process: EtseedProcess::Se3,
-                anchor: Anchor::EndEffector,
-            },
-            TrainConfig { batch: 16, ema: None, ..TrainConfig::small() },
-        ),
+        Size::Small => (small, small_schedule),
     };
     Preset { horizons, model, train }
 }
