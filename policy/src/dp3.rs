@@ -58,10 +58,10 @@ pub fn diffusion() -> DiffusionConfig {
 /// 512/1024/2048, batch 128, EMA). `small` departs from them to train in minutes on
 /// 2 cores: 128 points, encoder 32/64/128, a 32/64/128 UNet, batch 32, 6000 steps at
 /// a higher learning rate with gradient clipping; `medium` doubles `small`'s points
-/// and widths (256 points, encoder 64/128/256, UNet 64/128/256) on its schedule. All read the clouds' rgb (DP3's
-/// `use_pc_color`, off in its defaults): the tasks mark goals by colour (the
-/// triangle's target outline) and ET-SEED's network reads rgb, so every method sees
-/// the same input. Horizons: observe 2, predict 16, execute 8.
+/// and widths (256 points, encoder 64/128/256, UNet 64/128/256) on its schedule.
+/// All read the clouds' rgb (DP3's `use_pc_color`, off in its defaults): the tasks
+/// mark goals by colour (the triangle's target outline) and ET-SEED's network reads
+/// rgb, so every method sees the same input. Horizons: observe 2, predict 16, execute 8.
 pub fn preset(size: Size) -> Preset<Dp3Config> {
     let horizons = Horizons::new(2, 16, 8).expect("valid");
     let (points, point_dims, down_dims, step_embed, train) = match size {
