@@ -7,8 +7,10 @@
 //! - inline, `{{success S CELLS}}` (the mean success in setting `S`, e.g. "81.5%"),
 //!   `{{seeds S CELLS}}` (each seed's, "81 and 82%"), `{{distance S CELLS}}` (the mean
 //!   geodesic distance, "0.205"), `{{progress S CELLS}}` (the median of the task's
-//!   progress over every episode of every seed, "0.54") and `{{diff S CELLS CELLS}}` (a difference in success
-//!   with its 95% bootstrap interval, "+11.5 points [+3.0, +20.5]"), where `CELLS` is
+//!   progress over every episode of every seed, "0.54"), `{{slipped S CELLS}}` (the
+//!   mean share of episodes in which a grip let go uncommanded, "46.0%") and `{{diff S
+//!   CELLS CELLS}}` (a difference in success with its 95% bootstrap interval, "+11.5
+//!   points [+3.0, +20.5]"), where `CELLS` is
 //!   `[FOLDER:]task/method/n<demos>`, every seed of that cell in `results/FOLDER`
 //!   (default `results/reference/small`).
 //!
@@ -216,6 +218,8 @@ struct SeedValues {
     geodesic: Vec<Vec<f64>>,
     /// The task's progress measure in [0, 1].
     progress: Vec<Vec<f64>>,
+    /// Whether a grip let go without a command, as 100 or 0.
+    slipped: Vec<Vec<f64>>,
 }
 
 impl Cells {
@@ -251,6 +255,7 @@ impl Cells {
             v.success.push(success);
             v.geodesic.push(geodesic);
             v.progress.push(s.rollouts.iter().map(|r| r.progress).collect());
+            v.slipped.push(s.rollouts.iter().map(|r| if r.slips > 0 { 100.0 } else { 0.0 }).collect());
         }
         Ok(v)
     }
@@ -273,6 +278,7 @@ fn inline(words: &[&str], cells: &mut Cells) -> Result<String> {
         ["distance", setting, c] => Ok(format!("{:.3}", mean(&seed_means(&cells.get(c, setting)?.geodesic)))),
         // The median over every episode of every seed: where a typical episode stopped.
         ["progress", setting, c] => Ok(format!("{:.2}", median(&cells.get(c, setting)?.progress.concat()))),
+        ["slipped", setting, c] => Ok(format!("{:.1}%", mean(&seed_means(&cells.get(c, setting)?.slipped)))),
         ["diff", setting, a, b] => {
             let (va, vb) = (cells.get(a, setting)?.success, cells.get(b, setting)?.success);
             let i = bootstrap_difference(&va, &vb, a == b, results::claims::REPS, 0.95, results::claims::SEED);
@@ -280,7 +286,7 @@ fn inline(words: &[&str], cells: &mut Cells) -> Result<String> {
             Ok(format!("{} points [{}, {}]", f(i.estimate), f(i.lo), f(i.hi)))
         }
         _ => bail!(
-            "'{{{{{}}}}}' is not one of success|seeds|distance|progress SETTING CELLS, diff SETTING CELLS CELLS",
+            "'{{{{{}}}}}' is not one of success|seeds|distance|progress|slipped SETTING CELLS, diff SETTING CELLS CELLS",
             words.join(" ")
         ),
     }
@@ -353,6 +359,9 @@ mod tests {
         // The median of 50 episodes' progress, as the calligraphy table quoted it by hand.
         let progress = render("{{progress T dev/calligraphy_steps/dp3_12000:calligraphy/dp3/n25}}", SOURCE).unwrap();
         assert_eq!(progress.lines().nth(1), Some("0.54"));
+        // 23 of 50 episodes in which a grip slipped.
+        let slipped = render("{{slipped T dev/fling_steps/dp3_6000:fling_garment/dp3/n25}}", SOURCE).unwrap();
+        assert_eq!(slipped.lines().nth(1), Some("46.0%"));
         let e = render("a {{progress T open_door/dp3}} b", SOURCE).unwrap_err();
         assert!(format!("{e:#}").contains("is not [FOLDER:]task/method/n<demos>"), "{e:#}");
         let e = render("text {{ without an end", SOURCE).unwrap_err();
