@@ -41,7 +41,7 @@ pub enum Preset {
     Default,
     /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on the door, the triangle and the bottle), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
     Reference,
-    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster).
+    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster); the official schedules on every task, as the CPU budget curves of calligraphy and the fling name no larger one (results/REPORT.md).
     Paper,
 }
 
