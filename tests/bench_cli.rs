@@ -408,6 +408,16 @@ fn train_then_eval_with_the_same_cell_finds_the_checkpoint() {
     let result = read_json(&run_dir.join("eval.json"));
     assert_eq!(result["settings"][1]["rollouts"].as_array().unwrap().len(), 2);
     assert_eq!(result["checkpoint_step"], 3);
+    // `--exec`: a shorter open loop from the same checkpoint, recorded in eval.json; one
+    // past the prediction, or for a scripted controller, is refused by name.
+    let (ok, _, err) = bench(&[&["eval"][..], &cell, &["--episodes", "1", "--setting", "T", "--exec", "2"]].concat());
+    assert!(ok, "{err}");
+    let result = read_json(&run_dir.join("eval.json"));
+    assert_eq!(result["run"]["horizons"]["exec"], 2, "{result}");
+    let (ok, _, err) = bench(&[&["eval"][..], &cell, &["--episodes", "1", "--exec", "16"]].concat());
+    assert!(!ok && err.contains("--exec 16") && err.contains("exceeds pred = 16"), "{err}");
+    let (ok, _, err) = bench(&["eval", "--task", "open_door", "--method", "expert", "--exec", "4"]);
+    assert!(!ok && err.contains("--exec") && err.contains("expert"), "{err}");
 
     // The same folder named as another method's: the error names checkpoint.json.
     let (ok, _, err) = bench(&[

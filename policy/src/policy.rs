@@ -4,7 +4,7 @@
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::data::ObsBatch;
-use crate::horizons::Horizons;
+use crate::horizons::{Horizons, HorizonsError};
 use crate::model::Network;
 use crate::random::Noise;
 use std::path::Path;
@@ -54,6 +54,16 @@ impl DiffusionPolicy {
         let weights = if meta.run.train.ema.is_some() { "ema.safetensors" } else { "model.safetensors" };
         checkpoint::load_into(&dir.join(weights), net.parameters())?;
         Ok(Self { meta, net })
+    }
+
+    /// This policy executing `exec` actions of each predicted chunk before it plans
+    /// again, instead of its run's: an evaluation choice (a shorter open loop), the
+    /// network and what it predicts unchanged. Fails where `exec` would run past the
+    /// prediction.
+    pub fn with_exec(mut self, exec: usize) -> Result<Self, HorizonsError> {
+        let h = self.meta.run.horizons;
+        self.meta.run.horizons = Horizons::new(h.obs(), h.pred(), exec)?;
+        Ok(self)
     }
 
     /// A policy from a network in memory (a trainer's, for tests and perf).

@@ -124,7 +124,13 @@ fn a_checkpoint_round_trip_gives_identical_outputs() {
     let (a, b) = (live.predict(&o, &mut noise()), loaded.predict(&o, &mut noise()));
     assert_eq!(a.size(), [3, 16, DIM as i64]);
     assert_eq!(max_diff(&a, &b), 0.0);
-    assert_eq!(loaded.act(&o, &mut noise()).size(), [3, 8, DIM as i64]);
+    let executed = loaded.act(&o, &mut noise());
+    assert_eq!(executed.size(), [3, 8, DIM as i64]);
+    // A shorter open loop executes the same chunk's first actions; one past the
+    // prediction (obs 2 − 1 + 16 > 16) is refused.
+    let mut short = loaded.with_exec(3).unwrap();
+    assert_eq!(max_diff(&short.act(&o, &mut noise()), &executed.narrow(1, 0, 3)), 0.0);
+    assert!(short.with_exec(16).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -17,6 +17,11 @@ pub(crate) struct EvalArgs {
     /// One JSON object per line per (task, method, setting).
     #[arg(long)]
     json: bool,
+    /// Actions executed from each predicted chunk before planning again (trained methods;
+    /// default: the run's own). Shortens the open loop without retraining; eval.json's
+    /// run records the horizons used.
+    #[arg(long, value_parser = AtLeastOne)]
+    exec: Option<usize>,
     #[command(flatten)]
     cell: CellArgs,
     /// cpu, or cuda (trained methods).
@@ -29,6 +34,9 @@ pub(crate) fn eval_command(args: &EvalArgs) -> Result<()> {
         Driver::Trained(method) => return eval_trained(args, method),
         Driver::Scripted(scripted) => scripted,
     };
+    if args.exec.is_some() {
+        bail!("--exec: {} plans no chunks; it applies to a trained method", args.method);
+    }
     print_header(args.json);
     for &task in &args.task {
         for s in args.setting.settings() {
@@ -84,7 +92,10 @@ pub(crate) fn eval_trained(args: &EvalArgs, method: Method) -> Result<()> {
     for &task in &args.task {
         let cell = args.cell.cell(task, method)?;
         let dir = args.cell.run_dir(&cell);
-        let policy = training::load_policy(&cell, &dir, device)?;
+        let mut policy = training::load_policy(&cell, &dir, device)?;
+        if let Some(exec) = args.exec {
+            policy = policy.with_exec(exec).map_err(|e| anyhow::anyhow!("--exec {exec}: {e}"))?;
+        }
         loaded.push((cell, dir, policy));
     }
     print_header(args.json);
