@@ -191,7 +191,12 @@ impl Grid {
                 let parts = vec![
                     part(door_and_triangle.clone(), with_expert(trained(&controls)), &[25], 100),
                     part(vec![door], trained(&ablations), &[25, 50], 50),
-                    part(vec![task("open_bottle_cap"), task("calligraphy")], with_expert(trained(&main)), &[25, 50], 50),
+                    part(
+                        vec![task("open_bottle_cap"), task("calligraphy")],
+                        with_expert(trained(&main)),
+                        &[25, 50],
+                        50,
+                    ),
                     part(garments, with_expert(trained(&main)), &[25], 50),
                     part(vec![task("open_door@object")], with_expert(trained(&at_object)), &[25], 100),
                     part(vec![task("rotate_triangle@object")], with_expert(trained(&cloud)), &[25], 100),
