@@ -34,6 +34,32 @@ pub trait RolloutObserver {
     fn finished(&mut self, i: usize, episode: &Episode);
 }
 
+/// What a diagnostic reads off one episode's states: called before every control
+/// step and once at the end.
+pub trait EpisodeLog {
+    fn observe(&mut self, episode: &Episode);
+}
+
+/// A [`RolloutObserver`] keeping one [`EpisodeLog`] per episode of a batch.
+#[derive(Debug, Default)]
+pub struct EpisodeLogs<L>(pub Vec<L>);
+
+impl<L: EpisodeLog + Default + Clone> EpisodeLogs<L> {
+    pub fn new(episodes: usize) -> Self {
+        Self(vec![L::default(); episodes])
+    }
+}
+
+impl<L: EpisodeLog> RolloutObserver for EpisodeLogs<L> {
+    fn before_step(&mut self, i: usize, episode: &Episode, _: Option<&Observation>) {
+        self.0[i].observe(episode);
+    }
+    fn planned(&mut self, _: usize, _: &Episode, _: &[Vec<f32>], _: &[Vec<Vec<f32>>]) {}
+    fn finished(&mut self, i: usize, episode: &Episode) {
+        self.0[i].observe(episode);
+    }
+}
+
 /// Rows `[B, T, D]` → per batch element, T rows of D.
 fn rows_per_episode(t: &tch::Tensor) -> Vec<Vec<Vec<f32>>> {
     let s = t.size();

@@ -178,10 +178,7 @@ fn bad_arguments_get_one_clear_line() {
             vec!["calibrate", "--task", "fling_garment", "--errors", "0,2"],
             "--errors is calligraphy's and fold_garment's",
         ),
-        (
-            vec!["calibrate", "--task", "fling_garment", "--method", "dp3"],
-            "--method is calligraphy's and fold_garment's",
-        ),
+        (vec!["calibrate", "--task", "fling_garment", "--axes", "xyz"], "--axes is calligraphy's"),
         (vec!["calibrate", "--task", "fold_garment", "--tolerance", "2"], "--tolerance is calligraphy's"),
         (
             vec!["demos", "--task", "open_door", "--setting", "T", "--count", "1", "--out", "/proc/equibench"],
@@ -214,15 +211,30 @@ fn calibrate_prints_one_row_per_error_and_the_exact_expert_passes() {
 
 /// The fling's calibration: `still` and the expert on the same wrinkled shirts, the
 /// expert spreading them past where `still` leaves them, and a threshold read off
-/// the expert that `still` does not reach (or none).
+/// the expert that `still` does not reach (or none); the expert's grips on its seam
+/// tops, `still`'s none, and a policy trained for two steps read the same way.
 #[test]
 fn calibrate_fling_runs_still_and_the_expert_on_the_same_resets() {
-    let (ok, out, err) = bench(&["calibrate", "--task", "fling_garment", "--episodes", "2", "--json"]);
+    let root = scratch("calibrate-fling");
+    let (run, data) = (root.join("run"), root.join("data"));
+    let (run, data) = (run.to_str().unwrap(), data.to_str().unwrap());
+    let train = ["train", "--task", "fling_garment", "--method", "dp3", "--demos", "2", "--steps", "2"];
+    let (ok, _, err) = bench(&[&train[..], &["--run", run, "--data", data]].concat());
+    assert!(ok, "{err}");
+    let args = ["calibrate", "--task", "fling_garment", "--episodes", "2", "--json"];
+    let (ok, out, err) = bench(&[&args[..], &["--method", "dp3", "--demos", "2", "--run", run]].concat());
     assert!(ok, "{err}");
     let rows: Vec<serde_json::Value> =
         out.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
-    assert_eq!(rows.len(), 3);
-    let (still, expert, verdict) = (&rows[0], &rows[1], &rows[2]);
+    assert_eq!(rows.len(), 4, "{out}");
+    let (still, expert, policy, verdict) = (&rows[0], &rows[1], &rows[2], &rows[3]);
+    assert_eq!(still["grips"]["closings"], 0.0, "{still}");
+    let grips = &expert["grips"];
+    assert_eq!((grips["both_closed"].as_f64(), grips["on_seam"].as_f64()), (Some(1.0), Some(1.0)), "{grips}");
+    assert!(grips["grasp_off_p90_mm"].as_f64().unwrap() < 10.0, "{grips}");
+    assert_eq!((policy["method"].as_str(), policy["episodes"].as_u64()), (Some("dp3"), Some(2)), "{policy}");
+    assert!(policy["grips"]["closings"].is_number() && policy["teacher_forced"]["windows"].as_u64().unwrap() > 0);
+    let _ = std::fs::remove_dir_all(&root);
     assert_eq!((still["controller"].as_str(), expert["controller"].as_str()), (Some("still"), Some("expert")));
     assert_eq!(still["reset_median"], expert["reset_median"]);
     assert_eq!(still["pass_present"], 0.0);

@@ -5,7 +5,7 @@ use super::*;
 #[derive(clap::Args, Debug, Clone)]
 pub(crate) struct CalibrateArgs {
     /// calligraphy (its chamfer and ink thresholds, from the expert's paths with errors of known size),
-    /// fling_garment (its coverage threshold, from the expert's and `still`'s episodes) or
+    /// fling_garment (its coverage threshold, from the expert's and `still`'s episodes, and where the grips take the shirt) or
     /// fold_garment (its IoU threshold, the same way, and the expert's folds with its grasp and drop points off by --errors).
     #[arg(long, default_value = "calligraphy")]
     task: TaskName,
@@ -26,7 +26,7 @@ pub(crate) struct CalibrateArgs {
     #[arg(long, default_value_t = 100, value_parser = AtLeastOne)]
     episodes: usize,
     /// Also trace this trained method's T episodes (the cell's run, see --runs and --run) on the same measures
-    /// (calligraphy: its paths; fold_garment: its grasps and drops).
+    /// (calligraphy: its paths; fold_garment: its grasps and drops; fling_garment: its grips).
     #[arg(long)]
     method: Option<Method>,
     /// With --method: roll the policy out in the scenes of the demos it was trained on
@@ -84,16 +84,11 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     let fold = task.base() == tasks::fold_garment::NAME;
     let not_here = [
         ("--errors", args.errors.is_some() && !fold),
-        ("--method", args.method.is_some() && !fold),
-        ("--demo-scenes", args.demo_scenes && !fold),
         ("--axes", args.axes.is_some()),
         ("--tolerance", args.tolerance.is_some()),
     ];
     if let Some((flag, _)) = not_here.iter().find(|(_, given)| *given) {
-        let owners = match *flag {
-            "--errors" | "--method" | "--demo-scenes" => "calligraphy's and fold_garment's",
-            _ => "calligraphy's",
-        };
+        let owners = if *flag == "--errors" { "calligraphy's and fold_garment's" } else { "calligraphy's" };
         anyhow::bail!("{flag} is {owners}; --task {task} calibrates on the scripted controllers alone");
     }
     let seed = args.cell.seed()?;
@@ -124,31 +119,64 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     };
     let calibrated = threshold(&expert, &still, args.share);
     let rows: Vec<_> = [&still, &expert].into_iter().chain(&off).collect();
-    let traced = match policy {
-        Some((mut p, cell, dir)) => Some((
-            equibench::diagnostics::fold_placement::policy_grasps(&mut p, &cell, args.demo_scenes, args.episodes)
-                .map_err(|e| anyhow::anyhow!("{}: {e:#}", dir.display()))?,
-            dir,
-        )),
-        None => None,
+    use equibench::diagnostics::{fling_grips, fold_placement, policy_logs};
+    let (traced, traced_grips) = match policy {
+        Some((mut p, cell, dir)) => {
+            let named = |e: anyhow::Error| anyhow::anyhow!("{}: {e:#}", dir.display());
+            if fold {
+                (
+                    Some((
+                        policy_logs::<fold_placement::GraspLog>(&mut p, &cell, args.demo_scenes, args.episodes)
+                            .map_err(named)?,
+                        dir,
+                    )),
+                    None,
+                )
+            } else {
+                (
+                    None,
+                    Some((
+                        policy_logs::<fling_grips::GripLog>(&mut p, &cell, args.demo_scenes, args.episodes)
+                            .map_err(named)?,
+                        dir,
+                    )),
+                )
+            }
+        }
+        None => (None, None),
     };
-    let grasp_rows: Vec<(String, &[equibench::diagnostics::fold_placement::GraspLog])> = rows
+    let not_still = |r: &&&equibench::diagnostics::garment_threshold::MetricRuns| {
+        r.runner != Runner::Scripted(equibench::cell::Scripted::Still)
+    };
+    let grasp_rows: Vec<(String, &[fold_placement::GraspLog])> = rows
         .iter()
-        .filter(|r| r.runner != Runner::Scripted(equibench::cell::Scripted::Still))
+        .filter(not_still)
         .map(|r| (r.runner.label(), &r.grasps[..]))
         .chain(traced.iter().map(|(p, _)| (p.method.as_str().to_owned(), &p.logs[..])))
         .filter(|(_, logs)| !logs.is_empty())
+        .collect();
+    let grip_rows: Vec<(String, fling_grips::GripSummary)> = rows
+        .iter()
+        .filter(not_still)
+        .filter(|r| !r.grips.is_empty())
+        .map(|r| (r.runner.label(), fling_grips::summarise(&r.grips)))
+        .chain(traced_grips.iter().map(|(p, _)| (p.method.as_str().to_owned(), fling_grips::summarise(&p.logs))))
         .collect();
     if args.json {
         for r in &rows {
             let mut j = r.to_json(present);
             if fold {
-                j["folds"] = equibench::diagnostics::fold_placement::folds_json(&r.grasps);
+                j["folds"] = fold_placement::folds_json(&r.grasps);
+            } else {
+                j["grips"] = fling_grips::summarise(&r.grips).to_json();
             }
             println!("{j}");
         }
         if let Some((p, dir)) = &traced {
-            println!("{}", p.to_json(dir));
+            println!("{}", p.to_json(dir, "folds", fold_placement::folds_json(&p.logs)));
+        }
+        if let Some((p, dir)) = &traced_grips {
+            println!("{}", p.to_json(dir, "grips", fling_grips::summarise(&p.logs).to_json()));
         }
         println!("{}", serde_json::json!({ "share": args.share, "threshold": calibrated, "present": present }));
         return Ok(());
@@ -187,17 +215,19 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
             still.best_quantile(1.0)
         ),
     }
-    if let Some((p, dir)) = &traced {
+    let policy_line = traced
+        .as_ref()
+        .map(|(p, dir)| (p.method, dir, p.success, p.logs.len(), &p.at))
+        .or(traced_grips.as_ref().map(|(p, dir)| (p.method, dir, p.success, p.logs.len(), &p.at)));
+    if let Some((method, dir, success, episodes, at)) = policy_line {
         println!(
-            "{} ({}): {:.0}% of {} episodes in {} fold; on its own demos, teacher-forced, arm 0's targets lie {:.1} mm off in the plane and {:.1} mm in height (RMS over {} windows)",
-            p.method,
+            "{method} ({}): {:.0}% of {episodes} episodes in {} succeed; on its own demos, teacher-forced, arm 0's targets lie {:.1} mm off in the plane and {:.1} mm in height (RMS over {} windows)",
             dir.display(),
-            100.0 * p.success,
-            p.logs.len(),
-            p.at.scenes,
-            1e3 * p.at.forced.lateral_rms,
-            1e3 * p.at.forced.height_rms,
-            p.at.forced.windows
+            100.0 * success,
+            at.scenes,
+            1e3 * at.forced.lateral_rms,
+            1e3 * at.forced.height_rms,
+            at.forced.windows
         );
     }
     if !grasp_rows.is_empty() {
@@ -232,6 +262,40 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
                     1e3 * f.drop_off[1]
                 );
             }
+        }
+    }
+    if !grip_rows.is_empty() {
+        println!(
+            "each arm's first closing (off the top of its shoulder seam as the cloth lies then; picked: anything, seam: its own shoulder's seam) and the grips' stretch (their distance over the cloth's rest length between them; above 1 taut) while both hold: its most per episode, and at the look before the first slip"
+        );
+        println!(
+            "{:<18} {:>11} {:>9} {:>9} {:>9} {:>7} {:>6} {:>10} {:>10} {:>8} {:>12}",
+            "",
+            "both close",
+            "closings",
+            "grasp p50",
+            "grasp p90",
+            "picked",
+            "seam",
+            "peak p50",
+            "peak p90",
+            "slipped",
+            "at slip p50"
+        );
+        for (label, g) in &grip_rows {
+            println!(
+                "{label:<18} {:>10.0}% {:>9.2} {:>9.1} {:>9.1} {:>6.0}% {:>5.0}% {:>10.2} {:>10.2} {:>7.0}% {:>12.2}",
+                100.0 * g.both_closed,
+                g.closings,
+                1e3 * g.off[0],
+                1e3 * g.off[1],
+                100.0 * g.held,
+                100.0 * g.on_seam,
+                g.peak_stretch[0],
+                g.peak_stretch[1],
+                100.0 * g.slipped,
+                g.stretch_at_slip
+            );
         }
     }
     Ok(())

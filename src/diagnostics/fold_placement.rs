@@ -8,16 +8,12 @@
 //! the scale of the expert's placement errors of known length
 //! ([`crate::diagnostics::garment_threshold`]); the exact expert's own events are its zero.
 
-use crate::cell::Cell;
-use crate::diagnostics::calligraphy_criterion::{PolicyScenes, policy_scenes, quantile};
-use crate::rollouts::RolloutObserver;
+use crate::diagnostics::calligraphy_criterion::quantile;
+use crate::rollouts::EpisodeLog;
 use nalgebra::Vector3;
-use policy::config::Method;
-use policy::policy::DiffusionPolicy;
 use serde_json::json;
-use std::path::Path;
+use tasks::Episode;
 use tasks::fold_garment::{FOLDS, FoldGarment, folded, grasp_points};
-use tasks::{Episode, Observation, Outcome, Setting};
 
 /// One closing of arm `arm`'s gripper, nearest to fold `fold`'s grasp point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -99,23 +95,9 @@ impl GraspLog {
     }
 }
 
-/// A [`RolloutObserver`] keeping one [`GraspLog`] per episode of a batch.
-#[derive(Debug, Default)]
-pub struct GraspLogs(pub Vec<GraspLog>);
-
-impl GraspLogs {
-    pub fn new(episodes: usize) -> Self {
-        Self(vec![GraspLog::default(); episodes])
-    }
-}
-
-impl RolloutObserver for GraspLogs {
-    fn before_step(&mut self, i: usize, episode: &Episode, _: Option<&Observation>) {
-        self.0[i].observe(episode);
-    }
-    fn planned(&mut self, _: usize, _: &Episode, _: &[Vec<f32>], _: &[Vec<Vec<f32>>]) {}
-    fn finished(&mut self, i: usize, episode: &Episode) {
-        self.0[i].observe(episode);
+impl EpisodeLog for GraspLog {
+    fn observe(&mut self, episode: &Episode) {
+        GraspLog::observe(self, episode)
     }
 }
 
@@ -189,45 +171,4 @@ impl FoldSummary {
 /// The `folds` array of `bench calibrate --json`: [`summarise`] of `logs`.
 pub fn folds_json(logs: &[GraspLog]) -> serde_json::Value {
     summarise(logs).iter().map(FoldSummary::to_json).collect()
-}
-
-/// A trained policy's fold rollouts, logged, beside its teacher-forced error.
-#[derive(Debug)]
-pub struct PolicyGrasps {
-    pub method: Method,
-    pub at: PolicyScenes,
-    /// Share of the rollouts that folded.
-    pub success: f64,
-    /// One per rollout, in order.
-    pub logs: Vec<GraspLog>,
-}
-
-/// `episodes` T rollouts of `policy` (the cell's, on the fold) in the scenes of
-/// [`policy_scenes`], each with its [`GraspLog`].
-pub fn policy_grasps(
-    policy: &mut DiffusionPolicy,
-    cell: &Cell<Method>,
-    demo_scenes: bool,
-    episodes: usize,
-) -> anyhow::Result<PolicyGrasps> {
-    let at = policy_scenes(policy, cell, demo_scenes, episodes)?;
-    let mut logs = GraspLogs::new(at.seeds.len());
-    let rollouts = crate::rollouts::rollouts_observed(policy, cell.task, Setting::T, &at.seeds, Some(&mut logs));
-    let folded = rollouts.iter().filter(|r| r.outcome == Outcome::Success).count();
-    Ok(PolicyGrasps { method: cell.driver, success: folded as f64 / at.seeds.len() as f64, logs: logs.0, at })
-}
-
-impl PolicyGrasps {
-    /// The row `bench calibrate --task fold_garment --json` prints for the policy of run folder `run`.
-    pub fn to_json(&self, run: &Path) -> serde_json::Value {
-        json!({
-            "method": self.method.as_str(),
-            "run": run.display().to_string(),
-            "scenes": self.at.scenes,
-            "episodes": self.logs.len(),
-            "success": self.success,
-            "folds": folds_json(&self.logs),
-            "teacher_forced": self.at.forced.to_json(),
-        })
-    }
 }

@@ -14,7 +14,9 @@
 
 use crate::cell::Scripted;
 use crate::diagnostics::calligraphy_criterion::quantile;
+use crate::diagnostics::fling_grips::GripLog;
 use crate::diagnostics::fold_placement::GraspLog;
+use crate::rollouts::EpisodeLog;
 use serde_json::json;
 use tasks::fling_garment::FlingGarment;
 use tasks::fold_garment::FoldGarment;
@@ -76,6 +78,8 @@ pub struct MetricRuns {
     pub slips: Vec<usize>,
     /// Per episode on the fold, its grasps and drops (none on the fling).
     pub grasps: Vec<GraspLog>,
+    /// Per episode on the fling, its grips (none on the fold).
+    pub grips: Vec<GripLog>,
 }
 
 /// `runner` on `episodes` T episodes of garment `task` from base seed `seed`.
@@ -83,28 +87,31 @@ pub fn metric_runs(task: TaskName, runner: Runner, episodes: usize, seed: u64) -
     use rayon::prelude::*;
     let metric = metric(task).expect("a garment task");
     let fold = task.base() == tasks::fold_garment::NAME;
-    let runs: Vec<(f64, f64, f64, usize, GraspLog)> = (0..episodes)
+    let runs: Vec<(f64, f64, f64, usize, GraspLog, GripLog)> = (0..episodes)
         .into_par_iter()
         .map(|i| {
             let mut driver = runner.controller(task);
             let mut ep = Episode::new(task.make(), Setting::T, eval_seed(seed, i));
             let reset = metric(&*ep.task);
-            let (mut best, mut log) = (reset, GraspLog::default());
+            let (mut best, mut log, mut grips) = (reset, GraspLog::default(), GripLog::default());
+            let mut observe = |ep: &Episode| {
+                if fold {
+                    EpisodeLog::observe(&mut log, ep);
+                } else {
+                    grips.observe(ep);
+                }
+            };
             // The task's own steps, not the episode's, which would stop at a success.
             for _ in 0..ep.step_limit() {
-                if fold {
-                    log.observe(&ep);
-                }
+                observe(&ep);
                 let commands = driver.act(&ep, None);
                 if ep.task.step(&commands).is_err() {
                     break;
                 }
                 best = best.max(metric(&*ep.task));
             }
-            if fold {
-                log.observe(&ep);
-            }
-            (reset, metric(&*ep.task), best, ep.world().slips.len(), log)
+            observe(&ep);
+            (reset, metric(&*ep.task), best, ep.world().slips.len(), log, grips)
         })
         .collect();
     MetricRuns {
@@ -113,7 +120,8 @@ pub fn metric_runs(task: TaskName, runner: Runner, episodes: usize, seed: u64) -
         last: runs.iter().map(|r| r.1).collect(),
         best: runs.iter().map(|r| r.2).collect(),
         slips: runs.iter().map(|r| r.3).collect(),
-        grasps: if fold { runs.into_iter().map(|r| r.4).collect() } else { Vec::new() },
+        grasps: if fold { runs.iter().map(|r| r.4.clone()).collect() } else { Vec::new() },
+        grips: if fold { Vec::new() } else { runs.into_iter().map(|r| r.5).collect() },
     }
 }
 
@@ -194,6 +202,7 @@ mod tests {
             best: best.to_vec(),
             slips: vec![0; n],
             grasps: Vec::new(),
+            grips: Vec::new(),
         }
     }
 

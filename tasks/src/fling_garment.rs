@@ -83,6 +83,22 @@ impl FlingGarment {
         &self.scene().cloth
     }
 
+    /// The shoulders' landmarks in the flat shirt, arm 0's (the left) first.
+    pub fn shoulders(&self) -> [Vector2<f64>; 2] {
+        [self.garment.left_shoulder, self.garment.right_shoulder]
+    }
+
+    /// The particle of shoulder `k`'s seam (within [`SEAM_RADIUS`] of it at rest)
+    /// highest in the pile as the cloth lies now, which no other layer covers: where
+    /// the expert takes that shoulder.
+    pub fn seam_top(&self, k: usize) -> usize {
+        let (cloth, landmark) = (self.cloth(), self.shoulders()[k]);
+        (0..cloth.len())
+            .filter(|&i| (cloth.mesh.rest[i] - landmark).norm() <= SEAM_RADIUS)
+            .max_by(|&a, &b| cloth.x[a].z.total_cmp(&cloth.x[b].z))
+            .unwrap_or_else(|| cloth.mesh.nearest(landmark))
+    }
+
     pub fn coverage(&self) -> f64 {
         let c = self.cloth();
         silhouette_area(&silhouette(&top_down(c), &c.mesh.triangles)) / self.flat_area
@@ -104,7 +120,7 @@ impl Task for FlingGarment {
         );
         let params = ClothParams::default();
         let mesh = self.garment.mesh(DEFAULT_PARTICLES);
-        let shoulders = [self.garment.left_shoulder, self.garment.right_shoulder];
+        let shoulders = self.shoulders();
         self.seams = mesh
             .triangles
             .iter()

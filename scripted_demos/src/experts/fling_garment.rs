@@ -1,15 +1,14 @@
 //! The flinging expert: both arms take the shirt by its shoulders (read from the
-//! cloth's true state: of the particles of each shoulder's seam, within
-//! [`SEAM_RADIUS`] of it at rest and coloured in the cloud, the one highest in the
-//! pile, which no other layer covers), lift it to 45 cm held at its
-//! shoulder width, fling it forward and back, and lay it down while drawing back,
-//! then let go.
+//! cloth's true state: [`FlingGarment::seam_top`], of the particles of each
+//! shoulder's seam, coloured in the cloud, the one highest in the pile), lift it to
+//! 45 cm held at its shoulder width, fling it forward and back, and lay it down
+//! while drawing back, then let go.
 
 use super::Expert;
 use super::stages::{Stage, Stages};
 use nalgebra::Vector3;
 use tasks::Episode;
-use tasks::fling_garment::{FlingGarment, SEAM_RADIUS};
+use tasks::fling_garment::FlingGarment;
 
 const ABOVE: f64 = 0.05;
 const GRASP: f64 = 0.004;
@@ -30,23 +29,12 @@ pub struct FlingExpert {
     grasp: Option<(usize, usize)>,
 }
 
-/// The particle highest in the pile among those of `landmark`'s seam.
-fn topmost_near(cloth: &sim::cloth::Cloth, landmark: nalgebra::Vector2<f64>) -> usize {
-    (0..cloth.len())
-        .filter(|&i| (cloth.mesh.rest[i] - landmark).norm() <= SEAM_RADIUS)
-        .max_by(|&a, &b| cloth.x[a].z.total_cmp(&cloth.x[b].z))
-        .unwrap_or_else(|| cloth.mesh.nearest(landmark))
-}
-
 impl Expert for FlingExpert {
     type Task = FlingGarment;
 
     fn act(&mut self, task: &FlingGarment, episode: &Episode) -> Vec<sim::world::ArmCommand> {
-        let g = &task.garment;
         let cloth = task.cloth();
-        let (li, ri) = *self
-            .grasp
-            .get_or_insert_with(|| (topmost_near(cloth, g.left_shoulder), topmost_near(cloth, g.right_shoulder)));
+        let (li, ri) = *self.grasp.get_or_insert_with(|| (task.seam_top(0), task.seam_top(1)));
         let grip = |i: usize| {
             let x = cloth.x[i];
             Vector3::new(x.x as f64, x.y as f64, x.z as f64)
