@@ -53,9 +53,9 @@ fn planar(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     (a - b).xy().norm()
 }
 
-impl GraspLog {
-    /// Reads `episode` (a fold) as it is now: call it before every step and once at the end.
-    pub fn observe(&mut self, episode: &Episode) {
+impl EpisodeLog for GraspLog {
+    /// Reads `episode` (a fold) as it is now.
+    fn observe(&mut self, episode: &Episode) {
         let task = episode.task.as_any().downcast_ref::<FoldGarment>().expect("a fold episode");
         let world = episode.world();
         if self.closed.is_empty() {
@@ -92,12 +92,6 @@ impl GraspLog {
             self.closed[arm] = ee.closed;
         }
         self.slips_seen = world.slips.len();
-    }
-}
-
-impl EpisodeLog for GraspLog {
-    fn observe(&mut self, episode: &Episode) {
-        GraspLog::observe(self, episode)
     }
 }
 

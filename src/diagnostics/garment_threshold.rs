@@ -96,7 +96,7 @@ pub fn metric_runs(task: TaskName, runner: Runner, episodes: usize, seed: u64) -
             let (mut best, mut log, mut grips) = (reset, GraspLog::default(), GripLog::default());
             let mut observe = |ep: &Episode| {
                 if fold {
-                    EpisodeLog::observe(&mut log, ep);
+                    log.observe(ep);
                 } else {
                     grips.observe(ep);
                 }
@@ -114,14 +114,21 @@ pub fn metric_runs(task: TaskName, runner: Runner, episodes: usize, seed: u64) -
             (reset, metric(&*ep.task), best, ep.world().slips.len(), log, grips)
         })
         .collect();
+    let (reset, last, best, slips) = (
+        runs.iter().map(|r| r.0).collect(),
+        runs.iter().map(|r| r.1).collect(),
+        runs.iter().map(|r| r.2).collect(),
+        runs.iter().map(|r| r.3).collect(),
+    );
+    let (grasps, grips): (Vec<GraspLog>, Vec<GripLog>) = runs.into_iter().map(|r| (r.4, r.5)).unzip();
     MetricRuns {
         runner,
-        reset: runs.iter().map(|r| r.0).collect(),
-        last: runs.iter().map(|r| r.1).collect(),
-        best: runs.iter().map(|r| r.2).collect(),
-        slips: runs.iter().map(|r| r.3).collect(),
-        grasps: if fold { runs.iter().map(|r| r.4.clone()).collect() } else { Vec::new() },
-        grips: if fold { Vec::new() } else { runs.into_iter().map(|r| r.5).collect() },
+        reset,
+        last,
+        best,
+        slips,
+        grasps: if fold { grasps } else { Vec::new() },
+        grips: if fold { Vec::new() } else { grips },
     }
 }
 
