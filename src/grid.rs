@@ -39,7 +39,7 @@ pub enum Preset {
     Ci,
     /// `open_door` with the four methods and the expert at the full `small` schedule, 25 demos, report seed 100, 50 rollouts per setting: the reference set's cells of that seed, rerun (62 min on a 2-core EPYC; results/REPORT.md, "The main job beside the reference set").
     Default,
-    /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on the door, the triangle, the bottle and calligraphy), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
+    /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on every task, for the four methods, `dp3_canon` and the door's ablations), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
     Reference,
     /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster); the official schedules on every task, as the CPU budget curves of calligraphy and the fling name no larger one (results/REPORT.md).
     Paper,
@@ -174,16 +174,16 @@ impl Grid {
             // at 100: the paper's (`etseed_world`) and its cloud-anchored chain
             // (`etseed_cloud`) beside the four methods and `dp3_canon` on the door from
             // the paper's start at the handle, and `etseed_cloud` from the door's own
-            // start and on the triangle from its object start; at 50 demos the door, the
-            // triangle, the bottle and calligraphy with the four methods and `dp3_canon`,
-            // and the door's ablations (the paper's protocol for them).
+            // start and on the triangle from its object start; at 50 demos every task
+            // with the four methods and `dp3_canon`, and the door's ablations (the
+            // paper's protocol for them).
             Preset::Reference => {
                 let mut main = Method::ALL.to_vec();
                 main.push(Method::Dp3Canon);
                 let mut controls = main.clone();
                 controls.push(Method::EquibotEtseedInputs);
                 let ablations = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
-                let garments = ["fold_garment", "fling_garment"].map(task).to_vec();
+                let rest = ["open_bottle_cap", "calligraphy", "fold_garment", "fling_garment"].map(task).to_vec();
                 let mut at_object = main.clone();
                 at_object.extend([Method::EtseedCloud, Method::EtseedWorld]);
                 let cloud = [Method::EtseedCloud];
@@ -191,13 +191,7 @@ impl Grid {
                 let parts = vec![
                     part(door_and_triangle.clone(), with_expert(trained(&controls)), &[25], 100),
                     part(vec![door], trained(&ablations), &[25, 50], 50),
-                    part(
-                        vec![task("open_bottle_cap"), task("calligraphy")],
-                        with_expert(trained(&main)),
-                        &[25, 50],
-                        50,
-                    ),
-                    part(garments, with_expert(trained(&main)), &[25], 50),
+                    part(rest, with_expert(trained(&main)), &[25, 50], 50),
                     part(vec![task("open_door@object")], with_expert(trained(&at_object)), &[25], 100),
                     part(vec![task("rotate_triangle@object")], with_expert(trained(&cloud)), &[25], 100),
                     part(vec![door], trained(&cloud), &[25], 100),
