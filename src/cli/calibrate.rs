@@ -120,31 +120,18 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
     let calibrated = threshold(&expert, &still, args.share);
     let rows: Vec<_> = [&still, &expert].into_iter().chain(&off).collect();
     use equibench::diagnostics::{fling_grips, fold_placement, policy_logs};
-    let (traced, traced_grips) = match policy {
-        Some((mut p, cell, dir)) => {
-            let named = |e: anyhow::Error| anyhow::anyhow!("{}: {e:#}", dir.display());
-            if fold {
-                (
-                    Some((
-                        policy_logs::<fold_placement::GraspLog>(&mut p, &cell, args.demo_scenes, args.episodes)
-                            .map_err(named)?,
-                        dir,
-                    )),
-                    None,
-                )
-            } else {
-                (
-                    None,
-                    Some((
-                        policy_logs::<fling_grips::GripLog>(&mut p, &cell, args.demo_scenes, args.episodes)
-                            .map_err(named)?,
-                        dir,
-                    )),
-                )
-            }
+    let (mut traced, mut traced_grips) = (None, None);
+    if let Some((mut p, cell, dir)) = policy {
+        let named = |e: anyhow::Error| anyhow::anyhow!("{}: {e:#}", dir.display());
+        let (scenes, episodes) = (args.demo_scenes, args.episodes);
+        if fold {
+            traced =
+                Some((policy_logs::<fold_placement::GraspLog>(&mut p, &cell, scenes, episodes).map_err(named)?, dir));
+        } else {
+            traced_grips =
+                Some((policy_logs::<fling_grips::GripLog>(&mut p, &cell, scenes, episodes).map_err(named)?, dir));
         }
-        None => (None, None),
-    };
+    }
     let not_still = |r: &&&equibench::diagnostics::garment_threshold::MetricRuns| {
         r.runner != Runner::Scripted(equibench::cell::Scripted::Still)
     };

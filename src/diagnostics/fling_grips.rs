@@ -11,7 +11,6 @@
 
 use crate::diagnostics::calligraphy_criterion::quantile;
 use crate::rollouts::EpisodeLog;
-use nalgebra::Vector3;
 use serde_json::json;
 use tasks::Episode;
 use tasks::fling_garment::{FlingGarment, SEAM_RADIUS};
@@ -58,7 +57,7 @@ impl EpisodeLog for GripLog {
         for (arm, ee) in world.arms.iter().enumerate() {
             if ee.closed && !self.closed[arm] {
                 let top = cloth.x[task.seam_top(arm)];
-                let off = (ee.local.translation.vector - Vector3::new(top.x as f64, top.y as f64, top.z as f64)).norm();
+                let off = (ee.local.translation.vector - top.cast::<f64>()).norm();
                 let from_shoulder = cloth.pickers.get(arm).and_then(|p| {
                     p.held.iter().map(|&(i, _)| (cloth.mesh.rest[i] - shoulders[arm]).norm()).reduce(f64::min)
                 });
@@ -67,10 +66,7 @@ impl EpisodeLog for GripLog {
             self.closed[arm] = ee.closed;
         }
         let stretch = cloth.grip_stretch();
-        self.peak_stretch = match (self.peak_stretch, stretch) {
-            (Some(a), Some(b)) => Some(a.max(b)),
-            (a, b) => a.or(b),
-        };
+        self.peak_stretch = self.peak_stretch.into_iter().chain(stretch).reduce(f64::max);
         self.last_stretch = stretch;
         self.slips_seen = world.slips.len();
     }
@@ -106,23 +102,21 @@ pub fn summarise(logs: &[GripLog]) -> GripSummary {
         .collect();
     let n = logs.len().max(1) as f64;
     let share = |k: usize, of: usize| k as f64 / of.max(1) as f64;
-    let q = |v: Vec<f64>, p: f64| if v.is_empty() { f64::NAN } else { quantile(v.into_iter(), p) };
-    let offs: Vec<f64> = firsts.iter().map(|c| c.off).collect();
-    let peaks: Vec<f64> = logs.iter().filter_map(|l| l.peak_stretch).collect();
-    let at_slip: Vec<f64> = logs.iter().filter_map(|l| l.slip.and_then(|s| s.1)).collect();
+    let offs = || firsts.iter().map(|c| c.off);
+    let peaks = || logs.iter().filter_map(|l| l.peak_stretch);
     GripSummary {
         both_closed: logs.iter().filter(|l| (0..arms).all(|a| l.closings.iter().any(|c| c.arm == a))).count() as f64
             / n,
         closings: logs.iter().map(|l| l.closings.len()).sum::<usize>() as f64 / (n * arms as f64),
-        off: [q(offs.clone(), 0.5), q(offs, 0.9)],
+        off: [quantile(offs(), 0.5), quantile(offs(), 0.9)],
         held: share(firsts.iter().filter(|c| c.from_shoulder.is_some()).count(), firsts.len()),
         on_seam: share(
             firsts.iter().filter(|c| c.from_shoulder.is_some_and(|d| d <= SEAM_RADIUS)).count(),
             firsts.len(),
         ),
-        peak_stretch: [q(peaks.clone(), 0.5), q(peaks, 0.9)],
+        peak_stretch: [quantile(peaks(), 0.5), quantile(peaks(), 0.9)],
         slipped: logs.iter().filter(|l| l.slip.is_some()).count() as f64 / n,
-        stretch_at_slip: q(at_slip, 0.5),
+        stretch_at_slip: quantile(logs.iter().filter_map(|l| l.slip.and_then(|s| s.1)), 0.5),
     }
 }
 
