@@ -357,9 +357,9 @@ mod tests {
     /// A random SIM(3) element: scale in [0.5, 2], rotation, translation.
     fn element(seed: i64) -> (f64, Tensor, Tensor) {
         let r = rotation(seed);
-        tch::manual_seed(seed + 1000);
-        let s = 0.5 + 1.5 * Tensor::rand([1], (Kind::Double, Device::Cpu)).double_value(&[0]);
-        (s, r, Tensor::randn([3], (Kind::Float, Device::Cpu)))
+        let mut draws = crate::random::TestDraws::new(seed as u64 + 1000);
+        let s = 0.5 + 1.5 * draws.rand(&[1]).double_value(&[0]);
+        (s, r, draws.randn(&[3]).to_kind(Kind::Float))
     }
 
     /// Random observations: clouds `[B, 2, 60, 6]`, states of two arms with proper rotation columns.

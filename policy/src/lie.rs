@@ -324,7 +324,7 @@ mod tests {
 
     /// Twists `[n, 6]` whose angles include 0, below 1e-6, the series thresholds and within 1e-4 of π.
     fn edge_twists(kind: Kind) -> Tensor {
-        tch::manual_seed(11);
+        let mut draws = crate::random::TestDraws::new(11);
         let angles = [
             0.0,
             1e-12,
@@ -342,11 +342,11 @@ mod tests {
             PI - 1e-6,
         ];
         let n = angles.len() as i64 + 30;
-        let axis = Tensor::randn([n, 3], F64);
+        let axis = draws.randn(&[n, 3]);
         let axis = &axis / dot(&axis, &axis).sqrt().unsqueeze(-1);
-        let random = Tensor::rand([30], F64) * PI;
+        let random = draws.rand(&[30]) * PI;
         let theta = Tensor::cat(&[Tensor::from_slice(&angles), random], 0);
-        let u = Tensor::rand([n, 3], F64) * 4.0 - 2.0;
+        let u = draws.rand(&[n, 3]) * 4.0 - 2.0;
         Tensor::cat(&[u, axis * theta.unsqueeze(-1)], -1).to_kind(kind)
     }
 
@@ -419,11 +419,13 @@ mod tests {
 
     #[test]
     fn gaussian_samples_have_the_requested_moments() {
-        tch::manual_seed(3);
         let n = 20_000;
         let mean = exp(&Tensor::from_slice(&[0.2, -0.1, 0.3, 0.5, 1.0, -2.0]));
         let sigma = Tensor::from_slice(&[0.2, 0.1, 0.3, 0.15, 0.2, 0.1]);
-        let samples = sample_gaussian(&mean.expand([n, 4, 4], false), &sigma.diag(0));
+        // The noise `sample_gaussian` would draw, from this test's own stream.
+        let eps = crate::random::TestDraws::new(3).randn(&[n, 6]);
+        let samples = gaussian_with_noise(&mean.expand([n, 4, 4], false), &sigma.diag(0), &eps);
+        assert_eq!(sample_gaussian(&mean.expand([n, 4, 4], false), &sigma.diag(0)).size(), [n, 4, 4]);
         let delta = log(&compose(&samples, &inverse(&mean)));
         assert!(max_abs(&delta.mean_dim(0, false, None)) < 0.01);
         let std = delta.std_dim(0, true, false);

@@ -70,3 +70,31 @@ impl Noise {
 pub fn uniform(rng: &mut ChaCha8Rng, n: usize) -> Vec<f64> {
     (0..n).map(|_| rng.r#gen::<f64>()).collect()
 }
+
+/// Seeded f64 draws for tests. The test harness runs tests on threads side by side,
+/// all drawing from libtorch's one global generator, so `tch::manual_seed` there does
+/// not fix what a test sees; a test whose assertion depends on its draw takes it
+/// from a stream of its own.
+#[cfg(test)]
+pub(crate) struct TestDraws(ChaCha8Rng);
+
+#[cfg(test)]
+impl TestDraws {
+    pub fn new(seed: u64) -> Self {
+        use rand::SeedableRng;
+        Self(ChaCha8Rng::seed_from_u64(seed))
+    }
+
+    /// Standard normal f64 of `shape`.
+    pub fn randn(&mut self, shape: &[i64]) -> Tensor {
+        let n: i64 = shape.iter().product();
+        let v: Vec<f64> = (0..n).map(|_| self.0.sample(StandardNormal)).collect();
+        Tensor::from_slice(&v).reshape(shape)
+    }
+
+    /// Uniform f64 in [0, 1) of `shape`.
+    pub fn rand(&mut self, shape: &[i64]) -> Tensor {
+        let n: i64 = shape.iter().product();
+        Tensor::from_slice(&uniform(&mut self.0, n as usize)).reshape(shape)
+    }
+}

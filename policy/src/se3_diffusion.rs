@@ -154,8 +154,7 @@ mod tests {
     #[test]
     fn noising_interpolates_toward_the_identity_then_perturbs() {
         let d = diffusion();
-        tch::manual_seed(0);
-        let xi = Tensor::randn([3, 5, 6], F64) * 0.5;
+        let xi = crate::random::TestDraws::new(0).randn(&[3, 5, 6]) * 0.5;
         let h0 = lie::exp(&xi);
         let k = [1usize, 40, 100];
         // Without noise, H^k = Exp(√ᾱ_k · Log H⁰).

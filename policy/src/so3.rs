@@ -185,7 +185,6 @@ pub fn kernel_basis(l: usize, k: usize) -> Vec<(usize, Tensor)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tch::Device;
 
     fn rotation(axis: [f64; 3], angle: f64) -> Matrix3<f64> {
         *Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::from(axis)), angle).matrix()
@@ -198,8 +197,7 @@ mod tests {
     }
 
     fn points(n: i64, seed: i64) -> Tensor {
-        tch::manual_seed(seed);
-        Tensor::randn([n, 3], (Kind::Double, Device::Cpu))
+        crate::random::TestDraws::new(seed as u64).randn(&[n, 3])
     }
 
     #[test]

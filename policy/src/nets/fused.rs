@@ -423,15 +423,15 @@ mod tests {
     /// and on one row past the clamps (a = −120 and 30).
     #[test]
     fn the_fused_mish_in_f32_is_as_exact_as_the_operators() {
-        tch::manual_seed(7);
+        let mut draws = crate::random::TestDraws::new(7);
         let shape = [4, 3, 64, 16];
-        let k = Tensor::randn(shape, (Kind::Double, Device::Cpu));
-        let a = Tensor::rand([4, 1, 64, 16], (Kind::Double, Device::Cpu)) * 13.0 - 3.0;
+        let k = draws.randn(&shape);
+        let a = draws.rand(&[4, 1, 64, 16]) * 13.0 - 3.0;
         let _ = a.get(3).copy_(&Tensor::from_slice(&[-120.0, 30.0]).repeat([512]).reshape([1, 64, 16]));
         // Inputs that f32 holds exactly, so that the errors are the arithmetic's.
         let exact = |t: Tensor| t.to_kind(Kind::Float).to_kind(Kind::Double);
         let x = exact(super::super::vn_ops::normalize(&k, 1) * a);
-        let (k, upstream) = (exact(k), exact(Tensor::randn(shape, (Kind::Double, Device::Cpu))));
+        let (k, upstream) = (exact(k), exact(draws.randn(&shape)));
         let run = |f: &dyn Fn(&Tensor, &Tensor) -> Tensor, kind: Kind| {
             let (x, k) = (x.to_kind(kind).set_requires_grad(true), k.to_kind(kind).set_requires_grad(true));
             let y = f(&x, &k);

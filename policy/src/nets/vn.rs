@@ -313,8 +313,8 @@ pub(crate) mod tests {
 
     /// A random rotation `[3, 3]` (f32) from a seeded draw.
     pub fn rotation(seed: i64) -> Tensor {
-        tch::manual_seed(seed);
-        crate::lie::quaternion_to_matrix(&Tensor::randn([4], (Kind::Double, Device::Cpu))).to_kind(Kind::Float)
+        let mut draws = crate::random::TestDraws::new(seed as u64);
+        crate::lie::quaternion_to_matrix(&draws.randn(&[4])).to_kind(Kind::Float)
     }
 
     /// `R` applied to the vector axis `dim` of `x`.
@@ -431,7 +431,10 @@ pub(crate) mod tests {
             let g = Tensor::run_backward(&[y.square().sum(Kind::Float)], &vs.trainable_variables(), false, false);
             Tensor::cat(&g.iter().map(|t| t.reshape([-1])).collect::<Vec<_>>(), 0)
         };
-        assert!(max_diff(&grad(by_parts), &grad(by_cat)) < 1e-5);
+        // Relative to the gradients' size: the two paths sum in different orders, and
+        // with random inputs the gradients reach ~80, where f32 rounding passes 1e-5.
+        let (a, b) = (grad(by_parts), grad(by_cat));
+        assert!(max_diff(&a, &b) < 1e-5 * b.abs().max().double_value(&[]), "gradients {}", max_diff(&a, &b));
     }
 
     #[test]
