@@ -316,6 +316,11 @@ fn calibrate_traces_a_trained_policy_in_new_and_in_its_demos_scenes() {
         for k in ["pressed", "reached", "lifted", "strayed", "missed"] {
             assert!((0.0..=1.0).contains(&p[k].as_f64().unwrap()), "{k}: {p}");
         }
+        // The ink step by step: the exact expert covers the strokes and passes where it
+        // stops; the policy never covers them, so no stop of its would pass.
+        let (expert_ink, ink) = (&rows[0]["ink"], &policy["ink"]);
+        assert_eq!((expert_ink["covered"].as_f64(), expert_ink["best_stop_passes"].as_f64()), (Some(1.0), Some(1.0)));
+        assert_eq!((ink["covered"].as_f64(), ink["best_stop_passes"].as_f64()), (Some(0.0), Some(0.0)), "{ink}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -290,7 +290,9 @@ pub(crate) fn calibrate_garment(args: &CalibrateArgs) -> Result<()> {
 
 /// `bench calibrate` (calligraphy): thresholds from the expert's paths with errors.
 pub(crate) fn calibrate_calligraphy(args: &CalibrateArgs) -> Result<()> {
-    use equibench::diagnostics::calligraphy_criterion::{Thresholds, Trace, level, median_trace};
+    use equibench::diagnostics::calligraphy_criterion::{
+        InkSummary, Thresholds, Trace, ink_summary, level, median_trace,
+    };
     let errors = args.errors.clone().unwrap_or_else(|| vec![0.0, 1.0, 2.0, 3.0, 4.0, 6.0]);
     let axes = args.axes.clone().unwrap_or_else(|| vec![ErrorAxes::All]);
     let tolerance = args.tolerance.unwrap_or(2.0);
@@ -409,9 +411,36 @@ pub(crate) fn calibrate_calligraphy(args: &CalibrateArgs) -> Result<()> {
     for l in &levels {
         print_trace(&format!("expert {} {:.1} mm", l.axes.as_str(), 1e3 * l.rms), median_trace(&l.traces));
     }
+    if let Some((paths, _)) = &traced {
+        print_trace(paths.method.as_str(), median_trace(&paths.traces));
+    }
+    println!(
+        "\nthe ink as the episodes went (the chamfer is the mean of its two parts: the ink's mean distance to the strokes, stray, and the strokes' to the ink, missing): the share of episodes whose coverage reached {:.2}, the median step it first did and the parts then (over those episodes); the share a stop at its best step at that coverage would pass (chamfer <= {:.1} mm); the parts at the end",
+        t.coverage,
+        1e3 * t.chamfer
+    );
+    println!(
+        "{:<22} {:>7} {:>7} {:>9} {:>10} {:>9} {:>9} {:>11}",
+        "path", "covered", "at step", "stray mm", "missing mm", "best stop", "end stray", "end missing"
+    );
+    let print_ink = |name: &str, m: InkSummary| {
+        println!(
+            "{name:<22} {:>6.0}% {:>7.0} {:>9.2} {:>10.2} {:>8.0}% {:>9.2} {:>11.2}",
+            100.0 * m.covered,
+            m.covered_at,
+            1e3 * m.stray_then,
+            1e3 * m.missing_then,
+            100.0 * m.best_stop_passes,
+            1e3 * m.stray_end,
+            1e3 * m.missing_end
+        )
+    };
+    for l in &levels {
+        print_ink(&format!("expert {} {:.1} mm", l.axes.as_str(), 1e3 * l.rms), ink_summary(&l.timelines));
+    }
     if let Some((paths, dir)) = &traced {
         let method = paths.method;
-        print_trace(method.as_str(), median_trace(&paths.traces));
+        print_ink(method.as_str(), ink_summary(&paths.timelines));
         println!(
             "{method} ({}) in {}: success {:.0}% of {} episodes, coverage p10 {:.3}, p50 {:.3}",
             dir.display(),

@@ -8,6 +8,7 @@
 //! on the scale of errors of known size and axis.
 
 use crate::cell::Cell;
+use crate::rollouts::{EpisodeLog, EpisodeLogs};
 use nalgebra::{Vector2, Vector3};
 use policy::config::Method;
 use policy::data::{Demos, Windows};
@@ -244,6 +245,7 @@ pub struct PolicyPaths {
     pub rollouts: Vec<Rollout>,
     /// One per rollout, in order.
     pub traces: Vec<Trace>,
+    pub timelines: Vec<InkTimeline>,
     pub forced: ActionError,
 }
 
@@ -256,9 +258,11 @@ pub fn policy_paths(
     episodes: usize,
 ) -> anyhow::Result<PolicyPaths> {
     let PolicyScenes { seeds, scenes, forced } = policy_scenes(policy, cell, demo_scenes, episodes)?;
-    let rollouts = crate::rollouts::policy_rollouts(policy, cell.task, Setting::T, &seeds);
+    let mut logs = EpisodeLogs::<InkLog>::new(seeds.len());
+    let rollouts = crate::rollouts::rollouts_observed(policy, cell.task, Setting::T, &seeds, Some(&mut logs));
     let traces = policy_traces(&rollouts, Setting::T, &seeds);
-    Ok(PolicyPaths { method: cell.driver, scenes, rollouts, traces, forced })
+    let timelines = logs.0.iter().map(InkLog::timeline).collect();
+    Ok(PolicyPaths { method: cell.driver, scenes, rollouts, traces, timelines, forced })
 }
 
 impl PolicyPaths {
@@ -283,6 +287,7 @@ impl PolicyPaths {
             "coverage_p10": self.coverage_quantile(0.1),
             "coverage_median": self.coverage_quantile(0.5),
             "path": median_trace(&self.traces).to_json(),
+            "ink": ink_summary(&self.timelines).to_json(),
             "teacher_forced": self.forced.to_json(),
         })
     }
@@ -325,6 +330,113 @@ impl Thresholds {
     }
 }
 
+/// What the criterion reads at one moment of an episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InkAt {
+    /// Fraction of the target with ink within 2 mm.
+    pub coverage: f64,
+    /// The chamfer's two parts (m, `Calligraphy::chamfer_parts`): the ink's mean
+    /// distance to the strokes (ink laid off them) and the strokes' to the ink.
+    pub stray: f64,
+    pub missing: f64,
+}
+
+impl InkAt {
+    pub fn of(c: &Calligraphy) -> Self {
+        let (stray, missing) = c.chamfer_parts();
+        Self { coverage: c.coverage(), stray, missing }
+    }
+
+    pub fn chamfer(&self) -> f64 {
+        0.5 * (self.stray + self.missing)
+    }
+}
+
+/// The ink before every control step and at the end (an [`EpisodeLog`]; entry k
+/// after k steps): whether and when an episode that failed met the criterion's parts.
+#[derive(Debug, Clone, Default)]
+pub struct InkLog(pub Vec<InkAt>);
+
+impl EpisodeLog for InkLog {
+    fn observe(&mut self, episode: &Episode) {
+        let c = episode.task.as_any().downcast_ref::<Calligraphy>().expect("a calligraphy episode");
+        self.0.push(InkAt::of(c));
+    }
+}
+
+/// One episode's [`InkLog`] read against the task's criterion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InkTimeline {
+    /// The first step after which the coverage reached [`SUCCESS_COVERAGE`], and the ink then.
+    pub covered: Option<(usize, InkAt)>,
+    /// The least chamfer (m) after any step at that coverage (infinite if none): what
+    /// the episode would have scored had it stopped at its best moment.
+    pub best_covered_chamfer: f64,
+    /// The ink at the end.
+    pub end: InkAt,
+}
+
+impl InkLog {
+    pub fn timeline(&self) -> InkTimeline {
+        let covered = |i: &InkAt| i.coverage >= SUCCESS_COVERAGE;
+        InkTimeline {
+            covered: self.0.iter().enumerate().find(|(_, i)| covered(i)).map(|(k, i)| (k, *i)),
+            best_covered_chamfer: self
+                .0
+                .iter()
+                .filter(|i| covered(i))
+                .map(InkAt::chamfer)
+                .fold(f64::INFINITY, f64::min),
+            end: *self.0.last().expect("observed at least at the start and the end"),
+        }
+    }
+}
+
+/// Over episodes' [`InkTimeline`]s: the share whose coverage reached the criterion's,
+/// the medians of the step it did and of the chamfer's parts then (over those
+/// episodes), the share a stop at its best covered step would pass, and the medians
+/// of the parts at the end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InkSummary {
+    pub covered: f64,
+    pub covered_at: f64,
+    pub stray_then: f64,
+    pub missing_then: f64,
+    pub best_stop_passes: f64,
+    pub stray_end: f64,
+    pub missing_end: f64,
+}
+
+pub fn ink_summary(timelines: &[InkTimeline]) -> InkSummary {
+    let share = |f: &dyn Fn(&InkTimeline) -> bool| {
+        timelines.iter().filter(|t| f(t)).count() as f64 / timelines.len().max(1) as f64
+    };
+    let then = |f: fn(&InkAt) -> f64| quantile(timelines.iter().filter_map(|t| t.covered).map(|(_, i)| f(&i)), 0.5);
+    InkSummary {
+        covered: share(&|t| t.covered.is_some()),
+        covered_at: quantile(timelines.iter().filter_map(|t| t.covered).map(|(k, _)| k as f64), 0.5),
+        stray_then: then(|i| i.stray),
+        missing_then: then(|i| i.missing),
+        best_stop_passes: share(&|t| t.best_covered_chamfer <= SUCCESS_CHAMFER),
+        stray_end: quantile(timelines.iter().map(|t| t.end.stray), 0.5),
+        missing_end: quantile(timelines.iter().map(|t| t.end.missing), 0.5),
+    }
+}
+
+impl InkSummary {
+    pub fn to_json(&self) -> serde_json::Value {
+        json!({
+            "covered": self.covered,
+            "covered_at_step": self.covered_at,
+            "stray_then_mm": 1e3 * self.stray_then,
+            "missing_then_mm": 1e3 * self.missing_then,
+            "best_stop_passes": self.best_stop_passes,
+            "stray_end_mm": 1e3 * self.stray_end,
+            "missing_end_mm": 1e3 * self.missing_end,
+        })
+    }
+}
+
 /// The expert's episodes at one error size.
 #[derive(Debug, Clone)]
 pub struct Level {
@@ -332,24 +444,31 @@ pub struct Level {
     pub rms: f64,
     pub axes: ErrorAxes,
     pub inks: Vec<Ink>,
-    /// The episodes' paths, in the same order.
+    /// The episodes' paths and their ink step by step, in the same order.
     pub traces: Vec<Trace>,
+    pub timelines: Vec<InkTimeline>,
 }
 
 /// Episodes `0 … episodes − 1` of base seed `seed` (T), traced by the expert with
 /// a path error of `rms` metres on each of `axes`, drawn from its episode's seed.
 pub fn level(rms: f64, axes: ErrorAxes, episodes: usize, seed: u64) -> Level {
-    let (inks, traces) = (0..episodes)
+    let (inks, paths): (Vec<Ink>, Vec<(Trace, InkTimeline)>) = (0..episodes)
         .into_par_iter()
         .map(|i| {
             let mut ep = Episode::new(Box::new(Calligraphy::new()), Setting::T, eval_seed(seed, i));
             let mut expert = scripted_demos::experts::calligraphy_expert_with_path_error(rms, axes);
-            let r = rollout(&mut ep, &mut *expert, false, |_, _, _| {});
+            let mut log = InkLog::default();
+            let r = rollout(&mut ep, &mut *expert, false, |ep, _, _| log.observe(ep));
+            log.observe(&ep);
             let c = ep.task.as_any().downcast_ref::<Calligraphy>().expect("a calligraphy episode");
-            (Ink { coverage: c.coverage(), chamfer: c.chamfer() }, trace(&tips(&r, &ep.world().frame)))
+            (
+                Ink { coverage: c.coverage(), chamfer: c.chamfer() },
+                (trace(&tips(&r, &ep.world().frame)), log.timeline()),
+            )
         })
         .unzip();
-    Level { rms, axes, inks, traces }
+    let (traces, timelines) = paths.into_iter().unzip();
+    Level { rms, axes, inks, traces, timelines }
 }
 
 /// The traces of a policy's calligraphy rollouts (`rollouts[i]` of episode seed
@@ -441,6 +560,7 @@ impl Level {
             "rms_mm": 1e3 * self.rms,
             "axes": self.axes.as_str(),
             "path": median_trace(&self.traces).to_json(),
+            "ink": ink_summary(&self.timelines).to_json(),
             "episodes": self.inks.len(),
             "coverage_p10": self.coverage_quantile(0.1),
             "coverage_median": self.coverage_quantile(0.5),
@@ -537,13 +657,40 @@ mod tests {
             assert!(t.lateral_rms < 5e-4 && (t.depth - 0.003).abs() < 5e-4, "{t:?}");
             assert!(t.lateral_rigid_rms <= t.lateral_rms + 1e-9 && t.misplaced_by < 5e-4, "{t:?}");
         }
+        // Its ink log ends where the episode did, on a passing chamfer.
+        for (ink, t) in l.inks.iter().zip(&l.timelines) {
+            assert_eq!((t.end.coverage, t.end.chamfer()), (ink.coverage, ink.chamfer));
+            assert!(t.best_covered_chamfer <= SUCCESS_CHAMFER && t.covered.is_some(), "{t:?}");
+        }
+    }
+
+    /// An ink log read against the criterion: when the coverage first passed and the
+    /// best stop after it; over episodes, shares and medians as stated.
+    #[test]
+    fn an_ink_log_finds_the_first_covered_step_and_the_best_stop() {
+        let at = |coverage, stray_mm: f64, missing_mm: f64| InkAt {
+            coverage,
+            stray: 1e-3 * stray_mm,
+            missing: 1e-3 * missing_mm,
+        };
+        let passing = InkLog(vec![at(0.5, 1.0, 9.0), at(0.86, 2.0, 3.0), at(0.9, 2.5, 1.5), at(0.9, 6.0, 1.5)]);
+        let t = passing.timeline();
+        assert_eq!(t.covered, Some((1, at(0.86, 2.0, 3.0))));
+        assert!((t.best_covered_chamfer - 2.0e-3).abs() < 1e-12 && t.end == at(0.9, 6.0, 1.5));
+        let never = InkLog(vec![at(0.2, 1.0, 9.0), at(0.8, 2.0, 3.0)]).timeline();
+        assert_eq!((never.covered, never.best_covered_chamfer), (None, f64::INFINITY));
+        let m = ink_summary(&[t, never]);
+        assert_eq!((m.covered, m.covered_at, m.best_stop_passes), (0.5, 1.0, 0.5));
+        assert!((m.stray_then - 2e-3).abs() < 1e-12 && (m.missing_then - 3e-3).abs() < 1e-12);
+        // Medians of two, the nearest rank below: the smaller.
+        assert!((m.stray_end - 2e-3).abs() < 1e-12 && (m.missing_end - 1.5e-3).abs() < 1e-12, "{m:?}");
     }
 
     #[test]
     fn thresholds_are_read_off_the_quantiles_and_rounded_outward() {
         let inks =
             (0..10).map(|i| Ink { coverage: 0.90 + 0.005 * i as f64, chamfer: 0.001 + 1e-4 * i as f64 }).collect();
-        let l = Level { rms: 0.0, axes: ErrorAxes::All, inks, traces: Vec::new() };
+        let l = Level { rms: 0.0, axes: ErrorAxes::All, inks, traces: Vec::new(), timelines: Vec::new() };
         let t = l.thresholds(0.9);
         // Coverage's 10th percentile (nearest rank below: the lowest of 10) and chamfer's 90th (the 9th).
         assert_eq!(t.coverage, 0.90);

@@ -194,18 +194,27 @@ impl Calligraphy {
             .collect()
     }
 
-    /// The symmetric chamfer distance (m); infinite with no ink.
+    /// The symmetric chamfer distance (m): the mean of [`Self::chamfer_parts`]'s two;
+    /// infinite with no ink.
     pub fn chamfer(&self) -> f64 {
+        let (stray, missing) = self.chamfer_parts();
+        0.5 * (stray + missing)
+    }
+
+    /// The chamfer's two directed mean distances (m): of the ink to the strokes (ink
+    /// laid off them) and of the strokes to the ink (strokes left bare); both
+    /// infinite with no ink.
+    pub fn chamfer_parts(&self) -> (f64, f64) {
         let ink = self.ink();
         let target = target_samples();
         if ink.is_empty() {
-            return f64::INFINITY;
+            return (f64::INFINITY, f64::INFINITY);
         }
         let directed = |from: &[Vector2<f64>], to: &[Vector2<f64>]| {
             from.iter().map(|a| to.iter().map(|b| (a - b).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>()
                 / from.len() as f64
         };
-        0.5 * (directed(&ink, target) + directed(target, &ink))
+        (directed(&ink, target), directed(target, &ink))
     }
 
     /// The fraction of target samples with an inked cell centre within 2 mm.
@@ -346,5 +355,15 @@ mod tests {
         }
         assert!(c.chamfer() < CELL, "{}", c.chamfer());
         assert_eq!(c.coverage(), 1.0);
+        // One cell inked in the paper's corner, far from every stroke: the ink's part
+        // grows by its distance shared among the inked cells, the strokes' part keeps.
+        let (stray, missing) = c.chamfer_parts();
+        let inked = c.ink().len() as f64;
+        c.ink[0] = true;
+        let corner = target_samples().iter().map(|t| (t - cell_centre(0, 0)).norm()).fold(f64::MAX, f64::min);
+        let (stray_after, missing_after) = c.chamfer_parts();
+        assert_eq!(missing_after, missing);
+        let want = (stray * inked + corner) / (inked + 1.0);
+        assert!((stray_after - want).abs() < 1e-12, "{stray_after} against {want}");
     }
 }
