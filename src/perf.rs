@@ -377,8 +377,8 @@ fn etseed_plan_reuse(device: tch::Device, as_json: bool) {
     }
 }
 
-/// The SE(3) convolution stack alone, layer for layer as `../shared/peers/run dense`
-/// builds its nets (4 layers of convolution → mean over each node's incoming edges →
+/// The SE(3) convolution stack alone, layer for layer as the dense PyTorch reference
+/// (`peers/run dense`, a timing harness outside the repository) builds its nets (4 layers of convolution → mean over each node's incoming edges →
 /// non-linearity, 8 channels per degree, kNN-16 graphs of 256-point clouds, batch 8,
 /// a constant scalar in): µs per edge of a training step (graph built, forward,
 /// backward; no optimiser) for degrees up to 1 and 2. The convolution here has one
