@@ -121,10 +121,15 @@ impl<D> Cell<D> {
 /// stops short (the loss flat at 0.0025 through the last 1000 steps of the cosine
 /// schedule; `dp3`, `dev` seed 0: 16% T at 6000 steps, 40% at 12000, with the same
 /// demos, points and threshold; results/REPORT.md, "The fold: the schedule, not the task").
-/// Calligraphy at twice the schedule still scores 0% (its `dp3`, `dev` seed 0), so it
-/// keeps the one every other task has.
+/// Calligraphy takes four: on demos that trace the whole character its fit reaches the
+/// criterion's 2 mm only there (`dp3`, `dev` seed 0: 0% T at 6000 steps, 8% at 24000,
+/// and 90% in its own demos' scenes; results/REPORT.md, "Calligraphy: demos cut short").
 pub fn small_schedule_factor(task: TaskName) -> usize {
-    if task.base() == tasks::fold_garment::NAME { 2 } else { 1 }
+    match task.base() {
+        tasks::fold_garment::NAME => 2,
+        tasks::calligraphy::NAME => 4,
+        _ => 1,
+    }
 }
 
 impl Cell<Method> {

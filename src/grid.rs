@@ -170,11 +170,11 @@ impl Grid {
             // it; `dp3_canon` would add ~20; see results/REPORT.md, "The main job beside the reference set").
             Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), &[25], 50)], 1),
             // The door and the triangle at 100 rollouts with the controls; the door's
-            // ablations and the other four tasks at 50; ET-SEED reading the cloud alone
+            // ablations and the other tasks at 50 (calligraphy's to come); ET-SEED reading the cloud alone
             // at 100: the paper's (`etseed_world`) and its cloud-anchored chain
             // (`etseed_cloud`) beside the four methods and `dp3_canon` on the door from
             // the paper's start at the handle, and `etseed_cloud` from the door's own
-            // start and on the triangle from its object start; at 50 demos every task
+            // start and on the triangle from its object start; at 50 demos those tasks
             // with the four methods and `dp3_canon`, and the door's ablations (the
             // paper's protocol for them).
             Preset::Reference => {
@@ -183,7 +183,10 @@ impl Grid {
                 let mut controls = main.clone();
                 controls.push(Method::EquibotEtseedInputs);
                 let ablations = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
-                let rest = ["open_bottle_cap", "calligraphy", "fold_garment", "fling_garment"].map(task).to_vec();
+                // Calligraphy's cells leave the set until they are recomputed on the demos
+                // that trace the whole character, at its 24000 steps (results/reference/
+                // calligraphy_cut_demos/ holds those of the demos cut at the criterion's pass).
+                let rest = ["open_bottle_cap", "fold_garment", "fling_garment"].map(task).to_vec();
                 let mut at_object = main.clone();
                 at_object.extend([Method::EtseedCloud, Method::EtseedWorld]);
                 let cloud = [Method::EtseedCloud];
@@ -687,7 +690,7 @@ mod tests {
     }
 
     #[test]
-    fn the_fold_trains_twice_the_small_schedule_at_small_and_medium_and_paper_keeps_the_official_one() {
+    fn the_fold_and_calligraphy_train_longer_at_small_and_medium_and_paper_keeps_the_official_one() {
         let g = Grid::preset(Preset::Default);
         let cell = |task: &str, m| Cell {
             task: task.parse().unwrap(),
@@ -699,10 +702,12 @@ mod tests {
         for m in Method::ALL {
             let small = RunConfig::preset(m, Size::Small).train.steps;
             assert_eq!(g.cell_config(&cell("open_door", m))["run"]["train"]["steps"], small);
-            assert_eq!(g.cell_config(&cell("calligraphy", m))["run"]["train"]["steps"], small);
+            assert_eq!(g.cell_config(&cell("calligraphy", m))["run"]["train"]["steps"], 4 * small, "{m}");
             assert_eq!(g.cell_config(&cell("fold_garment", m))["run"]["train"]["steps"], 2 * small, "{m}");
-            let fold = cell("fold_garment", m).with_driver(m);
-            assert_eq!(Cell { size: Size::Paper, ..fold }.run_config(), RunConfig::preset(m, Size::Paper));
+            for task in ["fold_garment", "calligraphy"] {
+                let longer = cell(task, m).with_driver(m);
+                assert_eq!(Cell { size: Size::Paper, ..longer }.run_config(), RunConfig::preset(m, Size::Paper));
+            }
         }
         let mut medium = Grid::preset(Preset::Default);
         medium.size = Some(Size::Medium);

@@ -23,7 +23,7 @@ use sim::arm_row;
 use sim::se3::to_quaternion;
 use sim::world::ArmCommand;
 use std::path::{Path, PathBuf};
-use tasks::{Controller, Episode, Observation, Outcome, Setting, TaskName, demo_seed, rollout};
+use tasks::{Controller, Episode, Observation, Outcome, Setting, TaskName, demo_seed, rollout_through_script};
 
 /// Bumped whenever the layout or the meaning of a field changes.
 pub const FORMAT_VERSION: u64 = 1;
@@ -115,8 +115,9 @@ pub struct RecordedEpisode {
     pub steps: usize,
 }
 
-/// Runs the expert on one episode, recording every step; `Err` carries the outcome of a
-/// failed demo, or of one already a success at reset.
+/// Runs the expert on one episode, recording every step until the episode ends, or,
+/// past a success, until the expert's script does (`tasks::rollout_through_script`);
+/// `Err` carries the outcome of a failed demo, or of one already a success at reset.
 pub fn record_episode(task: TaskName, setting: Setting, seed: u64) -> Result<RecordedEpisode, DatasetError> {
     record(Episode::new(task.make(), setting, seed), &mut *expert_for(task))
 }
@@ -132,7 +133,7 @@ pub fn record(mut episode: Episode, expert: &mut dyn Controller) -> Result<Recor
         reached: Vec::new(),
         steps: 0,
     };
-    let result = rollout(&mut episode, expert, true, |_, obs, commands| {
+    let result = rollout_through_script(&mut episode, expert, true, |_, obs, commands| {
         let obs = obs.expect("observe = true");
         rec.clouds.extend(obs.cloud.iter().flatten());
         rec.states.extend(state_vector(obs));

@@ -25,5 +25,5 @@ pub use frame::Setting;
 pub use registry::{TASKS, TaskName, UnknownTask, make};
 pub use task::{
     Controller, Episode, Observation, Outcome, Rollout, SEED_LIMIT, SlipEvent, Start, Still, Task, TaskSpec, demo_seed,
-    eval_seed, rollout,
+    eval_seed, rollout, rollout_through_script,
 };

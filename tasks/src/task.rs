@@ -369,11 +369,17 @@ impl Episode {
     }
 
     /// One control step; a simulator failure or a body fallen off the work surface
-    /// ends the episode. Grips that slip during it are recorded.
+    /// ends the episode. Grips that slip during it are recorded. An episode that has
+    /// ended takes no step.
     pub fn step(&mut self, commands: &[ArmCommand]) {
-        if self.outcome().is_some() {
-            return;
+        if self.outcome().is_none() {
+            self.advance(commands);
         }
+    }
+
+    /// [`Self::step`] whatever the outcome so far: [`rollout_through_script`] goes on
+    /// past a success with it.
+    fn advance(&mut self, commands: &[ArmCommand]) {
         self.steps += 1;
         let before = self.world().slips.len();
         if let Err(e) = self.task.step(commands) {
@@ -407,6 +413,11 @@ pub trait Controller {
     fn needs_observation(&self) -> bool;
     /// One command per arm for the next control step.
     fn act(&mut self, episode: &Episode, observation: Option<&Observation>) -> Vec<ArmCommand>;
+    /// Whether a scripted controller has part of its script still to run: a demo
+    /// recorded by [`rollout_through_script`] goes on past a success while it has.
+    fn script_left(&self) -> bool {
+        false
+    }
 }
 
 /// The `still` baseline: holds every arm where it started, gripper as it was.
@@ -462,16 +473,43 @@ pub fn rollout(
     episode: &mut Episode,
     controller: &mut dyn Controller,
     observe: bool,
+    on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand]),
+) -> Rollout {
+    run(episode, controller, observe, false, on_step)
+}
+
+/// [`rollout`], going on past a success while the controller has script left
+/// ([`Controller::script_left`]) and the step limit allows: a demo that shows the
+/// task's whole script rather than stopping at the step its criterion first passed.
+pub fn rollout_through_script(
+    episode: &mut Episode,
+    controller: &mut dyn Controller,
+    observe: bool,
+    on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand]),
+) -> Rollout {
+    run(episode, controller, observe, true, on_step)
+}
+
+fn run(
+    episode: &mut Episode,
+    controller: &mut dyn Controller,
+    observe: bool,
+    through_script: bool,
     mut on_step: impl FnMut(&Episode, Option<&Observation>, &[ArmCommand]),
 ) -> Rollout {
     let mut ee_trajectory = vec![episode.world().arms.iter().map(|a| a.pose).collect()];
     let mut reached_start = episode.at_laid_out_start().then_some(0);
     let observe = observe || controller.needs_observation();
-    while episode.outcome().is_none() {
+    let goes_on = |episode: &Episode, controller: &dyn Controller| match episode.outcome() {
+        None => true,
+        Some(Outcome::Success) => through_script && controller.script_left() && episode.steps < episode.step_limit(),
+        Some(_) => false,
+    };
+    while goes_on(episode, controller) {
         let obs = observe.then(|| episode.observe());
         let commands = controller.act(episode, obs.as_ref());
         on_step(episode, obs.as_ref(), &commands);
-        episode.step(&commands);
+        episode.advance(&commands);
         ee_trajectory.push(episode.world().arms.iter().map(|a| a.pose).collect());
         reached_start = reached_start.or(episode.at_laid_out_start().then_some(episode.steps));
     }

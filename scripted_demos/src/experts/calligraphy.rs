@@ -207,6 +207,13 @@ impl Expert for CalligraphyExpert {
         let at = target.unwrap_or(Vector3::new(tip.x, tip.y, PAPER_TOP + PEN_UP));
         vec![ArmCommand { target: world.to_world(&pose(at, brush)), gripper: 0.0 }]
     }
+
+    /// Until the last stroke's lift is reached: the criterion passes with part of the
+    /// last stroke still bare (coverage 0.85), and a demo cut there would never show
+    /// a policy how the character ends.
+    fn script_left(&self) -> bool {
+        self.stroke < strokes().len()
+    }
 }
 
 #[cfg(test)]
@@ -260,5 +267,28 @@ mod tests {
         }
         let zero = PathError::draw(0.0, ErrorAxes::All, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1));
         assert_eq!(pressed(stroke, 0.0, Some(&zero)), exact);
+    }
+
+    /// The criterion passes with part of the character bare; a demo goes on to the
+    /// last stroke's lift and inks it, and then the expert has no script left.
+    #[test]
+    fn a_demo_traces_the_whole_character_past_the_criterions_pass() {
+        use tasks::{Outcome, Setting, rollout, rollout_through_script};
+        let task: tasks::TaskName = tasks::calligraphy::NAME.parse().unwrap();
+        let run = |through: bool| {
+            let mut episode = Episode::new(task.make(), Setting::T, tasks::demo_seed(0, 0));
+            let mut expert = super::super::expert_for(task);
+            let r = if through {
+                rollout_through_script(&mut episode, &mut *expert, false, |_, _, _| {})
+            } else {
+                rollout(&mut episode, &mut *expert, false, |_, _, _| {})
+            };
+            let c = episode.task.as_any().downcast_ref::<Calligraphy>().unwrap();
+            (r.outcome, r.steps, c.coverage(), expert.script_left())
+        };
+        let (stopped, whole) = (run(false), run(true));
+        assert_eq!((&stopped.0, &whole.0), (&Outcome::Success, &Outcome::Success));
+        assert!(stopped.3 && !whole.3, "script left: at the pass {}, at the end {}", stopped.3, whole.3);
+        assert!(whole.1 > stopped.1 && whole.2 > stopped.2 + 0.02, "{stopped:?} against {whole:?}");
     }
 }

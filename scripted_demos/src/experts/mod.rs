@@ -42,7 +42,8 @@ pub fn expert_for(task: TaskName) -> Box<dyn Controller> {
 pub fn revision(task: TaskName) -> u32 {
     match task.base() {
         // 2: strokes traced through points 1 cm apart instead of corner to corner.
-        tasks::calligraphy::NAME => 2,
+        // 3: demos recorded through the last stroke's lift, past the criterion's pass.
+        tasks::calligraphy::NAME => 3,
         // 2: the cloth's faces coloured by the triangle each ray hits (they had taken
         // the orientation of triangle 0 or 1), and the fling's shoulder seams coloured.
         tasks::fling_garment::NAME | tasks::fold_garment::NAME => 2,
@@ -56,6 +57,10 @@ pub(crate) trait Expert {
     type Task: Task + 'static;
     /// One command per arm for the next control step.
     fn act(&mut self, task: &Self::Task, episode: &Episode) -> Vec<ArmCommand>;
+    /// Whether part of the script is still to run ([`Controller::script_left`]).
+    fn script_left(&self) -> bool {
+        false
+    }
 }
 
 /// An [`Expert`] as a [`Controller`]: the one place that reads an episode's task
@@ -92,6 +97,10 @@ impl<E: Expert> Controller for Typed<E> {
             )
         };
         self.expert.act(task, episode)
+    }
+
+    fn script_left(&self) -> bool {
+        self.expert.script_left()
     }
 }
 
