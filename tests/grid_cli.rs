@@ -285,7 +285,7 @@ fn bad_grid_arguments_get_one_clear_line() {
                 "--preset",
                 "reference",
                 "--tasks",
-                "calligraphy",
+                "fold_garment",
                 "--methods",
                 "equibot_etseed_inputs",
                 "--plan",
