@@ -122,8 +122,9 @@ impl<D> Cell<D> {
 /// schedule; `dp3`, `dev` seed 0: 16% T at 6000 steps, 40% at 12000, with the same
 /// demos, points and threshold; results/REPORT.md, "The fold: the schedule, not the task").
 /// Calligraphy takes four: on demos that trace the whole character its fit reaches the
-/// criterion's 2 mm only there (`dp3`, `dev` seed 0: 0% T at 6000 steps, 8% at 24000,
-/// and 90% in its own demos' scenes; results/REPORT.md, "Calligraphy: demos cut short").
+/// criterion's 2 mm at 24000 steps, not before (`dp3`, `dev` seed 0: teacher-forced 11.1,
+/// 4.8 and 1.9 mm at 6000, 12000 and 24000; 0, 0 and 8% T; 0, 10 and 90% in its own
+/// demos' scenes; results/REPORT.md, "Calligraphy: demos cut short").
 pub fn small_schedule_factor(task: TaskName) -> usize {
     match task.base() {
         tasks::fold_garment::NAME => 2,
