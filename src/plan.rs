@@ -2,8 +2,8 @@
 //! and an estimate of the time of the rest from speeds measured by `bench perf`
 //! (`results/speeds.json`, with its machine and date): training, its steps at the
 //! method's steps per second; evaluation, the control steps its episodes take (as the
-//! committed reference cell of that task and method recorded them) at the cost of a
-//! step: the physics, a capture for each frame a plan reads, and a share of a plan
+//! committed reference cell of that task and method recorded them, else as many as the
+//! step limits allow) at the cost of a step: the physics, a capture for each frame a plan reads, and a share of a plan
 //! made for many episodes at once.
 
 use crate::cell::{Cell, Driver};
@@ -14,7 +14,7 @@ use results::cell::CellResult;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
-use tasks::TaskName;
+use tasks::{Setting, TaskName};
 
 /// Where the measured training speeds are committed.
 pub const SPEEDS: &str = "results/speeds.json";
@@ -97,11 +97,37 @@ pub struct Planned {
     /// Estimated seconds, where there is a measurement to estimate from.
     pub train_s: Option<f64>,
     pub eval_s: Option<f64>,
+    /// `eval_s` assumes every episode runs to its step limit: no committed cell of the
+    /// task and method recorded its episodes' lengths.
+    pub eval_at_limit: bool,
 }
 
-/// Control steps per evaluation episode that `cells` recorded: the cell's own where it
-/// is there, else the mean of its task and method's.
-fn steps_per_episode(cells: &[CellResult], cell: &Cell) -> Option<f64> {
+/// Control steps per evaluation episode: what `cells` recorded (the cell's own where it
+/// is there, else the mean of its task and method's), else the settings' step limits
+/// ([`EpisodeSteps::Limit`]: every episode timing out, an upper bound).
+fn steps_per_episode(cells: &[CellResult], cell: &Cell, settings: &[Setting]) -> EpisodeSteps {
+    match recorded_steps_per_episode(cells, cell) {
+        Some(steps) => EpisodeSteps::Recorded(steps),
+        None => {
+            let spec = cell.task.make().spec().clone();
+            let limits: usize = settings.iter().map(|&s| spec.step_limit_in(s)).sum();
+            EpisodeSteps::Limit(limits as f64 / settings.len().max(1) as f64)
+        }
+    }
+}
+
+/// Control steps per evaluation episode, and where the figure comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum EpisodeSteps {
+    /// The mean that committed cells recorded.
+    Recorded(f64),
+    /// The mean step limit of the settings: no cell of the task and method recorded any.
+    Limit(f64),
+}
+
+/// The mean control steps per episode that `cells` recorded: the cell's own where it is
+/// there, else the mean of its task and method's.
+fn recorded_steps_per_episode(cells: &[CellResult], cell: &Cell) -> Option<f64> {
     let key = cell.key();
     let mean = |c: &CellResult| {
         let steps: Vec<usize> = c.settings.iter().flat_map(|s| s.rollouts.iter().map(|r| r.steps)).collect();
@@ -130,11 +156,13 @@ pub fn plan(grid: &Grid, out: &Path, speeds: &Speeds, recorded: &[CellResult]) -
                 }
                 Driver::Scripted(_) => (None, Some(0.0)),
             };
-            let eval_s = steps_per_episode(recorded, &cell)
-                .zip(speeds.step_seconds(cell.task, cell.driver))
-                .map(|(steps, s)| steps * s * episodes as f64);
+            let (steps_per_episode, eval_at_limit) = match steps_per_episode(recorded, &cell, &grid.settings) {
+                EpisodeSteps::Recorded(n) => (n, false),
+                EpisodeSteps::Limit(n) => (n, true),
+            };
+            let eval_s = speeds.step_seconds(cell.task, cell.driver).map(|s| steps_per_episode * s * episodes as f64);
             let done = CellResult::read(&cell.key().path(out), out).is_ok_and(|c| grid.answered_by(&cell, &c));
-            Planned { cell, steps, episodes, done, train_s, eval_s }
+            Planned { cell, steps, episodes, done, train_s, eval_s, eval_at_limit }
         })
         .collect()
 }
@@ -149,7 +177,12 @@ pub fn render(planned: &[Planned], workers: usize, speeds: &Speeds, reference: &
     for p in planned {
         let steps = p.steps.map_or("–".to_owned(), |s| s.to_string());
         let state = if p.done { "done" } else { "to run" };
-        let (train, eval) = if p.done { ("–".into(), "–".into()) } else { (minutes(p.train_s), minutes(p.eval_s)) };
+        let bound = if p.eval_at_limit { "≤ " } else { "" };
+        let (train, eval) = if p.done {
+            ("–".into(), "–".into())
+        } else {
+            (minutes(p.train_s), format!("{bound}{}", minutes(p.eval_s)))
+        };
         let _ = writeln!(text, "| {} | {steps} | {} | {state} | {train} | {eval} |", p.cell, p.episodes);
     }
     let todo: Vec<&Planned> = planned.iter().filter(|p| !p.done).collect();
@@ -174,6 +207,13 @@ pub fn render(planned: &[Planned], workers: usize, speeds: &Speeds, reference: &
         speeds.command,
         reference.display()
     );
+    let at_limit = todo.iter().filter(|p| p.eval_at_limit).count();
+    if at_limit > 0 {
+        let _ = writeln!(
+            text,
+            "{at_limit} cell(s) to run have no recorded episodes of their task and method: their evaluation (`≤`) assumes every episode runs to its step limit"
+        );
+    }
     if unknown > 0 {
         let _ = writeln!(
             text,
@@ -186,6 +226,28 @@ pub fn render(planned: &[Planned], workers: usize, speeds: &Speeds, reference: &
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn episodes_are_the_recorded_ones_else_every_one_at_its_step_limit() {
+        let reference = Path::new("results/reference/small");
+        let door: TaskName = "open_door".parse().unwrap();
+        let file =
+            Cell { task: door, driver: Driver::EXPERT, size: Size::Small, demos: 0, seed: 100 }.key().path(reference);
+        let recorded = vec![CellResult::read(&file, reference).unwrap()];
+        let steps: Vec<usize> = recorded[0].settings.iter().flat_map(|s| s.rollouts.iter().map(|r| r.steps)).collect();
+        let mean = steps.iter().sum::<usize>() as f64 / steps.len() as f64;
+        let settings = Setting::ALL;
+        let at = |task: TaskName, seed: u64| Cell { task, driver: Driver::EXPERT, size: Size::Small, demos: 0, seed };
+        // Its own record, and the same figure for another seed of its task and method.
+        assert_eq!(steps_per_episode(&recorded, &at(door, 100), &settings), EpisodeSteps::Recorded(mean));
+        assert_eq!(steps_per_episode(&recorded, &at(door, 7), &settings), EpisodeSteps::Recorded(mean));
+        // No record of the task: the mean of the settings' limits (NPO's includes the transit).
+        let callig: TaskName = "calligraphy".parse().unwrap();
+        let limit = callig.make().spec().step_limit;
+        let expected = (3 * limit + tasks::transit::TRANSIT_STEPS) as f64 / 3.0;
+        assert_eq!(steps_per_episode(&recorded, &at(callig, 100), &settings), EpisodeSteps::Limit(expected));
+        assert_eq!(steps_per_episode(&recorded, &at(callig, 100), &[Setting::T]), EpisodeSteps::Limit(limit as f64));
+    }
 
     #[test]
     fn the_committed_speeds_load_and_a_bad_file_is_named() {
