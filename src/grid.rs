@@ -337,10 +337,19 @@ impl Grid {
         file.answers(&cell.key(), &self.cell_config(cell), &self.setting_names(), self.rollouts(cell))
     }
 
-    /// What a cell's result depends on besides its key; a file with another config is recomputed.
+    /// What a cell's result depends on besides its key; a file with another config is
+    /// recomputed. The revisions are the deliberate marks of a change in what a task's
+    /// episodes do: the physics' (`sim::PHYSICS_REVISION`) and the expert's, which drives
+    /// the expert's cells and records the demos every other cell learns from.
     pub fn cell_config(&self, cell: &Cell) -> serde_json::Value {
         let (preset, rollouts) = (self.preset.schedule().as_str(), self.rollouts(cell));
-        let mut v = json!({"preset": preset, "protocol": self.protocol.as_str(), "rollouts": rollouts});
+        let mut v = json!({
+            "preset": preset,
+            "protocol": self.protocol.as_str(),
+            "rollouts": rollouts,
+            "physics_revision": sim::PHYSICS_REVISION,
+            "expert_revision": scripted_demos::experts::revision(cell.task),
+        });
         if let Driver::Trained(m) = cell.driver {
             let cell = cell.with_driver(m);
             let mut run = cell.run_config();
@@ -351,6 +360,26 @@ impl Grid {
         }
         v
     }
+}
+
+/// The top-level fields of a cell's config in which `file` differs from `wanted`, each
+/// with both values (`none` where one lacks it), or, for a nested one, its name.
+fn config_differences(file: &serde_json::Value, wanted: &serde_json::Value) -> Vec<String> {
+    let (none, empty) = (serde_json::Value::Null, serde_json::Map::new());
+    let (a, b) = (file.as_object().unwrap_or(&empty), wanted.as_object().unwrap_or(&empty));
+    let names: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let shown = |v: &serde_json::Value| if v.is_null() { "none".to_owned() } else { v.to_string() };
+    let nested = |v: &serde_json::Value| v.is_object() || v.is_array();
+    names
+        .into_iter()
+        .filter_map(|n| {
+            let (x, y) = (a.get(n).unwrap_or(&none), b.get(n).unwrap_or(&none));
+            (x != y).then(|| match nested(x) || nested(y) {
+                true => format!("{n} differs"),
+                false => format!("{n}: {} in the file, {} here", shown(x), shown(y)),
+            })
+        })
+        .collect()
 }
 
 /// Where the grid keeps what it builds, and how it runs.
@@ -402,8 +431,9 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
                 );
                 todo.push((cell.clone(), settings));
             }
-            Ok(_) => {
-                eprintln!("{}: from another configuration; recomputing", path.display());
+            Ok(c) => {
+                let fields = config_differences(&c.config, &config).join(", ");
+                eprintln!("{}: from another configuration ({fields}); recomputing", path.display());
                 todo.push((cell.clone(), grid.settings.clone()));
             }
             Err(e) => {
@@ -686,7 +716,23 @@ mod tests {
         g.steps = Some(0);
         assert_ne!(g.cell_config(&key), a, "another schedule is another result");
         let expert = Cell { driver: Driver::EXPERT, demos: 0, ..key };
-        assert_eq!(g.cell_config(&expert), json!({"preset": "ci", "protocol": "dev", "rollouts": 100}));
+        assert_eq!(
+            g.cell_config(&expert),
+            json!({"preset": "ci", "protocol": "dev", "rollouts": 100, "physics_revision": 2, "expert_revision": 1})
+        );
+        let callig = Cell { task: "calligraphy".parse().unwrap(), ..expert };
+        assert_eq!(g.cell_config(&callig)["expert_revision"], 3, "its demos trace the whole character");
+    }
+
+    #[test]
+    fn a_config_difference_names_its_fields() {
+        let file = json!({"preset": "default", "expert_revision": 2, "run": {"a": 1}});
+        let wanted = json!({"preset": "default", "expert_revision": 3, "run": {"a": 2}, "physics_revision": 2});
+        assert_eq!(
+            config_differences(&file, &wanted),
+            ["expert_revision: 2 in the file, 3 here", "physics_revision: none in the file, 2 here", "run differs"]
+        );
+        assert!(config_differences(&wanted, &wanted).is_empty());
     }
 
     #[test]

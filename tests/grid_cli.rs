@@ -347,6 +347,29 @@ fn a_grid_evaluates_the_settings_it_is_given_and_a_cell_missing_one_is_rerun_kee
     assert!(md.contains("| method | Open Door T | Open Door NP | Open Door NPO |"), "{md}");
 }
 
+#[test]
+fn a_cell_from_another_expert_revision_is_recomputed_and_the_field_named() {
+    let out = scratch("revision");
+    let out = out.to_str().unwrap();
+    let args = ["run", "--preset", "ci", "--methods", "expert", "--rollouts", "2", "--settings", "T", "--out", out];
+    let (ok, _, err) = bench(&args);
+    assert!(ok, "{err}");
+    let file = Path::new(out).join("cells/open_door/expert/n0_s0.json");
+    let written = read_json(&file);
+    assert_eq!(written["config"]["expert_revision"], 1, "{written}");
+    let mut older = written.clone();
+    older["config"]["expert_revision"] = 0.into();
+    std::fs::write(&file, serde_json::to_string_pretty(&older).unwrap()).unwrap();
+    let (ok, _, err) = bench(&args);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("n0_s0.json: from another configuration (expert_revision: 0 in the file, 1 here); recomputing"),
+        "{err}"
+    );
+    assert!(err.contains("0 already done, 1 to run"), "{err}");
+    assert_eq!(read_json(&file)["config"], written["config"]);
+}
+
 /// `bench run --preset reference --plan` lists every committed reference cell: as done
 /// when the results folder is the reference set, with a time estimate for each of them
 /// (training and evaluation) when it is empty; it runs nothing.
