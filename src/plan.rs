@@ -3,8 +3,8 @@
 //! (`results/speeds.json`, with its machine and date): training, its steps at the
 //! method's steps per second; evaluation, the control steps its episodes take (as the
 //! committed reference cell of that task and method recorded them, else as many as the
-//! step limits allow) at the cost of a step: the physics, a capture for each frame a plan reads, and a share of a plan
-//! made for many episodes at once.
+//! step limits allow) at the cost of a step: the physics, a capture for each frame a
+//! plan reads, and a share of a plan made for many episodes at once.
 
 use crate::cell::{Cell, Driver};
 use crate::grid::Grid;
@@ -109,7 +109,8 @@ fn steps_per_episode(cells: &[CellResult], cell: &Cell, settings: &[Setting]) ->
     match recorded_steps_per_episode(cells, cell) {
         Some(steps) => EpisodeSteps::Recorded(steps),
         None => {
-            let spec = cell.task.make().spec().clone();
+            let task = cell.task.make();
+            let spec = task.spec();
             let limits: usize = settings.iter().map(|&s| spec.step_limit_in(s)).sum();
             EpisodeSteps::Limit(limits as f64 / settings.len().max(1) as f64)
         }
@@ -156,11 +157,11 @@ pub fn plan(grid: &Grid, out: &Path, speeds: &Speeds, recorded: &[CellResult]) -
                 }
                 Driver::Scripted(_) => (None, Some(0.0)),
             };
-            let (steps_per_episode, eval_at_limit) = match steps_per_episode(recorded, &cell, &grid.settings) {
+            let (per_episode, eval_at_limit) = match steps_per_episode(recorded, &cell, &grid.settings) {
                 EpisodeSteps::Recorded(n) => (n, false),
                 EpisodeSteps::Limit(n) => (n, true),
             };
-            let eval_s = speeds.step_seconds(cell.task, cell.driver).map(|s| steps_per_episode * s * episodes as f64);
+            let eval_s = speeds.step_seconds(cell.task, cell.driver).map(|s| per_episode * s * episodes as f64);
             let done = CellResult::read(&cell.key().path(out), out).is_ok_and(|c| grid.answered_by(&cell, &c));
             Planned { cell, steps, episodes, done, train_s, eval_s, eval_at_limit }
         })
