@@ -41,7 +41,7 @@ pub enum Preset {
     Default,
     /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on every task, for the four methods, `dp3_canon` and the door's ablations), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
     Reference,
-    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster); the official schedules on every task, as the CPU budget curves of calligraphy and the fling name no larger one (results/REPORT.md).
+    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster); the official schedules on every task: the CPU budget curves of calligraphy (still rising at 48000 steps at `small`) and the fling measure no larger one that reaches the paper's figures (results/REPORT.md).
     Paper,
 }
 
