@@ -41,7 +41,7 @@ pub enum Preset {
     Default,
     /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on every task, for the four methods, `dp3_canon` and the door's ablations), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
     Reference,
-    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster), the official schedules on every task. The CPU budget curves at `small` put the paper's 30% T beyond them, extrapolated, not measured (results/REPORT.md, "The tasks that give no signal yet"): calligraphy near 300000 steps (`dp3` 8% at 24000, 14% at 48000: about 6 points a doubling), the fling near 10⁶ (`dp3_canon` about 4 points a doubling); `--steps` trains such a budget.
+    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster), the official schedules on every task. The CPU budget curves at `small` put the paper's 30% T beyond them, extrapolated, not measured (results/REPORT.md, "The tasks that give no signal yet"): calligraphy near 300000 steps, the fling near 10⁶; `--steps` trains such a budget.
     Paper,
 }
 
