@@ -41,7 +41,7 @@ pub enum Preset {
     Default,
     /// Every cell of the committed reference set (results/reference/small), each as its file records it: `default`'s schedule (its files name that preset), 25 demos (and 50 on every task, for the four methods, `dp3_canon` and the door's ablations), report seeds 100 and 101, all three settings; per task its methods, demo counts and rollouts (see `Grid::preset`).
     Reference,
-    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster), the official schedules on every task. The CPU budget curves at `small` put the paper's 30% T beyond them, extrapolated, not measured (results/REPORT.md, "The tasks that give no signal yet"): calligraphy near 300000 steps, the fling near 10⁶; `--steps` trains such a budget.
+    /// The paper's protocol and network sizes: 25 and 50 demos, 5 seeds, 20 rollouts per setting (for a GPU or a cluster), the official schedules on every task. The CPU budget curves at `small` put the paper's 30% T beyond them, extrapolated, not measured (results/REPORT.md, "Calligraphy and the fling against their budgets"): calligraphy near 300000 steps, the fling near 10⁶; `--steps` trains such a budget.
     Paper,
 }
 
@@ -75,12 +75,13 @@ impl Preset {
     }
 }
 
-/// Heaviest first (training cost per step on this CPU): the order cells start in;
-/// scripted drivers, which train nothing, last.
-fn cost_rank(driver: Driver) -> u8 {
+/// The order cells start in: scripted drivers first (they train nothing and take
+/// seconds, so a grid stopped early still has them), then the heaviest to train (cost
+/// per step on a CPU), so that the last cells to finish are short.
+fn start_order(driver: Driver) -> (bool, u8) {
     match driver {
-        Driver::Trained(m) => m.cost_rank(),
-        Driver::Scripted(_) => u8::MAX,
+        Driver::Scripted(_) => (false, 0),
+        Driver::Trained(m) => (true, m.cost_rank()),
     }
 }
 
@@ -170,7 +171,7 @@ impl Grid {
             // it; `dp3_canon` would add ~20; see results/REPORT.md, "The main job beside the reference set").
             Preset::Default => (vec![part(vec![door], with_expert(trained(&Method::ALL)), &[25], 50)], 1),
             // The door and the triangle at 100 rollouts with the controls; the door's
-            // ablations and the other tasks at 50 (calligraphy's to come); ET-SEED reading the cloud alone
+            // ablations and the other tasks at 50; ET-SEED reading the cloud alone
             // at 100: the paper's (`etseed_world`) and its cloud-anchored chain
             // (`etseed_cloud`) beside the four methods and `dp3_canon` on the door from
             // the paper's start at the handle, and `etseed_cloud` from the door's own
@@ -183,10 +184,7 @@ impl Grid {
                 let mut controls = main.clone();
                 controls.push(Method::EquibotEtseedInputs);
                 let ablations = [Method::EtseedNoSe3, Method::EtseedNoSe3World, Method::EtseedNoEqvdiff];
-                // Calligraphy's cells leave the set until they are recomputed on the demos
-                // that trace the whole character, at its 24000 steps (results/reference/
-                // calligraphy_cut_demos/ holds those of the demos cut at the criterion's pass).
-                let rest = ["open_bottle_cap", "fold_garment", "fling_garment"].map(task).to_vec();
+                let rest = ["open_bottle_cap", "calligraphy", "fold_garment", "fling_garment"].map(task).to_vec();
                 let mut at_object = main.clone();
                 at_object.extend([Method::EtseedCloud, Method::EtseedWorld]);
                 let cloud = [Method::EtseedCloud];
@@ -398,7 +396,8 @@ pub struct RunSummary {
 }
 
 /// Runs this shard of `grid` into `opts.out`: datasets first (one at a time, so no two
-/// workers build the same one), then the cells in parallel, heaviest methods first.
+/// workers build the same one), then the cells in parallel, the scripted ones first,
+/// then the heaviest methods.
 pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
     grid.validate()?;
     std::fs::create_dir_all(&opts.out)
@@ -463,8 +462,7 @@ pub fn run(grid: &Grid, opts: &RunOptions) -> Result<RunSummary> {
             eprintln!("recorded {count} {task} demos in {:.1} s: {}", start.elapsed().as_secs_f64(), dir.display());
         }
     }
-    // The longest cells first, so that the last ones to finish are short.
-    todo.sort_by_key(|(c, _)| (cost_rank(c.driver), c.key()));
+    todo.sort_by_key(|(c, _)| (start_order(c.driver), c.key()));
     summary.computed = todo.len();
     let multi = MultiProgress::new();
     let total = multi.add(ProgressBar::new(todo.len() as u64));
@@ -667,6 +665,13 @@ fn setting_result(row: &eval::EvalRow, since: Instant) -> SettingResult {
 mod tests {
     use super::*;
     use policy::config::RunConfig;
+
+    #[test]
+    fn scripted_cells_start_first_then_the_heaviest_to_train() {
+        let mut drivers = vec![Driver::Trained(Method::Dp3), Driver::EXPERT, Driver::Trained(Method::Equibot)];
+        drivers.sort_by_key(|&d| start_order(d));
+        assert_eq!(drivers, [Driver::EXPERT, Driver::Trained(Method::Equibot), Driver::Trained(Method::Dp3)]);
+    }
 
     #[test]
     fn shards_are_disjoint_and_cover_the_grid() {

@@ -95,7 +95,7 @@ impl Method {
         }
     }
 
-    /// How heavy a training step is on a CPU, heaviest 0: the grid starts its cells
+    /// How heavy a training step is on a CPU, heaviest 0: the grid starts its trained cells
     /// in this order, so the last to finish are short. (`small`, two side by side at one
     /// thread each on a 2-core EPYC: `equibot` median 9.4 steps/s, `etseed` 10.0, `dp3`
     /// and `dp3_aug` 12.6–14.3; `equibot_etseed_inputs` 3.9 when `equibot` gave 1.4–1.9.)
